@@ -1,0 +1,307 @@
+"""Helpers for tests that run ROS nodes as real processes on real DDS over loopback.
+
+* :func:`domain_id_lease` hands out a ``ROS_DOMAIN_ID`` in 0..101 that no other test process on
+  this machine holds (a file lock per id), so parallel test runs never see each other.
+* :func:`ros_env` is the environment for a child process: that domain, localhost-only discovery,
+  the repository on ``PYTHONPATH`` and the venv on ``AMENT_PREFIX_PATH``.
+* :func:`wait_for` polls a condition with a timeout (tests never sleep a fixed time).
+* :class:`Proc` runs a child with its output in files (a full pipe never blocks it).
+
+Run as a script, ``python tests/ros_helpers.py fake-system ...`` plays the topics of the dynamics
+node and the heading controller with deterministic content (see :func:`fake_message`), so the
+recorder, replay and report can be tested without the real nodes.
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+_LOCK_DIR = Path(tempfile.gettempdir()) / 'bd_ros_test_domains'
+
+
+@contextlib.contextmanager
+def domain_id_lease() -> Iterator[int]:
+    """Hold a ``ROS_DOMAIN_ID`` (0..101) that no other process using this helper holds."""
+    _LOCK_DIR.mkdir(exist_ok=True)
+    ids = list(range(0, 102))
+    random.shuffle(ids)
+    for domain_id in ids:
+        f = open(_LOCK_DIR / f'{domain_id}.lock', 'w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        try:
+            yield domain_id
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+            f.close()
+        return
+    raise RuntimeError('all ROS domain ids 0..101 are taken by other test processes')
+
+
+def ros_env(domain_id: int, **extra: str) -> dict[str, str]:
+    """Environment for a ROS child process on ``domain_id``, loopback discovery only."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    env['PYTHONUNBUFFERED'] = '1'
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(REPO_ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        prefixes.append(sys.prefix)
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
+    env.update(extra)
+    return env
+
+
+def wait_for(predicate: Callable[[], object], timeout: float = 10.0, interval: float = 0.02,
+             what: str = 'condition'):
+    """Poll ``predicate`` until it returns a true value (returned) or ``timeout`` s pass."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout:g} s waiting for {what}')
+        time.sleep(interval)
+
+
+class Proc:
+    """A child process whose stdout/stderr go to files; killed on exit of the ``with``."""
+
+    def __init__(self, args: list[str], env: dict[str, str] | None = None,
+                 cwd: str | Path | None = None):
+        self.args = [str(a) for a in args]
+        self._out = tempfile.TemporaryFile()
+        self._err = tempfile.TemporaryFile()
+        self.popen = subprocess.Popen(self.args, env=env, cwd=str(cwd or REPO_ROOT),
+                                      stdin=subprocess.DEVNULL, stdout=self._out,
+                                      stderr=self._err)
+
+    def _read(self, f) -> str:
+        f.flush()
+        pos = f.tell()
+        f.seek(0)
+        text = f.read().decode('utf-8', 'replace')
+        f.seek(pos)
+        return text
+
+    @property
+    def stdout(self) -> str:
+        return self._read(self._out)
+
+    @property
+    def stderr(self) -> str:
+        return self._read(self._err)
+
+    def send_signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+
+    def wait(self, timeout: float = 20.0) -> int:
+        """Wait for exit; on timeout kill it and raise ``AssertionError`` with its output."""
+        try:
+            return self.popen.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            self.popen.wait()
+            raise AssertionError(f'{self.args[:4]} did not exit within {timeout:g} s\n'
+                                 f'stdout:\n{self.stdout}\nstderr:\n{self.stderr}') from None
+
+    def describe(self) -> str:
+        return f'rc={self.popen.returncode}\nstdout:\n{self.stdout}\nstderr:\n{self.stderr}'
+
+    def __enter__(self) -> 'Proc':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.popen.poll() is None:
+            self.popen.kill()
+            self.popen.wait()
+        self._out.close()
+        self._err.close()
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    """Command line running ``module`` with this interpreter (no install needed)."""
+    return [sys.executable, '-m', module, *args]
+
+
+# --- the fake system ---------------------------------------------------------------------------
+
+#: Topic -> type of everything the fake system publishes (the recorder's default topics).
+FAKE_TOPICS: dict[str, str] = {
+    'pose': 'geometry_msgs/msg/PoseStamped',
+    'twist': 'geometry_msgs/msg/TwistStamped',
+    'odom': 'nav_msgs/msg/Odometry',
+    'forcing': 'std_msgs/msg/Float64MultiArray',
+    'heading_goal': 'std_msgs/msg/Float64',
+    'course_goal': 'std_msgs/msg/Float64',
+    'goal_pose': 'geometry_msgs/msg/PoseStamped',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    'heading_controller_node/status': 'std_msgs/msg/String',
+}
+#: Stamp of message 0, s (an arbitrary sim-like epoch).
+FAKE_T0_S = 1000.0
+#: Speed of the fake robot, m/s, and its turning time constant, s.
+FAKE_SPEED_M_S = 2e-6
+FAKE_TURN_TAU_S = 0.5
+#: The heading goals the fake controller commands, at message index fractions 0 and 1/2.
+FAKE_HEADING_GOALS = (0.8, -0.4)
+
+
+def fake_heading(t: float, duration: float) -> float:
+    """Heading of the fake robot at ``t`` s after start: first-order approach to the goal."""
+    if t < duration / 2:
+        return FAKE_HEADING_GOALS[0] * (1 - math.exp(-t / FAKE_TURN_TAU_S))
+    h_mid = FAKE_HEADING_GOALS[0] * (1 - math.exp(-duration / 2 / FAKE_TURN_TAU_S))
+    g = FAKE_HEADING_GOALS[1]
+    return g + (h_mid - g) * math.exp(-(t - duration / 2) / FAKE_TURN_TAU_S)
+
+
+def fake_position(t: float) -> tuple[float, float]:
+    """Position (m) of the fake robot: a circle of radius 5 um travelled at FAKE_SPEED_M_S."""
+    r = 5e-6
+    w = FAKE_SPEED_M_S / r
+    return r * math.sin(w * t), r * (1 - math.cos(w * t))
+
+
+def fake_message(topic: str, i: int, rate_hz: float, count: int):
+    """The ``i``-th message the fake system publishes on ``topic`` (deterministic)."""
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Float64, Float64MultiArray, String
+
+    t = i / rate_hz
+    duration = count / rate_hz
+    stamp_ns = int(round((FAKE_T0_S + t) * 1e9))
+    stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+    phi = fake_heading(t, duration)
+    x, y = fake_position(t)
+    if topic in ('pose', 'goal_pose', 'odom'):
+        msg = Odometry() if topic == 'odom' else PoseStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = 'odom'
+        pose = msg.pose.pose if topic == 'odom' else msg.pose
+        if topic == 'goal_pose':
+            pose.position.x, pose.position.y = 1e-5 * (i + 1), -2e-5
+        else:
+            pose.position.x, pose.position.y = x, y
+        pose.orientation.z = math.sin(phi / 2)
+        pose.orientation.w = math.cos(phi / 2)
+        if topic == 'odom':
+            msg.child_frame_id = 'base_link'
+            msg.twist.twist.linear.x = FAKE_SPEED_M_S
+            msg.pose.covariance[0] = 1e-12 * i
+        return msg
+    if topic == 'twist':
+        msg = TwistStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = 'base_link'
+        msg.twist.linear.x = FAKE_SPEED_M_S
+        msg.twist.angular.z = 0.01 * i
+        return msg
+    if topic == 'forcing':
+        return Float64MultiArray(data=[20.0 + 0.1 * i, 8.0 - 0.05 * i, 1.18e-6 * (1 + i / count)])
+    if topic == 'heading_goal':
+        return Float64(data=FAKE_HEADING_GOALS[0] if i < count // 2 else FAKE_HEADING_GOALS[1])
+    if topic == 'course_goal':
+        return Float64(data=0.25 * i)
+    if topic == '/diagnostics':
+        msg = DiagnosticArray()
+        msg.header.stamp = stamp
+        msg.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name='fake: dynamics',
+                                       message=f'tick {i}', hardware_id='sim',
+                                       values=[KeyValue(key='i', value=str(i))])]
+        return msg
+    if topic == 'heading_controller_node/status':
+        return String(data=json.dumps({'phi0': phi + 0.01, 'mode': 'heading', 'i': i}))
+    raise KeyError(topic)
+
+
+def _fake_system_main(argv: list[str]) -> int:
+    """Publish ``--count`` messages per topic at ``--rate`` Hz once every topic has a subscriber.
+
+    Writes ``--plan`` (JSON: topics, count, rate) when done; exits 0 when all messages were
+    acknowledged by the subscribers, 3 on a timeout.
+    """
+    import argparse
+    import importlib
+
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    p = argparse.ArgumentParser()
+    p.add_argument('--rate', type=float, default=50.0)
+    p.add_argument('--count', type=int, default=50)
+    p.add_argument('--topics', nargs='*', default=list(FAKE_TOPICS))
+    p.add_argument('--wait-subscribers', type=float, default=15.0)
+    p.add_argument('--plan', default='')
+    p.add_argument('--forever', action='store_true', help='keep publishing (for SIGKILL tests)')
+    args = p.parse_args(argv)
+    rclpy.init()
+    node = rclpy.create_node('fake_system')
+    pubs = {}
+    for topic in args.topics:
+        pkg, _, name = FAKE_TOPICS[topic].split('/')
+        cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=(DurabilityPolicy.TRANSIENT_LOCAL if topic == 'goal_pose'
+                                     else DurabilityPolicy.VOLATILE))
+        pubs[topic] = node.create_publisher(cls, topic, qos)
+    deadline = time.monotonic() + args.wait_subscribers
+    while any(pub.get_subscription_count() < 1 for pub in pubs.values()):
+        if time.monotonic() > deadline:
+            missing = [t for t, pub in pubs.items() if pub.get_subscription_count() < 1]
+            print(f'fake_system: no subscriber on {missing}', file=sys.stderr)
+            return 3
+        time.sleep(0.01)
+    print('fake_system: publishing', file=sys.stderr, flush=True)
+    start = time.monotonic()
+    i = 0
+    while args.forever or i < args.count:
+        target = start + i / args.rate
+        while (now := time.monotonic()) < target:
+            time.sleep(min(target - now, 0.005))
+        for topic, pub in pubs.items():
+            pub.publish(fake_message(topic, i, args.rate, args.count))
+        i += 1
+        if args.forever and i % int(args.rate) == 0:
+            print(f'fake_system: published {i}', file=sys.stderr, flush=True)
+    ok = all(pub.wait_for_all_acked(Duration(seconds=10)) for pub in pubs.values())
+    if args.plan:
+        Path(args.plan).write_text(json.dumps(
+            {'topics': {t: FAKE_TOPICS[t] for t in pubs}, 'count': i, 'rate': args.rate}))
+    print(f'fake_system: done, acked={ok}', file=sys.stderr, flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0 if ok else 3
+
+
+if __name__ == '__main__':
+    if len(sys.argv) > 1 and sys.argv[1] == 'fake-system':
+        sys.exit(_fake_system_main(sys.argv[2:]))
+    print('usage: ros_helpers.py fake-system [--rate HZ] [--count N] [--plan FILE]',
+          file=sys.stderr)
+    sys.exit(2)
