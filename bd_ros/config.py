@@ -1,0 +1,267 @@
+"""One schema for every parameter of the package, declared once.
+
+The same declarations serve three readers:
+
+* the ROS nodes (:func:`bd_ros.nodes.common.declare_parameters` turns each entry into a
+  ``declare_parameter`` call with a ``ParameterDescriptor`` carrying description, units and range);
+* ``config/*.yaml`` in ``--ros-args --params-file`` form (``<node>: ros__parameters: {...}``), read
+  by :func:`load_params_file` for ``bd-sim`` and the demo, so that a node and ``bd-sim`` given the
+  same file simulate the same robot;
+* the README's parameter tables (a test checks that they match).
+
+No rclpy here: this module is plain Python, like the core.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+__all__ = [
+    'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'NODE_SCHEMAS',
+    'defaults', 'validate_values', 'load_params_file', 'robot_from_values',
+]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """A parameter: name, type, default, description, units and bounds.
+
+    ``type`` is one of ``float``, ``int``, ``bool``, ``str``. ``low``/``high`` bound numbers
+    (inclusive), ``choices`` restricts strings. ``read_only`` parameters cannot change at run time.
+    """
+
+    name: str
+    type: type
+    default: Any
+    description: str
+    units: str = ''
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` coerced to this type, or raise ``ValueError`` naming the rule."""
+        t = self.type
+        if t is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f'{self.name}: expected a number, got {value!r}')
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f'{self.name}: must be finite, got {value!r}')
+        elif t is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f'{self.name}: expected an integer, got {value!r}')
+        elif t is bool:
+            if not isinstance(value, bool):
+                raise ValueError(f'{self.name}: expected true or false, got {value!r}')
+        elif t is str:
+            if not isinstance(value, str):
+                raise ValueError(f'{self.name}: expected a string, got {value!r}')
+            if self.choices and value not in self.choices:
+                raise ValueError(f'{self.name}: must be one of {", ".join(self.choices)}, '
+                                 f'got {value!r}')
+        if t in (float, int):
+            if self.low is not None and value < self.low:
+                raise ValueError(f'{self.name}: must be >= {self.low:g} {self.units}, '
+                                 f'got {value!r}'.replace('  ', ' '))
+            if self.high is not None and value > self.high:
+                raise ValueError(f'{self.name}: must be <= {self.high:g} {self.units}, '
+                                 f'got {value!r}'.replace('  ', ' '))
+        return value
+
+    @property
+    def range_text(self) -> str:
+        if self.choices:
+            return ' | '.join(self.choices)
+        if self.low is None and self.high is None:
+            return ''
+        lo = '-inf' if self.low is None else f'{self.low:g}'
+        hi = 'inf' if self.high is None else f'{self.high:g}'
+        return f'[{lo}, {hi}]'
+
+
+def _f(name, default, description, units='', low=None, high=None, read_only=False):
+    return ParamSpec(name, float, float(default), description, units, low, high, (), read_only)
+
+
+# The default robot: a physically plausible micro-robot (physics.md section 1 scales).
+# Spheres of 26 um and 14 um radius in water, 1.5 mm apart (delta = 0.01), in a container
+# vibrating at 20 Hz; sphere 1 is 1.11 g/cm^3 dense, sphere 2 0.30 g/cm^3 (hollow glass), so
+# M = 8e-12 kg each way (neutral buoyancy) and m = M/F = 1.1e-4. A forcing of 200 m/s^2 then gives
+# m*|g| = 0.023 (well inside the averaged model's range) and speeds of a fraction of a um/s.
+ROBOT_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('robot_type', str, 'spring',
+              'spring: spheres linked by a spring of stiffness stiffness_n_m; '
+              'rod: rod of prescribed length L + rod_amplitude_m sin(omega t)',
+              choices=('spring', 'rod'), read_only=True),
+    _f('radius1_m', 26e-6, 'radius R1 of sphere 1 (the heavier one; the axis points to it)',
+       'm', 1e-12, 1.0),
+    _f('radius2_m', 14e-6, 'radius R2 of sphere 2 (the lighter one)', 'm', 1e-12, 1.0),
+    _f('rest_length_m', 1.5e-3, 'rest distance L between the sphere centres', 'm', 1e-12, 10.0),
+    _f('viscosity_pa_s', 1.0e-3, 'dynamic viscosity eta of the fluid', 'Pa s', 1e-9, 1e6),
+    _f('omega_rad_s', 2 * math.pi * 20, 'angular frequency omega of the fluid oscillation',
+       'rad/s', 1e-9, 1e9),
+    _f('excess_mass_kg', 8e-12,
+       'excess mass M of sphere 1 over the fluid it displaces (sphere 2 has -M)', 'kg',
+       0.0, 1.0),
+    _f('stiffness_n_m', 9.5e-6,
+       'spring stiffness (spring robot); the initial value, forcing commands change it',
+       'N/m', 0.0, 1e6),
+    _f('rod_amplitude_m', 75e-6,
+       'amplitude of the rod length oscillation (rod robot); initial value', 'm', 0.0, 10.0),
+)
+
+_MODEL = ParamSpec('model', str, 'averaged',
+                   'averaged: corrected averaged model (physics.md sec. 3); printed: the paper\'s '
+                   'eq. X-phi-final as printed; full: direct simulation of every forcing period',
+                   choices=('averaged', 'printed', 'full'))
+
+DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
+    _MODEL,
+    _f('forcing_a_m_s2', 0.0, 'initial forcing amplitude a: g_x = -a sin(omega t)', 'm/s^2',
+       -1e6, 1e6),
+    _f('forcing_b_m_s2', 0.0, 'initial forcing amplitude b: g_y = b cos(omega t)', 'm/s^2',
+       -1e6, 1e6),
+    _f('max_amplitude_m_s2', 500.0, 'forcing commands with |a| or |b| above this are rejected',
+       'm/s^2', 0.0, 1e6),
+    _f('max_stiffness_n_m', 1e-3, 'forcing commands with a stiffness above this are rejected',
+       'N/m', 0.0, 1e6),
+    _f('max_rod_amplitude_m', 3e-4,
+       'rod robot: commands with a rod amplitude above this are rejected', 'm', 0.0, 10.0),
+    _f('initial_x_m', 0.0, 'initial x of the centre of reaction, in the odom frame', 'm'),
+    _f('initial_y_m', 0.0, 'initial y of the centre of reaction, in the odom frame', 'm'),
+    _f('initial_heading_rad', 0.0,
+       'initial heading phi (yaw: axis from sphere 2 to sphere 1), counter-clockwise from +x',
+       'rad', -100.0, 100.0),
+    _f('update_rate_hz', 50.0, 'integration ticks and pose/twist/odom publications per second',
+       'Hz', 0.1, 10000.0),
+    ParamSpec('odom_frame_id', str, 'odom', 'frame of the published poses'),
+    ParamSpec('base_frame_id', str, 'base_link',
+              'robot frame: x along the axis (sphere 2 to 1), y along sigma'),
+    ParamSpec('publish_clock', bool, False,
+              'own time: publish /clock advancing real_time_factor times the wall clock',
+              read_only=True),
+    _f('real_time_factor', 1.0, 'simulated seconds per wall-clock second when publish_clock',
+       '', 1e-3, 1e6),
+    _f('marker_rate_hz', 5.0, 'rate of the markers topic (0 disables)', 'Hz', 0.0, 1000.0),
+    _f('path_rate_hz', 2.0, 'rate of appending to and publishing the path topic (0 disables)',
+       'Hz', 0.0, 1000.0),
+    ParamSpec('path_max_length', int, 2000, 'poses kept in the published path', '', 1, 1000000),
+    _f('diagnostics_rate_hz', 1.0, 'rate of /diagnostics (0 disables)', 'Hz', 0.0, 100.0),
+    _f('forcing_timeout_s', 0.0,
+       '0 = a command holds forever; otherwise zero forcing after this long without one', 's',
+       0.0, 1e9),
+)
+
+CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
+    _f('max_amplitude_m_s2', 300.0, 'bound on |a| and |b| of commanded forcings', 'm/s^2',
+       0.0, 1e6),
+    _f('min_stiffness_n_m', 1e-8, 'lower bound on the commanded stiffness', 'N/m', 0.0, 1e6),
+    _f('max_stiffness_n_m', 1e-3, 'upper bound on the commanded stiffness', 'N/m', 0.0, 1e6),
+    ParamSpec('speed_mode', str, 'fastest',
+              'fastest: the largest speed within the bounds; set: travel at target_speed_m_s',
+              choices=('fastest', 'set')),
+    _f('target_speed_m_s', 1e-7, 'wanted speed when speed_mode is set', 'm/s', 0.0, 1.0),
+    _f('control_rate_hz', 10.0, 'control updates per second (node clock)', 'Hz', 0.1, 1000.0),
+    _f('heading_tolerance_rad', math.radians(1.0), 'heading counted as reached within this',
+       'rad', 0.0, math.pi),
+    _f('course_tolerance_rad', math.radians(1.0), 'course counted as reached within this', 'rad',
+       0.0, math.pi),
+    _f('goal_tolerance_m', 20e-6, 'goal_pose counted as reached within this distance', 'm',
+       0.0, 10.0),
+    ParamSpec('travel_side', int, 1,
+              'for heading goals: +1 travels along +sigma (heading + 90 deg), -1 along -sigma',
+              '', -1, 1),
+    ParamSpec('arrival_action', str, 'zero_forcing',
+              'what to do on reaching goal_pose: zero_forcing stops the robot',
+              choices=('zero_forcing', 'hold')),
+)
+
+NODE_SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
+    'dynamics_node': DYNAMICS_PARAMS,
+    'heading_controller_node': CONTROLLER_PARAMS,
+}
+
+
+def defaults(schema: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Default value of every parameter in ``schema``."""
+    return {p.name: p.default for p in schema}
+
+
+def validate_values(schema: Iterable[ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:
+    """Check ``values`` against ``schema``; return the complete, coerced set.
+
+    Missing names take their defaults. Unknown names and values breaking a rule raise
+    ``ValueError`` naming the parameter. Cross-parameter rules of the robot (``delta < 1`` and
+    the like) are the core's: see :func:`robot_from_values`.
+    """
+    specs = {p.name: p for p in schema}
+    unknown = sorted(set(values) - set(specs))
+    if unknown:
+        raise ValueError(f'unknown parameter(s): {", ".join(unknown)}')
+    out = defaults(specs.values())
+    for name, value in values.items():
+        spec = specs[name]
+        if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        out[name] = spec.check(value)
+    return out
+
+
+def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, Any]:
+    """Read a ``--params-file`` YAML and return the validated parameters of ``node_name``.
+
+    Accepts the ROS 2 forms ``node_name: {ros__parameters: {...}}``, ``/**: {ros__parameters:}``
+    (wildcard, merged first) and namespaced ``/ns/node_name``. Raises ``ValueError`` with a
+    one-line message for malformed files.
+    """
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.safe_load(f)
+    except OSError as exc:
+        raise ValueError(f'cannot read {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ValueError(f'{path}: malformed YAML{where}') from None
+    if not isinstance(doc, dict):
+        raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
+    merged: dict[str, Any] = {}
+    matched = False
+    for key in ('/**', '**', node_name, '/' + node_name):
+        for k, section in doc.items():
+            if k == key or (key == node_name and str(k).endswith('/' + node_name)):
+                if not isinstance(section, dict) or 'ros__parameters' not in section:
+                    raise ValueError(f'{path}: section {k!r} has no ros__parameters')
+                params = section['ros__parameters'] or {}
+                if not isinstance(params, dict):
+                    raise ValueError(f'{path}: {k}.ros__parameters must be a mapping')
+                merged.update(params)
+                matched = True
+    if not matched:
+        raise ValueError(f'{path}: no section for {node_name} (nor /**)')
+    schema = NODE_SCHEMAS[node_name]
+    known = {p.name for p in schema}
+    # Parameters a node does not declare (e.g. use_sim_time) are not ours to validate.
+    ours = {k: v for k, v in merged.items() if k in known}
+    return validate_values(schema, ours)
+
+
+def robot_from_values(values: Mapping[str, Any]):
+    """Build the core's :class:`~bd_ros.core.params.RobotParams` from parameter values."""
+    from bd_ros.core.params import RobotParams  # core never imports config; config uses core
+    return RobotParams(
+        robot_type=values['robot_type'],
+        radius1_m=values['radius1_m'],
+        radius2_m=values['radius2_m'],
+        rest_length_m=values['rest_length_m'],
+        viscosity_pa_s=values['viscosity_pa_s'],
+        omega_rad_s=values['omega_rad_s'],
+        excess_mass_kg=values['excess_mass_kg'],
+        stiffness_n_m=values['stiffness_n_m'],
+        rod_amplitude_m=values['rod_amplitude_m'],
+    )

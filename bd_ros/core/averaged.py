@@ -1,0 +1,302 @@
+"""Averaged (slow) dynamics of the BD-robot: rates, rectilinear states, long-run integration.
+
+Two variants, both in physical (fast) dimensionless time ``t`` (physics.md section 3):
+
+``averaged`` (corrected, the default)::
+
+    dphi/dt = eps^2 gamma (U + gamma G)
+    dX/dt   = -(eps^2 mu / 2) (3U + gamma G) sigma
+
+``printed`` (the paper's eq. X-phi-final as printed, with ``s' = gamma eps^2 t``)::
+
+    dphi/dt = eps^2 gamma (U - gamma G)
+    dX/dt   = -eps^2 mu U sigma
+
+Both rates are trigonometric polynomials in ``phi`` of degree 2 at most (``U`` is bilinear in
+``n`` and ``sigma`` for the spring, linear for the rod), which :class:`MeanRates` exploits for
+cheap exact evaluation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from .forcing import Forcing, correlations
+from .params import Dimensionless
+
+__all__ = ['VARIANTS', 'averaged_rates', 'MeanRates', 'RectilinearState', 'rectilinear_states',
+           'regime', 'integrate_averaged', 'wrap_angle', 'spring_elliptic_Phi',
+           'spring_elliptic_headings', 'rod_elliptic_sin_phi0']
+
+VARIANTS = ('averaged', 'printed')
+
+
+def wrap_angle(a):
+    """Wrap to ``(-pi, pi]``."""
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
+    w = np.where(w == -np.pi, np.pi, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def _check_variant(variant: str) -> str:
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+    return variant
+
+
+def averaged_rates(p: Dimensionless, f: Forcing, phi, variant: str = 'averaged'):
+    """Mean rotation rate and drift velocity at axis angle ``phi``.
+
+    Parameters
+    ----------
+    p : Dimensionless
+    f : Forcing
+    phi : float or array_like
+        Mean axis angle(s).
+    variant : {'averaged', 'printed'}
+
+    Returns
+    -------
+    dphi_dt : ndarray, shape of ``phi``
+    dX_dt : ndarray, shape ``phi.shape + (2,)``
+    """
+    _check_variant(variant)
+    phi = np.asarray(phi, dtype=float)
+    c = correlations(p, f, phi)
+    e2, g = p.eps ** 2, p.gamma
+    U, G = c['U'], c['G']
+    if variant == 'averaged':
+        dphi = e2 * g * (U + g * G)                     # physics.md sec. 3 (corrected)
+        v_sigma = -0.5 * e2 * p.mu * (3 * U + g * G)
+    else:
+        dphi = e2 * g * (U - g * G)                     # eq. X-phi-final, as printed
+        v_sigma = -e2 * p.mu * U
+    sigma = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+    return dphi, v_sigma[..., None] * sigma
+
+
+@dataclass(frozen=True)
+class RectilinearState:
+    """A straight-line state: ``dphi/dt = 0`` at ``heading``.
+
+    Attributes
+    ----------
+    heading : float
+        Axis angle ``phi0`` in ``(-pi, pi]``.
+    stable : bool
+        ``d(dphi/dt)/dphi < 0`` there.
+    velocity : tuple of float
+        Drift velocity ``dX/dt`` (dimensionless), perpendicular to the axis.
+    slope : float
+        ``d(dphi/dt)/dphi`` at ``heading`` (the linearised rate; 1/|slope| is the time constant).
+    """
+
+    heading: float
+    stable: bool
+    velocity: tuple[float, float]
+    slope: float
+
+    @property
+    def speed(self) -> float:
+        return math.hypot(*self.velocity)
+
+    @property
+    def course(self) -> float:
+        """Direction of travel, ``atan2(vy, vx)``."""
+        return math.atan2(self.velocity[1], self.velocity[0])
+
+    @property
+    def time_constant(self) -> float:
+        """Linear time constant ``1/|slope|`` of the approach to (or departure from) it."""
+        return math.inf if self.slope == 0 else 1.0 / abs(self.slope)
+
+
+class MeanRates:
+    """Exact, cheap evaluation of the averaged rates for one robot and forcing.
+
+    ``dphi/dt`` and the velocity component along ``sigma`` are trigonometric polynomials of
+    degree <= 2 in ``phi``; their coefficients are found once from 8 samples (exact), so each
+    evaluation costs a few floating-point operations (used by the simulator on every tick).
+    """
+
+    _N = 8  # samples per turn: exact for degree <= 3
+
+    def __init__(self, p: Dimensionless, f: Forcing, variant: str = 'averaged'):
+        _check_variant(variant)
+        self.p, self.forcing, self.variant = p, f, variant
+        phi = 2 * np.pi * np.arange(self._N) / self._N
+        dphi, v = averaged_rates(p, f, phi, variant)
+        v_sigma = -v[:, 0] * np.sin(phi) + v[:, 1] * np.cos(phi)
+        self._w = self._coefficients(dphi)
+        self._v = self._coefficients(v_sigma)
+        self.is_zero = not (np.any(self._w) or np.any(self._v))
+        # Bounds on |dphi/dt| and |d2phi/dt dphi|, to choose integration steps.
+        self.rate_bound = float(np.sum(np.abs(self._w)))
+        self.slope_bound = float(np.abs(self._w[1:3]).sum() + 2 * np.abs(self._w[3:5]).sum())
+
+    @classmethod
+    def _coefficients(cls, samples: np.ndarray) -> np.ndarray:
+        """``[c0, a1, b1, a2, b2]`` of ``c0 + a1 cos + b1 sin + a2 cos2 + b2 sin2``."""
+        F = np.fft.rfft(samples) / cls._N
+        c = np.array([F[0].real, 2 * F[1].real, -2 * F[1].imag, 2 * F[2].real, -2 * F[2].imag])
+        c[np.abs(c) < 1e-15 * max(1e-300, np.abs(c).max())] = 0.0
+        return c
+
+    @staticmethod
+    def _trig(c, phi):
+        return (c[0] + c[1] * math.cos(phi) + c[2] * math.sin(phi)
+                + c[3] * math.cos(2 * phi) + c[4] * math.sin(2 * phi))
+
+    def rotation_rate(self, phi: float) -> float:
+        return self._trig(self._w, phi)
+
+    def slope(self, phi: float) -> float:
+        w = self._w
+        return (-w[1] * math.sin(phi) + w[2] * math.cos(phi)
+                - 2 * w[3] * math.sin(2 * phi) + 2 * w[4] * math.cos(2 * phi))
+
+    def velocity(self, phi: float) -> tuple[float, float]:
+        vs = self._trig(self._v, phi)
+        return -vs * math.sin(phi), vs * math.cos(phi)
+
+    def rhs(self, phi: float) -> tuple[float, float, float]:
+        """``(dx/dt, dy/dt, dphi/dt)`` at ``phi``."""
+        vx, vy = self.velocity(phi)
+        return vx, vy, self.rotation_rate(phi)
+
+    def step(self, x: float, y: float, phi: float, dt: float,
+             max_turn: float = 0.01) -> tuple[float, float, float]:
+        """Advance the state by ``dt`` with classical RK4 sub-steps.
+
+        Sub-steps are small enough that the heading turns, and the linearised rate changes it,
+        by at most ``max_turn`` rad per sub-step (local error ~ max_turn^5).
+        """
+        if dt == 0.0 or self.is_zero:
+            return x, y, phi
+        n = max(1, math.ceil(abs(dt) * max(self.rate_bound, self.slope_bound) / max_turn))
+        h = dt / n
+        f = self.rhs
+        for _ in range(n):
+            k1 = f(phi)
+            k2 = f(phi + 0.5 * h * k1[2])
+            k3 = f(phi + 0.5 * h * k2[2])
+            k4 = f(phi + h * k3[2])
+            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        return x, y, math.remainder(phi, 2 * math.pi)
+
+    def rectilinear_states(self) -> list[RectilinearState]:
+        """All headings with ``dphi/dt = 0`` in ``(-pi, pi]``, sorted by heading."""
+        if not np.any(self._w[1:]):
+            return []  # no heading is singled out (no rotation at all, or rotation everywhere)
+        grid = np.linspace(-np.pi, np.pi, 721)
+        vals = np.array([self.rotation_rate(a) for a in grid])
+        scale = np.abs(self._w).max()
+        roots = []
+        for i in range(len(grid) - 1):
+            a, b, fa, fb = grid[i], grid[i + 1], vals[i], vals[i + 1]
+            if fa == 0.0:
+                roots.append(a)
+            elif fa * fb < 0:
+                roots.append(brentq(self.rotation_rate, a, b, xtol=1e-15, rtol=1e-15))
+            else:
+                # A double root (tangency) between samples: a sampled local minimum of |rate|.
+                mid = 0.5 * (a + b)
+                if abs(self.rotation_rate(mid)) < 1e-12 * scale and not roots:
+                    roots.append(mid)
+        out = []
+        for r in roots:
+            h = wrap_angle(r)
+            if any(abs(wrap_angle(h - s.heading)) < 1e-9 for s in out):
+                continue
+            slope = self.slope(h)
+            out.append(RectilinearState(heading=h, stable=slope < 0,
+                                        velocity=self.velocity(h), slope=slope))
+        return sorted(out, key=lambda s: s.heading)
+
+
+def rectilinear_states(p: Dimensionless, f: Forcing, variant: str = 'averaged'
+                       ) -> list[RectilinearState]:
+    """All rectilinear states of the averaged model, with stability and velocity.
+
+    An empty list means no straight motion exists: the robot rotates (rotation regime), or the
+    forcing is zero. See :func:`regime`.
+    """
+    return MeanRates(p, f, variant).rectilinear_states()
+
+
+def regime(p: Dimensionless, f: Forcing, variant: str = 'averaged') -> str:
+    """``'straight'`` (a stable rectilinear state exists), ``'rotating'`` or ``'still'``."""
+    rates = MeanRates(p, f, variant)
+    if rates.is_zero:
+        return 'still'
+    return 'straight' if any(s.stable for s in rates.rectilinear_states()) else 'rotating'
+
+
+def integrate_averaged(p: Dimensionless, f: Forcing, state0, t_end: float, t_eval=None,
+                       variant: str = 'averaged', rtol: float = 1e-11, atol: float = 1e-14):
+    """Integrate the averaged model from ``state0 = (x, y, phi)`` over ``[0, t_end]``.
+
+    Uses DOP853 on the exact :class:`MeanRates`. The heading equation is autonomous, so a
+    rectilinear heading is an exact equilibrium: it does not drift however long the run.
+
+    Returns
+    -------
+    t : ndarray, shape (n,)
+    y : ndarray, shape (3, n)
+        ``x, y`` and the heading wrapped to ``(-pi, pi]``.
+    """
+    rates = MeanRates(p, f, variant)
+
+    def rhs(_t, s):
+        return rates.rhs(s[2])
+
+    sol = solve_ivp(rhs, (0.0, float(t_end)), np.asarray(state0, dtype=float), method='DOP853',
+                    t_eval=t_eval, rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f'averaged integration failed: {sol.message}')
+    y = sol.y.copy()
+    y[2] = wrap_angle(y[2])
+    return sol.t, y
+
+
+# Closed forms for the paper's elliptic example (physics.md section 4), used to check the
+# general harmonic computation and by the steering inversion.
+
+def spring_elliptic_Phi(a: float, b: float, K: float, variant: str = 'averaged') -> float:
+    """``Phi`` with ``sin 2 phi0 = Phi``: corrected ``-2abK/(a^2-b^2)``; printed
+    ``2ab/(a^2-b^2) (2/K + K)`` (eq. elastic-mot). ``inf`` when ``a^2 = b^2``."""
+    _check_variant(variant)
+    d = a * a - b * b
+    num = -2 * a * b * K if variant == 'averaged' else 2 * a * b * (2 / K + K)
+    if d == 0:
+        return math.copysign(math.inf, num) if num else 0.0
+    return num / d
+
+
+def spring_elliptic_headings(a: float, b: float, K: float, variant: str = 'averaged'
+                             ) -> list[tuple[float, bool]]:
+    """Closed-form rectilinear headings ``(phi0, stable)`` in ``(-pi, pi]`` for the spring."""
+    Phi = spring_elliptic_Phi(a, b, K, variant)
+    if not abs(Phi) <= 1:
+        return []
+    d = a * a - b * b
+    out = []
+    for two_phi in (math.asin(Phi), math.pi - math.asin(Phi)):
+        # d/dphi of K/2 (a^2-b^2) sin 2phi  ~  K d cos 2phi: stable where it is negative.
+        stable = K * d * math.cos(two_phi) < 0
+        for h in (two_phi / 2, two_phi / 2 + math.pi):
+            out.append((wrap_angle(h), stable))
+    return sorted(out)
+
+
+def rod_elliptic_sin_phi0(b: float, l0: float, gamma: float, variant: str = 'averaged'
+                          ) -> float:
+    """Rod, ``lt = l0 sin t``: ``sin phi0 = -gamma b / l0`` (corrected) or ``+gamma b / l0``."""
+    _check_variant(variant)
+    return (-1 if variant == 'averaged' else 1) * gamma * b / l0

@@ -1,0 +1,225 @@
+"""Direct simulation of the full (non-averaged) equations, resolving every forcing period.
+
+Equations (physics.md section 2; the paper's eqs. forces-Stokes, sum-forces, sum-torques and
+eqns-reactions-A with the consistent ``-(kappa/2) l_t`` coefficient)::
+
+    F1 = -R1 x1' + delta kappa S x2',   F2 = -R2 x2' + delta kappa S x1',   S = (I + n n^T)/l
+    F1 + F2 = 0,   m g.sigma = Fm.sigma,   m g.n + k (l - 1) = Fm.n (spring),   Fm = (R2 F1 - R1 F2)/2
+
+with ``x1 = X + r1 l n``, ``x2 = X - r2 l n``, ``m = eps alpha``. All are linear in the rates.
+In the body frame ``(n, sigma)`` the matrix ``S`` is diagonal (``S n = 2n/l``, ``S sigma =
+sigma/l``), so the 4x4 system splits into two 2x2 ones solved here in closed form:
+
+    n:     V_n (1 - 2 delta kappa / l) + delta kappa Rm l' / (2 l) = 0
+           m g_n + k (l - 1) = -(kappa/2) l' - (delta kappa / l) (Rm V_n + kappa l')
+    sigma: V_s (1 - delta kappa / l) + delta kappa Rm phi' / 4 = 0
+           l phi' + (delta / l) (Rm V_s + kappa l phi') = -2 m g_s / kappa
+
+:func:`rates_linear_system` assembles the same equations generically and solves them with
+``numpy.linalg.solve``; it is the independent reference (and the benchmark baseline).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+from scipy.integrate import ode
+
+from .forcing import Forcing
+from .params import Dimensionless
+
+__all__ = ['FullModel', 'rates_linear_system', 'periodic_initial_length']
+
+
+def rates_linear_system(p: Dimensionless, f: Forcing, t: float, state) -> np.ndarray:
+    """Rates ``(X', Y', phi'[, l'])`` by solving physics.md section 2's balances directly.
+
+    Reference implementation: builds the forces as linear functions of the unknown rates and
+    solves the resulting 4x4 (spring) or 3x3 (rod) system with ``numpy.linalg.solve``.
+    """
+    X, Y, phi = state[0], state[1], state[2]
+    kap, d, m = p.kappa, p.delta, p.m
+    r1, r2 = p.R2 / 2, p.R1 / 2
+    n = np.array([math.cos(phi), math.sin(phi)])
+    sg = np.array([-math.sin(phi), math.cos(phi)])
+    g = f.g(t)
+    if p.robot_type == 'spring':
+        l = state[3]
+        unknowns = 4
+    else:
+        l = 1.0 + p.eps * float(f.lt_value(t))
+        l_rate = p.eps * float(f.lt_rate(t))
+        unknowns = 3
+    S = (np.eye(2) + np.outer(n, n)) / l
+    # Unknowns u = (Vx, Vy, phi', [l']). V and w = l' n + l phi' sigma are affine in u;
+    # x1' = V + r1 w, x2' = V - r2 w (eq. notations).
+    V_of = np.zeros((2, 4))
+    V_of[0, 0] = V_of[1, 1] = 1.0
+    w_of = np.zeros((2, 4))
+    w_of[:, 2] = l * sg
+    w_of[:, 3] = n
+    w_const = np.zeros(2) if p.robot_type == 'spring' else l_rate * n
+    x1 = V_of + r1 * w_of
+    x2 = V_of - r2 * w_of
+    F1 = -p.R1 * x1 + d * kap * S @ x2
+    F2 = -p.R2 * x2 + d * kap * S @ x1
+    F1c = -p.R1 * r1 * w_const - d * kap * S @ (r2 * w_const)
+    F2c = p.R2 * r2 * w_const + d * kap * S @ (r1 * w_const)
+    Fm = (p.R2 * F1 - p.R1 * F2) / 2
+    Fmc = (p.R2 * F1c - p.R1 * F2c) / 2
+    rows = [F1[0] + F2[0], F1[1] + F2[1], sg @ Fm]
+    rhs = [-(F1c[0] + F2c[0]), -(F1c[1] + F2c[1]), m * (g @ sg) - sg @ Fmc]
+    if p.robot_type == 'spring':
+        rows.append(n @ Fm)
+        rhs.append(m * (g @ n) + p.k * (l - 1.0))
+    A = np.array(rows)[:, :unknowns]
+    return np.linalg.solve(A, np.array(rhs))
+
+
+def periodic_initial_length(p: Dimensionless, f: Forcing, phi: float, t0: float = 0.0) -> float:
+    """Length on the spring's periodic response at ``t0`` for a frozen axis ``phi``.
+
+    ``l - 1 = eps lt`` with ``lt`` from eq. eqn-l-A; starting there skips the initial
+    ``exp(-K t)`` transient of a start at rest length.
+    """
+    from .forcing import spring_lt_harmonics
+    lt = spring_lt_harmonics(p, f, phi)
+    return 1.0 + p.eps * float((lt * np.exp(1j * f.orders * t0)).sum().real)
+
+
+class FullModel:
+    """The full equations for one robot and forcing, integrated with DOP853.
+
+    Parameters
+    ----------
+    p : Dimensionless
+    f : Forcing
+
+    The state is ``(x, y, phi, l)`` for the spring robot and ``(x, y, phi)`` for the rod
+    (whose length is prescribed). Time is dimensionless (forcing period ``2 pi``).
+    """
+
+    def __init__(self, p: Dimensionless, f: Forcing):
+        self.p, self.forcing = p, f
+        self.n_state = 4 if p.robot_type == 'spring' else 3
+        self.rates: Callable[[float, list], list] = self._make_rates()
+
+    def _make_rates(self):
+        p, f = self.p, self.forcing
+        kap, d, m, Rm, k, eps = p.kappa, p.delta, p.m, p.Rm, p.k, p.eps
+        dk = d * kap
+        two_m_over_kap = 2.0 * m / kap
+        terms = [(float(j), gx.real, gx.imag, gy.real, gy.imag, lt.real, lt.imag)
+                 for j, gx, gy, lt in zip(f.orders, f.gx, f.gy, f.lt)]
+        cos, sin = math.cos, math.sin
+
+        if len(terms) == 1 and terms[0][0] == 1.0:
+            _, axr, axi, ayr, ayi, lr, li = terms[0]
+
+            def forcing(t):
+                c, s = cos(t), sin(t)
+                return (axr * c - axi * s, ayr * c - ayi * s,
+                        lr * c - li * s, -lr * s - li * c)
+        else:
+            def forcing(t):
+                gx = gy = lt = ltr = 0.0
+                for j, axr, axi, ayr, ayi, lr, li in terms:
+                    c, s = cos(j * t), sin(j * t)
+                    gx += axr * c - axi * s
+                    gy += ayr * c - ayi * s
+                    lt += lr * c - li * s
+                    ltr -= j * (lr * s + li * c)
+                return gx, gy, lt, ltr
+
+        def sigma_part(l, cp, sp, gx, gy):
+            # sigma balance: phi' and V_s (closed form of the 2x2 system)
+            gs = -gx * sp + gy * cp
+            phi_rate = -two_m_over_kap * gs / (l + dk - d * dk * Rm * Rm / (4.0 * (l - dk)))
+            v_s = -dk * Rm * l * phi_rate / (4.0 * (l - dk))
+            return phi_rate, v_s
+
+        if p.robot_type == 'spring':
+            def rates(t, s):
+                phi, l = s[2], s[3]
+                cp, sp = cos(phi), sin(phi)
+                gx, gy, _, _ = forcing(t)
+                phi_rate, v_s = sigma_part(l, cp, sp, gx, gy)
+                gn = gx * cp + gy * sp
+                c_l = 0.5 * kap + dk * kap / l - dk * dk * Rm * Rm / (2.0 * l * (l - 2.0 * dk))
+                l_rate = -(m * gn + k * (l - 1.0)) / c_l
+                v_n = -dk * Rm * l_rate / (2.0 * (l - 2.0 * dk))
+                return [v_n * cp - v_s * sp, v_n * sp + v_s * cp, phi_rate, l_rate]
+        else:
+            def rates(t, s):
+                phi = s[2]
+                cp, sp = cos(phi), sin(phi)
+                gx, gy, lt, ltr = forcing(t)
+                l, l_rate = 1.0 + eps * lt, eps * ltr
+                phi_rate, v_s = sigma_part(l, cp, sp, gx, gy)
+                v_n = -dk * Rm * l_rate / (2.0 * (l - 2.0 * dk))
+                return [v_n * cp - v_s * sp, v_n * sp + v_s * cp, phi_rate]
+        return rates
+
+    def initial_state(self, x: float = 0.0, y: float = 0.0, phi: float = 0.0,
+                      on_periodic_orbit: bool = False, t0: float = 0.0) -> list[float]:
+        """A state at ``(x, y, phi)``: the spring at rest length, or on its periodic orbit."""
+        if self.p.robot_type == 'rod':
+            return [x, y, phi]
+        l = periodic_initial_length(self.p, self.forcing, phi, t0) if on_periodic_orbit else 1.0
+        return [x, y, phi, l]
+
+    def integrator(self, state0, t0: float = 0.0, rtol: float = 1e-10, atol: float = 1e-13):
+        """A started :class:`scipy.integrate.ode` (Fortran DOP853) for stepwise use."""
+        r = ode(self.rates).set_integrator('dop853', rtol=rtol, atol=atol, nsteps=10**9)
+        r.set_initial_value(list(state0), t0)
+        return r
+
+    def simulate(self, state0, t_eval, t0: float = 0.0, rtol: float = 1e-10,
+                 atol: float = 1e-13, progress: Callable[[float], None] | None = None
+                 ) -> np.ndarray:
+        """States at the times ``t_eval`` (ascending, ``>= t0``), shape ``(len, n_state)``.
+
+        ``progress(fraction)`` is called after each output time, if given.
+        """
+        t_eval = np.asarray(t_eval, dtype=float)
+        r = self.integrator(state0, t0, rtol, atol)
+        out = np.empty((t_eval.size, self.n_state))
+        span = max(t_eval[-1] - t0, 1e-300) if t_eval.size else 1.0
+        for i, t in enumerate(t_eval):
+            if t != r.t:
+                r.integrate(t)
+                if not r.successful():
+                    raise RuntimeError(f'full-model integration failed at t = {r.t:.6g}')
+            out[i] = r.y
+            if progress is not None:
+                progress((t - t0) / span)
+        return out
+
+    def period_means(self, state0, n_periods: int, t0: float = 0.0, samples: int = 16,
+                     rtol: float = 1e-12, atol: float = 1e-15):
+        """Per-period mean rotation rate and velocity, each at the period's mean heading.
+
+        Integrates ``n_periods`` whole periods and, for each, returns the heading averaged over
+        the period (trapezoid on ``samples`` points, exact for the periodic part to high
+        order) together with ``dphi`` and ``dX`` over the period divided by ``2 pi``: the
+        quantities the averaged model predicts as functions of the mean heading.
+
+        Returns
+        -------
+        phi_mean : ndarray, shape (n_periods,)
+        rotation_rate : ndarray, shape (n_periods,)
+        velocity : ndarray, shape (n_periods, 2)
+        final_state : ndarray, shape (n_state,)
+        """
+        T = 2 * np.pi
+        t = t0 + np.arange(n_periods * samples + 1) * (T / samples)
+        ys = self.simulate(state0, t, t0, rtol, atol)
+        phi = ys[:, 2].reshape(-1)
+        per = phi[:-1].reshape(n_periods, samples)
+        ends = np.append(per[1:, 0], phi[-1])
+        phi_mean = (per.sum(axis=1) - 0.5 * per[:, 0] + 0.5 * ends) / samples
+        idx = np.arange(0, n_periods * samples + 1, samples)
+        rot = np.diff(phi[idx]) / T
+        vel = np.diff(ys[idx, :2], axis=0) / T
+        return phi_mean, rot, vel, ys[-1]

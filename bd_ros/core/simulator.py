@@ -1,0 +1,249 @@
+"""One robot stepped in SI time: the engine behind the dynamics node and ``bd-sim``.
+
+Holds the physical robot, the current forcing command ``(a, b, third)`` (``third`` is the spring
+stiffness in N/m, or the rod amplitude in m for the rod robot) and the state, and advances it
+with the chosen model:
+
+* ``averaged`` / ``printed``: the mean state ``(X, phi)`` with the exact :class:`MeanRates`,
+  sub-stepped RK4 (accurate however long a tick is);
+* ``full``: the full equations with DOP853, resolving every forcing period; the pose then shows
+  the fast oscillation.
+
+The forcing phase follows absolute simulated time, so a command changes amplitudes without a
+jump in phase.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .averaged import MeanRates, RectilinearState
+from .forcing import Forcing
+from .full import FullModel
+from .params import Dimensionless, RobotParams
+
+__all__ = ['MODELS', 'Simulator', 'Prediction', 'StateSI', 'mean_rates_si']
+
+MODELS = ('averaged', 'printed', 'full')
+
+
+@dataclass(frozen=True)
+class StateSI:
+    """A rectilinear state in SI units."""
+
+    heading_rad: float
+    stable: bool
+    velocity_m_s: tuple[float, float]
+    time_constant_s: float
+
+    @property
+    def speed_m_s(self) -> float:
+        return math.hypot(*self.velocity_m_s)
+
+    @property
+    def course_rad(self) -> float:
+        return math.atan2(self.velocity_m_s[1], self.velocity_m_s[0])
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the averaged model predicts for the current forcing."""
+
+    regime: str                     # 'straight', 'rotating' or 'still'
+    states: tuple[StateSI, ...]     # all rectilinear states
+    validity_problems: tuple[str, ...]
+
+    @property
+    def stable_states(self) -> tuple[StateSI, ...]:
+        return tuple(s for s in self.states if s.stable)
+
+
+class Simulator:
+    """A robot, its forcing and its state, advanced in SI time.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    model : {'averaged', 'printed', 'full'}
+    forcing : tuple (a, b, third)
+        ``a``, ``b`` in m/s^2 for ``g = (-a sin wt, b cos wt)``; ``third`` is the stiffness
+        [N/m] (spring) or rod amplitude [m] (rod). ``None`` takes the robot's own value.
+    pose : tuple (x_m, y_m, heading_rad)
+    harmonics : Forcing, optional
+        A general periodic forcing (dimensionless harmonics, amplitudes in m/s^2) used instead
+        of the elliptic ``(a, b)``; commands then only change ``third``.
+    """
+
+    def __init__(self, robot: RobotParams, model: str = 'averaged',
+                 forcing: tuple[float, float, float | None] = (0.0, 0.0, None),
+                 pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 harmonics: Forcing | None = None):
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+        self.robot, self.model = robot, model
+        self._harmonics = harmonics
+        self.tau = 0.0                      # dimensionless time omega * t
+        self._L = robot.rest_length_m
+        self._set_pose_dimless(*self._check_pose(pose))
+        a, b, third = forcing
+        self.set_forcing(a, b, self._default_third() if third is None else third)
+
+    # ------------------------------------------------------------------ commands
+    def _default_third(self) -> float:
+        r = self.robot
+        return r.stiffness_n_m if r.robot_type == 'spring' else r.rod_amplitude_m
+
+    def check_forcing(self, a: float, b: float, third: float) -> tuple[Dimensionless, Forcing]:
+        """Validate a command; return the dimensionless robot and forcing it implies.
+
+        Raises ``ValueError`` naming the bad value; nothing changes.
+        """
+        for name, v in (('a', a), ('b', b), ('stiffness' if self.robot.robot_type == 'spring'
+                                            else 'rod amplitude', third)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f'forcing {name} must be a finite number, got {v!r}')
+        if self.robot.robot_type == 'spring':
+            if third < 0:
+                raise ValueError(f'stiffness must be >= 0 N/m, got {third!r}')
+            p = self.robot.dimensionless(stiffness_n_m=third)
+        else:
+            if third <= 0:
+                raise ValueError(f'rod amplitude must be > 0 m, got {third!r}')
+            gap = self.robot.rest_length_m - self.robot.radius1_m - self.robot.radius2_m
+            if third >= gap:
+                raise ValueError(f'rod amplitude must be below the gap between the spheres '
+                                 f'({gap:.3g} m), got {third!r}')
+            p = self.robot.dimensionless(rod_amplitude_m=third)
+        f = self._harmonics if self._harmonics is not None else Forcing.elliptic(a, b)
+        return p, f
+
+    def set_forcing(self, a: float, b: float, third: float) -> None:
+        """Apply a forcing command (validated first: a bad one raises and changes nothing)."""
+        p, f = self.check_forcing(a, b, third)
+        self.forcing_command = (float(a), float(b), float(third))
+        self.params, self.forcing = p, f
+        self._rates = MeanRates(p, f, 'printed' if self.model == 'printed' else 'averaged')
+        if self.model == 'full':
+            state = self._full_state() if hasattr(self, '_full') else None
+            self._full = FullModel(p, f)
+            if state is None:
+                state = self._full.initial_state(self._x, self._y, self._phi)
+            self._integrator = self._full.integrator(state, self.tau)
+
+    @staticmethod
+    def _check_pose(pose) -> tuple[float, float, float]:
+        if len(pose) != 3:
+            raise ValueError('pose must be (x_m, y_m, heading_rad)')
+        for name, v in zip(('x', 'y', 'heading'), pose):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f'pose {name} must be a finite number, got {v!r}')
+        return float(pose[0]), float(pose[1]), float(pose[2])
+
+    def _set_pose_dimless(self, x_m: float, y_m: float, heading: float) -> None:
+        self._x, self._y = x_m / self._L, y_m / self._L
+        self._phi = math.remainder(heading, 2 * math.pi)
+
+    def set_pose(self, x_m: float, y_m: float, heading_rad: float) -> None:
+        """Place the robot (the full model restarts at rest length there)."""
+        self._set_pose_dimless(*self._check_pose((x_m, y_m, heading_rad)))
+        if self.model == 'full':
+            state = self._full.initial_state(self._x, self._y, self._phi)
+            self._integrator = self._full.integrator(state, self.tau)
+
+    # ------------------------------------------------------------------ stepping
+    def _full_state(self) -> list[float]:
+        return list(self._integrator.y)
+
+    def advance(self, dt_s: float) -> None:
+        """Advance by ``dt_s`` simulated seconds (``>= 0``)."""
+        if not dt_s > 0.0:
+            if dt_s == 0.0:
+                return
+            raise ValueError(f'dt_s must be >= 0, got {dt_s!r}')
+        dtau = dt_s * self.robot.omega_rad_s
+        if self.model == 'full':
+            r = self._integrator
+            r.integrate(self.tau + dtau)
+            if not r.successful():
+                raise RuntimeError(f'full-model integration failed at t = {r.t:.6g}')
+            self._x, self._y = float(r.y[0]), float(r.y[1])
+            # Keep the integrator's heading continuous; wrap only what is reported.
+            self._phi = float(r.y[2])
+        else:
+            self._x, self._y, self._phi = self._rates.step(self._x, self._y, self._phi, dtau)
+        self.tau += dtau
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def time_s(self) -> float:
+        return self.tau / self.robot.omega_rad_s
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """``(x_m, y_m, heading_rad)``: centre of reaction and axis angle in ``(-pi, pi]``."""
+        return self._x * self._L, self._y * self._L, math.remainder(self._phi, 2 * math.pi)
+
+    def _rates_dimless(self) -> tuple[float, float, float]:
+        if self.model == 'full':
+            r = self._full.rates(self.tau, self._full_state())
+            return r[0], r[1], r[2]
+        return self._rates.rhs(self._phi)
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        """World-frame ``(vx_m_s, vy_m_s, yaw_rate_rad_s)``: mean rates (averaged models) or
+        instantaneous ones (full model)."""
+        vx, vy, w = self._rates_dimless()
+        V, om = self.robot.velocity_scale_m_s, self.robot.omega_rad_s
+        return vx * V, vy * V, w * om
+
+    @property
+    def body_twist(self) -> tuple[float, float, float]:
+        """``(v_axis, v_sigma, yaw_rate)``: velocity in base_link (x along n, y along sigma)."""
+        vx, vy, w = self.velocity
+        c, s = math.cos(self._phi), math.sin(self._phi)
+        return vx * c + vy * s, -vx * s + vy * c, w
+
+    @property
+    def length_m(self) -> float:
+        """Current distance between the sphere centres."""
+        if self.model == 'full':
+            if self.params.robot_type == 'spring':
+                return float(self._integrator.y[3]) * self._L
+            return (1.0 + self.params.eps * float(self.forcing.lt_value(self.tau))) * self._L
+        return self._L
+
+    def sphere_centres(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """World positions [m] of sphere 1 and sphere 2 (eq. notations)."""
+        x, y, phi = self.pose
+        l = self.length_m
+        r1, r2 = self.params.R2 / 2, self.params.R1 / 2
+        c, s = math.cos(phi), math.sin(phi)
+        return (x + r1 * l * c, y + r1 * l * s), (x - r2 * l * c, y - r2 * l * s)
+
+    def prediction(self) -> Prediction:
+        """Regime, rectilinear states (SI) and validity problems for the current forcing."""
+        rates = self._rates
+        V, om = self.robot.velocity_scale_m_s, self.robot.omega_rad_s
+        states = tuple(_state_si(s, V, om) for s in rates.rectilinear_states())
+        if rates.is_zero:
+            regime = 'still'
+        else:
+            regime = 'straight' if any(s.stable for s in states) else 'rotating'
+        problems = tuple(self.params.validity_problems(self.forcing.g_max))
+        return Prediction(regime, states, problems)
+
+
+def _state_si(s: RectilinearState, V: float, om: float) -> StateSI:
+    return StateSI(heading_rad=s.heading, stable=bool(s.stable),
+                   velocity_m_s=(float(s.velocity[0]) * V, float(s.velocity[1]) * V),
+                   time_constant_s=s.time_constant / om)
+
+
+def mean_rates_si(robot: RobotParams, p: Dimensionless, f: Forcing, heading: float,
+                  variant: str = 'averaged') -> tuple[float, float, float]:
+    """Averaged ``(vx, vy, yaw_rate)`` in SI at ``heading`` (used by tests and the controller)."""
+    r = MeanRates(p, f, variant).rhs(heading)
+    V, om = robot.velocity_scale_m_s, robot.omega_rad_s
+    return float(r[0]) * V, float(r[1]) * V, float(r[2]) * om
+

@@ -1,0 +1,33 @@
+# bd_ros configuration, in `ros2 run bd_ros <node> --ros-args --params-file` form.
+# Every value here overrides a declared default (see README "Parameters"); bd-sim reads the same
+# file (`bd-sim --config config/bd_ros.yaml`) and simulates the same robot.
+dynamics_node:
+  ros__parameters:
+    robot_type: spring
+    radius1_m: 26.0e-6        # sphere 1, 1.11 g/cm^3
+    radius2_m: 14.0e-6        # sphere 2, 0.30 g/cm^3 (hollow glass)
+    rest_length_m: 1.5e-3     # delta = 3R/(4L) = 0.01
+    viscosity_pa_s: 1.0e-3    # water
+    omega_rad_s: 125.66370614359172   # 20 Hz container vibration
+    excess_mass_kg: 8.0e-12
+    stiffness_n_m: 9.5e-6     # k* = 0.2
+    model: averaged
+    forcing_a_m_s2: 200.0     # g = (-a sin wt, b cos wt): about 20 g along x
+    forcing_b_m_s2: 80.0
+    initial_x_m: 0.0
+    initial_y_m: 0.0
+    initial_heading_rad: 0.0
+    update_rate_hz: 50.0
+
+heading_controller_node:
+  ros__parameters:
+    robot_type: spring
+    radius1_m: 26.0e-6
+    radius2_m: 14.0e-6
+    rest_length_m: 1.5e-3
+    viscosity_pa_s: 1.0e-3
+    omega_rad_s: 125.66370614359172
+    excess_mass_kg: 8.0e-12
+    stiffness_n_m: 9.5e-6
+    max_amplitude_m_s2: 300.0
+    control_rate_hz: 10.0

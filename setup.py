@@ -1,0 +1,40 @@
+"""ament_python package for the BD (buoyancy-driven dumbbell) micro-robot."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'bd_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(include=['bd_ros', 'bd_ros.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    # ROS packages (rclpy, message packages) come from the system on a real ROS install and
+    # from requirements-ros-wheels.txt in the quick start; they are deliberately not listed here.
+    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.10', 'PyYAML>=6', 'mcap>=1.1',
+                      'matplotlib>=3.6'],
+    zip_safe=True,
+    maintainer='bd_ros developers',
+    maintainer_email='bd_ros@example.com',
+    description='Simulator and heading controller for the dumbbell micro-robot driven by '
+                'flow oscillations (Vladimirov 2013), with MCAP logging and replay.',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [
+            'dynamics_node = bd_ros.nodes.dynamics_node:main',
+            'heading_controller_node = bd_ros.nodes.heading_controller_node:main',
+            'recorder_node = bd_ros.nodes.recorder_node:main',
+            'replay_node = bd_ros.nodes.replay_node:main',
+            'bd-sim = bd_ros.cli.sim:main',
+            'bd-report = bd_ros.cli.report:main',
+            'bd-log = bd_ros.cli.log:main',
+            'bd-demo = bd_ros.demo:main',
+        ],
+    },
+)
