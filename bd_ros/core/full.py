@@ -16,7 +16,8 @@ sigma/l``), so the 4x4 system splits into two 2x2 ones solved here in closed for
            l phi' + (delta / l) (Rm V_s + kappa l phi') = -2 m g_s / kappa
 
 :func:`rates_linear_system` assembles the same equations generically and solves them with
-``numpy.linalg.solve``; it is the independent reference (and the benchmark baseline).
+``numpy.linalg.solve``; it is the independent reference (and the benchmark baseline). The
+closed form itself lives in the compiled kernel :func:`bd_ros.core._kernels.full_rates`.
 """
 from __future__ import annotations
 
@@ -24,12 +25,12 @@ import math
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import ode
 
+from . import _kernels
 from .forcing import Forcing
 from .params import Dimensionless
 
-__all__ = ['FullModel', 'rates_linear_system', 'periodic_initial_length']
+__all__ = ['FullModel', 'Stepper', 'rates_linear_system', 'periodic_initial_length']
 
 
 def rates_linear_system(p: Dimensionless, f: Forcing, t: float, state) -> np.ndarray:
@@ -97,113 +98,63 @@ class FullModel:
     f : Forcing
 
     The state is ``(x, y, phi, l)`` for the spring robot and ``(x, y, phi)`` for the rod
-    (whose length is prescribed). Time is dimensionless (forcing period ``2 pi``).
+    (whose length is prescribed). Time is dimensionless (forcing period ``2 pi``). The rates
+    and the integrator are the compiled kernels of :mod:`bd_ros.core._kernels`.
     """
 
     def __init__(self, p: Dimensionless, f: Forcing):
         self.p, self.forcing = p, f
         self.n_state = 4 if p.robot_type == 'spring' else 3
-        self.rates: Callable[[float, list], list] = self._make_rates()
+        self._c = _kernels.pack_params(p)
+        self._h = _kernels.pack_forcing(f)
 
-    def _make_rates(self):
-        p, f = self.p, self.forcing
-        kap, d, m, Rm, k, eps = p.kappa, p.delta, p.m, p.Rm, p.k, p.eps
-        dk = d * kap
-        two_m_over_kap = 2.0 * m / kap
-        terms = [(float(j), gx.real, gx.imag, gy.real, gy.imag, lt.real, lt.imag)
-                 for j, gx, gy, lt in zip(f.orders, f.gx, f.gy, f.lt)]
-        cos, sin = math.cos, math.sin
-
-        if len(terms) == 1 and terms[0][0] == 1.0:
-            _, axr, axi, ayr, ayi, lr, li = terms[0]
-
-            def forcing(t):
-                c, s = cos(t), sin(t)
-                return (axr * c - axi * s, ayr * c - ayi * s,
-                        lr * c - li * s, -lr * s - li * c)
-        else:
-            def forcing(t):
-                gx = gy = lt = ltr = 0.0
-                for j, axr, axi, ayr, ayi, lr, li in terms:
-                    c, s = cos(j * t), sin(j * t)
-                    gx += axr * c - axi * s
-                    gy += ayr * c - ayi * s
-                    lt += lr * c - li * s
-                    ltr -= j * (lr * s + li * c)
-                return gx, gy, lt, ltr
-
-        def sigma_part(l, cp, sp, gx, gy):
-            # sigma balance: phi' and V_s (closed form of the 2x2 system)
-            gs = -gx * sp + gy * cp
-            phi_rate = -two_m_over_kap * gs / (l + dk - d * dk * Rm * Rm / (4.0 * (l - dk)))
-            v_s = -dk * Rm * l * phi_rate / (4.0 * (l - dk))
-            return phi_rate, v_s
-
-        if p.robot_type == 'spring':
-            def rates(t, s):
-                phi, l = s[2], s[3]
-                cp, sp = cos(phi), sin(phi)
-                gx, gy, _, _ = forcing(t)
-                phi_rate, v_s = sigma_part(l, cp, sp, gx, gy)
-                gn = gx * cp + gy * sp
-                c_l = 0.5 * kap + dk * kap / l - dk * dk * Rm * Rm / (2.0 * l * (l - 2.0 * dk))
-                l_rate = -(m * gn + k * (l - 1.0)) / c_l
-                v_n = -dk * Rm * l_rate / (2.0 * (l - 2.0 * dk))
-                return [v_n * cp - v_s * sp, v_n * sp + v_s * cp, phi_rate, l_rate]
-        else:
-            def rates(t, s):
-                phi = s[2]
-                cp, sp = cos(phi), sin(phi)
-                gx, gy, lt, ltr = forcing(t)
-                l, l_rate = 1.0 + eps * lt, eps * ltr
-                phi_rate, v_s = sigma_part(l, cp, sp, gx, gy)
-                v_n = -dk * Rm * l_rate / (2.0 * (l - 2.0 * dk))
-                return [v_n * cp - v_s * sp, v_n * sp + v_s * cp, phi_rate]
-        return rates
+    def rates(self, t: float, state) -> np.ndarray:
+        """``(X', Y', phi'[, l'])`` at time ``t``."""
+        return _kernels.full_rates(float(t), np.asarray(state, dtype=float), self._c, self._h)
 
     def initial_state(self, x: float = 0.0, y: float = 0.0, phi: float = 0.0,
-                      on_periodic_orbit: bool = False, t0: float = 0.0) -> list[float]:
+                      on_periodic_orbit: bool = False, t0: float = 0.0) -> np.ndarray:
         """A state at ``(x, y, phi)``: the spring at rest length, or on its periodic orbit."""
         if self.p.robot_type == 'rod':
-            return [x, y, phi]
+            return np.array([x, y, phi], dtype=float)
         l = periodic_initial_length(self.p, self.forcing, phi, t0) if on_periodic_orbit else 1.0
-        return [x, y, phi, l]
+        return np.array([x, y, phi, l], dtype=float)
 
-    def integrator(self, state0, t0: float = 0.0, rtol: float = 1e-10, atol: float = 1e-13):
-        """A started :class:`scipy.integrate.ode` (Fortran DOP853) for stepwise use."""
-        r = ode(self.rates).set_integrator('dop853', rtol=rtol, atol=atol, nsteps=10**9)
-        r.set_initial_value(list(state0), t0)
-        return r
+    def integrator(self, state0, t0: float = 0.0, rtol: float = 1e-10, atol: float = 1e-13
+                   ) -> 'Stepper':
+        """A :class:`Stepper` started at ``(t0, state0)`` for stepwise use."""
+        return Stepper(self, state0, t0, rtol, atol)
 
     def simulate(self, state0, t_eval, t0: float = 0.0, rtol: float = 1e-10,
                  atol: float = 1e-13, progress: Callable[[float], None] | None = None
                  ) -> np.ndarray:
         """States at the times ``t_eval`` (ascending, ``>= t0``), shape ``(len, n_state)``.
 
-        ``progress(fraction)`` is called after each output time, if given.
+        ``progress(fraction)`` is called every few percent of the run, if given.
         """
-        t_eval = np.asarray(t_eval, dtype=float)
-        r = self.integrator(state0, t0, rtol, atol)
-        out = np.empty((t_eval.size, self.n_state))
+        t_eval = np.asarray(t_eval, dtype=float).ravel()
+        if t_eval.size and (t_eval[0] < t0 or np.any(np.diff(t_eval) < 0)):
+            raise ValueError('t_eval must be ascending and start at or after t0')
+        stepper = self.integrator(state0, t0, rtol, atol)
+        if progress is None:
+            return stepper.advance_to(t_eval)
+        chunks = np.array_split(t_eval, min(max(t_eval.size, 1), 50))
+        out = []
         span = max(t_eval[-1] - t0, 1e-300) if t_eval.size else 1.0
-        for i, t in enumerate(t_eval):
-            if t != r.t:
-                r.integrate(t)
-                if not r.successful():
-                    raise RuntimeError(f'full-model integration failed at t = {r.t:.6g}')
-            out[i] = r.y
-            if progress is not None:
-                progress((t - t0) / span)
-        return out
+        for chunk in chunks:
+            if chunk.size:
+                out.append(stepper.advance_to(chunk))
+                progress((chunk[-1] - t0) / span)
+        return np.concatenate(out) if out else np.empty((0, self.n_state))
 
     def period_means(self, state0, n_periods: int, t0: float = 0.0, samples: int = 16,
                      rtol: float = 1e-12, atol: float = 1e-15):
         """Per-period mean rotation rate and velocity, each at the period's mean heading.
 
         Integrates ``n_periods`` whole periods and, for each, returns the heading averaged over
-        the period (trapezoid on ``samples`` points, exact for the periodic part to high
-        order) together with ``dphi`` and ``dX`` over the period divided by ``2 pi``: the
-        quantities the averaged model predicts as functions of the mean heading.
+        the period (trapezoid on ``samples`` points, spectrally accurate for the periodic part)
+        together with ``dphi`` and ``dX`` over the period divided by ``2 pi``: the quantities
+        the averaged model predicts as functions of the mean heading.
 
         Returns
         -------
@@ -213,13 +164,48 @@ class FullModel:
         final_state : ndarray, shape (n_state,)
         """
         T = 2 * np.pi
-        t = t0 + np.arange(n_periods * samples + 1) * (T / samples)
-        ys = self.simulate(state0, t, t0, rtol, atol)
-        phi = ys[:, 2].reshape(-1)
+        t = t0 + np.arange(1, n_periods * samples + 1) * (T / samples)
+        ys = np.vstack([np.asarray(state0, dtype=float)[None, :],
+                        self.simulate(state0, t, t0, rtol, atol)])
+        phi = ys[:, 2]
         per = phi[:-1].reshape(n_periods, samples)
-        ends = np.append(per[1:, 0], phi[-1])
+        ends = phi[samples::samples]
         phi_mean = (per.sum(axis=1) - 0.5 * per[:, 0] + 0.5 * ends) / samples
         idx = np.arange(0, n_periods * samples + 1, samples)
         rot = np.diff(phi[idx]) / T
         vel = np.diff(ys[idx, :2], axis=0) / T
         return phi_mean, rot, vel, ys[-1]
+
+
+class Stepper:
+    """Stepwise DOP853 integration of a :class:`FullModel`, keeping the step size between calls.
+
+    Attributes ``t`` and ``y`` hold the current time and state.
+    """
+
+    def __init__(self, model: FullModel, state0, t0: float, rtol: float, atol: float):
+        self.model = model
+        self.t = float(t0)
+        self.y = np.array(state0, dtype=float)
+        if self.y.shape != (model.n_state,) or not np.all(np.isfinite(self.y)):
+            raise ValueError(f'state must be {model.n_state} finite numbers, got {state0!r}')
+        self.rtol, self.atol = rtol, atol
+        self._h_abs = 0.0           # 0: let the kernel choose the first step
+        self.n_rhs = 0
+
+    def advance_to(self, t_out) -> np.ndarray:
+        """Integrate through the ascending times ``t_out``; return the states there."""
+        t_out = np.atleast_1d(np.asarray(t_out, dtype=float))
+        if t_out.size == 0:
+            return np.empty((0, self.y.size))
+        if t_out[0] < self.t:
+            raise ValueError(f'cannot integrate backwards from t = {self.t} to {t_out[0]}')
+        m = self.model
+        Y, self._h_abs, nfev, ok = _kernels.integrate_dop853(
+            self.y, self.t, t_out, m._c, m._h, self.rtol, self.atol, self._h_abs)
+        self.n_rhs += nfev
+        if not ok:
+            raise RuntimeError(f'full-model integration failed (step size underflow) after '
+                               f't = {self.t:.6g}')
+        self.t, self.y = float(t_out[-1]), Y[-1].copy()
+        return Y

@@ -163,9 +163,7 @@ class Simulator:
         dtau = dt_s * self.robot.omega_rad_s
         if self.model == 'full':
             r = self._integrator
-            r.integrate(self.tau + dtau)
-            if not r.successful():
-                raise RuntimeError(f'full-model integration failed at t = {r.t:.6g}')
+            r.advance_to(self.tau + dtau)
             self._x, self._y = float(r.y[0]), float(r.y[1])
             # Keep the integrator's heading continuous; wrap only what is reported.
             self._phi = float(r.y[2])

@@ -1,0 +1,188 @@
+"""Compiled kernels of the full model: closed-form rates and a DOP853 integrator.
+
+The full model's right-hand side costs a few dozen floating-point operations, so in Python the
+interpreter, not the arithmetic, is the cost (~5 us a call, ~1 ms a forcing period). These
+kernels are compiled with numba when it is importable (~0.05 us a call); without numba the very
+same functions run as plain Python, slower but identical in result.
+
+The integrator is DOP853 exactly as ``scipy.integrate.solve_ivp(method='DOP853')`` does it
+(Hairer's tableau from scipy, the same error norm and step-size control), without dense output:
+steps are shortened to land on the requested output times.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate._ivp import dop853_coefficients as _dop
+
+try:  # numba is an accelerator, not a requirement
+    from numba import njit
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    HAVE_NUMBA = False
+
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+__all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate_dop853']
+
+_NS = _dop.N_STAGES                      # 12 stages, plus the FSAL stage used by the error norm
+_A = np.ascontiguousarray(_dop.A[:_NS, :_NS])
+_B = np.ascontiguousarray(_dop.B)
+_C = np.ascontiguousarray(_dop.C[:_NS])
+_E3 = np.ascontiguousarray(_dop.E3)
+_E5 = np.ascontiguousarray(_dop.E5)
+_SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0   # scipy's step-control constants
+_ERR_EXP = -1.0 / 8.0                                 # 1 / (error order + 1)
+
+
+def pack_params(p) -> np.ndarray:
+    """``[spring?, kappa, delta*kappa, delta, m, Rm, k, eps]`` of a ``Dimensionless``."""
+    return np.array([1.0 if p.robot_type == 'spring' else 0.0, p.kappa, p.delta * p.kappa,
+                     p.delta, p.m, p.Rm, p.k, p.eps])
+
+
+def pack_forcing(f) -> np.ndarray:
+    """Rows ``[j, Re gx, Im gx, Re gy, Im gy, Re lt, Im lt]`` of a ``Forcing``."""
+    return np.column_stack([f.orders.astype(float), f.gx.real, f.gx.imag, f.gy.real,
+                            f.gy.imag, f.lt.real, f.lt.imag]).copy()
+
+
+@njit(cache=True)
+def _rates_into(t, y, c, h, out):
+    """Rates of the full equations (closed form of physics.md sec. 2, see full.py)."""
+    kap, dk, d, m, Rm, k, eps = c[1], c[2], c[3], c[4], c[5], c[6], c[7]
+    gx = 0.0
+    gy = 0.0
+    lt = 0.0
+    ltr = 0.0
+    for i in range(h.shape[0]):
+        j = h[i, 0]
+        cj = math.cos(j * t)
+        sj = math.sin(j * t)
+        gx += h[i, 1] * cj - h[i, 2] * sj
+        gy += h[i, 3] * cj - h[i, 4] * sj
+        lt += h[i, 5] * cj - h[i, 6] * sj
+        ltr -= j * (h[i, 5] * sj + h[i, 6] * cj)
+    phi = y[2]
+    cp = math.cos(phi)
+    sp = math.sin(phi)
+    if c[0] > 0.5:   # spring: the length is a state
+        l = y[3]
+        gn = gx * cp + gy * sp
+        c_l = 0.5 * kap + dk * kap / l - dk * dk * Rm * Rm / (2.0 * l * (l - 2.0 * dk))
+        l_rate = -(m * gn + k * (l - 1.0)) / c_l
+        out[3] = l_rate
+    else:            # rod: the length is prescribed
+        l = 1.0 + eps * lt
+        l_rate = eps * ltr
+    gs = -gx * sp + gy * cp
+    phi_rate = -2.0 * m / kap * gs / (l + dk - d * dk * Rm * Rm / (4.0 * (l - dk)))
+    v_s = -dk * Rm * l * phi_rate / (4.0 * (l - dk))
+    v_n = -dk * Rm * l_rate / (2.0 * (l - 2.0 * dk))
+    out[0] = v_n * cp - v_s * sp
+    out[1] = v_n * sp + v_s * cp
+    out[2] = phi_rate
+
+
+@njit(cache=True)
+def full_rates(t, y, c, h):
+    """Rates ``(X', Y', phi'[, l'])`` at time ``t`` and state ``y`` (new array)."""
+    out = np.empty(y.shape[0])
+    _rates_into(t, y, c, h, out)
+    return out
+
+
+@njit(cache=True)
+def integrate_dop853(y0, t0, t_out, c, h, rtol, atol, h_abs):
+    """Integrate from ``(t0, y0)`` through the ascending times ``t_out``.
+
+    Returns ``(Y, h_abs, n_rhs, ok)``: states at ``t_out`` (rows), the step size to continue
+    with, the number of right-hand-side evaluations, and False if the step size underflowed.
+    """
+    n = y0.shape[0]
+    Y = np.empty((t_out.shape[0], n))
+    K = np.empty((_NS + 1, n))
+    y = y0.copy()
+    y_new = np.empty(n)
+    ys = np.empty(n)
+    f = np.empty(n)
+    t = t0
+    _rates_into(t, y, c, h, f)
+    nfev = 1
+    if h_abs <= 0.0:   # initial step as scipy's select_initial_step, simplified
+        d0 = 0.0
+        d1 = 0.0
+        for i in range(n):
+            sc = atol + abs(y[i]) * rtol
+            d0 += (y[i] / sc) ** 2
+            d1 += (f[i] / sc) ** 2
+        d0 = math.sqrt(d0 / n)
+        d1 = math.sqrt(d1 / n)
+        h_abs = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+    for k_out in range(t_out.shape[0]):
+        t_bound = t_out[k_out]
+        while t < t_bound:
+            min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+            rejected = False
+            while True:
+                if h_abs < min_step:
+                    return Y, h_abs, nfev, False
+                t_new = t + h_abs
+                clipped = t_new > t_bound
+                if clipped:
+                    t_new = t_bound
+                hh = t_new - t
+                for i in range(n):
+                    K[0, i] = f[i]
+                for s in range(1, _NS):
+                    for i in range(n):
+                        acc = 0.0
+                        for r in range(s):
+                            acc += _A[s, r] * K[r, i]
+                        ys[i] = y[i] + hh * acc
+                    _rates_into(t + _C[s] * hh, ys, c, h, K[s])
+                for i in range(n):
+                    acc = 0.0
+                    for r in range(_NS):
+                        acc += _B[r] * K[r, i]
+                    y_new[i] = y[i] + hh * acc
+                _rates_into(t + hh, y_new, c, h, K[_NS])
+                nfev += _NS
+                e5 = 0.0
+                e3 = 0.0
+                for i in range(n):
+                    sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+                    a5 = 0.0
+                    a3 = 0.0
+                    for r in range(_NS + 1):
+                        a5 += K[r, i] * _E5[r]
+                        a3 += K[r, i] * _E3[r]
+                    e5 += (a5 / sc) ** 2
+                    e3 += (a3 / sc) ** 2
+                if e5 == 0.0 and e3 == 0.0:
+                    err = 0.0
+                else:
+                    err = abs(hh) * e5 / math.sqrt((e5 + 0.01 * e3) * n)
+                if err < 1.0:
+                    # A step cut short to land on t_bound says little about the next one:
+                    # keep the step size then.
+                    if not clipped:
+                        factor = _MAX_FACTOR if err == 0.0 else min(
+                            _MAX_FACTOR, _SAFETY * err ** _ERR_EXP)
+                        if rejected:
+                            factor = min(1.0, factor)
+                        h_abs *= factor
+                    break
+                h_abs *= max(_MIN_FACTOR, _SAFETY * err ** _ERR_EXP)
+                rejected = True
+            t = t_new
+            for i in range(n):
+                y[i] = y_new[i]
+                f[i] = K[_NS, i]
+        for i in range(n):
+            Y[k_out, i] = y[i]
+    return Y, h_abs, nfev, True
