@@ -1,0 +1,431 @@
+"""bd-report: summary table and plots of a recorded run.
+
+``bd-report <log> [--out DIR] [--json FILE] [--no-plots]``
+
+Prints the duration, per-topic message counts and rates, distance travelled, mean speed and, for
+each heading (course) goal, the heading (course) reached; writes ``trajectory.png`` (path in
+micrometres with the dumbbell drawn at a few instants, to the logged robot's proportions),
+``heading.png`` (heading, heading goals and the controller's commanded ``phi0`` against time) and
+``forcing.png`` (a, b and stiffness against time).
+
+The numbers come from :func:`analyse`, which needs only :mod:`bd_ros.logio` (no ROS); the plots
+from :func:`plot`. A bad log gives a one-line error and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from bd_ros import logio
+
+#: Heading tolerance used when the log holds no controller configuration, rad (1 degree).
+DEFAULT_HEADING_TOLERANCE_RAD = math.radians(1.0)
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2 * math.pi) - math.pi
+
+
+def yaw_of(q: dict) -> float:
+    """Yaw (rad, counter-clockwise about z) of a quaternion dict with x, y, z, w."""
+    x, y, z, w = q['x'], q['y'], q['z'], q['w']
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@dataclasses.dataclass
+class GoalResult:
+    """One goal held from ``start_s`` to ``end_s`` (log time from the log start, s)."""
+
+    start_s: float
+    end_s: float
+    goal_rad: float
+    reached_rad: float
+    error_rad: float
+    within_tolerance: bool
+
+
+@dataclasses.dataclass
+class Series:
+    t_s: np.ndarray
+    values: dict[str, np.ndarray]
+
+
+@dataclasses.dataclass
+class RunAnalysis:
+    """Everything the report shows. Times are log times from the log start, s; SI units."""
+
+    log: str
+    duration_s: float
+    message_count: int
+    topics: list[dict[str, Any]]      # name, type, count, rate_hz
+    pose_topic: str | None
+    pose: Series | None               # x_m, y_m, heading_rad
+    distance_m: float
+    mean_speed_m_s: float
+    heading_goals: list[GoalResult]
+    course_goals: list[GoalResult]
+    forcing: Series | None            # a_m_s2, b_m_s2, stiffness_n_m
+    phi0: Series | None               # phi0_rad
+    robot: dict[str, Any]             # radius1_m, radius2_m, rest_length_m if logged
+    software: dict[str, Any]
+    heading_tolerance_rad: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            'log': self.log, 'duration_s': self.duration_s, 'message_count': self.message_count,
+            'topics': self.topics, 'pose_topic': self.pose_topic, 'distance_m': self.distance_m,
+            'mean_speed_m_s': self.mean_speed_m_s,
+            'heading_goals': [dataclasses.asdict(g) for g in self.heading_goals],
+            'course_goals': [dataclasses.asdict(g) for g in self.course_goals],
+            'robot': self.robot, 'software': self.software,
+            'heading_tolerance_rad': self.heading_tolerance_rad,
+        }
+
+
+def _find_topic(reader: logio.LogReader, basename: str, types: Sequence[str]) -> str | None:
+    """The topic named ``/<basename>`` (else ``.../<basename>``) with one of ``types``."""
+    candidates = [t for t in reader.topics.values()
+                  if t.type_name in types and (t.name == '/' + basename
+                                               or t.name.endswith('/' + basename))]
+    if not candidates:
+        return None
+    candidates.sort(key=lambda t: (t.name != '/' + basename, len(t.name), t.name))
+    return candidates[0].name
+
+
+def _segments(t_s: np.ndarray, values: np.ndarray, end_s: float) -> list[tuple[float, float,
+                                                                               float]]:
+    """Runs of equal consecutive values as ``(start, end, value)``; a run ends at the next one."""
+    out: list[list[float]] = []
+    for t, v in zip(t_s, values):
+        if not out or v != out[-1][2]:
+            if out:
+                out[-1][1] = t
+            out.append([t, end_s, v])
+    return [tuple(s) for s in out]
+
+
+def _robot_config(reader: logio.LogReader) -> tuple[dict[str, Any], float]:
+    robot: dict[str, Any] = {}
+    tolerance = DEFAULT_HEADING_TOLERANCE_RAD
+    for name, values in sorted(reader.metadata.items()):
+        if not name.startswith(logio.RUN_CONFIG_PREFIX):
+            continue
+        for key in ('radius1_m', 'radius2_m', 'rest_length_m', 'robot_type', 'model'):
+            if key in values and key not in robot:
+                robot[key] = values[key]
+        if isinstance(values.get('heading_tolerance_rad'), (int, float)):
+            tolerance = float(values['heading_tolerance_rad'])
+    return robot, tolerance
+
+
+def analyse(reader: logio.LogReader) -> RunAnalysis:
+    """Compute the report's numbers from a log (``LogError`` if a message does not decode)."""
+    t0 = reader.start_ns
+    topics = []
+    for name in sorted(reader.topics):
+        info = reader.topics[name]
+        first = last = None
+        n = 0
+        for m in reader.messages([name]):
+            first = m.log_time_ns if first is None else first
+            last = m.log_time_ns
+            n += 1
+        rate = (n - 1) / ((last - first) / 1e9) if n > 1 and last > first else 0.0
+        topics.append({'name': name, 'type': info.type_name, 'count': n, 'rate_hz': rate})
+    end_s = reader.duration_ns / 1e9
+
+    pose_topic = _find_topic(reader, 'pose', ['geometry_msgs/msg/PoseStamped'])
+    pose_topic = pose_topic or _find_topic(reader, 'odom', ['nav_msgs/msg/Odometry'])
+    pose = None
+    distance = speed = 0.0
+    if pose_topic:
+        rows = []
+        for m, d in reader.decoded(pose_topic):
+            p = d['pose']['pose'] if 'child_frame_id' in d else d['pose']
+            rows.append(((m.log_time_ns - t0) / 1e9, p['position']['x'], p['position']['y'],
+                         yaw_of(p['orientation'])))
+        if rows:
+            a = np.array(rows, dtype=float)
+            pose = Series(a[:, 0], {'x_m': a[:, 1], 'y_m': a[:, 2],
+                                    'heading_rad': np.unwrap(a[:, 3])})
+            distance = float(np.sum(np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2]))))
+            span = a[-1, 0] - a[0, 0]
+            speed = distance / span if span > 0 else 0.0
+
+    robot, tolerance = _robot_config(reader)
+    heading_goals = _goal_results(reader, 'heading_goal', pose, end_s, tolerance, course=False)
+    course_goals = _goal_results(reader, 'course_goal', pose, end_s, tolerance, course=True)
+
+    forcing = None
+    ftopic = _find_topic(reader, 'forcing', ['std_msgs/msg/Float64MultiArray'])
+    if ftopic:
+        rows = []
+        for m, d in reader.decoded(ftopic):
+            v = list(d['data'])[:3] + [math.nan] * (3 - min(3, len(d['data'])))
+            rows.append([(m.log_time_ns - t0) / 1e9] + v)
+        if rows:
+            a = np.array(rows, dtype=float)
+            forcing = Series(a[:, 0], {'a_m_s2': a[:, 1], 'b_m_s2': a[:, 2],
+                                       'stiffness_n_m': a[:, 3]})
+
+    phi0 = None
+    stopic = _find_topic(reader, 'status', ['std_msgs/msg/String'])
+    if stopic:
+        rows = []
+        for m, d in reader.decoded(stopic):
+            try:
+                v = json.loads(d['data']).get('phi0')
+            except (ValueError, AttributeError):
+                continue
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                rows.append(((m.log_time_ns - t0) / 1e9, float(v)))
+        if rows:
+            a = np.array(rows, dtype=float)
+            phi0 = Series(a[:, 0], {'phi0_rad': a[:, 1]})
+
+    software = dict(reader.metadata.get(logio.RECORDER_METADATA, {}))
+    software.pop('parameters', None)
+    software.pop('topics_resolved', None)
+    return RunAnalysis(str(reader.bag_dir or reader.path), end_s, reader.message_count, topics,
+                       pose_topic, pose, distance, speed, heading_goals, course_goals, forcing,
+                       phi0, robot, software, tolerance)
+
+
+def _goal_results(reader, basename, pose, end_s, tolerance, course) -> list[GoalResult]:
+    topic = _find_topic(reader, basename, ['std_msgs/msg/Float64'])
+    if not topic or pose is None or len(pose.t_s) == 0:
+        return []
+    rows = [((m.log_time_ns - reader.start_ns) / 1e9, d['data']) for m, d in
+            reader.decoded(topic)]
+    if not rows:
+        return []
+    t = np.array([r[0] for r in rows])
+    v = np.array([r[1] for r in rows], dtype=float)
+    out = []
+    for start, end, goal in _segments(t, v, end_s):
+        inside = np.nonzero((pose.t_s >= start) & (pose.t_s <= end))[0]
+        if len(inside) == 0:
+            continue
+        if course:
+            # Direction of travel over the last quarter of the segment (at least two poses).
+            k = inside[max(0, len(inside) - max(2, len(inside) // 4)):]
+            dx = pose.values['x_m'][k[-1]] - pose.values['x_m'][k[0]]
+            dy = pose.values['y_m'][k[-1]] - pose.values['y_m'][k[0]]
+            if len(k) < 2 or (dx == 0 and dy == 0):
+                continue
+            reached = math.atan2(dy, dx)
+        else:
+            reached = float(pose.values['heading_rad'][inside[-1]])
+        err = float(wrap_angle(reached - goal))
+        out.append(GoalResult(float(start), float(end), float(goal),
+                              float(wrap_angle(reached)), err, abs(err) <= tolerance))
+    return out
+
+
+# --- presentation ------------------------------------------------------------------------------
+
+def format_table(a: RunAnalysis) -> str:
+    """The summary table as text."""
+    lines = [f'log:       {a.log}']
+    sw = a.software
+    if sw:
+        lines.append(f'software:  {sw.get("software", "?")} {sw.get("software_version", "?")}'
+                     + (f', model {a.robot["model"]}' if 'model' in a.robot else ''))
+    lines.append(f'duration:  {a.duration_s:.3f} s, {a.message_count} messages')
+    w = max([len('topic')] + [len(t['name']) for t in a.topics])
+    tw = max([len('type')] + [len(t['type']) for t in a.topics])
+    lines.append('')
+    lines.append(f'{"topic":<{w}}  {"type":<{tw}}  {"count":>7}  {"rate (Hz)":>9}')
+    for t in a.topics:
+        lines.append(f'{t["name"]:<{w}}  {t["type"]:<{tw}}  {t["count"]:>7}  '
+                     f'{t["rate_hz"]:>9.2f}')
+    lines.append('')
+    if a.pose is not None:
+        lines.append(f'distance travelled: {a.distance_m * 1e6:.4f} um   (from {a.pose_topic})')
+        lines.append(f'mean speed:         {a.mean_speed_m_s * 1e6:.4f} um/s')
+    else:
+        lines.append('no pose topic: no distance or speed')
+    for title, goals in (('heading', a.heading_goals), ('course', a.course_goals)):
+        if not goals:
+            continue
+        lines.append('')
+        lines.append(f'{title} goals (tolerance {math.degrees(a.heading_tolerance_rad):.2f} deg):')
+        lines.append(f'  {"from (s)":>9} {"to (s)":>9} {"goal (deg)":>11} '
+                     f'{"reached (deg)":>14} {"error (deg)":>12}  reached')
+        for g in goals:
+            lines.append(f'  {g.start_s:>9.3f} {g.end_s:>9.3f} {math.degrees(g.goal_rad):>11.3f} '
+                         f'{math.degrees(g.reached_rad):>14.3f} '
+                         f'{math.degrees(g.error_rad):>12.3f}  '
+                         f'{"yes" if g.within_tolerance else "no"}')
+    return '\n'.join(lines)
+
+
+def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
+    """Write the PNG plots into ``out_dir``; return their paths."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    plt.rcParams.update({'font.size': 11, 'axes.grid': True, 'grid.alpha': 0.3})
+
+    fig, ax = plt.subplots(figsize=(8, 7))
+    if a.pose is not None and len(a.pose.t_s):
+        x = a.pose.values['x_m'] * 1e6
+        y = a.pose.values['y_m'] * 1e6
+        h = a.pose.values['heading_rad']
+        ax.plot(x, y, '-', color='tab:blue', lw=1.5, label=f'path ({a.pose_topic})')
+        ax.plot(x[0], y[0], 'o', color='tab:green', ms=8, label='start')
+        ax.plot(x[-1], y[-1], 's', color='tab:red', ms=8, label='end')
+        _draw_dumbbells(ax, a, x, y, h, Circle)
+        ax.set_aspect('equal', adjustable='datalim')
+    else:
+        ax.text(0.5, 0.5, 'no pose topic in the log', ha='center', va='center',
+                transform=ax.transAxes)
+    ax.set_xlabel('x (um)')
+    ax.set_ylabel('y (um)')
+    ax.set_title('Trajectory of the centre of reaction')
+    ax.legend(loc='best', fontsize=9)
+    written.append(_save(fig, out_dir / 'trajectory.png', plt))
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    if a.pose is not None and len(a.pose.t_s):
+        ax.plot(a.pose.t_s, np.degrees(a.pose.values['heading_rad']), color='tab:blue',
+                lw=1.8, label='heading (pose)')
+    for i, g in enumerate(a.heading_goals):
+        ax.hlines(math.degrees(g.goal_rad), g.start_s, g.end_s, colors='tab:orange', lw=2,
+                  label='heading goal' if i == 0 else None)
+    for i, g in enumerate(a.course_goals):
+        ax.hlines(math.degrees(g.goal_rad), g.start_s, g.end_s, colors='tab:purple', lw=2,
+                  linestyles='dotted', label='course goal' if i == 0 else None)
+    if a.phi0 is not None:
+        ax.step(a.phi0.t_s, np.degrees(a.phi0.values['phi0_rad']), where='post', color='tab:green',
+                lw=1.2, ls='--', label='commanded phi0 (controller status)')
+    ax.set_xlabel('time since log start (s)')
+    ax.set_ylabel('angle (deg)')
+    ax.set_title('Heading, goals and commanded phi0')
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc='best', fontsize=9)
+    else:
+        ax.text(0.5, 0.5, 'no heading data in the log', ha='center', va='center',
+                transform=ax.transAxes)
+    written.append(_save(fig, out_dir / 'heading.png', plt))
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    if a.forcing is not None:
+        f = a.forcing
+        ax.step(f.t_s, f.values['a_m_s2'], where='post', color='tab:blue', lw=1.8,
+                label='a (g_x amplitude)')
+        ax.step(f.t_s, f.values['b_m_s2'], where='post', color='tab:orange', lw=1.8,
+                label='b (g_y amplitude)')
+        ax.set_ylabel('forcing amplitude (m/s^2)')
+        ax2 = ax.twinx()
+        ax2.step(f.t_s, f.values['stiffness_n_m'], where='post', color='tab:gray', lw=1.2,
+                 ls='--', label='stiffness')
+        ax2.set_ylabel('stiffness (N/m)')
+        ax2.grid(False)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc='best', fontsize=9)
+    else:
+        ax.text(0.5, 0.5, 'no forcing topic in the log', ha='center', va='center',
+                transform=ax.transAxes)
+        ax.set_ylabel('forcing amplitude (m/s^2)')
+    ax.set_xlabel('time since log start (s)')
+    ax.set_title('Forcing commands')
+    written.append(_save(fig, out_dir / 'forcing.png', plt))
+    return written
+
+
+def _draw_dumbbells(ax, a: RunAnalysis, x, y, h, Circle) -> None:
+    """The dumbbell at five instants: sphere 1 at X + L R2/(R1+R2) n, sphere 2 at
+    X - L R1/(R1+R2) n (physics.md sec. 1), scaled as a whole when it would dwarf the path."""
+    r = a.robot
+    nominal = not all(isinstance(r.get(k), (int, float)) for k in
+                      ('radius1_m', 'radius2_m', 'rest_length_m'))
+    r1, r2, length = ((1.3, 0.7, 75.0) if nominal else
+                      (r['radius1_m'] * 1e6, r['radius2_m'] * 1e6, r['rest_length_m'] * 1e6))
+    extent = max(np.ptp(x), np.ptp(y), 1e-9)
+    scale = min(1.0, 0.3 * extent / length) if extent > 1e-6 else 1.0
+    # Spheres far smaller than the arm would be invisible dots: give them a floor, and say so.
+    floor = 0.012 * max(extent, scale * length)
+    enlarged = scale * min(r1, r2) < floor
+    label = 'dumbbell (sphere 1 dark, sphere 2 light)'
+    label += ', nominal shape' if nominal else ''
+    label += ', to scale' if scale == 1.0 else f', drawn x{scale:.2g}'
+    label += ', spheres enlarged' if enlarged else ''
+    picks = np.unique(np.linspace(0, len(x) - 1, 5).round().astype(int))
+    for j, i in enumerate(picks):
+        n = np.array([math.cos(h[i]), math.sin(h[i])])
+        c = np.array([x[i], y[i]])
+        p1 = c + scale * length * r2 / (r1 + r2) * n
+        p2 = c - scale * length * r1 / (r1 + r2) * n
+        ax.plot([p1[0], p2[0]], [p1[1], p2[1]], '-', color='0.35', lw=1.2,
+                label=label if j == 0 else None)
+        ax.add_patch(Circle(tuple(p1), max(scale * r1, floor * r1 / min(r1, r2)),
+                            color='0.15', zorder=3))
+        ax.add_patch(Circle(tuple(p2), max(scale * r2, floor * r2 / min(r1, r2)),
+                            facecolor='0.8', edgecolor='0.15', zorder=3))
+        t = a.pose.t_s[i]
+        ax.annotate(f't={t:.1f} s', tuple(p1), textcoords='offset points', xytext=(8, 8),
+                    fontsize=8, color='0.3')
+
+
+def _save(fig, path: Path, plt) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def default_out_dir(log: str) -> Path:
+    p = Path(log)
+    base = p.with_suffix('') if p.suffix == '.mcap' else p
+    return base.with_name(base.name + '_report')
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``bd-report``; exit status 0, or 2 with a one-line error."""
+    p = argparse.ArgumentParser(prog='bd-report', description=__doc__.splitlines()[0])
+    p.add_argument('log', help='bag directory or .mcap file')
+    p.add_argument('--out', help='directory for the plots (default <log>_report)')
+    p.add_argument('--json', help='also write the numbers to this JSON file')
+    p.add_argument('--no-plots', action='store_true', help='only the table')
+    args = p.parse_args(argv)
+    try:
+        reader = logio.LogReader(args.log)
+        result = analyse(reader)
+    except logio.LogError as exc:
+        print(f'bd-report: error: {exc}', file=sys.stderr)
+        return 2
+    except (KeyError, TypeError, ValueError) as exc:  # a schema unlike the standard message's
+        print(f'bd-report: error: {args.log}: unexpected message layout ({exc!r})',
+              file=sys.stderr)
+        return 2
+    print(format_table(result))
+    try:
+        if args.json:
+            Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
+        if not args.no_plots:
+            out = Path(args.out) if args.out else default_out_dir(args.log)
+            paths = plot(result, out)
+            print('\nplots: ' + ', '.join(str(q) for q in paths))
+    except OSError as exc:
+        print(f'bd-report: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
