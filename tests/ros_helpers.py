@@ -144,6 +144,24 @@ def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, '-m', module, *args]
 
 
+def helper_command(*args: str) -> list[str]:
+    """Command line running this file as a script (``fake-system`` or ``receive``)."""
+    return [sys.executable, str(Path(__file__).resolve()), *args]
+
+
+def wait_for_output(proc: 'Proc', text: str, timeout: float = 15.0, stream: str = 'stderr'):
+    """Poll ``proc``'s stderr (or stdout) until ``text`` appears; fail early if it exits."""
+    def seen():
+        out = proc.stderr if stream == 'stderr' else proc.stdout
+        if text in out:
+            return True
+        if proc.popen.poll() is not None:
+            raise AssertionError(f'{proc.args[:4]} exited before printing {text!r}\n'
+                                 + proc.describe())
+        return False
+    return wait_for(seen, timeout, what=f'{text!r} from {proc.args[:4]}')
+
+
 # --- the fake system ---------------------------------------------------------------------------
 
 #: Topic -> type of everything the fake system publishes (the recorder's default topics).
@@ -299,9 +317,79 @@ def _fake_system_main(argv: list[str]) -> int:
     return 0 if ok else 3
 
 
+def _receiver_main(argv: list[str]) -> int:
+    """Subscribe raw to ``--topics`` (TOPIC=pkg/msg/Type) and write, to ``--out`` (JSON), the
+    receive time (``time.monotonic_ns``) of every message, its bytes (hex) and the publishers'
+    QoS; stop after ``--count`` messages in total or ``--timeout`` s, or on SIGINT.
+
+    Prints ``receiver: ready`` on stderr once subscribed.
+    """
+    import argparse
+    import importlib
+
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    p = argparse.ArgumentParser()
+    p.add_argument('--topics', nargs='+', required=True)
+    p.add_argument('--count', type=int, default=0)
+    p.add_argument('--timeout', type=float, default=30.0)
+    p.add_argument('--out', required=True)
+    p.add_argument('--best-effort', action='store_true')
+    args = p.parse_args(argv)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    node = rclpy.create_node('test_receiver')
+    got: dict[str, list] = {}
+    total = [0]
+    subs = []
+    for spec in args.topics:
+        topic, type_name = spec.split('=')
+        pkg, _, name = type_name.split('/')
+        cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+        got[topic] = []
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=(ReliabilityPolicy.BEST_EFFORT if args.best_effort
+                                      else ReliabilityPolicy.RELIABLE),
+                         durability=DurabilityPolicy.VOLATILE)
+
+        def cb(data, topic=topic):
+            got[topic].append((time.monotonic_ns(), data.hex()))
+            total[0] += 1
+        subs.append(node.create_subscription(cls, topic, cb, qos, raw=True))
+    try:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    except ImportError:
+        executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    print('receiver: ready', file=sys.stderr, flush=True)
+    deadline = time.monotonic() + args.timeout
+    while not stop and time.monotonic() < deadline and (args.count <= 0
+                                                         or total[0] < args.count):
+        executor.spin_once(timeout_sec=0.05)
+    qos_seen = {}
+    for topic in got:
+        qos_seen[topic] = [{'reliability': e.qos_profile.reliability.name.lower(),
+                            'durability': e.qos_profile.durability.name.lower()}
+                           for e in node.get_publishers_info_by_topic(topic)]
+    Path(args.out).write_text(json.dumps({'messages': got, 'publisher_qos': qos_seen}))
+    print(f'receiver: done, {total[0]} messages', file=sys.stderr, flush=True)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == 'fake-system':
         sys.exit(_fake_system_main(sys.argv[2:]))
-    print('usage: ros_helpers.py fake-system [--rate HZ] [--count N] [--plan FILE]',
+    if len(sys.argv) > 1 and sys.argv[1] == 'receive':
+        sys.exit(_receiver_main(sys.argv[2:]))
+    print('usage: ros_helpers.py fake-system [--rate HZ] [--count N] [--plan FILE]\n'
+          '       ros_helpers.py receive --topics T=pkg/msg/Type ... --out FILE [--count N]',
           file=sys.stderr)
     sys.exit(2)
