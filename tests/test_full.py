@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from bd_ros.core import Dimensionless, Forcing, FullModel, wrap_angle
-from bd_ros.core.averaged import averaged_rates, rectilinear_states
+from bd_ros.core.averaged import rectilinear_states
 from bd_ros.core.full import rates_linear_system
+from bd_ros.core.validation import rate_errors
 
 MULTI_G = ({1: 1j, 2: 0.3 + 0.2j}, {1: 0.5, 2: -0.2j, 3: 0.1})
 CASES = {
@@ -26,25 +27,6 @@ CASES = {
                                                {1: -1j, 2: 0.5})),
 }
 EPS = (0.04, 0.02, 0.01)
-
-
-def relative_errors(p, f, variant='averaged', phis=(-2.5, -1.0, 0.3, 1.6)):
-    """Largest error of the per-period mean rotation rate and velocity of the full model
-    against the averaged formula at the same mean heading, relative to the formula's largest
-    magnitude over all headings."""
-    fm = FullModel(p, f)
-    grid = np.linspace(-np.pi, np.pi, 64)
-    wg, vg = averaged_rates(p, f, grid, variant)
-    w_scale, v_scale = np.abs(wg).max(), np.linalg.norm(vg, axis=1).max()
-    ew, ev = 0.0, 0.0
-    for phi in phis:
-        state = fm.initial_state(phi=phi, on_periodic_orbit=True)
-        *_, state = fm.period_means(state, 3)              # let the start transient die
-        phi_mean, rot, vel, _ = fm.period_means(state, 1, t0=3 * 2 * np.pi)
-        w, v = averaged_rates(p, f, phi_mean, variant)
-        ew = max(ew, np.abs(rot - w).max() / w_scale)
-        ev = max(ev, np.linalg.norm(vel - v, axis=1).max() / v_scale)
-    return ew, ev
 
 
 @pytest.mark.parametrize('robot', ['spring', 'rod'])
@@ -63,7 +45,7 @@ def test_closed_form_rates_equal_the_linear_system_of_physics_md(robot):
 @pytest.mark.parametrize('name', sorted(CASES))
 def test_averaged_converges_to_full_at_first_order(name):
     kw, f = CASES[name]
-    errs = np.array([relative_errors(Dimensionless(eps=e, delta=e / 4, alpha=1.0, **kw), f)
+    errs = np.array([rate_errors(Dimensionless(eps=e, delta=e / 4, alpha=1.0, **kw), f)
                      for e in EPS])
     for col, what in ((0, 'rotation'), (1, 'velocity')):
         e = errs[:, col]
@@ -77,7 +59,7 @@ def test_averaged_converges_to_full_at_first_order(name):
                                   'spring-multi'])
 def test_printed_model_does_not_converge_when_G_is_nonzero(name):
     kw, f = CASES[name]
-    errs = np.array([relative_errors(Dimensionless(eps=e, delta=e / 4, alpha=1.0, **kw), f,
+    errs = np.array([rate_errors(Dimensionless(eps=e, delta=e / 4, alpha=1.0, **kw), f,
                                      'printed') for e in EPS])
     assert np.all(errs[:, 0] > 0.5), errs                # O(1) gap in the rotation rate
     assert abs(errs[-1, 0] - errs[0, 0]) < 0.2 * errs[0, 0]   # ... that does not shrink
