@@ -91,11 +91,14 @@ class Proc:
         self.args = [str(a) for a in args]
         self._out = tempfile.TemporaryFile()
         self._err = tempfile.TemporaryFile()
+        self._final: dict[int, str] = {}
         self.popen = subprocess.Popen(self.args, env=env, cwd=str(cwd or REPO_ROOT),
                                       stdin=subprocess.DEVNULL, stdout=self._out,
                                       stderr=self._err)
 
     def _read(self, f) -> str:
+        if f.closed:  # after the ``with``: what was captured then
+            return self._final.get(id(f), '')
         f.flush()
         pos = f.tell()
         f.seek(0)
@@ -135,6 +138,7 @@ class Proc:
         if self.popen.poll() is None:
             self.popen.kill()
             self.popen.wait()
+        self._final = {id(self._out): self.stdout, id(self._err): self.stderr}
         self._out.close()
         self._err.close()
 

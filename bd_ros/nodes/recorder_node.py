@@ -128,6 +128,7 @@ class RecorderNode(Node):
         sim_time = self.get_parameter('use_sim_time').value
         self._now_ns = (lambda: self.get_clock().now().nanoseconds) if sim_time else time.time_ns
         self._recording: dict[str, object] = {}
+        self._recorded_types: dict[str, str] = {}
         self._reported: set[str] = set()
         self._queries: dict[str, dict] = {}
         for name in p['query_nodes']:
@@ -220,12 +221,19 @@ class RecorderNode(Node):
     # graph
 
     def _rescan(self) -> None:
-        if len(self._recording) + len(self._reported) < len(self._topics_wanted):
-            present = dict(self.get_topic_names_and_types())
-            for topic in self._topics_wanted:
-                if topic in self._recording or topic in self._reported or topic not in present:
-                    continue
-                self._try_subscribe(topic, present[topic])
+        present = dict(self.get_topic_names_and_types())
+        for topic in self._topics_wanted:
+            if topic in self._reported or topic not in present:
+                continue
+            if topic in self._recording:
+                others = sorted(set(present[topic]) - {self._recorded_types[topic]})
+                if others:
+                    self._report(topic + ' as ' + ', '.join(others),
+                                 f'the topic is also published with another type; only '
+                                 f'{self._recorded_types[topic]} is recorded')
+                    self._reported.add(topic)
+                continue
+            self._try_subscribe(topic, present[topic])
         self._query_parameters()
 
     def _report(self, topic: str, why: str) -> None:
@@ -251,6 +259,7 @@ class RecorderNode(Node):
                                      qos_profiles=[qos_profile_to_dict(q) for q in offered],
                                      type_hash=type_hash_text(publishers[0]))
         qos = subscription_qos(offered, self._params['queue_depth'])
+        self._recorded_types[topic] = type_name
         self._recording[topic] = self.create_subscription(
             cls, topic, self._make_callback(cid, logio.has_header(definition)), qos, raw=True)
         self.get_logger().info(
