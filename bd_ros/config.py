@@ -76,7 +76,7 @@ class ParamSpec:
     @property
     def range_text(self) -> str:
         if self.choices:
-            return ' | '.join(self.choices)
+            return ', '.join(self.choices)
         if self.low is None and self.high is None:
             return ''
         lo = '-inf' if self.low is None else f'{self.low:g}'
@@ -265,3 +265,30 @@ def robot_from_values(values: Mapping[str, Any]):
         stiffness_n_m=values['stiffness_n_m'],
         rod_amplitude_m=values['rod_amplitude_m'],
     )
+
+
+def markdown_table(schema: Iterable[ParamSpec]) -> str:
+    """The README's parameter table for ``schema`` (a test keeps the README in step)."""
+    rows = ['| name | type | default | units | range | description |',
+            '|---|---|---|---|---|---|']
+    for p in schema:
+        default = repr(p.default) if p.type is str else (
+            str(p.default).lower() if p.type is bool else f'{p.default:g}')
+        ro = ' (read-only)' if p.read_only else ''
+        rows.append(f'| `{p.name}` | {p.type.__name__} | {default} | {p.units} | '
+                    f'{p.range_text} | {p.description}{ro} |')
+    return '\n'.join(rows)
+
+
+def _main(argv=None) -> int:
+    """``python -m bd_ros.config``: print the README's parameter tables."""
+    for node, schema in NODE_SCHEMAS.items():
+        print(f'### `{node}`\n')
+        print(f'<!-- params:{node} -->')
+        print(markdown_table(schema))
+        print(f'<!-- /params:{node} -->\n')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(_main())
