@@ -1,0 +1,259 @@
+"""Plumbing shared by the bd_ros nodes: parameters from the schema, validation, ``main``.
+
+* :func:`parameter_descriptor` / :func:`declare_from_schema`: each :class:`~bd_ros.config.ParamSpec`
+  becomes one ``declare_parameter`` call whose ``ParameterDescriptor`` carries the description
+  with units, the range and the read-only flag (the schema is the only list of parameters).
+* :class:`SchemaParameters`: declares a node's parameters, validates the start-up set and every
+  run-time change *as a whole* (the schema's rules, the core's rules via ``robot_from_values`` and a
+  node-specific check), answers ``SetParametersResult(successful=False, reason=...)`` when a rule
+  breaks, and hands the accepted set to the node at one known point (:meth:`take_update`), so a
+  node works on a snapshot that never changes halfway through a callback.
+* :class:`ThrottledWarnings`: one warning per kind of problem per period (a flood of bad commands
+  logs once a second, and a different problem is not hidden behind the first).
+* :func:`run_node`: the ``main`` of every node: ``--help`` parsed before ``rclpy.init`` (ROS
+  arguments removed first), one executor, exit status 0 within 2 s of SIGINT or SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from bd_ros.config import ParamSpec, robot_from_values, validate_values
+
+__all__ = ['parameter_descriptor', 'declare_from_schema', 'read_values', 'check_values',
+           'SchemaParameters', 'ThrottledWarnings', 'schema_help', 'make_arg_parser',
+           'run_node', 'EXIT_OK', 'EXIT_BAD_PARAMETERS']
+
+#: Exit status of a node stopped by SIGINT/SIGTERM or a normal shutdown.
+EXIT_OK = 0
+#: Exit status when the start-up parameters break a rule (the reason goes to stderr).
+EXIT_BAD_PARAMETERS = 2
+
+_PARAM_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+                bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING}
+_INT64 = (-2 ** 63, 2 ** 63 - 1)
+
+#: A node-specific rule on a whole parameter set: returns a reason, or ``None`` if it holds.
+ValuesCheck = Callable[[Mapping[str, Any]], 'str | None']
+
+
+def parameter_descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of ``spec``: type, description with units, range, read-only."""
+    units = f' [{spec.units}]' if spec.units else ''
+    extra = ''
+    if spec.choices:
+        extra = f' (one of: {", ".join(spec.choices)})'
+    d = ParameterDescriptor(
+        name=spec.name, type=_PARAM_TYPES[spec.type],
+        description=f'{spec.description}{units}{extra}',
+        additional_constraints=spec.range_text, read_only=spec.read_only)
+    if spec.low is not None or spec.high is not None:
+        if spec.type is float:
+            d.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if spec.low is None else float(spec.low),
+                to_value=math.inf if spec.high is None else float(spec.high), step=0.0)]
+        elif spec.type is int:
+            d.integer_range = [IntegerRange(
+                from_value=_INT64[0] if spec.low is None else int(spec.low),
+                to_value=_INT64[1] if spec.high is None else int(spec.high), step=0)]
+    return d
+
+
+def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every parameter of ``schema`` on ``node`` (overrides from ``--ros-args`` and
+    ``--params-file`` apply); return the resulting values by name.
+
+    Raises ``ValueError`` naming the parameter when an override has the wrong type or is out of
+    range (rclpy's own exceptions carry less readable messages).
+    """
+    values = {}
+    for spec in schema:
+        try:
+            p = node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
+        except Exception as exc:  # InvalidParameterTypeException, InvalidParameterValueException
+            raise ValueError(f'{spec.name}: {exc}') from None
+        values[spec.name] = p.value
+    return values
+
+
+def read_values(node: Node, schema: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Current values of the schema's parameters on ``node``."""
+    return {spec.name: node.get_parameter(spec.name).value for spec in schema}
+
+
+def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
+                 extra_check: ValuesCheck | None = None) -> dict[str, Any]:
+    """Validate a complete parameter set; return it coerced, or raise ``ValueError``.
+
+    The rules: each parameter's own (type, range, choices), the core's rules on the robot they
+    describe (:func:`~bd_ros.config.robot_from_values`, e.g. the spheres must not overlap,
+    ``delta < 1``), when the schema describes a robot, and ``extra_check`` (node-specific).
+    """
+    out = validate_values(schema, values)
+    if 'radius1_m' in out:
+        robot = robot_from_values(out)          # RobotParams checks the SI rules ...
+        robot.dimensionless()                   # ... Dimensionless the paper's groups
+    if extra_check is not None:
+        reason = extra_check(out)
+        if reason:
+            raise ValueError(reason)
+    return out
+
+
+class SchemaParameters:
+    """A node's parameters: declared from ``schema``, validated as a whole, applied at one point.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    schema : sequence of ParamSpec
+    extra_check : callable, optional
+        ``extra_check(values) -> reason or None``: a node-specific rule on the complete set
+        (e.g. the initial forcing within the configured maxima).
+
+    Raises
+    ------
+    ValueError
+        If the start-up values (defaults and overrides) break a rule; the message names it.
+
+    Attributes
+    ----------
+    values : dict
+        The accepted set the node works on; replaced only by :meth:`take_update`.
+    """
+
+    def __init__(self, node: Node, schema: Sequence[ParamSpec],
+                 extra_check: ValuesCheck | None = None):
+        self._node, self._schema, self._extra_check = node, tuple(schema), extra_check
+        self._names = {s.name for s in self._schema}
+        declared = declare_from_schema(node, self._schema)
+        self.values: dict[str, Any] = check_values(self._schema, declared, extra_check)
+        # The latest accepted set (pending until take_update) and the names changed since.
+        self._accepted = dict(self.values)
+        self._changed: set[str] = set()
+        node.add_on_set_parameters_callback(self._on_set_parameters)
+
+    @property
+    def latest(self) -> Mapping[str, Any]:
+        """The latest accepted set, including changes not yet taken by :meth:`take_update`
+        (validate new commands against this)."""
+        return self._accepted
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        ours = [p for p in params if p.name in self._names]
+        if not ours:
+            return SetParametersResult(successful=True)   # someone else's (e.g. use_sim_time)
+        merged = dict(self._accepted)
+        for p in ours:
+            merged[p.name] = p.value
+        try:
+            merged = check_values(self._schema, merged, self._extra_check)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        changed = {p.name for p in ours if merged[p.name] != self._accepted[p.name]}
+        self._accepted = merged
+        self._changed |= changed
+        return SetParametersResult(successful=True)
+
+    def take_update(self) -> set[str]:
+        """Make the accepted changes current; return the names that changed (empty: none)."""
+        if not self._changed:
+            return set()
+        changed, self._changed = self._changed, set()
+        self.values = dict(self._accepted)
+        return changed
+
+
+class ThrottledWarnings:
+    """Log a warning at most once per ``period_s`` (wall clock) for each ``key``."""
+
+    def __init__(self, logger, period_s: float = 1.0):
+        self._logger, self._period = logger, float(period_s)
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warn(self, key: str, message: str) -> bool:
+        """Log ``message`` unless ``key`` was logged less than a period ago; True if logged."""
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self._period:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return False
+        n = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        self._logger.warning(message + (f' ({n} more like it suppressed)' if n else ''))
+        return True
+
+
+def schema_help(schema: Iterable[ParamSpec]) -> str:
+    """A parameter table for ``--help``."""
+    lines = ['parameters (set with --ros-args -p name:=value or --params-file FILE):']
+    for s in schema:
+        default = repr(s.default) if s.type is str else f'{s.default!r}'.lower() \
+            if s.type is bool else f'{s.default:g}' if s.type is float else str(s.default)
+        units = f' {s.units}' if s.units else ''
+        rng = f' {s.range_text}' if s.range_text else ''
+        ro = ' (read-only)' if s.read_only else ''
+        lines.append(f'  {s.name} = {default}{units}{rng}{ro}')
+        lines.append(f'      {s.description}')
+    return '\n'.join(lines)
+
+
+def make_arg_parser(prog: str, description: str,
+                    schema: Iterable[ParamSpec] = ()) -> argparse.ArgumentParser:
+    """The node's argument parser (only ``--help``); the epilog lists the parameters."""
+    return argparse.ArgumentParser(
+        prog=prog, description=description, epilog=schema_help(schema) if schema else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def run_node(make_node: Callable[[], Node], prog: str, description: str,
+             schema: Iterable[ParamSpec] = (), args: Sequence[str] | None = None,
+             parser: argparse.ArgumentParser | None = None) -> int:
+    """Run one node until SIGINT/SIGTERM or shutdown; return the exit status.
+
+    ``--help`` (and any non-ROS argument error) is handled by argparse before ``rclpy.init``,
+    so ``dynamics_node --help`` needs no ROS graph. ``make_node`` runs after ``rclpy.init``; a
+    ``ValueError`` from it (bad parameters) is printed as one line and gives
+    :data:`EXIT_BAD_PARAMETERS`. rclpy's signal handlers (SIGINT and SIGTERM) shut the context
+    down, which wakes the executor; the node is then destroyed and the status is 0.
+    """
+    argv = list(sys.argv if args is None else args)
+    parser = parser or make_arg_parser(prog, description, schema)
+    parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = make_node()
+        except ValueError as exc:
+            print(f'{prog}: {exc}', file=sys.stderr)
+            return EXIT_BAD_PARAMETERS
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown(timeout_sec=0.5)
+        return EXIT_OK
+    except KeyboardInterrupt:
+        return EXIT_OK
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - best effort at exit, the status is what matters
+                pass
+        rclpy.try_shutdown()
