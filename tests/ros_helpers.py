@@ -352,11 +352,13 @@ def _receiver_main(argv: list[str]) -> int:
     subs = []
     for spec in args.topics:
         topic, type_name = spec.split('=')
+        type_name, _, policy = type_name.partition('@')  # T=pkg/msg/Type@best_effort
         pkg, _, name = type_name.split('/')
         cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
         got[topic] = []
+        best_effort = args.best_effort or policy == 'best_effort'
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                         reliability=(ReliabilityPolicy.BEST_EFFORT if args.best_effort
+                         reliability=(ReliabilityPolicy.BEST_EFFORT if best_effort
                                       else ReliabilityPolicy.RELIABLE),
                          durability=DurabilityPolicy.VOLATILE)
 

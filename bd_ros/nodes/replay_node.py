@@ -175,8 +175,11 @@ class ReplayNode:
                                            'replaying anyway')
 
     def _publish_clock(self, log_ns: int) -> None:
+        # Never backwards: a late message must not pull the clock behind a periodic tick.
+        log_ns = max(int(log_ns), self._last_clock_ns)
+        self._last_clock_ns = log_ns
         msg = self._clock_cls()
-        msg.clock.sec, msg.clock.nanosec = divmod(int(log_ns), 1_000_000_000)
+        msg.clock.sec, msg.clock.nanosec = divmod(log_ns, 1_000_000_000)
         self.clock_pub.publish(msg)
 
     def _sleep_until(self, target: float, wall0: float, log0: int) -> None:
@@ -203,9 +206,14 @@ class ReplayNode:
         progress = _Progress((src.end_ns - src.start_ns) / 1e9, self.args.quiet)
         sent = 0
         self._next_clock = 0.0
+        self._last_clock_ns = 0
         while not self.stopped:
-            wall0 = time.monotonic()
+            wall0 = None
             for m in src.reader.messages(names, start_ns=src.start_ns):
+                if wall0 is None:  # the schedule starts when the first message is at hand
+                    wall0 = time.monotonic() - (m.log_time_ns - src.start_ns) / 1e9 / rate
+                    if self.clock_pub:
+                        self._last_clock_ns = 0
                 target = wall0 + (m.log_time_ns - src.start_ns) / 1e9 / rate
                 self._sleep_until(target, wall0, src.start_ns)
                 if self.stopped:

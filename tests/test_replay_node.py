@@ -1,0 +1,210 @@
+"""replay_node as a real process into a live subscriber (loopback DDS, own ROS_DOMAIN_ID)."""
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import ros_helpers as rh
+from bd_ros import logio
+
+serialization = pytest.importorskip('rclpy.serialization')
+
+POSE_PERIOD_NS = 20_000_000
+DURATION_S = 3.0
+TYPES = {'/pose': 'geometry_msgs/msg/PoseStamped', '/forcing': 'std_msgs/msg/Float64MultiArray',
+         '/goal_pose': 'geometry_msgs/msg/PoseStamped'}
+
+
+@pytest.fixture
+def domain():
+    with rh.domain_id_lease() as domain_id:
+        yield domain_id
+
+
+@pytest.fixture(scope='module')
+def log(tmp_path_factory):
+    """A log with irregular intervals: poses every 20 ms +- a deterministic jitter (0..9 ms),
+    forcing every 250 ms, two latched goal poses."""
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import Float64MultiArray
+    path = tmp_path_factory.mktemp('replay') / 'run'
+    w = logio.LogWriter(path)
+    latched = logio.default_qos_profile(durability='transient_local', depth=1)
+    ch = {'/pose': w.add_topic('/pose', TYPES['/pose'],
+                               qos_profiles=[logio.default_qos_profile()]),
+          '/forcing': w.add_topic('/forcing', TYPES['/forcing'],
+                                  qos_profiles=[logio.default_qos_profile()]),
+          '/goal_pose': w.add_topic('/goal_pose', TYPES['/goal_pose'], qos_profiles=[latched])}
+    t0 = 1_700_000_000 * 10**9
+    n_pose = int(DURATION_S * 1e9 / POSE_PERIOD_NS)
+    rows = []
+    for i in range(n_pose):
+        p = PoseStamped()
+        p.pose.position.x = i * 1e-7
+        rows.append((t0 + i * POSE_PERIOD_NS + (i * 7919 % 10) * 1_000_000, '/pose', p))
+    for i in range(int(DURATION_S / 0.25)):
+        rows.append((t0 + i * 250_000_000 + 5_000_000, '/forcing',
+                     Float64MultiArray(data=[float(i), -float(i), 1e-6])))
+    for i in range(2):
+        g = PoseStamped()
+        g.pose.position.y = 1e-5 * (i + 1)
+        rows.append((t0 + int(i * 1.5e9) + 1_000_000, '/goal_pose', g))
+    for t, topic, msg in sorted(rows, key=lambda r: r[0]):
+        w.write(ch[topic], serialization.serialize_message(msg), t)
+    w.close()
+    return path
+
+
+def receiver(domain_id, out, count, topics=TYPES, timeout=30):
+    specs = [f'{t}={ty}' for t, ty in topics.items()]
+    return rh.Proc(rh.helper_command('receive', '--topics', *specs, '--count', str(count),
+                                     '--timeout', str(timeout), '--out', str(out)),
+                   env=rh.ros_env(domain_id))
+
+
+def replay(domain_id, *args):
+    return rh.Proc(rh.python_module('bd_ros.nodes.replay_node', *map(str, args)),
+                   env=rh.ros_env(domain_id))
+
+
+def run_replay(domain_id, tmp_path, log, *args, topics=TYPES, count=None):
+    reader = logio.LogReader(log)
+    if count is None:
+        count = sum(reader.counts()[t] for t in topics if t in reader.topics)
+    out = tmp_path / 'received.json'
+    with receiver(domain_id, out, count, topics) as rx:
+        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
+        with replay(domain_id, log, '--wait-for-subscribers', 15, *args) as rp:
+            assert rp.wait(timeout=60) == 0, rp.describe()
+            progress = rp.stderr
+        assert rx.wait(timeout=30) == 0, rx.describe()
+    return json.loads(out.read_text()), progress, reader
+
+
+class SchedulerJitter:
+    """How late this machine wakes a thread from a 20 ms sleep, measured during a test.
+
+    The replay's timing can be no better than the machine's scheduling: on a loaded machine
+    (other jobs, a hypervisor taking the CPU away) wake-ups come late by milliseconds whatever
+    the program does. The timing assertions allow the spec's 2 ms *plus* that p99 lateness, which
+    is ~0.1 ms on an idle machine.
+    """
+
+    def __enter__(self):
+        self.lateness: list[float] = []
+        self._stop = threading.Event()
+
+        def run():
+            while not self._stop.is_set():
+                target = time.monotonic() + 0.02
+                time.sleep(0.02)
+                self.lateness.append(time.monotonic() - target)
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+    @property
+    def p99_ns(self) -> float:
+        return float(np.percentile(self.lateness, 99)) * 1e9 if self.lateness else 0.0
+
+
+def interval_errors(recv_ns, log_ns, rate):
+    return np.abs(np.diff(np.asarray(recv_ns, float)) - np.diff(np.asarray(log_ns, float)) / rate)
+
+
+def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
+    with SchedulerJitter() as jitter:
+        got, progress, reader = run_replay(domain, tmp_path, log)
+    for topic in TYPES:
+        recorded = list(reader.messages([topic]))
+        received = got['messages'][topic]
+        assert len(received) == len(recorded), topic
+        assert [bytes.fromhex(h) for _, h in received] == [m.data for m in recorded]
+    pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
+    errors = interval_errors([t for t, _ in got['messages']['/pose']], pose_log, 1.0)
+    p99 = np.percentile(errors, 99)
+    assert p99 < 2e6 + jitter.p99_ns, (p99, jitter.p99_ns)
+    assert got['publisher_qos']['/goal_pose'][0]['durability'] == 'transient_local'
+    assert got['publisher_qos']['/pose'][0]['reliability'] == 'reliable'
+    assert 'replay:' in progress and '100.0%' in progress and 'Traceback' not in progress
+
+
+def test_rate_10_is_ten_times_faster(domain, tmp_path, log):
+    with SchedulerJitter() as jitter:
+        got, _, reader = run_replay(domain, tmp_path, log, '--rate', 10)
+    received = [t for t, _ in got['messages']['/pose']]
+    pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
+    assert len(received) == len(pose_log)
+    span_ratio = (pose_log[-1] - pose_log[0]) / (received[-1] - received[0])
+    slack = 0.3e9 / 10 + jitter.p99_ns  # 0.3 s of log is 30 ms of replay
+    assert 9.5 < span_ratio < 10.5 or abs(
+        (received[-1] - received[0]) - (pose_log[-1] - pose_log[0]) / 10) < slack, span_ratio
+    p99 = np.percentile(interval_errors(received, pose_log, 10.0), 99)
+    assert p99 < 2e6 + jitter.p99_ns, (p99, jitter.p99_ns)
+
+
+def test_topics_start_offset_and_clock(domain, tmp_path, log):
+    reader = logio.LogReader(log)
+    start = reader.start_ns + 1_000_000_000
+    want = [m for m in reader.messages(['/forcing']) if m.log_time_ns >= start]
+    topics = {'/forcing': TYPES['/forcing'], '/clock': 'rosgraph_msgs/msg/Clock@best_effort'}
+    out = tmp_path / 'received.json'
+    with receiver(domain, out, 0, topics, timeout=60) as rx:
+        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
+        with replay(domain, log, '--wait-for-subscribers', 15, '--topics', 'forcing',
+                    '--start-offset', 1.0, '--clock', 200, '--rate', 2) as rp:
+            assert rp.wait(timeout=60) == 0, rp.describe()
+        rx.send_signal(signal.SIGINT)
+        assert rx.wait(timeout=15) == 0, rx.describe()
+    got = json.loads(out.read_text())['messages']
+    assert [bytes.fromhex(h) for _, h in got['/forcing']] == [m.data for m in want]
+    from rosgraph_msgs.msg import Clock
+    clocks = [serialization.deserialize_message(bytes.fromhex(h), Clock).clock
+              for _, h in got['/clock']]
+    ns = [c.sec * 10**9 + c.nanosec for c in clocks]
+    assert len(ns) > 50  # 200 Hz over 1 s of wall time
+    assert ns == sorted(ns) and start <= ns[0] and ns[-1] <= reader.end_ns
+
+
+def test_loop_repeats_until_stopped(domain, tmp_path, log):
+    reader = logio.LogReader(log)
+    n = reader.counts()['/forcing']
+    out = tmp_path / 'received.json'
+    topics = {'/forcing': TYPES['/forcing']}
+    with receiver(domain, out, 2 * n + 1, topics) as rx:
+        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
+        with replay(domain, log, '--wait-for-subscribers', 15, '--topics', '/forcing',
+                    '--loop', '--rate', 20) as rp:
+            assert rx.wait(timeout=30) == 0, rx.describe()
+            assert rp.popen.poll() is None  # still looping
+            rp.send_signal(signal.SIGINT)
+            assert rp.wait(timeout=15) == 0, rp.describe()
+    got = json.loads(out.read_text())['messages']['/forcing']
+    data = [m.data for m in reader.messages(['/forcing'])]
+    assert [bytes.fromhex(h) for _, h in got[:2 * n]] == data + data
+
+
+def test_bad_logs_fail_fast_with_one_line(domain, tmp_path, log):
+    data = (log / 'run_0.mcap').read_bytes()
+    (tmp_path / 'empty.mcap').write_bytes(b'')
+    (tmp_path / 'cut.mcap').write_bytes(data[:len(data) - 100])
+    (tmp_path / 'dir').mkdir()
+    cases = [(tmp_path / 'missing', 'no such file'), (tmp_path / 'empty.mcap', 'empty'),
+             (tmp_path / 'cut.mcap', 'truncated'), (tmp_path / 'dir', 'no .mcap'),
+             (log, '--rate')]
+    procs = [replay(domain, path, *(['--rate', 0] if words == '--rate' else []))
+             for path, words in cases]
+    for proc, (_, words) in zip(procs, cases):
+        with proc:
+            assert proc.wait(timeout=20) == 2, proc.describe()
+            err = proc.stderr.strip()
+            assert words in err and '\n' not in err and 'Traceback' not in err, err
