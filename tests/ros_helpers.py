@@ -260,6 +260,24 @@ def fake_message(topic: str, i: int, rate_hz: float, count: int):
     raise KeyError(topic)
 
 
+def record_fake_run(domain_id: int, output, *params: str, count: int = 60,
+                    rate_hz: float = 50.0, fake_args: tuple = ()) -> str:
+    """Run recorder_node (``output:=<output>`` and ``params``), then the fake system, then
+    SIGINT the recorder; return the recorder's stderr. The recorder starts first so the topics
+    appear late."""
+    args = python_module('bd_ros.nodes.recorder_node', '--ros-args', '-p', f'output:={output}')
+    for p in params:
+        args += ['-p', p]
+    with Proc(args, env=ros_env(domain_id)) as rec:
+        wait_for_output(rec, 'recording to', timeout=15)
+        with Proc(helper_command('fake-system', '--rate', str(rate_hz), '--count', str(count),
+                                 *fake_args), env=ros_env(domain_id)) as fake:
+            assert fake.wait(timeout=40) == 0, fake.describe()
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(timeout=15) == 0, rec.describe()
+        return rec.stderr
+
+
 def _fake_system_main(argv: list[str]) -> int:
     """Publish ``--count`` messages per topic at ``--rate`` Hz once every topic has a subscriber.
 

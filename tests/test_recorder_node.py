@@ -47,15 +47,8 @@ def is_fake_message(data: bytes, topic: str, i: int, count: int = COUNT) -> bool
 
 
 def record_run(domain_id, output, *params, fake_args=()):
-    """Recorder first, then the fake system (so its topics appear late); stop with SIGINT."""
-    with recorder(domain_id, f'output:={output}', *params) as rec:
-        rh.wait_for_output(rec, 'recording to', timeout=15)
-        with fake_system(domain_id, '--rate', str(RATE_HZ), '--count', str(COUNT),
-                         *fake_args) as fake:
-            assert fake.wait(timeout=40) == 0, fake.describe()
-        rec.send_signal(signal.SIGINT)
-        assert rec.wait(timeout=15) == 0, rec.describe()
-        return rec.stderr
+    return rh.record_fake_run(domain_id, output, *params, count=COUNT, rate_hz=RATE_HZ,
+                              fake_args=fake_args)
 
 
 def test_recorded_run_is_read_back_by_rosbags_and_mcap_ros2(domain, tmp_path):

@@ -285,9 +285,9 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         x = a.pose.values['x_m'] * 1e6
         y = a.pose.values['y_m'] * 1e6
         h = a.pose.values['heading_rad']
-        ax.plot(x, y, '-', color='tab:blue', lw=1.5, label=f'path ({a.pose_topic})')
-        ax.plot(x[0], y[0], 'o', color='tab:green', ms=8, label='start')
-        ax.plot(x[-1], y[-1], 's', color='tab:red', ms=8, label='end')
+        ax.plot(x, y, '-', color='tab:blue', lw=1.8, label=f'path ({a.pose_topic})', zorder=4)
+        ax.plot(x[0], y[0], 'o', color='tab:green', ms=8, label='start', zorder=5)
+        ax.plot(x[-1], y[-1], 's', color='tab:red', ms=8, label='end', zorder=5)
         _draw_dumbbells(ax, a, x, y, h, Circle)
         ax.set_aspect('equal', adjustable='datalim')
     else:
@@ -357,9 +357,10 @@ def _draw_dumbbells(ax, a: RunAnalysis, x, y, h, Circle) -> None:
     r1, r2, length = ((1.3, 0.7, 75.0) if nominal else
                       (r['radius1_m'] * 1e6, r['radius2_m'] * 1e6, r['rest_length_m'] * 1e6))
     extent = max(np.ptp(x), np.ptp(y), 1e-9)
-    scale = min(1.0, 0.3 * extent / length) if extent > 1e-6 else 1.0
+    footprint = length + r1 + r2
+    scale = min(1.0, 0.3 * extent / footprint) if extent > 1e-6 else 1.0
     # Spheres far smaller than the arm would be invisible dots: give them a floor, and say so.
-    floor = 0.012 * max(extent, scale * length)
+    floor = 0.012 * max(extent, scale * footprint)
     enlarged = scale * min(r1, r2) < floor
     label = 'dumbbell (sphere 1 dark, sphere 2 light)'
     label += ', nominal shape' if nominal else ''
@@ -374,12 +375,13 @@ def _draw_dumbbells(ax, a: RunAnalysis, x, y, h, Circle) -> None:
         ax.plot([p1[0], p2[0]], [p1[1], p2[1]], '-', color='0.35', lw=1.2,
                 label=label if j == 0 else None)
         ax.add_patch(Circle(tuple(p1), max(scale * r1, floor * r1 / min(r1, r2)),
-                            color='0.15', zorder=3))
+                            facecolor='0.15', edgecolor='0.15', alpha=0.55, zorder=2))
         ax.add_patch(Circle(tuple(p2), max(scale * r2, floor * r2 / min(r1, r2)),
-                            facecolor='0.8', edgecolor='0.15', zorder=3))
+                            facecolor='0.85', edgecolor='0.15', alpha=0.75, zorder=2))
         t = a.pose.t_s[i]
-        ax.annotate(f't={t:.1f} s', tuple(p1), textcoords='offset points', xytext=(8, 8),
-                    fontsize=8, color='0.3')
+        ax.annotate(f't={t:.1f} s', tuple(c), textcoords='offset points', xytext=(10, -16),
+                    fontsize=8, color='0.1', zorder=6,
+                    bbox=dict(boxstyle='round,pad=0.2', fc='white', ec='none', alpha=0.7))
 
 
 def _save(fig, path: Path, plt) -> Path:
