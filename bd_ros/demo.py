@@ -100,7 +100,7 @@ def run(args) -> int:
     from rclpy.parameter import Parameter
     from std_msgs.msg import Float64, Float64MultiArray
 
-    from bd_ros.conversions import yaw_from_quaternion
+    from bd_ros.conversions import quaternion_to_yaw
 
     config = Path(args.config) if args.config else find_config()
     values = load_params_file(str(config), 'dynamics_node')
@@ -140,7 +140,7 @@ def run(args) -> int:
         def on_pose(msg):
             t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             track.samples.append((t, msg.pose.position.x, msg.pose.position.y,
-                                  yaw_from_quaternion(msg.pose.orientation)))
+                                  quaternion_to_yaw(msg.pose.orientation)))
 
         def on_forcing(msg):
             track.forcing = tuple(msg.data)
