@@ -108,13 +108,19 @@ def test_bare_mcap_with_sigterm_and_run_config_file(domain, tmp_path):
     params.write_text(yaml.safe_dump({'dynamics_node': {'ros__parameters': {
         'radius1_m': 2.0e-6, 'model': 'full'}}}))
     out = tmp_path / 'bare.mcap'
-    with recorder(domain, f'output:={out}', 'output_format:=mcap',
-                  f'run_config_file:={params}',
-                  'topics:=[pose, forcing, heading_goal]') as rec:
+    # A live node whose parameters the recorder asks for (query_nodes default).
+    controller = ('import rclpy; rclpy.init(); n = rclpy.create_node("heading_controller_node");'
+                  ' n.declare_parameter("heading_tolerance_rad", 0.02); '
+                  'n.declare_parameter("speed_mode", "set"); rclpy.spin(n)')
+    with rh.Proc([sys.executable, '-c', controller], env=rh.ros_env(domain)), \
+            recorder(domain, f'output:={out}', 'output_format:=mcap',
+                     f'run_config_file:={params}',
+                     'topics:=[pose, forcing, heading_goal]') as rec:
         rh.wait_for_output(rec, 'recording to', timeout=15)
         with fake_system(domain, '--count', '30', '--topics', 'pose', 'forcing',
                          'heading_goal') as fake:
             assert fake.wait(timeout=40) == 0, fake.describe()
+        rh.wait_for_output(rec, 'stored the parameters of /heading_controller_node')
         rec.send_signal(signal.SIGTERM)
         assert rec.wait(timeout=15) == 0, rec.describe()
     assert not (tmp_path / 'metadata.yaml').exists()
@@ -124,6 +130,9 @@ def test_bare_mcap_with_sigterm_and_run_config_file(domain, tmp_path):
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             reader.deserialize(raw, conn.msgtype)
     assert counts == {'/pose': 30, '/forcing': 30, '/heading_goal': 30}
+    queried = logio.LogReader(out).metadata[logio.RUN_CONFIG_PREFIX + 'heading_controller_node']
+    assert queried['heading_tolerance_rad'] == 0.02 and queried['speed_mode'] == 'set'
+    assert queried['source'] == 'query:/heading_controller_node'
     config = logio.LogReader(out).metadata[logio.RUN_CONFIG_PREFIX + 'dynamics_node']
     assert config['radius1_m'] == 2.0e-6 and config['model'] == 'full'
     from bd_ros import config as bd_config
