@@ -1,0 +1,487 @@
+"""The dynamics node: forcing commands in, pose, twist and odometry out (issue 3).
+
+One robot of the core (:class:`~bd_ros.core.simulator.Simulator`) integrated on the node clock.
+All topic names are relative, so ``--ros-args -r __ns:=/robot2`` runs a second robot beside the
+first:
+
+========================  ==============================================  ====================
+``forcing``               ``std_msgs/Float64MultiArray`` ``[a, b, third]``  in (m/s^2, m/s^2,
+                                                                            N/m or m)
+``initialpose``           ``geometry_msgs/PoseWithCovarianceStamped``     in
+``~/reset``               ``std_srvs/Trigger``                            service
+``pose``                  ``geometry_msgs/PoseStamped`` (odom)            out, every tick
+``twist``                 ``geometry_msgs/TwistStamped`` (base_link)      out, every tick
+``odom``                  ``nav_msgs/Odometry`` (odom -> base_link)       out, every tick
+``markers``               ``visualization_msgs/MarkerArray``              out, marker_rate_hz
+``path``                  ``nav_msgs/Path`` (bounded)                     out, path_rate_hz
+``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, diagnostics_rate_hz
+``/clock``                ``rosgraph_msgs/Clock`` (with publish_clock)    out
+========================  ==============================================  ====================
+
+The work is split in two: :class:`DynamicsTicker` is plain Python (no rclpy): the robot, the
+commands waiting for the next tick, the watchdog and the rejected count, advanced by
+:meth:`DynamicsTicker.tick` to a node-clock time. :class:`DynamicsNode` only converts messages
+(:mod:`bd_ros.conversions`), stores the latest input and calls the ticker from a timer on the
+node clock. The ticker is what ``tests/test_dynamics_node.py`` checks for long-run accuracy.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import rclpy
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rclpy.time_source import TimeSource
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+from diagnostic_msgs.msg import DiagnosticArray
+
+from bd_ros import conversions as conv
+from bd_ros.config import DYNAMICS_PARAMS, robot_from_values
+from bd_ros.core.simulator import Simulator
+from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+
+__all__ = ['DynamicsTicker', 'DynamicsNode', 'main', 'ROBOT_FIELDS']
+
+#: Parameters that describe the physical robot or the model: changing one rebuilds the
+#: simulator (keeping the pose and the forcing command).
+ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
+                          'omega_rad_s', 'excess_mass_kg', 'model'})
+_NS = 1_000_000_000
+
+
+def _third_param(values: Mapping[str, Any]) -> str:
+    return 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
+
+
+def initial_forcing(values: Mapping[str, Any]) -> tuple[float, float, float]:
+    """The forcing ``(a, b, third)`` the parameters start (and reset) with."""
+    return (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[_third_param(values)])
+
+
+def initial_pose(values: Mapping[str, Any]) -> tuple[float, float, float]:
+    return values['initial_x_m'], values['initial_y_m'], values['initial_heading_rad']
+
+
+def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator:
+    """The core's simulator for a parameter set (``ValueError`` naming a broken rule)."""
+    return Simulator(robot_from_values(values), values['model'],
+                     forcing=initial_forcing(values) if forcing is None else forcing,
+                     pose=initial_pose(values) if pose is None else pose)
+
+
+@dataclass
+class _Event:
+    """A command waiting for the next tick, applied at the node-clock time it arrived."""
+
+    t_ns: int
+    kind: str           # 'forcing', 'pose', 'reset'
+    payload: Any = None
+
+
+class DynamicsTicker:
+    """The node's tick loop without ROS: state, pending commands, watchdog, rejected count.
+
+    Parameters
+    ----------
+    values : mapping
+        A complete, validated parameter set (``DYNAMICS_PARAMS``).
+
+    Commands (:meth:`command_forcing`, :meth:`command_pose`, :meth:`request_reset`) are checked
+    at once (a bad one raises :class:`~bd_ros.conversions.InputError` and changes nothing) and
+    take effect inside the next :meth:`tick`, at the time they arrived: the state is advanced
+    to that time with the old command and from it with the new one, so the published motion
+    does not depend on how the command fell between ticks.
+    """
+
+    def __init__(self, values: Mapping[str, Any]):
+        self.values = dict(values)
+        self.sim = make_simulator(self.values)
+        self.limits = conv.ForcingLimits.from_values(self.values)
+        self.limits.check(*initial_forcing(self.values))
+        self.rejected_commands = 0
+        self.last_rejection = ''
+        self.last_tick_ns: int | None = None
+        self.sim_time_s = 0.0           # simulated seconds integrated so far
+        self.timed_out = False          # the watchdog zeroed the forcing
+        self._events: list[_Event] = []
+        self._last_command_ns: int | None = None   # watchdog reference (None: node start)
+        self._prediction = None
+
+    # ------------------------------------------------------------------ commands
+    def check_forcing(self, a: float, b: float, third: float, values=None) -> None:
+        """Raise :class:`~bd_ros.conversions.InputError` unless the command is acceptable."""
+        limits = self.limits if values is None else conv.ForcingLimits.from_values(values)
+        limits.check(a, b, third)
+        sim = self.sim if values is None else make_simulator(values, (a, b, third),
+                                                              self.sim.pose)
+        try:
+            sim.check_forcing(a, b, third)
+        except ValueError as exc:
+            raise conv.InputError(str(exc)) from None
+
+    def command_forcing(self, forcing: tuple[float, float, float], t_ns: int) -> None:
+        self.check_forcing(*forcing)
+        self._events.append(_Event(t_ns, 'forcing', tuple(forcing)))
+
+    def command_pose(self, pose: tuple[float, float, float], t_ns: int) -> None:
+        if not all(math.isfinite(v) for v in pose):
+            raise conv.InputError(f'pose must be finite, got {tuple(pose)}')
+        self._events.append(_Event(t_ns, 'pose', tuple(pose)))
+
+    def request_reset(self, t_ns: int) -> None:
+        self._events.append(_Event(t_ns, 'reset'))
+
+    def reject(self, reason: str) -> None:
+        self.rejected_commands += 1
+        self.last_rejection = reason
+
+    def commands_in_force(self) -> list[tuple[float, float, float]]:
+        """The current forcing and every pending one (a parameter change must keep them
+        valid)."""
+        return [self.sim.forcing_command] + [e.payload for e in self._events
+                                             if e.kind == 'forcing']
+
+    # ------------------------------------------------------------------ parameters
+    def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        """Make a validated parameter set current (at a tick boundary)."""
+        self.values = dict(values)
+        self.limits = conv.ForcingLimits.from_values(self.values)
+        if changed & ROBOT_FIELDS:
+            self.sim = make_simulator(self.values, self.sim.forcing_command, self.sim.pose)
+            self._prediction = None
+
+    # ------------------------------------------------------------------ stepping
+    def _advance_to(self, t_ns: int) -> None:
+        dt_ns = t_ns - self._t_ns
+        if dt_ns > 0:
+            self.sim.advance(dt_ns / _NS)
+            self.sim_time_s += dt_ns / _NS
+            self._t_ns = t_ns
+
+    def _set_forcing(self, forcing) -> None:
+        if tuple(forcing) != self.sim.forcing_command:
+            self.sim.set_forcing(*forcing)
+            self._prediction = None
+
+    def _apply(self, ev: _Event) -> None:
+        if ev.kind == 'forcing':
+            self._set_forcing(ev.payload)
+        elif ev.kind == 'pose':
+            self.sim.set_pose(*ev.payload)
+        elif ev.kind == 'reset':
+            self._set_forcing(initial_forcing(self.values))
+            self.sim.set_pose(*initial_pose(self.values))
+        if ev.kind in ('forcing', 'reset'):
+            self._last_command_ns = ev.t_ns
+            self.timed_out = False
+
+    def tick(self, now_ns: int) -> bool:
+        """Advance to node-clock time ``now_ns``, applying what arrived since the last tick.
+
+        The first tick only sets the time origin. A clock that jumps back (a replayed or reset
+        ``/clock``) restarts the origin without integrating. Returns True if the state is that
+        of ``now_ns`` (always, except before the clock has started: ``now_ns == 0``).
+        """
+        if now_ns <= 0:
+            return False
+        if self.last_tick_ns is None or now_ns < self.last_tick_ns:
+            self.last_tick_ns = now_ns
+            if self._last_command_ns is None or self._last_command_ns > now_ns:
+                self._last_command_ns = now_ns
+        self._t_ns = self.last_tick_ns
+        events, self._events = sorted(self._events, key=lambda e: e.t_ns), []
+        timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
+        for ev in events:
+            t = min(max(ev.t_ns, self._t_ns), now_ns)
+            self._watchdog(timeout_ns, t)
+            self._advance_to(t)
+            ev.t_ns = t
+            self._apply(ev)
+        self._watchdog(timeout_ns, now_ns)
+        self._advance_to(now_ns)
+        self.last_tick_ns = now_ns
+        return True
+
+    def _watchdog(self, timeout_ns: int, until_ns: int) -> None:
+        """Zero the forcing at ``last command + timeout`` if that falls before ``until_ns``."""
+        if timeout_ns <= 0 or self.timed_out or self._last_command_ns is None:
+            return
+        expiry = self._last_command_ns + timeout_ns
+        if expiry <= until_ns:
+            self._advance_to(max(expiry, self._t_ns))
+            a, b, third = self.sim.forcing_command
+            self._set_forcing((0.0, 0.0, third))
+            self.timed_out = True
+
+    # ------------------------------------------------------------------ outputs
+    def prediction(self):
+        """The core's prediction for the current forcing (cached until the forcing changes)."""
+        if self._prediction is None:
+            self._prediction = self.sim.prediction()
+        return self._prediction
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        out = conv.dynamics_diagnostic_values(
+            self.prediction(), self.sim.forcing_command, self.sim.model, self.sim_time_s,
+            self.rejected_commands, self.last_rejection)
+        out['forcing_timed_out'] = self.timed_out
+        return out
+
+
+def _rejection_key(topic: str, reason: str) -> str:
+    """One throttle bucket per kind of problem: the reason without its numbers."""
+    return topic + ':' + re.sub(r'[-+]?[0-9][0-9.eE+-]*', '#', reason)
+
+
+class DynamicsNode(Node):
+    """The ROS side of :class:`DynamicsTicker`: parameters, topics, service and timers."""
+
+    def __init__(self, node_name: str = 'dynamics_node', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
+        self.params = SchemaParameters(self, DYNAMICS_PARAMS, extra_check=self._check_values)
+        self.ticker = DynamicsTicker(self.params.values)
+        v = self.params.values
+
+        self._publish_clock = v['publish_clock']
+        self._clock_pub = None
+        if self._publish_clock:
+            self._own_time()
+
+        self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10)
+        self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self._marker_pub = self.create_publisher(MarkerArray, 'markers', 1)
+        self._path_pub = self.create_publisher(Path, 'path', 1)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
+        self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
+                                 10)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+
+        self._path = collections.deque(maxlen=v['path_max_length'])
+        self._last_pose_msg: PoseStamped | None = None
+        self._our_timers: dict[str, Any] = {}
+        self._make_timers({'update_rate_hz', 'marker_rate_hz', 'path_rate_hz',
+                           'diagnostics_rate_hz', 'real_time_factor'})
+        x, y, h = self.ticker.sim.pose
+        self.get_logger().info(
+            f'{v["robot_type"]} robot, {v["model"]} model, {v["update_rate_hz"]:g} Hz, '
+            f'pose ({x:g} m, {y:g} m, {h:g} rad), forcing {self.ticker.sim.forcing_command}'
+            + (f', owning /clock at {v["real_time_factor"]:g}x real time'
+               if self._publish_clock else ''))
+
+    # ------------------------------------------------------------------ time
+    def _own_time(self) -> None:
+        """With ``publish_clock``: this node defines time. Its own clock is switched to the
+        simulated time it publishes on ``/clock`` (set directly, not via the topic, so the
+        clock never lags its own publications), starting at zero."""
+        if self.get_parameter('use_sim_time').value:
+            # A launch file's global use_sim_time would make the clock follow our own /clock
+            # messages a little late, i.e. jump backwards; this node sets it directly instead.
+            self.set_parameters([rclpy.parameter.Parameter('use_sim_time', value=False)])
+            self.get_logger().info('publish_clock: this node runs on the simulated time it '
+                                   'publishes itself; use_sim_time is not needed')
+        self._sim_time = TimeSource()
+        self._sim_time.attach_clock(self.get_clock())
+        self._sim_time.ros_time_is_active = True
+        self._sim_ns = 0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_steady_ns: int | None = None
+        # Reliable, depth 1: matches rclpy's best-effort TimeSource and reliable readers alike.
+        self._clock_pub = self.create_publisher(
+            ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        self.add_on_set_parameters_callback(self._refuse_use_sim_time)
+
+    def _refuse_use_sim_time(self, params) -> SetParametersResult:
+        if any(p.name == 'use_sim_time' for p in params):
+            return SetParametersResult(
+                successful=False, reason='use_sim_time: this node owns /clock (publish_clock) '
+                                         'and always runs on the simulated time it publishes')
+        return SetParametersResult(successful=True)
+
+    def _on_clock_step(self) -> None:
+        """Advance simulated time by real_time_factor times the steady time elapsed."""
+        now = self._steady.now().nanoseconds
+        if self._last_steady_ns is None:
+            self._last_steady_ns = now
+        # A stalled process (suspended, overloaded) resumes without a huge jump of time.
+        wall_ns = min(now - self._last_steady_ns, _NS // 4)
+        self._last_steady_ns = now
+        self._sim_ns += max(1, int(round(wall_ns * self.params.values['real_time_factor'])))
+        msg = ClockMsg(clock=conv.ns_to_stamp(self._sim_ns))
+        self._sim_time.clock_callback(msg)
+        self._clock_pub.publish(msg)
+
+    def _clock_step_hz(self) -> float:
+        v = self.params.values
+        rate = v['update_rate_hz'] * v['real_time_factor']
+        # /clock granularity: at least 10 Hz of wall time, at most what ticks need.
+        return min(max(rate, 10.0), max(1000.0, v['update_rate_hz']))
+
+    def _make_timers(self, changed: set[str]) -> None:
+        v = self.params.values
+        specs = {'tick': ('update_rate_hz', self._on_tick),
+                 'markers': ('marker_rate_hz', self._on_markers),
+                 'path': ('path_rate_hz', self._on_path),
+                 'diagnostics': ('diagnostics_rate_hz', self._on_diagnostics)}
+        for name, (param, callback) in specs.items():
+            if param not in changed:
+                continue
+            old = self._our_timers.pop(name, None)
+            if old is not None:
+                self.destroy_timer(old)
+            if v[param] > 0:
+                # On the node clock: simulated time under use_sim_time or publish_clock.
+                self._our_timers[name] = self.create_timer(1.0 / v[param], callback)
+        if self._publish_clock and changed & {'update_rate_hz', 'real_time_factor'}:
+            old = self._our_timers.pop('clock', None)
+            if old is not None:
+                self.destroy_timer(old)
+            self._our_timers['clock'] = self.create_timer(1.0 / self._clock_step_hz(),
+                                                      self._on_clock_step, clock=self._steady)
+
+    # ------------------------------------------------------------------ parameters
+    def _check_values(self, values: Mapping[str, Any]) -> str | None:
+        """Node rules on a whole parameter set: the initial forcing and every command in force
+        must satisfy the (new) limits and the core's rules for the (new) robot."""
+        limits = conv.ForcingLimits.from_values(values)
+        try:
+            limits.check(*initial_forcing(values))
+            make_simulator(values)
+        except ValueError as exc:
+            return f'initial forcing or pose: {exc}'
+        ticker = getattr(self, 'ticker', None)
+        if ticker is not None:
+            for cmd in ticker.commands_in_force():
+                try:
+                    ticker.check_forcing(*cmd, values=values)
+                except ValueError as exc:
+                    return (f'the forcing in force {cmd} would break a rule: {exc}; command '
+                            f'another forcing first')
+        return None
+
+    # ------------------------------------------------------------------ inputs
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _reject(self, topic: str, reason: str) -> None:
+        self.ticker.reject(f'{topic}: {reason}')
+        self._warnings.warn(_rejection_key(topic, reason),
+                            f'rejected {topic} command: {reason}; nothing changed '
+                            f'({self.ticker.rejected_commands} rejected so far)')
+
+    def _on_forcing(self, msg: Float64MultiArray) -> None:
+        try:
+            limits = conv.ForcingLimits.from_values(self.params.latest)
+            forcing = conv.forcing_from_msg(msg, limits)
+            self.ticker.command_forcing(forcing, self._now_ns())
+        except conv.InputError as exc:
+            self._reject('forcing', str(exc))
+
+    def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose = conv.pose_from_initialpose(msg, self.params.latest['odom_frame_id'])
+            self.ticker.command_pose(pose, self._now_ns())
+        except conv.InputError as exc:
+            self._reject('initialpose', str(exc))
+
+    def _on_reset(self, request, response):
+        self.ticker.request_reset(self._now_ns())
+        self._path.clear()
+        v = self.params.latest
+        response.success = True
+        response.message = (f'reset to pose {initial_pose(v)} and forcing {initial_forcing(v)} '
+                            f'at the next tick')
+        return response
+
+    # ------------------------------------------------------------------ outputs
+    def _on_tick(self) -> None:
+        changed = self.params.take_update()
+        if changed:
+            self.ticker.apply_values(self.params.values, changed)
+            if 'path_max_length' in changed:
+                self._path = collections.deque(self._path,
+                                               maxlen=self.params.values['path_max_length'])
+            self._make_timers(changed)
+            self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+        was_timed_out = self.ticker.timed_out
+        now = self._now_ns()
+        if not self.ticker.tick(now):
+            return
+        if self.ticker.timed_out and not was_timed_out:
+            self.get_logger().warning(
+                f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
+                f'forcing set to zero')
+        v = self.params.values
+        sim = self.ticker.sim
+        pose, twist = sim.pose, sim.body_twist
+        stamp = conv.ns_to_stamp(now)
+        self._last_pose_msg = conv.pose_stamped(pose, stamp, v['odom_frame_id'])
+        self._pose_pub.publish(self._last_pose_msg)
+        self._twist_pub.publish(conv.twist_stamped(twist, stamp, v['base_frame_id']))
+        self._odom_pub.publish(conv.odometry(pose, twist, stamp, v['odom_frame_id'],
+                                             v['base_frame_id']))
+
+    def _state_stamp(self):
+        last = self.ticker.last_tick_ns
+        return conv.ns_to_stamp(last if last is not None else self._now_ns())
+
+    def _on_markers(self) -> None:
+        if self.ticker.last_tick_ns is None:
+            return
+        sim, v = self.ticker.sim, self.params.values
+        self._marker_pub.publish(conv.dumbbell_markers(
+            sim.sphere_centres(), (v['radius1_m'], v['radius2_m']), self._state_stamp(),
+            v['odom_frame_id'], ns=self.get_name()))
+
+    def _on_path(self) -> None:
+        if self._last_pose_msg is None:
+            return
+        if not self._path or self._path[-1] is not self._last_pose_msg:
+            self._path.append(self._last_pose_msg)
+        self._path_pub.publish(conv.path_msg(self._path, self._state_stamp(),
+                                             self.params.values['odom_frame_id']))
+
+    def _on_diagnostics(self) -> None:
+        values = self.ticker.diagnostic_values()
+        pred = self.ticker.prediction()
+        if pred.validity_problems:
+            level, message = 'warn', 'outside the model\'s validity: ' + '; '.join(
+                pred.validity_problems)
+        elif values['regime'] == 'straight':
+            level, message = 'ok', (f'straight: stable heading '
+                                    f'{values["stable_heading_rad"]:.4g} rad, speed '
+                                    f'{values["predicted_speed_m_s"]:.4g} m/s')
+        elif values['regime'] == 'rotating':
+            level, message = 'ok', 'rotating: no stable straight motion for this forcing'
+        else:
+            level, message = 'ok', 'still: zero forcing'
+        if self.ticker.timed_out:
+            message += ' (forcing timed out)'
+        status = conv.diagnostic_status(f'{self.get_fully_qualified_name()}: dynamics', level,
+                                        message, values, hardware_id='bd_ros simulator')
+        self._diag_pub.publish(conv.diagnostic_array([status], self._now_ns()))
+
+
+def main(args=None) -> int:
+    return run_node(DynamicsNode, 'dynamics_node',
+                    'Simulate one BD micro-robot: forcing commands in, pose, twist and odometry '
+                    'out (topics relative to the node namespace).',
+                    schema=DYNAMICS_PARAMS, args=args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
