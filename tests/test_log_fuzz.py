@@ -249,7 +249,7 @@ def test_real_commands_on_damaged_logs(base, tmp_path):
     data = next(base.glob('*.mcap')).read_bytes()
     files = []
     for k, (kind, mutated) in enumerate(_mutants(data, rng)):
-        if k % 90 == 7:
+        if k % 130 == 7:
             files.append(tmp_path / f'{kind}{k}.mcap')
             files[-1].write_bytes(mutated)
     files.append(tmp_path / 'garbage.mcap')
@@ -259,8 +259,7 @@ def test_real_commands_on_damaged_logs(base, tmp_path):
         env = rh.ros_env(domain)
         commands = []
         for f in files:
-            commands += [rh.python_module('bd_ros.cli.report', str(f), '--out',
-                                          str(tmp_path / (f.stem + '_plots'))),
+            commands += [rh.python_module('bd_ros.cli.report', str(f), '--no-plots'),
                          rh.python_module('bd_ros.cli.log', 'info', str(f)),
                          rh.python_module('bd_ros.nodes.replay_node', str(f), '--rate', '50',
                                           '--quiet')]

@@ -213,6 +213,26 @@ def test_chunks_span_at_most_the_chunk_duration(tmp_path):
     assert {c.compression for c in r._scan.chunks} == {'zstd'}
 
 
+def test_an_idle_chunk_is_flushed_after_its_duration_of_wall_time(tmp_path):
+    """A recorder that stops receiving still gets its last chunk to the disk (tick())."""
+    import ros_helpers as rh
+    w = logio.LogWriter(tmp_path / 'x.mcap', bag=False, chunk_duration_s=0.05)
+    cid = w.add_topic('/a', 'std_msgs/msg/String')
+    size0 = (tmp_path / 'x.mcap').stat().st_size
+    w.write(cid, b'\x00\x01\x00\x00\x02\x00\x00\x00a\x00', 10**9)
+    w.tick()  # too early: the chunk stays open
+    assert (tmp_path / 'x.mcap').stat().st_size == size0
+
+    def flushed():
+        w.tick()
+        return (tmp_path / 'x.mcap').stat().st_size > size0
+    rh.wait_for(flushed, timeout=5, what='the chunk on disk')
+    data = (tmp_path / 'x.mcap').read_bytes()
+    (tmp_path / 'copy.mcap').write_bytes(data)  # as if killed now
+    assert logio.repair(tmp_path / 'copy.mcap').messages == 1
+    w.close()
+
+
 def test_metadata_yaml_is_rosbag2_version_9(tmp_path):
     _write_log(tmp_path / 'run')
     doc = yaml.safe_load((tmp_path / 'run' / 'metadata.yaml').read_text())
