@@ -130,17 +130,20 @@ def _robot_config(reader: logio.LogReader) -> tuple[dict[str, Any], float]:
 def analyse(reader: logio.LogReader) -> RunAnalysis:
     """Compute the report's numbers from a log (``LogError`` if a message does not decode)."""
     t0 = reader.start_ns
+    seen: dict[str, list[int]] = {}  # topic -> [count, first, last] log time
+    for m in reader.messages():
+        s = seen.get(m.topic)
+        if s is None:
+            seen[m.topic] = [1, m.log_time_ns, m.log_time_ns]
+        else:
+            s[0] += 1
+            s[2] = m.log_time_ns
     topics = []
     for name in sorted(reader.topics):
-        info = reader.topics[name]
-        first = last = None
-        n = 0
-        for m in reader.messages([name]):
-            first = m.log_time_ns if first is None else first
-            last = m.log_time_ns
-            n += 1
+        n, first, last = seen.get(name, (0, 0, 0))
         rate = (n - 1) / ((last - first) / 1e9) if n > 1 and last > first else 0.0
-        topics.append({'name': name, 'type': info.type_name, 'count': n, 'rate_hz': rate})
+        topics.append({'name': name, 'type': reader.topics[name].type_name, 'count': n,
+                       'rate_hz': rate})
     end_s = reader.duration_ns / 1e9
 
     pose_topic = _find_topic(reader, 'pose', ['geometry_msgs/msg/PoseStamped'])

@@ -25,6 +25,8 @@ from bd_ros import logio
 
 #: Replayed publishers keep at least this many messages, so fast replays lose none.
 MIN_REPLAY_DEPTH = 100
+#: The last part of each wait that is spun rather than slept, s.
+SPIN_S = 0.0002
 
 
 @dataclasses.dataclass
@@ -183,7 +185,11 @@ class ReplayNode:
         self.clock_pub.publish(msg)
 
     def _sleep_until(self, target: float, wall0: float, log0: int) -> None:
-        """Sleep to the wall time ``target`` (publishing /clock meanwhile), busy-wait the end."""
+        """Sleep to the wall time ``target``, publishing /clock meanwhile.
+
+        Sleeps to within ``SPIN_S`` of the target and spins the rest: ``time.sleep`` wakes
+        ~0.1 ms late, the spin makes the typical error a few microseconds for little CPU.
+        """
         period = 1.0 / self.args.clock if self.clock_pub else None
         while not self.stopped:
             now = time.monotonic()
@@ -193,7 +199,7 @@ class ReplayNode:
             left = target - now
             if left <= 0:
                 return
-            nap = left - 0.0005
+            nap = left - SPIN_S
             if self.clock_pub:
                 nap = min(nap, self._next_clock - now)
             if nap > 0:
