@@ -29,6 +29,9 @@ TIMEOUT = 120
 def _env() -> dict[str, str]:
     env = dict(os.environ)
     env.pop('PYTHONWARNINGS', None)
+    # This tree's code, whatever the venv's editable install points at.
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [
+        p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
@@ -438,7 +441,7 @@ def test_same_file_gives_the_node_and_bd_sim_the_same_robot(tmp_path):
 
 # --------------------------------------------------------------------- warnings, progress
 def test_validity_warnings_one_line_each_on_stderr():
-    r = run('--dimensionless', '--delta', 0.3, '--eps', 0.3, '--duration', 10, '--json')
+    r = call('--dimensionless', '--delta', 0.3, '--eps', 0.3, '--duration', 10, '--json')
     assert r.returncode == 0, r.stderr
     lines = r.stderr.splitlines()
     assert len(lines) == 2, r.stderr
@@ -446,6 +449,15 @@ def test_validity_warnings_one_line_each_on_stderr():
     assert any('delta' in line for line in lines) and any('m*|g|' in line for line in lines)
     d = json.loads(r.stdout)
     assert len(d['validity_problems']) == 2
+
+
+def test_warns_when_the_dynamics_node_would_refuse_the_forcing():
+    r = call('--config', CONFIG, '--a', 600, '--duration', 1, '--json')
+    assert r.returncode == 0
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith('bd-sim: warning:')
+    assert 'max_amplitude_m_s2' in lines[0]
+    assert call('--config', CONFIG, '--a', 400, '--duration', 1).stderr == ''
 
 
 def test_progress_only_on_stderr_for_long_full_runs():
@@ -543,13 +555,12 @@ def test_bad_input_exits_nonzero_with_one_line(bad_dir, case):
 
 
 def test_bad_input_through_the_installed_script(bad_dir):
-    """The console script's exit status and stderr, for each kind of failure: argparse,
-    the config file, a rule of the core, the forcing file."""
-    cases = ['unknown flag', 'malformed config', 'overlapping spheres', 'forcing order 0']
-    for pair in (cases[:2], cases[2:]):            # two at a time (2 cores)
-        procs = [start(*[a.format(tmp=bad_dir) for a in BAD_INPUT[c][0]]) for c in pair]
-        for c, proc in zip(pair, procs):
-            check_one_line_error(finish(proc), BAD_INPUT[c][1])
+    """The console script's exit status and stderr, for a failure in argparse and one in a
+    rule of the core (the others take the same path: see the in-process cases above)."""
+    cases = ['unknown flag', 'overlapping spheres']
+    procs = [start(*[a.format(tmp=bad_dir) for a in BAD_INPUT[c][0]]) for c in cases]
+    for c, proc in zip(cases, procs):
+        check_one_line_error(finish(proc), BAD_INPUT[c][1])
 
 
 def test_help_explains_units():

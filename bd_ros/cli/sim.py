@@ -19,9 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
 PROG = 'bd-sim'
@@ -142,6 +143,7 @@ class Case:
     elliptic: tuple[float, float] | None
     robot: Any = None               # core.params.RobotParams (SI mode)
     config: str | None = None
+    notes: list[str] = field(default_factory=list)   # warnings beyond the model's validity
     length_scale: float = 1.0       # m per L (1 in dimensionless mode)
     omega: float = 1.0              # rad/s (1 in dimensionless mode)
 
@@ -221,8 +223,9 @@ def _si_case(args) -> Case:
         raise UsageError(f'{where}invalid robot: {exc}') from None
     harmonics = _load_forcing_file(args.forcing_file) if args.forcing_file else None
     # The dynamics node's construction: same robot, forcing command and initial pose.
+    third = 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
     sim = Simulator(robot, values['model'],
-                    (values['forcing_a_m_s2'], values['forcing_b_m_s2'], None),
+                    (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[third]),
                     (values['initial_x_m'], values['initial_y_m'],
                      values['initial_heading_rad']),
                     harmonics=harmonics)
@@ -231,7 +234,16 @@ def _si_case(args) -> Case:
         raise UsageError(f'--duration must be > 0 s, got {duration!r}')
     L = robot.rest_length_m
     x_m, y_m, heading = sim.pose
-    return Case(mode='si', model=values['model'], p=sim.params, forcing=sim.forcing,
+    notes = []
+    limits = [('forcing_a_m_s2', 'max_amplitude_m_s2'), ('forcing_b_m_s2', 'max_amplitude_m_s2'),
+              (third, 'max_rod_amplitude_m' if third == 'rod_amplitude_m'
+               else 'max_stiffness_n_m')]
+    for name, limit in limits:
+        if harmonics is None or name == third:
+            if abs(values[name]) > values[limit]:
+                notes.append(f'the dynamics node would refuse this forcing: |{name}| = '
+                             f'{abs(values[name]):g} > {limit} = {values[limit]:g}')
+    return Case(mode='si', model=values['model'], p=sim.params, forcing=sim.forcing, notes=notes,
                 state0=(x_m / L, y_m / L, heading), tau_end=duration * robot.omega_rad_s,
                 elliptic=None if harmonics is not None else (values['forcing_a_m_s2'],
                                                              values['forcing_b_m_s2']),
@@ -608,8 +620,8 @@ def _run(argv: Sequence[str] | None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always', ModelValidityWarning)
         case.p.warn_if_invalid(case.forcing.g_max)
-    for w in caught:
-        print(f'{PROG}: warning: {str(w.message).splitlines()[0]}', file=sys.stderr)
+    for msg in [str(w.message) for w in caught] + case.notes:
+        print(f'{PROG}: warning: {" ".join(msg.split())}', file=sys.stderr)
     desc = describe(case)
     if args.compare:
         runs = {m: summarise(case, run_model(case, m, _progress_for(case, args, m)))
@@ -650,6 +662,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``bd-sim``: 0, 2 for bad input (one line on stderr), 1 if a run fails."""
     try:
         return _run(argv)
+    except BrokenPipeError:                   # e.g. piped into head: not an error of ours
+        try:
+            sys.stdout = open(os.devnull, 'w')   # nothing more to flush at exit
+        except OSError:
+            pass
+        return 0
     except (ValueError, OSError) as exc:      # bad input: config, flags, forcing, parameters
         print(f'{PROG}: error: {_one_line(exc)}', file=sys.stderr)
         return 2
