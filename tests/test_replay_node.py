@@ -144,11 +144,14 @@ def test_rate_10_is_ten_times_faster(domain, tmp_path, log):
     received = [t for t, _ in got['messages']['/pose']]
     pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
     assert len(received) == len(pose_log)
-    span_ratio = (pose_log[-1] - pose_log[0]) / (received[-1] - received[0])
-    slack = 0.3e9 / 10 + jitter.p99_ns  # 0.3 s of log is 30 ms of replay
-    assert 9.5 < span_ratio < 10.5 or abs(
-        (received[-1] - received[0]) - (pose_log[-1] - pose_log[0]) / 10) < slack, span_ratio
-    p99 = np.percentile(interval_errors(received, pose_log, 10.0), 99)
+    # Ten times faster: the whole replay takes a tenth of the recorded span (within 5%, plus
+    # what the machine's scheduling adds), and each interval is a tenth of the recorded one.
+    replay_span = received[-1] - received[0]
+    want_span = (pose_log[-1] - pose_log[0]) / 10
+    assert abs(replay_span - want_span) < 0.05 * want_span + 2 * jitter.p99_ns, \
+        (replay_span, want_span, jitter.p99_ns)
+    errors = interval_errors(received, pose_log, 10.0)
+    p99 = np.percentile(errors, 99)
     assert p99 < 2e6 + jitter.p99_ns, (p99, jitter.p99_ns)
 
 
