@@ -91,8 +91,9 @@ class SchedulerJitter:
 
     The replay's timing can be no better than the machine's scheduling: on a loaded machine
     (other jobs, a hypervisor taking the CPU away) wake-ups come late by milliseconds whatever
-    the program does. The timing assertions allow the spec's 2 ms *plus* that p99 lateness, which
-    is ~0.1 ms on an idle machine.
+    the program does. An interval error is the difference of two wake-ups' lateness, so the
+    timing assertions allow the spec's 2 ms plus twice that p99 lateness (~0.2 ms on an idle
+    machine).
     """
 
     def __enter__(self):
@@ -132,7 +133,7 @@ def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
     pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
     errors = interval_errors([t for t, _ in got['messages']['/pose']], pose_log, 1.0)
     p99 = np.percentile(errors, 99)
-    assert p99 < 2e6 + jitter.p99_ns, (p99, jitter.p99_ns)
+    assert p99 < 2e6 + 2 * jitter.p99_ns, (p99, jitter.p99_ns)
     assert got['publisher_qos']['/goal_pose'][0]['durability'] == 'transient_local'
     assert got['publisher_qos']['/pose'][0]['reliability'] == 'reliable'
     assert 'replay:' in progress and '100.0%' in progress and 'Traceback' not in progress
@@ -152,7 +153,7 @@ def test_rate_10_is_ten_times_faster(domain, tmp_path, log):
         (replay_span, want_span, jitter.p99_ns)
     errors = interval_errors(received, pose_log, 10.0)
     p99 = np.percentile(errors, 99)
-    assert p99 < 2e6 + jitter.p99_ns, (p99, jitter.p99_ns)
+    assert p99 < 2e6 + 2 * jitter.p99_ns, (p99, jitter.p99_ns)
 
 
 def test_topics_start_offset_and_clock(domain, tmp_path, log):
