@@ -131,7 +131,10 @@ def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
         assert len(received) == len(recorded), topic
         assert [bytes.fromhex(h) for _, h in received] == [m.data for m in recorded]
     pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
-    errors = interval_errors([t for t, _ in got['messages']['/pose']], pose_log, 1.0)
+    received = [t for t, _ in got['messages']['/pose']]
+    want_span = pose_log[-1] - pose_log[0]
+    assert abs((received[-1] - received[0]) - want_span) < 0.02 * want_span + 2 * jitter.p99_ns
+    errors = interval_errors(received, pose_log, 1.0)
     p99 = np.percentile(errors, 99)
     assert p99 < 2e6 + 2 * jitter.p99_ns, (p99, jitter.p99_ns)
     assert got['publisher_qos']['/goal_pose'][0]['durability'] == 'transient_local'
