@@ -792,7 +792,7 @@ def _scan_chunk_records(raw: bytes, scan: _Scan, messages: list | None, base: in
         _handle_record(op, _Buf(raw, body, end, base), scan, True, messages, base + rec)
 
 
-def _read_chunk_header(b: _Buf, body_start: int) -> _Chunk:
+def _read_chunk_header(b: _Buf) -> _Chunk:
     start_ns, end_ns, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
     compression = b.string()
     length = b.u64()
@@ -828,7 +828,7 @@ def _scan_file(data, strict: bool) -> _Scan:
                     raise _Corrupt('second header record', rec)
                 scan.profile, scan.library = b.string(), b.string()
             elif op == 0x06:
-                chunk = _read_chunk_header(b, body)
+                chunk = _read_chunk_header(b)
                 try:
                     raw = _decompress(chunk.compression,
                                       bytes(data[chunk.offset:chunk.offset + chunk.length]),
@@ -989,6 +989,11 @@ class LogReader:
     @property
     def duration_ns(self) -> int:
         return self.end_ns - self.start_ns
+
+    @property
+    def chunks(self) -> list:
+        """The chunks in file order (``start_ns``, ``end_ns``, ``compression``, sizes)."""
+        return list(self._scan.chunks)
 
     def counts(self) -> dict[str, int]:
         """Messages per topic name."""

@@ -208,9 +208,9 @@ def test_round_trip_counts_values_times_and_metadata(tmp_path):
 def test_chunks_span_at_most_the_chunk_duration(tmp_path):
     _write_log(tmp_path / 'run', n=200, chunk_duration_s=0.5)
     r = logio.LogReader(tmp_path / 'run')
-    spans = [(c.end_ns - c.start_ns) / 1e9 for c in r._scan.chunks]
+    spans = [(c.end_ns - c.start_ns) / 1e9 for c in r.chunks]
     assert len(spans) >= 7 and max(spans) < 0.5
-    assert {c.compression for c in r._scan.chunks} == {'zstd'}
+    assert {c.compression for c in r.chunks} == {'zstd'}
 
 
 def test_an_idle_chunk_is_flushed_after_its_duration_of_wall_time(tmp_path):
@@ -316,12 +316,12 @@ def test_bad_logs_give_one_line_errors(tmp_path):
 def test_repair_keeps_every_complete_chunk(tmp_path):
     _write_log(tmp_path / 'run', n=200, chunk_duration_s=0.5)
     full = logio.LogReader(tmp_path / 'run')
-    chunk_ends = sorted(c.offset + c.length for c in full._scan.chunks)
+    chunk_ends = sorted(c.offset + c.length for c in full.chunks)
     mcap_file = tmp_path / 'run' / 'run_0.mcap'
     data = mcap_file.read_bytes()
     # Cut inside the fourth chunk, as a SIGKILL would: the first three survive.
     cut = (chunk_ends[2] + chunk_ends[3]) // 2
-    kept = [m for m in full.messages() if m.log_time_ns <= full._scan.chunks[2].end_ns]
+    kept = [m for m in full.messages() if m.log_time_ns <= full.chunks[2].end_ns]
     mcap_file.write_bytes(data[:cut])
     (tmp_path / 'run' / 'metadata.yaml').unlink()
     with pytest.raises(logio.LogError, match='repair'):

@@ -22,8 +22,8 @@ def info_text(reader: logio.LogReader) -> str:
              f'profile:   {reader.profile or "-"}; library: {reader.library or "-"}',
              f'duration:  {reader.duration_ns / 1e9:.3f} s '
              f'(log time {reader.start_ns} .. {reader.end_ns} ns)',
-             f'messages:  {reader.message_count} in {len(reader._scan.chunks)} chunks '
-             f'({", ".join(sorted({c.compression or "none" for c in reader._scan.chunks})) or "-"})']
+             f'messages:  {reader.message_count} in {len(reader.chunks)} chunks '
+             f'({", ".join(sorted({c.compression or "none" for c in reader.chunks})) or "-"})']
     w = max([5] + [len(t.name) for t in reader.channels.values()])
     lines.append('')
     lines.append(f'{"topic":<{w}}  {"count":>7}  {"qos":<24}  type')

@@ -52,7 +52,7 @@ def _duration_dict(duration) -> dict[str, int]:
 
 
 def qos_profile_to_dict(qos: QoSProfile) -> dict:
-    """An rclpy ``QoSProfile`` in rosbag2's version-9 form (see :func:`logio.default_qos_profile`)."""
+    """An rclpy ``QoSProfile`` in rosbag2's version-9 form (see logio.default_qos_profile)."""
     return {
         'history': qos.history.name.lower(),
         'depth': int(qos.depth),
@@ -150,7 +150,8 @@ class RecorderNode(Node):
         decls = [
             ('topics', DEFAULT_TOPICS,
              desc('topics to record (relative names resolve in the node namespace); a topic '
-                  'appearing late is picked up by the rescan', ParameterType.PARAMETER_STRING_ARRAY)),
+                  'appearing late is picked up by the rescan',
+                  ParameterType.PARAMETER_STRING_ARRAY)),
             ('output', '', desc('bag directory (or .mcap file with output_format mcap); '
                                 'default bd_run_<date>_<time> in the working directory',
                                 ParameterType.PARAMETER_STRING)),
