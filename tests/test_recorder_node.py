@@ -211,3 +211,13 @@ def test_sigkill_then_repair_keeps_everything_before_the_last_chunk(domain, tmp_
     with open(out / 'metadata.yaml') as f:
         info = yaml.safe_load(f)['rosbag2_bagfile_information']
     assert info['message_count'] == sum(counts.values())
+
+
+def test_help_prints_parameters_and_records_nothing(tmp_path):
+    import subprocess
+    res = subprocess.run(rh.python_module('bd_ros.nodes.recorder_node', '--help'),
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path,
+                         env=rh.ros_env(0))
+    assert res.returncode == 0 and 'chunk_duration_s' in res.stdout and 'bd-log repair' in \
+        res.stdout
+    assert list(tmp_path.iterdir()) == []

@@ -357,8 +357,32 @@ def _make_executor():
         return SingleThreadedExecutor()
 
 
+USAGE = """usage: recorder_node [--help] [--ros-args -p NAME:=VALUE ...]
+
+Record the bd_ros topics into an MCAP log until SIGINT/SIGTERM (exit 0; 2 for an unwritable
+output or a bad parameter). Parameters (read-only, set with -p):
+  topics            string[]  topics to record; default: {topics}
+  output            string    bag directory or .mcap file; default bd_run_<date>_<time>
+  output_format     string    bag (directory with metadata.yaml) | mcap (bare file)
+  chunk_duration_s  double    longest chunk, s (at most this much lost on SIGKILL); default 1.0
+  chunk_size_bytes  integer   largest uncompressed chunk; default 4194304
+  compression       string    zstd | lz4 | none
+  rescan_period_s   double    graph rescan period for late topics, s; default 0.5
+  queue_depth       integer   subscription history depth; default 1000
+  run_config_file   string    --params-file YAML of the robot nodes, stored in the log
+  query_nodes       string[]  nodes whose parameters are stored; default: {nodes}
+Repair a log of a killed recorder with: bd-log repair <log>
+"""
+
+
 def main(args=None) -> int:
     """Entry point: record until SIGINT/SIGTERM, then finish the file; exit status 0 or 2."""
+    from rclpy.utilities import remove_ros_args
+    plain = remove_ros_args(sys.argv if args is None else args)[1:]
+    if '-h' in plain or '--help' in plain:
+        print(USAGE.format(topics=', '.join(DEFAULT_TOPICS),
+                           nodes=', '.join(DEFAULT_QUERY_NODES)), end='')
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
