@@ -299,7 +299,8 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     ax.set_xlabel('x (um)')
     ax.set_ylabel('y (um)')
     ax.set_title('Trajectory of the centre of reaction')
-    ax.legend(loc='best', fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc='best', fontsize=9)
     written.append(_save(fig, out_dir / 'trajectory.png', plt))
 
     fig, ax = plt.subplots(figsize=(9, 5))
@@ -370,9 +371,15 @@ def _draw_dumbbells(ax, a: RunAnalysis, x, y, h, Circle) -> None:
     label += ', to scale' if scale == 1.0 else f', drawn x{scale:.2g}'
     label += ', spheres enlarged' if enlarged else ''
     picks = np.unique(np.linspace(0, len(x) - 1, 5).round().astype(int))
-    for j, i in enumerate(picks):
+    drawn: list[tuple] = []
+    for i in picks:
         n = np.array([math.cos(h[i]), math.sin(h[i])])
         c = np.array([x[i], y[i]])
+        if any(np.hypot(*(c - c0)) < 0.05 * scale * footprint and abs(h[i] - h0) < 0.05
+               for c0, h0 in drawn):
+            continue  # a robot at rest: one drawing, not five on top of each other
+        j = len(drawn)
+        drawn.append((c, h[i]))
         p1 = c + scale * length * r2 / (r1 + r2) * n
         p2 = c - scale * length * r1 / (r1 + r2) * n
         ax.plot([p1[0], p2[0]], [p1[1], p2[1]], '-', color='0.35', lw=1.2,
