@@ -74,12 +74,14 @@ def publisher_main(argv) -> int:
     p.add_argument('--rate', type=float, required=True)
     p.add_argument('--duration', type=float, required=True)
     p.add_argument('--topics', type=int, required=True)
+    p.add_argument('--first-topic', type=int, default=0)
     a = p.parse_args(argv)
     rclpy.init()
-    node = rclpy.create_node('bench_publisher')
+    node = rclpy.create_node(f'bench_publisher_{a.first_topic}')
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                      reliability=ReliabilityPolicy.RELIABLE)
-    pubs = [node.create_publisher(PoseStamped, f'bench_{k}', qos) for k in range(a.topics)]
+    pubs = [node.create_publisher(PoseStamped, f'bench_{k}', qos)
+            for k in range(a.first_topic, a.first_topic + a.topics)]
     msg = PoseStamped()
     msg.header.frame_id = 'odom'
     deadline = time.monotonic() + 20
@@ -132,7 +134,8 @@ def receiver_main(argv) -> int:
 
 # --- benchmarks --------------------------------------------------------------------------------
 
-def bench_recorder(rate: float, duration: float, topics: int, domain_id: int, tmp: Path) -> dict:
+def bench_recorder(rate: float, duration: float, topics: int, domain_id: int, tmp: Path,
+                   publishers: int = 1) -> dict:
     from bd_ros import logio
     out = tmp / f'rec_{int(rate)}.mcap'
     env = _env(domain_id)
@@ -145,22 +148,28 @@ def bench_recorder(rate: float, duration: float, topics: int, domain_id: int, tm
     try:
         _wait_line(rec, 'recording to', 30)
         _drain(rec)
-        pub = subprocess.Popen([sys.executable, __file__, 'publish', '--rate', str(rate),
-                                '--duration', str(duration), '--topics', str(topics)],
-                               env=env, cwd=REPO, stderr=subprocess.PIPE, text=True)
-        _wait_line(pub, 'publisher: start', 40)
+        per = topics // publishers
+        pubs = [subprocess.Popen([sys.executable, __file__, 'publish',
+                                  '--rate', str(rate / publishers), '--duration', str(duration),
+                                  '--topics', str(per), '--first-topic', str(k * per)],
+                                 env=env, cwd=REPO, stderr=subprocess.PIPE, text=True)
+                for k in range(publishers)]
+        for pub in pubs:
+            _wait_line(pub, 'publisher: start', 40)
         cpu0, wall0 = _cpu_seconds(rec.pid), time.monotonic()
-        done = _wait_line(pub, 'publisher: done', duration * 5 + 30).split()
+        dones = [_wait_line(pub, 'publisher: done', duration * 5 + 30).split() for pub in pubs]
         cpu1, wall1 = _cpu_seconds(rec.pid), time.monotonic()
-        _wait_line(pub, 'publisher: acked', 30)
-        pub.wait(timeout=30)
+        for pub in pubs:
+            _wait_line(pub, 'publisher: acked', 30)
+            pub.wait(timeout=30)
         rec.send_signal(signal.SIGINT)
         rec.wait(timeout=30)
     finally:
         for proc in (rec,):
             if proc.poll() is None:
                 proc.kill()
-    sent, elapsed = int(done[2]), float(done[3])
+    sent = sum(int(d[2]) for d in dones)
+    elapsed = max(float(d[3]) for d in dones)
     recorded = logio.LogReader(out).message_count
     return {'target_rate': rate, 'offered_rate': sent / elapsed, 'sent': sent,
             'recorded': recorded, 'lost': sent - recorded,
@@ -219,7 +228,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--rates', type=float, nargs='+', default=[2000, 5000, 8000, 10000])
     p.add_argument('--duration', type=float, default=5.0, help='publishing time per rate, s')
-    p.add_argument('--topics', type=int, default=5)
+    p.add_argument('--topics', type=int, default=6)
+    p.add_argument('--publishers', type=int, default=2,
+                   help='publisher processes sharing the topics (one cannot offer 10k msg/s)')
     p.add_argument('--replay-duration', type=float, default=10.0)
     p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 97)))
     p.add_argument('--json', help='also write the results here')
@@ -231,7 +242,7 @@ def main(argv=None) -> int:
         print(f'{"target":>8} {"offered":>9} {"sent":>7} {"recorded":>9} {"lost":>5} '
               f'{"recorder CPU":>13}')
         for rate in a.rates:
-            r = bench_recorder(rate, a.duration, a.topics, a.domain_id, tmp)
+            r = bench_recorder(rate, a.duration, a.topics, a.domain_id, tmp, a.publishers)
             results['recorder'].append(r)
             print(f'{r["target_rate"]:>8.0f} {r["offered_rate"]:>9.0f} {r["sent"]:>7} '
                   f'{r["recorded"]:>9} {r["lost"]:>5} {r["recorder_cpu_percent"]:>12.1f}%',
