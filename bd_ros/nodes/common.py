@@ -40,7 +40,8 @@ EXIT_OK = 0
 EXIT_BAD_PARAMETERS = 2
 
 _PARAM_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
-                bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING}
+                bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
+                list: ParameterType.PARAMETER_STRING_ARRAY}
 _INT64 = (-2 ** 63, 2 ** 63 - 1)
 
 #: A node-specific rule on a whole parameter set: returns a reason, or ``None`` if it holds.
@@ -201,6 +202,8 @@ def schema_help(schema: Iterable[ParamSpec]) -> str:
     for s in schema:
         default = repr(s.default) if s.type is str else f'{s.default!r}'.lower() \
             if s.type is bool else f'{s.default:g}' if s.type is float else str(s.default)
+        if s.type is list:
+            default = '[' + ', '.join(s.default) + ']'
         units = f' {s.units}' if s.units else ''
         rng = f' {s.range_text}' if s.range_text else ''
         ro = ' (read-only)' if s.read_only else ''
