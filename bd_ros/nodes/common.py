@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -222,41 +223,65 @@ def make_arg_parser(prog: str, description: str,
 
 def run_node(make_node: Callable[[], Node], prog: str, description: str,
              schema: Iterable[ParamSpec] = (), args: Sequence[str] | None = None,
-             parser: argparse.ArgumentParser | None = None) -> int:
+             parser: argparse.ArgumentParser | None = None,
+             fast_exit: bool | None = None) -> int:
     """Run one node until SIGINT/SIGTERM or shutdown; return the exit status.
 
     ``--help`` (and any non-ROS argument error) is handled by argparse before ``rclpy.init``,
-    so ``dynamics_node --help`` needs no ROS graph. ``make_node`` runs after ``rclpy.init``; a
+    so ``dynamics_node --help`` needs no ROS graph. ``make_node(context=context)`` (a Node
+    subclass passing ``**kwargs`` on to ``Node.__init__``) runs after ``rclpy.init``; a
     ``ValueError`` from it (bad parameters) is printed as one line and gives
     :data:`EXIT_BAD_PARAMETERS`. rclpy's signal handlers (SIGINT and SIGTERM) shut the context
-    down, which wakes the executor; the node is then destroyed and the status is 0.
+    down, which wakes the executor; the node and the context are then destroyed and the status
+    is 0.
+
+    ``fast_exit`` (default: when ``args`` is None, i.e. running as the program) ends the process
+    with ``os._exit`` once every ROS resource is released: the interpreter's own teardown of
+    numpy/scipy takes ~0.7 s (over 2 s on a loaded machine), which a supervisor sending SIGTERM
+    should not have to wait for. Pass ``fast_exit=False`` to call this in-process.
     """
     argv = list(sys.argv if args is None else args)
+    if fast_exit is None:
+        fast_exit = args is None
     parser = parser or make_arg_parser(prog, description, schema)
     parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    # The default context: rclpy's SIGINT/SIGTERM handlers shut down that one.
     rclpy.init(args=argv)
+    context = rclpy.utilities.get_default_context()
+    status = EXIT_OK
     node = None
     try:
         try:
-            node = make_node()
+            node = make_node(context=context)
         except ValueError as exc:
             print(f'{prog}: {exc}', file=sys.stderr)
-            return EXIT_BAD_PARAMETERS
-        executor = SingleThreadedExecutor()
+            status = EXIT_BAD_PARAMETERS
+            return status
+        executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except Exception:
+            # A callback that was running when the signal shut the context down fails on its
+            # next publish; that is part of a clean shutdown, anything else is not.
+            if context.ok():
+                raise
         finally:
             executor.shutdown(timeout_sec=0.5)
-        return EXIT_OK
+        return status
     except KeyboardInterrupt:
-        return EXIT_OK
+        return status
     finally:
         if node is not None:
             try:
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - best effort at exit, the status is what matters
                 pass
-        rclpy.try_shutdown()
+        context.try_shutdown()
+        context.destroy()
+        if fast_exit:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(status)

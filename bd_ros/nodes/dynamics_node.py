@@ -112,7 +112,8 @@ class DynamicsTicker:
         self.limits.check(*initial_forcing(self.values))
         self.rejected_commands = 0
         self.last_rejection = ''
-        self.last_tick_ns: int | None = None
+        self.state_ns: int | None = None        # node-clock time of the state
+        self.last_tick_ns: int | None = None    # node-clock time of the last tick
         self.sim_time_s = 0.0           # simulated seconds integrated so far
         self.timed_out = False          # the watchdog zeroed the forcing
         self._events: list[_Event] = []
@@ -163,12 +164,30 @@ class DynamicsTicker:
             self._prediction = None
 
     # ------------------------------------------------------------------ stepping
+    @property
+    def max_step_ns(self) -> int | None:
+        """Most simulated time one tick integrates: unlimited for the averaged models (their
+        steps are cheap and exact however long); four tick periods for the full model, so a
+        model slower than the clock makes the state lag (and says so) instead of making every
+        tick longer than the last."""
+        if self.sim.model != 'full':
+            return None
+        return int(4 * _NS / self.values['update_rate_hz'])
+
+    @property
+    def lag_s(self) -> float:
+        """How far the state is behind the last tick's clock time (0 unless the full model
+        cannot keep up)."""
+        if self.state_ns is None or self.last_tick_ns is None:
+            return 0.0
+        return (self.last_tick_ns - self.state_ns) / _NS
+
     def _advance_to(self, t_ns: int) -> None:
-        dt_ns = t_ns - self._t_ns
+        dt_ns = t_ns - self.state_ns
         if dt_ns > 0:
             self.sim.advance(dt_ns / _NS)
             self.sim_time_s += dt_ns / _NS
-            self._t_ns = t_ns
+            self.state_ns = t_ns
 
     def _set_forcing(self, forcing) -> None:
         if tuple(forcing) != self.sim.forcing_command:
@@ -188,30 +207,35 @@ class DynamicsTicker:
             self.timed_out = False
 
     def tick(self, now_ns: int) -> bool:
-        """Advance to node-clock time ``now_ns``, applying what arrived since the last tick.
+        """Advance the state to node-clock time ``now_ns``, applying what arrived meanwhile.
 
-        The first tick only sets the time origin. A clock that jumps back (a replayed or reset
-        ``/clock``) restarts the origin without integrating. Returns True if the state is that
-        of ``now_ns`` (always, except before the clock has started: ``now_ns == 0``).
+        Each command takes effect at the time it arrived (clamped to the interval being
+        integrated). The first tick only sets the time origin; a clock that jumps back (a
+        replayed or restarted ``/clock``) restarts it without integrating. Returns False
+        before the clock has started (``now_ns == 0``, e.g. no ``/clock`` received yet).
         """
         if now_ns <= 0:
             return False
-        if self.last_tick_ns is None or now_ns < self.last_tick_ns:
-            self.last_tick_ns = now_ns
+        if self.state_ns is None or now_ns < self.state_ns:
+            self.state_ns = now_ns
+            for ev in self._events:
+                ev.t_ns = min(ev.t_ns, now_ns)
             if self._last_command_ns is None or self._last_command_ns > now_ns:
                 self._last_command_ns = now_ns
-        self._t_ns = self.last_tick_ns
-        events, self._events = sorted(self._events, key=lambda e: e.t_ns), []
-        timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
-        for ev in events:
-            t = min(max(ev.t_ns, self._t_ns), now_ns)
-            self._watchdog(timeout_ns, t)
-            self._advance_to(t)
-            ev.t_ns = t
-            self._apply(ev)
-        self._watchdog(timeout_ns, now_ns)
-        self._advance_to(now_ns)
         self.last_tick_ns = now_ns
+        target = now_ns
+        if self.max_step_ns is not None:
+            target = min(target, self.state_ns + self.max_step_ns)
+        timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
+        self._events.sort(key=lambda e: e.t_ns)
+        while self._events and self._events[0].t_ns <= target:
+            ev = self._events.pop(0)
+            ev.t_ns = max(ev.t_ns, self.state_ns)
+            self._watchdog(timeout_ns, ev.t_ns)
+            self._advance_to(ev.t_ns)
+            self._apply(ev)
+        self._watchdog(timeout_ns, target)
+        self._advance_to(target)
         return True
 
     def _watchdog(self, timeout_ns: int, until_ns: int) -> None:
@@ -220,7 +244,7 @@ class DynamicsTicker:
             return
         expiry = self._last_command_ns + timeout_ns
         if expiry <= until_ns:
-            self._advance_to(max(expiry, self._t_ns))
+            self._advance_to(max(expiry, self.state_ns))
             a, b, third = self.sim.forcing_command
             self._set_forcing((0.0, 0.0, third))
             self.timed_out = True
@@ -320,7 +344,14 @@ class DynamicsNode(Node):
         # A stalled process (suspended, overloaded) resumes without a huge jump of time.
         wall_ns = min(now - self._last_steady_ns, _NS // 4)
         self._last_steady_ns = now
-        self._sim_ns += max(1, int(round(wall_ns * self.params.values['real_time_factor'])))
+        target = self._sim_ns + max(1, int(round(wall_ns * self.params.values['real_time_factor'])))
+        # A model slower than real_time_factor slows time down rather than lagging behind it.
+        state, step = self.ticker.state_ns, self.ticker.max_step_ns
+        if state is not None and step is not None:
+            target = min(target, state + step)
+        if target <= self._sim_ns:
+            return
+        self._sim_ns = target
         msg = ClockMsg(clock=conv.ns_to_stamp(self._sim_ns))
         self._sim_time.clock_callback(msg)
         self._clock_pub.publish(msg)
@@ -328,8 +359,10 @@ class DynamicsNode(Node):
     def _clock_step_hz(self) -> float:
         v = self.params.values
         rate = v['update_rate_hz'] * v['real_time_factor']
-        # /clock granularity: at least 10 Hz of wall time, at most what ticks need.
-        return min(max(rate, 10.0), max(1000.0, v['update_rate_hz']))
+        # /clock steps: what the ticks need, but at least 10 Hz of wall time (other nodes see
+        # time move) and at most 200 Hz unless the tick rate is higher (at real_time_factor
+        # 100 a 50 Hz tick would need 5000 steps a second: ticks then integrate longer steps).
+        return min(max(rate, 10.0), max(200.0, v['update_rate_hz']))
 
     def _make_timers(self, changed: set[str]) -> None:
         v = self.params.values
@@ -418,17 +451,21 @@ class DynamicsNode(Node):
             self._make_timers(changed)
             self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
         was_timed_out = self.ticker.timed_out
-        now = self._now_ns()
-        if not self.ticker.tick(now):
+        if not self.ticker.tick(self._now_ns()):
             return
         if self.ticker.timed_out and not was_timed_out:
             self.get_logger().warning(
                 f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
                 f'forcing set to zero')
+        lag = self.ticker.lag_s
+        if lag > 0.0:
+            self._warnings.warn('lag', f'the {self.ticker.sim.model} model is slower than the '
+                                       f'clock: the state lags it by {lag:.3g} s (stamps show '
+                                       f'the state\'s time)')
         v = self.params.values
         sim = self.ticker.sim
         pose, twist = sim.pose, sim.body_twist
-        stamp = conv.ns_to_stamp(now)
+        stamp = conv.ns_to_stamp(self.ticker.state_ns)
         self._last_pose_msg = conv.pose_stamped(pose, stamp, v['odom_frame_id'])
         self._pose_pub.publish(self._last_pose_msg)
         self._twist_pub.publish(conv.twist_stamped(twist, stamp, v['base_frame_id']))
@@ -436,11 +473,10 @@ class DynamicsNode(Node):
                                              v['base_frame_id']))
 
     def _state_stamp(self):
-        last = self.ticker.last_tick_ns
-        return conv.ns_to_stamp(last if last is not None else self._now_ns())
+        return conv.ns_to_stamp(self.ticker.state_ns)
 
     def _on_markers(self) -> None:
-        if self.ticker.last_tick_ns is None:
+        if self.ticker.state_ns is None:
             return
         sim, v = self.ticker.sim, self.params.values
         self._marker_pub.publish(conv.dumbbell_markers(

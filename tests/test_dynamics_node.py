@@ -1,0 +1,679 @@
+"""The dynamics node (issue 3) as users run it: real processes, real DDS on loopback.
+
+Every node runs as its own process started through the installed console script
+(``dynamics_node``, what ``ros2 run bd_ros dynamics_node`` starts), on a ``ROS_DOMAIN_ID``
+leased for this test run. A client node in the pytest process (its own rclpy context, spun in a
+thread) publishes commands, calls services and records what the node publishes. Expected
+motion is computed with the core (``mean_rates_si``, ``integrate_averaged``, ``Simulator``),
+never copied from the node's output.
+
+The long-run accuracy check (10,000 ticks) runs the node's own tick logic,
+:class:`bd_ros.nodes.dynamics_node.DynamicsTicker`, in-process with jittered tick times: that is
+exactly what the node's timer callback executes between DDS input and output.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import os
+import random
+import re
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped  # noqa: E402
+from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
+
+from bd_ros import conversions as conv  # noqa: E402
+from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
+from bd_ros.core.averaged import integrate_averaged  # noqa: E402
+from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
+from bd_ros.nodes.dynamics_node import DynamicsTicker  # noqa: E402
+from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
+
+#: A fast robot for tests: 10x the default excess mass, so that at a forcing of (100, 40) m/s^2
+#: it turns with a time constant of about 0.9 s and moves at a few um/s (valid model).
+FAST = {'excess_mass_kg': 8e-11}
+FORCING = (100.0, 40.0, 9.5e-6)
+TIMEOUT = 20.0          # s, for start-up (imports and discovery on a loaded 2-core machine)
+WAIT = 8.0              # s, for anything once the graph is up
+
+
+def _exe() -> str:
+    exe = shutil.which('dynamics_node') or str(Path(sys.executable).parent / 'dynamics_node')
+    assert Path(exe).exists(), 'dynamics_node is not installed (pip install -e .)'
+    return exe
+
+
+def _ros_args(params: dict, ns: str | None = None) -> list[str]:
+    args = ['--ros-args']
+    if ns:
+        args += ['-r', f'__ns:={ns}']
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = 'true' if v else 'false'
+        elif isinstance(v, float):
+            v = repr(v)
+        args += ['-p', f'{k}:={v}']
+    return args
+
+
+def core_values(**params) -> dict:
+    return validate_values(DYNAMICS_PARAMS, params)
+
+
+def core_sim(values: dict, forcing, pose=(0.0, 0.0, 0.0), model='averaged') -> Simulator:
+    return Simulator(robot_from_values(values), model, forcing=forcing, pose=pose)
+
+
+# --------------------------------------------------------------------------- the client node
+
+class Client:
+    """A node in the pytest process: records topics, publishes, calls services."""
+
+    def __init__(self, domain_id: int, name: str = 'test_client'):
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ.pop('ROS_LOCALHOST_ONLY', None)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.msgs: dict[str, list] = collections.defaultdict(list)
+        self._pubs: dict[str, object] = {}
+        self._subs: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - shutdown at the end of the tests
+            pass
+
+    def sub(self, topic: str, cls, qos=100):
+        if topic in self._subs:
+            return
+
+        def cb(msg, topic=topic):
+            self.msgs[topic].append((time.monotonic(), msg))
+        with self._lock:
+            self._subs[topic] = self.node.create_subscription(cls, topic, cb, qos)
+
+    def pub(self, topic: str, msg, wait_subscriber: bool = True):
+        if topic not in self._pubs:
+            with self._lock:
+                self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
+        p = self._pubs[topic]
+        if wait_subscriber:
+            wait_for(lambda: p.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
+        p.publish(msg)
+
+    def since(self, topic: str, t0: float) -> list:
+        return [m for t, m in list(self.msgs[topic]) if t >= t0]
+
+    def latest(self, topic: str):
+        return self.msgs[topic][-1][1] if self.msgs[topic] else None
+
+    def wait_msgs(self, topic: str, n: int, t0: float = 0.0, timeout: float = WAIT,
+                  pred=None) -> list:
+        def enough():
+            got = [m for m in self.since(topic, t0) if pred is None or pred(m)]
+            return got if len(got) >= n else None
+        return wait_for(enough, timeout, what=f'{n} messages on {topic}')
+
+    def call(self, srv_type, name: str, request, timeout: float = WAIT):
+        with self._lock:
+            cli = self.node.create_client(srv_type, name)
+        try:
+            wait_for(cli.service_is_ready, timeout, what=f'service {name}')
+            fut = cli.call_async(request)
+            wait_for(fut.done, timeout, what=f'response of {name}')
+            return fut.result()
+        finally:
+            self.node.destroy_client(cli)
+
+    def set_params(self, node_fqn: str, **params):
+        """Set parameters one by one through the SetParameters service; list of results."""
+        req = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()])
+        return self.call(SetParameters, f'{node_fqn}/set_parameters', req).results
+
+    def close(self):
+        rclpy.try_shutdown(context=self.context)      # wakes the spinning thread
+        self._thread.join(5.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+def diag_of(client: Client, node_fqn: str, t0: float = 0.0, pred=None, timeout=WAIT) -> dict:
+    """Key/values of the first /diagnostics status of ``node_fqn`` received after ``t0`` that
+    satisfies ``pred``."""
+    name = f'{node_fqn}: dynamics'
+
+    def find():
+        for arr in reversed(client.since('/diagnostics', t0)):
+            for st in arr.status:
+                if st.name == name:
+                    kv = {k.key: k.value for k in st.values}
+                    kv['_message'], kv['_level'] = st.message, st.level
+                    if pred is None or pred(kv):
+                        return kv
+        return None
+    return wait_for(find, timeout, what=f'diagnostics of {node_fqn}')
+
+
+def yaw(msg) -> float:
+    return conv.quaternion_to_yaw(msg.pose.orientation)
+
+
+def state(msg: PoseStamped):
+    return (conv.stamp_to_ns(msg.header.stamp), msg.pose.position.x, msg.pose.position.y,
+            yaw(msg))
+
+
+# --------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope='module')
+def domain():
+    with domain_id_lease() as d:
+        yield d
+
+
+@pytest.fixture(scope='module')
+def client(domain):
+    c = Client(domain)
+    for ns in ('/t', '/r1', '/r2', '/r3', '/s', '/f'):
+        c.sub(f'{ns}/pose', PoseStamped)
+        c.sub(f'{ns}/twist', TwistStamped)
+        c.sub(f'{ns}/odom', Odometry)
+    c.sub('/t/markers', MarkerArray)
+    c.sub('/t/path', PathMsg)
+    c.sub('/diagnostics', DiagnosticArray)
+    c.sub('/clock', ClockMsg, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    yield c
+    c.close()
+
+
+MAIN_PARAMS = dict(FAST, update_rate_hz=100.0, diagnostics_rate_hz=20.0, marker_rate_hz=10.0,
+                   path_rate_hz=20.0, path_max_length=15, initial_x_m=1e-4, initial_y_m=-5e-5,
+                   initial_heading_rad=0.3)
+
+
+@pytest.fixture(scope='module')
+def main_node(domain, client):
+    """One node in namespace /t: the fast robot, zero initial forcing, 100 Hz."""
+    with Proc([_exe(), *_ros_args(MAIN_PARAMS, '/t')], env=ros_env(domain)) as proc:
+        try:
+            client.wait_msgs('/t/pose', 1, timeout=TIMEOUT)
+        except AssertionError:
+            raise AssertionError(proc.describe()) from None
+        yield proc
+        if os.environ.get('BD_TEST_VERBOSE'):
+            print(proc.describe())
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(5) == 0, proc.describe()
+
+
+def reset(client: Client) -> float:
+    """Reset the main node and return a time after which every message reflects it."""
+    res = client.call(Trigger, '/t/dynamics_node/reset', Trigger.Request())
+    assert res.success, res.message
+    t = time.monotonic()
+    x0, y0, h0 = MAIN_PARAMS['initial_x_m'], MAIN_PARAMS['initial_y_m'], 0.3
+    client.wait_msgs('/t/odom', 2, t, pred=lambda m: (
+        abs(m.pose.pose.position.x - x0) < 1e-12 and abs(m.pose.pose.position.y - y0) < 1e-12
+        and m.twist.twist.angular.z == 0.0))
+    return time.monotonic()
+
+
+def send_forcing(client: Client, ns: str, forcing) -> float:
+    t = time.monotonic()
+    client.pub(f'{ns}/forcing', conv.forcing_to_msg(*forcing))
+    return t
+
+
+# --------------------------------------------------------------------------- start-up
+
+def test_help_runs_without_ros_graph(domain):
+    out = Proc([_exe(), '--help'], env=ros_env(domain))
+    with out:
+        assert out.wait(TIMEOUT) == 0, out.describe()
+        text = out.stdout
+    for name in ('forcing_timeout_s', 'publish_clock', 'real_time_factor', 'update_rate_hz'):
+        assert name in text
+    assert '(read-only)' in text
+
+
+def test_bad_startup_parameters_exit_with_the_reason(domain):
+    # Spheres larger than their distance: the core's rule, not a single-parameter range.
+    with Proc([_exe(), *_ros_args({'radius1_m': 1.0e-3, 'radius2_m': 6e-4})],
+              env=ros_env(domain)) as proc:
+        assert proc.wait(TIMEOUT) == 2, proc.describe()
+        assert 'rest_length_m must exceed radius1_m + radius2_m' in proc.stderr
+
+
+# --------------------------------------------------------------------------- motion
+
+def test_forcing_moves_pose_at_the_cores_velocity_and_turn_rate(client, main_node):
+    values = core_values(**MAIN_PARAMS)
+    reset(client)
+    t_cmd = send_forcing(client, '/t', FORCING)
+    moving = lambda m: m.twist.twist.angular.z != 0.0  # noqa: E731
+    client.wait_msgs('/t/odom', 1, t_cmd, pred=moving)
+    t_moving = time.monotonic()
+    poses = [state(m) for m in client.wait_msgs('/t/pose', 40, t_moving)]
+    sim = core_sim(values, FORCING)
+    robot = sim.robot
+    checked = 0
+    for (t0, x0, y0, h0), (t1, x1, y1, h1) in zip(poses, poses[1:]):
+        dt = (t1 - t0) * 1e-9
+        assert dt > 0
+        # Velocity and turn rate between two consecutive poses vs the core's mean rates at the
+        # mid heading (the interval is short against the 0.9 s turning time constant).
+        vx, vy, w = mean_rates_si(robot, sim.params, sim.forcing, h0 + 0.5 * (h1 - h0))
+        assert (x1 - x0) / dt == pytest.approx(vx, rel=0.01, abs=1e-3 * abs(vy))
+        assert (y1 - y0) / dt == pytest.approx(vy, rel=0.01, abs=1e-3 * abs(vx))
+        assert math.remainder(h1 - h0, 2 * math.pi) / dt == pytest.approx(w, rel=0.01)
+        checked += 1
+    assert checked >= 39
+    # Over the whole window: the core's high-accuracy solution from the first pose.
+    (t0, x0, y0, h0), (t1, x1, y1, h1) = poses[0], poses[-1]
+    L, om = robot.rest_length_m, robot.omega_rad_s
+    _, y = integrate_averaged(sim.params, sim.forcing, (x0 / L, y0 / L, h0), (t1 - t0) * 1e-9 * om)
+    travelled = math.hypot(x1 - x0, y1 - y0)
+    assert travelled > 0
+    assert math.hypot(y[0, -1] * L - x1, y[1, -1] * L - y1) < 1e-6 * travelled + 1e-15
+    assert abs(math.remainder(y[2, -1] - h1, 2 * math.pi)) < 1e-9
+
+
+def test_twist_and_odom_agree_with_the_pose_change(client, main_node):
+    reset(client)
+    t_cmd = send_forcing(client, '/t', FORCING)
+    client.wait_msgs('/t/odom', 1, t_cmd, pred=lambda m: m.twist.twist.angular.z != 0.0)
+    t1 = time.monotonic()
+    poses = {state(m)[0]: state(m) for m in client.wait_msgs('/t/pose', 20, t1)}
+    twists = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/twist', t1)}
+    odoms = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/odom', t1)}
+    stamps = sorted(poses)
+    checked = 0
+    for a, b in zip(stamps, stamps[1:]):
+        if b not in twists or b not in odoms or a not in twists:
+            continue
+        (_, xa, ya, ha), (_, xb, yb, hb) = poses[a], poses[b]
+        tw, od = twists[b], odoms[b]
+        assert tw.header.frame_id == 'base_link'
+        assert (od.header.frame_id, od.child_frame_id) == ('odom', 'base_link')
+        assert (od.pose.pose.position.x, od.pose.pose.position.y, yaw(od.pose)) == \
+            pytest.approx((xb, yb, hb), abs=1e-18)
+        assert od.twist.twist == tw.twist
+        # World velocity from the pose change, into base_link at the mid heading.
+        dt = (b - a) * 1e-9
+        vx, vy = (xb - xa) / dt, (yb - ya) / dt
+        hm = ha + 0.5 * math.remainder(hb - ha, 2 * math.pi)
+        v_axis = vx * math.cos(hm) + vy * math.sin(hm)
+        v_sigma = -vx * math.sin(hm) + vy * math.cos(hm)
+        mean = lambda f: 0.5 * (f(twists[a]) + f(tw))  # noqa: E731
+        assert v_sigma == pytest.approx(mean(lambda m: m.twist.linear.y), rel=0.01)
+        assert abs(v_axis - mean(lambda m: m.twist.linear.x)) < 0.01 * abs(v_sigma)
+        assert math.remainder(hb - ha, 2 * math.pi) / dt == \
+            pytest.approx(mean(lambda m: m.twist.angular.z), rel=0.01)
+        # Straight travel is perpendicular to the axis: mostly a body-frame y velocity.
+        assert abs(tw.twist.linear.x) < 1e-9 * abs(tw.twist.linear.y) + 1e-300
+        checked += 1
+    assert checked >= 10
+
+
+def test_markers_show_two_spheres_of_the_configured_radii(client, main_node):
+    t0 = reset(client)
+    values = core_values(**MAIN_PARAMS)
+    arr = client.wait_msgs('/t/markers', 1, t0)[0]
+    spheres = sorted((m for m in arr.markers if m.type == Marker.SPHERE), key=lambda m: m.id)
+    assert len(spheres) == 2
+    assert [m.scale.x for m in spheres] == pytest.approx(
+        [2 * values['radius1_m'], 2 * values['radius2_m']], rel=1e-12)
+    assert all(m.header.frame_id == 'odom' for m in arr.markers)
+    assert any(m.type == Marker.LINE_LIST and len(m.points) == 2 for m in arr.markers)
+    # At the reset pose: the centres are where the core puts them.
+    sim = core_sim(values, (0.0, 0.0, 9.5e-6), (1e-4, -5e-5, 0.3))
+    for m, c in zip(spheres, sim.sphere_centres()):
+        assert (m.pose.position.x, m.pose.position.y) == pytest.approx(c, abs=1e-15)
+    # The path is bounded by path_max_length.
+    client.wait_msgs('/t/path', 1, time.monotonic(),
+                     pred=lambda p: len(p.poses) == MAIN_PARAMS['path_max_length'],
+                     timeout=WAIT)
+
+
+# --------------------------------------------------------------------------- bad input
+
+BAD_FORCING = [
+    ([1.0, 2.0], 'must have 3 values'),
+    ([math.nan, 2.0, 9.5e-6], 'forcing a is nan'),
+    ([1.0, math.inf, 9.5e-6], 'forcing b is inf'),
+    ([1.0, 2.0, -1e-6], 'is negative'),
+    ([600.0, 2.0, 9.5e-6], 'exceeds max_amplitude_m_s2'),
+    ([1.0, 2.0, 5e-3], 'exceeds the maximum'),
+]
+
+
+def test_bad_forcing_is_rejected_and_changes_nothing(client, main_node):
+    reset(client)
+    t_cmd = send_forcing(client, '/t', FORCING)
+    client.wait_msgs('/t/odom', 1, t_cmd, pred=lambda m: m.twist.twist.angular.z != 0.0)
+    good_twist = None
+    for data, reason in BAD_FORCING:
+        before = int(diag_of(client, '/t/dynamics_node', time.monotonic())['rejected_commands'])
+        good_twist = client.latest('/t/twist').twist.linear.y
+        t = time.monotonic()
+        client.pub('/t/forcing', Float64MultiArray(data=data))
+        kv = diag_of(client, '/t/dynamics_node', t,
+                     pred=lambda kv: int(kv['rejected_commands']) > before)
+        assert int(kv['rejected_commands']) == before + 1
+        assert reason in kv['last_rejection']
+        # The previous forcing stays.
+        assert (float(kv['forcing_a_m_s2']), float(kv['forcing_b_m_s2']),
+                float(kv['forcing_third'])) == FORCING
+        wait_for(lambda: reason in main_node.stderr, WAIT, what=f'warning about {reason!r}')
+        later = client.wait_msgs('/t/twist', 3, time.monotonic())
+        # Same forcing: the body velocity changes only as slowly as the heading turns.
+        assert later[-1].twist.linear.y == pytest.approx(good_twist, rel=0.2)
+    # A flood of one bad kind: every one counted, the warning throttled.
+    before = int(diag_of(client, '/t/dynamics_node', time.monotonic())['rejected_commands'])
+    warnings_before = main_node.stderr.count('forcing a is nan')
+    t = time.monotonic()
+    for _ in range(20):
+        client.pub('/t/forcing', Float64MultiArray(data=[math.nan, 0.0, 1e-6]))
+    # (The subscription keeps the latest 10, like cmd_vel: a burst may lose some.)
+    diag_of(client, '/t/dynamics_node', t,
+            pred=lambda kv: int(kv['rejected_commands']) >= before + 10)
+    assert main_node.stderr.count('forcing a is nan') - warnings_before <= 2
+
+
+def _initialpose_msg(x, y, h, frame='odom') -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame
+    msg.pose.pose = conv.pose_msg((x, y, h))
+    return msg
+
+
+def test_initialpose_places_the_robot_and_bad_ones_are_rejected(client, main_node):
+    reset(client)
+    t = time.monotonic()
+    client.pub('/t/initialpose', _initialpose_msg(3e-4, 2e-4, -1.0))
+    m = client.wait_msgs('/t/pose', 1, t, pred=lambda m: abs(m.pose.position.x - 3e-4) < 1e-12)
+    assert (m[0].pose.position.y, yaw(m[0])) == pytest.approx((2e-4, -1.0), abs=1e-12)
+    for msg, reason in [(_initialpose_msg(1.0, 1.0, 0.0, 'map'), "expected 'odom'"),
+                        (_initialpose_msg(math.nan, 0.0, 0.0), 'must be finite'),
+                        (_initialpose_msg(0.0, math.inf, 0.0), 'must be finite')]:
+        before = int(diag_of(client, '/t/dynamics_node', time.monotonic())['rejected_commands'])
+        t = time.monotonic()
+        client.pub('/t/initialpose', msg)
+        kv = diag_of(client, '/t/dynamics_node', t,
+                     pred=lambda kv: int(kv['rejected_commands']) > before)
+        assert reason in kv['last_rejection']
+        wait_for(lambda: reason in main_node.stderr, WAIT, what=f'warning about {reason!r}')
+        # Still where it was put.
+        p = client.wait_msgs('/t/pose', 1, time.monotonic())[0]
+        assert p.pose.position.x == pytest.approx(3e-4, abs=1e-12)
+
+
+def test_reset_restores_the_initial_pose_and_forcing(client, main_node):
+    send_forcing(client, '/t', FORCING)
+    client.pub('/t/initialpose', _initialpose_msg(-2e-4, 0.0, 2.0))
+    client.wait_msgs('/t/pose', 1, time.monotonic(),
+                     pred=lambda m: abs(m.pose.position.x + 2e-4) < 1e-7)
+    t = reset(client)       # waits for the reset pose with zero twist
+    later = client.wait_msgs('/t/pose', 5, t)
+    assert all((m.pose.position.x, m.pose.position.y, yaw(m)) ==
+               pytest.approx((1e-4, -5e-5, 0.3), abs=1e-14) for m in later)
+    kv = diag_of(client, '/t/dynamics_node', t)
+    assert kv['regime'] == 'still' and float(kv['forcing_a_m_s2']) == 0.0
+
+
+# --------------------------------------------------------------------------- parameters
+
+def test_parameter_changes_are_validated_as_a_whole(client, main_node):
+    node = '/t/dynamics_node'
+    reset(client)
+    send_forcing(client, '/t', FORCING)
+    client.wait_msgs('/t/odom', 1, time.monotonic(), pred=lambda m: m.twist.twist.angular.z)
+    rejected = {
+        'radius1_m': (1.49e-3, 'rest_length_m must exceed'),    # the core's cross-rule
+        'model': ('exact', 'must be one of'),
+        'update_rate_hz': (-5.0, 'out of range'),              # the descriptor's range
+        'robot_type': ('rod', 'read-only'),
+        'publish_clock': (True, 'read-only'),
+        'max_amplitude_m_s2': (50.0, 'forcing in force'),     # below the current command
+        'initial_x_m': (math.nan, 'must be finite'),
+    }
+    for name, (value, reason) in rejected.items():
+        (res,) = client.set_params(node, **{name: value})
+        assert not res.successful, name
+        assert reason in res.reason, (name, res.reason)
+    # Accepted: a heavier robot turns faster, at the core's new rate, from the next tick on.
+    values = core_values(**dict(MAIN_PARAMS, excess_mass_kg=1.2e-10))
+    (res,) = client.set_params(node, excess_mass_kg=1.2e-10)
+    assert res.successful, res.reason
+    t = time.monotonic()
+    msgs = client.wait_msgs('/t/odom', 3, t)
+    sim = core_sim(values, FORCING)
+    for m in msgs[1:]:
+        _, _, w = mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))
+        assert m.twist.twist.angular.z == pytest.approx(w, rel=1e-9)
+    # Accepted: update rate doubles the pose rate.
+    (res,) = client.set_params(node, update_rate_hz=200.0)
+    assert res.successful, res.reason
+    client.wait_msgs('/t/pose', 5, time.monotonic())
+    t = time.monotonic()
+    stamps = [conv.stamp_to_ns(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
+    assert np.median(np.diff(stamps)) == pytest.approx(5e6, rel=0.2)
+    # Accepted: a tighter limit makes a previously valid command a rejected one.
+    send_forcing(client, '/t', (40.0, 20.0, 9.5e-6))
+    diag_of(client, node, time.monotonic(), pred=lambda kv: kv['forcing_a_m_s2'] == '40.0')
+    (res,) = client.set_params(node, max_amplitude_m_s2=50.0)
+    assert res.successful, res.reason
+    t = time.monotonic()
+    client.pub('/t/forcing', conv.forcing_to_msg(*FORCING))
+    kv = diag_of(client, node, t, pred=lambda kv: 'exceeds max_amplitude_m_s2 = 50'
+                 in kv['last_rejection'])
+    assert kv['forcing_a_m_s2'] == '40.0'
+    results = client.set_params(node, max_amplitude_m_s2=500.0, excess_mass_kg=8e-11,
+                                update_rate_hz=100.0)
+    assert [r.successful for r in results] == [True] * 3
+
+
+def test_forcing_timeout_zeroes_the_forcing(client, main_node):
+    node = '/t/dynamics_node'
+    reset(client)
+    (res,) = client.set_params(node, forcing_timeout_s=0.4)
+    assert res.successful, res.reason
+    t = send_forcing(client, '/t', FORCING)
+    client.wait_msgs('/t/odom', 1, t, pred=lambda m: m.twist.twist.angular.z != 0.0)
+    stopped = client.wait_msgs('/t/odom', 1, t, pred=lambda m: m.twist.twist.angular.z == 0.0
+                               and m.header.stamp.sec > 0)
+    wait_for(lambda: 'forcing set to zero' in main_node.stderr, WAIT, what='timeout warning')
+    kv = diag_of(client, node, time.monotonic())
+    assert kv['forcing_timed_out'] == 'true' and kv['regime'] == 'still'
+    assert stopped
+    (res,) = client.set_params(node, forcing_timeout_s=0.0)
+    assert res.successful
+
+
+# --------------------------------------------------------------------------- several robots
+
+def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, client):
+    forcings = {'/r1': (100.0, 40.0, 9.5e-6), '/r2': (40.0, 100.0, 9.5e-6),
+                '/r3': (-80.0, 30.0, 2e-5)}
+    procs = {ns: Proc([_exe(), *_ros_args(dict(FAST, update_rate_hz=50.0), ns)],
+                      env=ros_env(domain)) for ns in forcings}
+    try:
+        for ns, p in procs.items():
+            try:
+                client.wait_msgs(f'{ns}/pose', 1, timeout=TIMEOUT)
+            except AssertionError:
+                raise AssertionError(p.describe()) from None
+        t = time.monotonic()
+        for ns, f in forcings.items():
+            client.pub(f'{ns}/forcing', conv.forcing_to_msg(*f))
+        values = core_values(**FAST)
+        for ns, f in forcings.items():
+            sim = core_sim(values, f)
+            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: m.twist.twist.angular.z)
+            for m in msgs:
+                _, _, w = mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))
+                assert m.twist.twist.angular.z == pytest.approx(w, rel=1e-9), ns
+        # SIGINT and SIGTERM: clean exit, status 0, within 2 s.
+        for ns, sig in zip(procs, (signal.SIGINT, signal.SIGTERM, signal.SIGINT)):
+            t = time.monotonic()
+            procs[ns].send_signal(sig)
+            assert procs[ns].wait(5) == 0, procs[ns].describe()
+            assert time.monotonic() - t < 2.0
+    finally:
+        for p in procs.values():
+            p.__exit__(None, None, None)
+
+
+# --------------------------------------------------------------------------- time
+
+def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
+    params = dict(FAST, publish_clock=True, real_time_factor=100.0, update_rate_hz=50.0,
+                  forcing_a_m_s2=100.0, forcing_b_m_s2=40.0, use_sim_time=True)
+    with Proc([_exe(), *_ros_args(params, '/s')], env=ros_env(domain)) as proc:
+        try:
+            client.wait_msgs('/s/pose', 5, timeout=TIMEOUT)
+        except AssertionError:
+            raise AssertionError(proc.describe()) from None
+        # Ten simulated seconds take about a hundredth of that on the wall clock.
+        first = client.wait_msgs('/clock', 1, time.monotonic())[0]
+        t0 = time.monotonic()
+        c0 = conv.stamp_to_ns(first.clock)
+        wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) - c0 >= 10 * 10**9,
+                 WAIT, interval=0.002, what='10 simulated seconds')
+        wall_10 = time.monotonic() - t0
+        assert wall_10 < 0.5, wall_10      # 0.1 s nominal; generous for a loaded machine
+        # The factor over a longer window.
+        t1 = time.monotonic()
+        c1 = conv.stamp_to_ns(client.latest('/clock').clock)
+        wait_for(lambda: time.monotonic() - t1 > 1.0, 5.0)
+        c2, t2 = conv.stamp_to_ns(client.latest('/clock').clock), time.monotonic()
+        assert (c2 - c1) * 1e-9 / (t2 - t1) == pytest.approx(100.0, rel=0.2)
+        # Stamps follow /clock: poses are stamped with /clock times, monotonic, and in step.
+        clocks = {conv.stamp_to_ns(m.clock) for m in client.since('/clock', t0)}
+        poses = [conv.stamp_to_ns(m.header.stamp) for m in client.since('/s/pose', t0)]
+        assert len(poses) > 50
+        assert all(b > a for a, b in zip(poses, poses[1:]))
+        on_clock = sum(p in clocks for p in poses) / len(poses)
+        assert on_clock > 0.8, on_clock
+        assert max(poses) <= max(clocks) + 10**9
+        # use_sim_time cannot be switched on an own-clock node.
+        (res,) = client.set_params('/s/dynamics_node', use_sim_time=True)
+        assert not res.successful and 'owns /clock' in res.reason
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(5) == 0, proc.describe()
+
+
+def test_full_model_shows_the_fast_oscillation(domain, client):
+    params = dict(FAST, model='full', update_rate_hz=200.0, forcing_a_m_s2=100.0,
+                  forcing_b_m_s2=40.0)
+    with Proc([_exe(), *_ros_args(params, '/f')], env=ros_env(domain)) as proc:
+        try:
+            client.wait_msgs('/f/pose', 1, timeout=TIMEOUT)
+        except AssertionError:
+            raise AssertionError(proc.describe()) from None
+        t = time.monotonic()
+        msgs = client.wait_msgs('/f/pose', 120, t, timeout=30.0)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(5) == 0, proc.describe()
+    s = np.array([state(m) for m in msgs])
+    ts = (s[:, 0] - s[0, 0]) * 1e-9
+    omega = core_values(**FAST)['omega_rad_s']
+
+    def harmonic_amplitude(t, xy):
+        """Fit mean drift (quadratic) plus the first forcing harmonic; its amplitude and the
+        residual."""
+        basis = np.column_stack([np.ones_like(t), t, t ** 2, np.cos(omega * t),
+                                 np.sin(omega * t)])
+        amp2, resid = 0.0, 0.0
+        for k in (0, 1):
+            coef, *_ = np.linalg.lstsq(basis, xy[:, k], rcond=None)
+            amp2 += coef[3] ** 2 + coef[4] ** 2
+            resid = max(resid, float(np.std(xy[:, k] - basis @ coef)))
+        return math.sqrt(amp2), resid
+
+    amp_node, resid = harmonic_amplitude(ts, s[:, 1:3])
+    # The core's full model from the first published pose, sampled at the same times (the
+    # amplitude depends on the heading, which turns; not on the forcing phase).
+    ref = core_sim(core_values(**FAST), FORCING, pose=tuple(s[0, 1:]), model='full')
+    ref_xy = [ref.pose[:2]]
+    for dt in np.diff(ts):
+        ref.advance(float(dt))
+        ref_xy.append(ref.pose[:2])
+    amp_core, _ = harmonic_amplitude(ts, np.array(ref_xy))
+    assert amp_core > 1e-7
+    assert amp_node == pytest.approx(amp_core, rel=0.1)
+    assert resid < 0.3 * amp_node
+    # The averaged model has no such oscillation.
+    avg = core_sim(core_values(**FAST), FORCING, pose=tuple(s[0, 1:]))
+    avg_xy = [avg.pose[:2]]
+    for dt in np.diff(ts):
+        avg.advance(float(dt))
+        avg_xy.append(avg.pose[:2])
+    assert harmonic_amplitude(ts, np.array(avg_xy))[0] < 0.01 * amp_core
+
+
+# --------------------------------------------------------------------------- accuracy
+
+def test_ten_thousand_ticks_match_the_cores_high_accuracy_solution():
+    """The node's tick logic over 10,000 jittered ticks, with a forcing command arriving
+    between two ticks half-way, against DOP853 on the averaged equations (rtol 1e-11)."""
+    values = core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
+                                update_rate_hz=50.0, initial_heading_rad=0.4))
+    ticker = DynamicsTicker(values)
+    rng = random.Random(3)
+    t0 = now = 1_797_000_000 * 10**9
+    ticker.tick(now)
+    second = (30.0, -90.0, 4e-5)
+    t_cmd = None
+    for i in range(10_000):
+        now += int(20e6 * (1 + 0.5 * (rng.random() - 0.5)))
+        if i == 5000:
+            t_cmd = now - 7_345_678      # arrived 7.3 ms before this tick
+            ticker.command_forcing(second, t_cmd)
+        ticker.tick(now)
+    sim1, sim2 = core_sim(values, FORCING[:2] + (9.5e-6,)), core_sim(values, second)
+    L, om = sim1.robot.rest_length_m, sim1.robot.omega_rad_s
+    T1, T2 = (t_cmd - t0) * 1e-9 * om, (now - t_cmd) * 1e-9 * om
+    ta, ya = integrate_averaged(sim1.params, sim1.forcing, (0.0, 0.0, 0.4), T1,
+                                t_eval=np.linspace(0, T1, 5001))
+    tb, yb = integrate_averaged(sim2.params, sim2.forcing, ya[:, -1], T2,
+                                t_eval=np.linspace(0, T2, 5001))
+    path = np.hstack([ya, yb]) * np.array([[L], [L], [1.0]])
+    travelled = np.sum(np.hypot(np.diff(path[0]), np.diff(path[1])))
+    x, y, h = ticker.sim.pose
+    err = math.hypot(x - path[0, -1], y - path[1, -1])
+    assert travelled > 1e-4
+    assert err < 1e-6 * travelled, err / travelled
+    assert abs(math.remainder(h - path[2, -1], 2 * math.pi)) < 1e-8
+    assert ticker.sim_time_s == pytest.approx((now - t0) * 1e-9, abs=1e-9)
