@@ -20,7 +20,8 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 __all__ = [
-    'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'NODE_SCHEMAS',
+    'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'RECORDER_PARAMS',
+    'NODE_SCHEMAS',
     'defaults', 'validate_values', 'load_params_file', 'robot_from_values',
 ]
 
@@ -29,7 +30,8 @@ __all__ = [
 class ParamSpec:
     """A parameter: name, type, default, description, units and bounds.
 
-    ``type`` is one of ``float``, ``int``, ``bool``, ``str``. ``low``/``high`` bound numbers
+    ``type`` is one of ``float``, ``int``, ``bool``, ``str``, or ``list`` for a list of strings
+    (a ROS string array; its default is a tuple, values are lists). ``low``/``high`` bound numbers
     (inclusive), ``choices`` restricts strings. ``read_only`` parameters cannot change at run time.
     """
 
@@ -64,13 +66,18 @@ class ParamSpec:
             if self.choices and value not in self.choices:
                 raise ValueError(f'{self.name}: must be one of {", ".join(self.choices)}, '
                                  f'got {value!r}')
+        elif t is list:
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str)
+                                                               for v in value):
+                raise ValueError(f'{self.name}: expected a list of strings, got {value!r}')
+            value = list(value)
         if t in (float, int):
             if self.low is not None and value < self.low:
-                raise ValueError(f'{self.name}: must be >= {self.low:g} {self.units}, '
-                                 f'got {value!r}'.replace('  ', ' '))
+                raise ValueError(f'{self.name}: must be >= {_number_text(self.low)} '
+                                 f'{self.units}, got {value!r}'.replace('  ', ' '))
             if self.high is not None and value > self.high:
-                raise ValueError(f'{self.name}: must be <= {self.high:g} {self.units}, '
-                                 f'got {value!r}'.replace('  ', ' '))
+                raise ValueError(f'{self.name}: must be <= {_number_text(self.high)} '
+                                 f'{self.units}, got {value!r}'.replace('  ', ' '))
         return value
 
     @property
@@ -79,9 +86,17 @@ class ParamSpec:
             return ', '.join(self.choices)
         if self.low is None and self.high is None:
             return ''
-        lo = '-inf' if self.low is None else f'{self.low:g}'
-        hi = 'inf' if self.high is None else f'{self.high:g}'
+        lo = '-inf' if self.low is None else _number_text(self.low)
+        hi = 'inf' if self.high is None else _number_text(self.high)
         return f'[{lo}, {hi}]'
+
+
+def _number_text(v) -> str:
+    """``f'{v:g}'``, or every digit of an integer that ``g`` would round (e.g. 1 << 30)."""
+    text = f'{v:g}'
+    if isinstance(v, int) and not isinstance(v, bool) and float(text) != v:
+        return str(v)
+    return text
 
 
 def _f(name, default, description, units='', low=None, high=None, read_only=False):
@@ -181,9 +196,45 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               choices=('zero_forcing', 'hold')),
 )
 
+#: What the recorder subscribes to by default: everything the dynamics node and the heading
+#: controller publish and subscribe (issue 5), and /clock when a node owns time.
+RECORDER_DEFAULT_TOPICS = ('forcing', 'pose', 'twist', 'odom', 'heading_goal', 'course_goal',
+                           'goal_pose', '/diagnostics', 'heading_controller_node/status', '/clock')
+#: The nodes whose parameters the recorder asks for and stores in the log by default.
+RECORDER_DEFAULT_QUERY_NODES = ('dynamics_node', 'heading_controller_node')
+
+RECORDER_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('topics', list, RECORDER_DEFAULT_TOPICS,
+              'topics to record (relative names resolve in the node namespace); a topic '
+              'appearing late is picked up by the rescan', read_only=True),
+    ParamSpec('output', str, '',
+              'bag directory (or .mcap file with output_format mcap); default '
+              'bd_run_<date>_<time> in the working directory', read_only=True),
+    ParamSpec('output_format', str, 'bag',
+              'bag: rosbag2 directory with metadata.yaml; mcap: a bare .mcap file',
+              choices=('bag', 'mcap'), read_only=True),
+    _f('chunk_duration_s', 1.0,
+       'longest chunk: at most this much data is lost when the recorder is killed', 's',
+       0.01, 60.0, read_only=True),
+    ParamSpec('chunk_size_bytes', int, 4 << 20, 'largest uncompressed chunk', 'bytes',
+              1024, 1 << 30, read_only=True),
+    ParamSpec('compression', str, 'zstd', 'chunk compression', choices=('zstd', 'lz4', 'none'),
+              read_only=True),
+    _f('rescan_period_s', 0.5, 'period of the graph rescan for new topics', 's', 0.05, 60.0,
+       read_only=True),
+    ParamSpec('queue_depth', int, 1000, 'subscription history depth', 'messages', 1, 100000,
+              read_only=True),
+    ParamSpec('run_config_file', str, '',
+              'parameter YAML (--params-file form) the robot nodes were started with; stored '
+              'in the log', read_only=True),
+    ParamSpec('query_nodes', list, RECORDER_DEFAULT_QUERY_NODES,
+              'nodes whose parameters are asked for and stored in the log', read_only=True),
+)
+
 NODE_SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
     'dynamics_node': DYNAMICS_PARAMS,
     'heading_controller_node': CONTROLLER_PARAMS,
+    'recorder_node': RECORDER_PARAMS,
 }
 
 
@@ -272,10 +323,14 @@ def markdown_table(schema: Iterable[ParamSpec]) -> str:
     rows = ['| name | type | default | units | range | description |',
             '|---|---|---|---|---|---|']
     for p in schema:
-        default = repr(p.default) if p.type is str else (
-            str(p.default).lower() if p.type is bool else f'{p.default:g}')
+        if p.type is list:
+            default = '[' + ', '.join(p.default) + ']'
+        else:
+            default = repr(p.default) if p.type is str else (
+                str(p.default).lower() if p.type is bool else _number_text(p.default))
         ro = ' (read-only)' if p.read_only else ''
-        rows.append(f'| `{p.name}` | {p.type.__name__} | {default} | {p.units} | '
+        type_name = 'str[]' if p.type is list else p.type.__name__
+        rows.append(f'| `{p.name}` | {type_name} | {default} | {p.units} | '
                     f'{p.range_text} | {p.description}{ro} |')
     return '\n'.join(rows)
 

@@ -11,6 +11,9 @@ software version at start (``bd_ros.recorder``), the parameters of the nodes nam
 ``query_nodes`` as soon as they answer, and those read from ``run_config_file``
 (``bd_ros.run_config.<node>``).
 
+Its parameters (all read-only) are declared from :data:`bd_ros.config.RECORDER_PARAMS`, the
+package's one schema, like every node's.
+
 SIGINT/SIGTERM: messages already received are written, the file is finished, exit 0. An
 unwritable output or bad parameter: one-line error at start, exit 2, nothing recorded.
 """
@@ -25,21 +28,18 @@ import sys
 import time
 
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from bd_ros import logio
+from bd_ros import config, logio
+from bd_ros.nodes.common import declare_from_schema, schema_help
 
-DEFAULT_TOPICS = ['forcing', 'pose', 'twist', 'odom', 'heading_goal', 'course_goal', 'goal_pose',
-                  '/diagnostics', 'heading_controller_node/status', '/clock']
-DEFAULT_QUERY_NODES = ['dynamics_node', 'heading_controller_node']
+DEFAULT_TOPICS = list(config.RECORDER_DEFAULT_TOPICS)
+DEFAULT_QUERY_NODES = list(config.RECORDER_DEFAULT_QUERY_NODES)
 
 _INFINITE_NS = 9223372036854775807
 
@@ -145,57 +145,17 @@ class RecorderNode(Node):
         self._rescan()
 
     def _declare_parameters(self) -> dict:
-        def desc(text, ptype, **extra):
-            return ParameterDescriptor(description=text, type=ptype, read_only=True, **extra)
-        decls = [
-            ('topics', DEFAULT_TOPICS,
-             desc('topics to record (relative names resolve in the node namespace); a topic '
-                  'appearing late is picked up by the rescan',
-                  ParameterType.PARAMETER_STRING_ARRAY)),
-            ('output', '', desc('bag directory (or .mcap file with output_format mcap); '
-                                'default bd_run_<date>_<time> in the working directory',
-                                ParameterType.PARAMETER_STRING)),
-            ('output_format', 'bag', desc('bag: rosbag2 directory with metadata.yaml; '
-                                          'mcap: a bare .mcap file',
-                                          ParameterType.PARAMETER_STRING,
-                                          additional_constraints='bag | mcap')),
-            ('chunk_duration_s', 1.0, desc('longest chunk, s: at most this much data is lost '
-                                           'when the recorder is killed',
-                                           ParameterType.PARAMETER_DOUBLE,
-                                           floating_point_range=[FloatingPointRange(
-                                               from_value=0.01, to_value=60.0)])),
-            ('chunk_size_bytes', 4 << 20, desc('largest uncompressed chunk, bytes',
-                                               ParameterType.PARAMETER_INTEGER,
-                                               integer_range=[IntegerRange(
-                                                   from_value=1024, to_value=1 << 30)])),
-            ('compression', 'zstd', desc('chunk compression', ParameterType.PARAMETER_STRING,
-                                         additional_constraints='zstd | lz4 | none')),
-            ('rescan_period_s', 0.5, desc('period of the graph rescan for new topics, s',
-                                          ParameterType.PARAMETER_DOUBLE,
-                                          floating_point_range=[FloatingPointRange(
-                                              from_value=0.05, to_value=60.0)])),
-            ('queue_depth', 1000, desc('subscription history depth, messages',
-                                       ParameterType.PARAMETER_INTEGER,
-                                       integer_range=[IntegerRange(from_value=1,
-                                                                   to_value=100000)])),
-            ('run_config_file', '', desc('parameter YAML (--params-file form) the robot nodes '
-                                         'were started with; stored in the log',
-                                         ParameterType.PARAMETER_STRING)),
-            ('query_nodes', DEFAULT_QUERY_NODES,
-             desc('nodes whose parameters are asked for and stored in the log',
-                  ParameterType.PARAMETER_STRING_ARRAY)),
-        ]
-        try:
-            for name, default, d in decls:
-                self.declare_parameter(name, default, d)
-        except ParameterException as exc:
-            raise ValueError(str(exc).splitlines()[0]) from None
-        p = {name: self.get_parameter(name).value for name, _, _ in decls}
+        """Declare the parameters of :data:`~bd_ros.config.RECORDER_PARAMS` (all read-only);
+        return their values, checked (``ValueError`` naming the broken rule)."""
+        p = declare_from_schema(self, config.RECORDER_PARAMS)
+        for spec in config.RECORDER_PARAMS:
+            if spec.type is list and p[spec.name] is None:
+                p[spec.name] = []       # rclpy gives `-p name:=[]` no type: an empty list
         if p['output_format'] not in ('bag', 'mcap'):
             raise ValueError(f'output_format: must be bag or mcap, got {p["output_format"]!r}')
         if p['compression'] not in ('zstd', 'lz4', 'none'):
             raise ValueError(f'compression: must be zstd, lz4 or none, got {p["compression"]!r}')
-        p['topics'] = list(p['topics'])
+        p = config.validate_values(config.RECORDER_PARAMS, p)
         p['query_nodes'] = [n for n in p['query_nodes'] if n]
         if not p['topics'] or not all(p['topics']):
             raise ValueError('topics: must be a non-empty list of topic names')
@@ -205,9 +165,9 @@ class RecorderNode(Node):
     def _read_run_config_file(path: str) -> dict[str, dict]:
         if not path:
             return {}
-        from bd_ros import config
+        robot_nodes = [n for n in config.NODE_SCHEMAS if n != 'recorder_node']
         out = {}
-        for node_name in config.NODE_SCHEMAS:
+        for node_name in robot_nodes:
             try:
                 out[node_name] = config.load_params_file(path, node_name)
             except ValueError as exc:
@@ -216,7 +176,7 @@ class RecorderNode(Node):
                 raise ValueError(f'run_config_file: {exc}') from None
         if not out:
             raise ValueError(f'run_config_file: {path} has parameters for none of '
-                             f'{", ".join(config.NODE_SCHEMAS)}')
+                             f'{", ".join(robot_nodes)}')
         return out
 
     # graph
@@ -360,17 +320,8 @@ def _make_executor():
 USAGE = """usage: recorder_node [--help] [--ros-args -p NAME:=VALUE ...]
 
 Record the bd_ros topics into an MCAP log until SIGINT/SIGTERM (exit 0; 2 for an unwritable
-output or a bad parameter). Parameters (read-only, set with -p):
-  topics            string[]  topics to record; default: {topics}
-  output            string    bag directory or .mcap file; default bd_run_<date>_<time>
-  output_format     string    bag (directory with metadata.yaml) | mcap (bare file)
-  chunk_duration_s  double    longest chunk, s (at most this much lost on SIGKILL); default 1.0
-  chunk_size_bytes  integer   largest uncompressed chunk; default 4194304
-  compression       string    zstd | lz4 | none
-  rescan_period_s   double    graph rescan period for late topics, s; default 0.5
-  queue_depth       integer   subscription history depth; default 1000
-  run_config_file   string    --params-file YAML of the robot nodes, stored in the log
-  query_nodes       string[]  nodes whose parameters are stored; default: {nodes}
+output or a bad parameter). All parameters are read-only.
+{parameters}
 Repair a log of a killed recorder with: bd-log repair <log>
 """
 
@@ -380,8 +331,7 @@ def main(args=None) -> int:
     from rclpy.utilities import remove_ros_args
     plain = remove_ros_args(sys.argv if args is None else args)[1:]
     if '-h' in plain or '--help' in plain:
-        print(USAGE.format(topics=', '.join(DEFAULT_TOPICS),
-                           nodes=', '.join(DEFAULT_QUERY_NODES)), end='')
+        print(USAGE.format(parameters=schema_help(config.RECORDER_PARAMS)), end='')
         return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
