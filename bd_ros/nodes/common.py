@@ -228,8 +228,8 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
     """Run one node until SIGINT/SIGTERM or shutdown; return the exit status.
 
     ``--help`` (and any non-ROS argument error) is handled by argparse before ``rclpy.init``,
-    so ``dynamics_node --help`` needs no ROS graph. ``make_node(context=context)`` (a Node
-    subclass passing ``**kwargs`` on to ``Node.__init__``) runs after ``rclpy.init``; a
+    so ``dynamics_node --help`` needs no ROS graph. ``make_node()`` runs after ``rclpy.init``
+    (on the default context, the one rclpy's signal handlers shut down); a
     ``ValueError`` from it (bad parameters) is printed as one line and gives
     :data:`EXIT_BAD_PARAMETERS`. rclpy's signal handlers (SIGINT and SIGTERM) shut the context
     down, which wakes the executor; the node and the context are then destroyed and the status
@@ -252,7 +252,7 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
     node = None
     try:
         try:
-            node = make_node(context=context)
+            node = make_node()
         except ValueError as exc:
             print(f'{prog}: {exc}', file=sys.stderr)
             status = EXIT_BAD_PARAMETERS
@@ -280,8 +280,8 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
             except Exception:  # noqa: BLE001 - best effort at exit, the status is what matters
                 pass
         context.try_shutdown()
-        context.destroy()
         if fast_exit:
+            context.destroy()       # the DDS participant leaves the graph properly
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(status)
