@@ -32,6 +32,7 @@ __all__ = [
     'yaw_to_quaternion', 'quaternion_to_yaw', 'stamp_to_ns', 'ns_to_stamp', 'stamp_to_s',
     'planar_pose', 'pose_msg', 'pose_stamped', 'pose_from_pose_stamped', 'pose_from_odometry',
     'pose_from_initialpose', 'twist_stamped', 'body_twist_from_twist_stamped', 'odometry',
+    'StateMessages',
     'forcing_from_msg', 'forcing_to_msg', 'dumbbell_markers', 'path_msg', 'diagnostic_status',
     'diagnostic_array', 'dynamics_diagnostic_values',
 ]
@@ -170,6 +171,50 @@ def odometry(pose: Sequence[float], body_twist: Sequence[float], stamp, frame_id
     msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vx), float(vy)
     msg.twist.twist.angular.z = float(w)
     return msg
+
+
+class StateMessages:
+    """The per-tick ``pose``, ``twist`` and ``odom`` messages, allocated once and refilled.
+
+    Building three messages from scratch is the costliest part of a 1 kHz tick (~100 us);
+    refilling the fields of the same objects costs a fraction of that. ``publish`` serializes a
+    message at once, so reusing the objects after publishing is safe; keep a copy
+    (:func:`pose_stamped`) of anything stored for later, e.g. the path.
+    """
+
+    def __init__(self, frame_id: str = 'odom', child_frame_id: str = 'base_link'):
+        self.pose = PoseStamped()
+        self.twist = TwistStamped()
+        self.odom = Odometry()
+        self.set_frames(frame_id, child_frame_id)
+
+    def set_frames(self, frame_id: str, child_frame_id: str) -> None:
+        self.pose.header.frame_id = frame_id
+        self.odom.header.frame_id = frame_id
+        self.twist.header.frame_id = child_frame_id
+        self.odom.child_frame_id = child_frame_id
+        self._frames = (frame_id, child_frame_id)
+
+    def fill(self, pose: Sequence[float], body_twist: Sequence[float], stamp_ns: int,
+             frame_id: str | None = None, child_frame_id: str | None = None
+             ) -> tuple[PoseStamped, TwistStamped, Odometry]:
+        """Refill with a planar pose, a body twist and a stamp (integer ns); return the three
+        messages (the same objects every call)."""
+        frames = (frame_id or self._frames[0], child_frame_id or self._frames[1])
+        if frames != self._frames:
+            self.set_frames(*frames)
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        x, y, heading = float(pose[0]), float(pose[1]), float(pose[2])
+        qz, qw = math.sin(0.5 * heading), math.cos(0.5 * heading)
+        vx, vy, w = float(body_twist[0]), float(body_twist[1]), float(body_twist[2])
+        for header in (self.pose.header, self.twist.header, self.odom.header):
+            header.stamp.sec, header.stamp.nanosec = sec, nanosec
+        for p in (self.pose.pose, self.odom.pose.pose):
+            p.position.x, p.position.y = x, y
+            p.orientation.z, p.orientation.w = qz, qw
+        for t in (self.twist.twist, self.odom.twist.twist):
+            t.linear.x, t.linear.y, t.angular.z = vx, vy, w
+        return self.pose, self.twist, self.odom
 
 
 # --------------------------------------------------------------------------- forcing commands

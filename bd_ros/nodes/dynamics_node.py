@@ -296,7 +296,8 @@ class DynamicsNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
 
         self._path = collections.deque(maxlen=v['path_max_length'])
-        self._last_pose_msg: PoseStamped | None = None
+        self._state_msgs = conv.StateMessages(v['odom_frame_id'], v['base_frame_id'])
+        self._published_ticks = 0       # pose/twist/odom triples published (for loss checks)
         self._our_timers: dict[str, Any] = {}
         self._make_timers({'update_rate_hz', 'marker_rate_hz', 'path_rate_hz',
                            'diagnostics_rate_hz', 'real_time_factor'})
@@ -464,13 +465,13 @@ class DynamicsNode(Node):
                                        f'the state\'s time)')
         v = self.params.values
         sim = self.ticker.sim
-        pose, twist = sim.pose, sim.body_twist
-        stamp = conv.ns_to_stamp(self.ticker.state_ns)
-        self._last_pose_msg = conv.pose_stamped(pose, stamp, v['odom_frame_id'])
-        self._pose_pub.publish(self._last_pose_msg)
-        self._twist_pub.publish(conv.twist_stamped(twist, stamp, v['base_frame_id']))
-        self._odom_pub.publish(conv.odometry(pose, twist, stamp, v['odom_frame_id'],
-                                             v['base_frame_id']))
+        pose_msg, twist_msg, odom_msg = self._state_msgs.fill(
+            sim.pose, sim.body_twist, self.ticker.state_ns, v['odom_frame_id'],
+            v['base_frame_id'])
+        self._pose_pub.publish(pose_msg)
+        self._twist_pub.publish(twist_msg)
+        self._odom_pub.publish(odom_msg)
+        self._published_ticks += 1
 
     def _state_stamp(self):
         return conv.ns_to_stamp(self.ticker.state_ns)
@@ -484,15 +485,18 @@ class DynamicsNode(Node):
             v['odom_frame_id'], ns=self.get_name()))
 
     def _on_path(self) -> None:
-        if self._last_pose_msg is None:
+        if self.ticker.state_ns is None:
             return
-        if not self._path or self._path[-1] is not self._last_pose_msg:
-            self._path.append(self._last_pose_msg)
+        if not self._path or conv.stamp_to_ns(self._path[-1].header.stamp) != \
+                self.ticker.state_ns:
+            self._path.append(conv.pose_stamped(self.ticker.sim.pose, self.ticker.state_ns,
+                                                self.params.values['odom_frame_id']))
         self._path_pub.publish(conv.path_msg(self._path, self._state_stamp(),
                                              self.params.values['odom_frame_id']))
 
     def _on_diagnostics(self) -> None:
         values = self.ticker.diagnostic_values()
+        values['published_ticks'] = self._published_ticks
         pred = self.ticker.prediction()
         if pred.validity_problems:
             level, message = 'warn', 'outside the model\'s validity: ' + '; '.join(
