@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -51,6 +52,7 @@ from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
 from bd_ros.nodes.dynamics_node import DynamicsTicker  # noqa: E402
 from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
 
+REPO = Path(__file__).resolve().parent.parent
 #: A fast robot for tests: 10x the default excess mass, so that at a forcing of (100, 40) m/s^2
 #: it turns with a time constant of about 0.9 s and moves at a few um/s (valid model).
 FAST = {'excess_mass_kg': 8e-11}
@@ -523,24 +525,38 @@ def test_forcing_timeout_zeroes_the_forcing(client, main_node):
 
 # --------------------------------------------------------------------------- several robots
 
-def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, client):
+def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, client, tmp_path):
     forcings = {'/r1': (100.0, 40.0, 9.5e-6), '/r2': (40.0, 100.0, 9.5e-6),
                 '/r3': (-80.0, 30.0, 2e-5)}
-    procs = {ns: Proc([_exe(), *_ros_args(dict(FAST, update_rate_hz=50.0), ns)],
-                      env=ros_env(domain)) for ns in forcings}
+    # /r1 takes its parameters from a --params-file: the shipped config's dynamics_node
+    # section under a key that matches the node in any namespace.
+    shipped = yaml.safe_load((REPO / 'config' / 'bd_ros.yaml').read_text())['dynamics_node']
+    shipped['ros__parameters'].update(FAST, diagnostics_rate_hz=10.0)
+    params_file = tmp_path / 'r1.yaml'
+    params_file.write_text(yaml.safe_dump({'/**/dynamics_node': shipped}))
+    args = {'/r1': ['--ros-args', '-r', '__ns:=/r1', '--params-file', str(params_file)],
+            '/r2': _ros_args(dict(FAST, update_rate_hz=50.0), '/r2'),
+            '/r3': _ros_args(dict(FAST, update_rate_hz=50.0), '/r3')}
+    procs = {ns: Proc([_exe(), *args[ns]], env=ros_env(domain)) for ns in forcings}
     try:
         for ns, p in procs.items():
             try:
                 client.wait_msgs(f'{ns}/pose', 1, timeout=TIMEOUT)
             except AssertionError:
                 raise AssertionError(p.describe()) from None
+        kv = diag_of(client, '/r1/dynamics_node')
+        file_forcing = shipped['ros__parameters']
+        assert (float(kv['forcing_a_m_s2']), float(kv['forcing_b_m_s2'])) == \
+            (file_forcing['forcing_a_m_s2'], file_forcing['forcing_b_m_s2'])
         t = time.monotonic()
         for ns, f in forcings.items():
             client.pub(f'{ns}/forcing', conv.forcing_to_msg(*f))
         values = core_values(**FAST)
         for ns, f in forcings.items():
             sim = core_sim(values, f)
-            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: m.twist.twist.angular.z)
+            diag_of(client, f'{ns}/dynamics_node', t,
+                    pred=lambda kv: float(kv['forcing_a_m_s2']) == f[0])
+            msgs = client.wait_msgs(f'{ns}/odom', 3, time.monotonic())
             for m in msgs:
                 _, _, w = mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))
                 assert m.twist.twist.angular.z == pytest.approx(w, rel=1e-9), ns

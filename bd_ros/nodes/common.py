@@ -20,11 +20,13 @@ import math
 import os
 import sys
 import time
+import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -43,6 +45,8 @@ EXIT_BAD_PARAMETERS = 2
 _PARAM_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
                 bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
                 list: ParameterType.PARAMETER_STRING_ARRAY}
+_TYPE_NAMES = {float: 'floating-point', int: 'integer', bool: 'true/false', str: 'string',
+               list: 'string-array'}
 _INT64 = (-2 ** 63, 2 ** 63 - 1)
 
 #: A node-specific rule on a whole parameter set: returns a reason, or ``None`` if it holds.
@@ -82,7 +86,11 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
     for spec in schema:
         try:
             p = node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
-        except Exception as exc:  # InvalidParameterTypeException, InvalidParameterValueException
+        except InvalidParameterTypeException as exc:
+            hint = ' (write e.g. 1000.0, not 1000)' if spec.type is float else ''
+            raise ValueError(f'{spec.name}: expected a {_TYPE_NAMES[spec.type]} value{hint}; '
+                             f'{exc.args[0]}') from None
+        except Exception as exc:  # InvalidParameterValueException (range) and the like
             raise ValueError(f'{spec.name}: {exc}') from None
         values[spec.name] = p.value
     return values
@@ -273,6 +281,11 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
         return status
     except KeyboardInterrupt:
         return status
+    except BaseException:
+        status = 1
+        if fast_exit:
+            traceback.print_exc()   # os._exit below would swallow it
+        raise
     finally:
         if node is not None:
             try:

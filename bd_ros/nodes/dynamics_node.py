@@ -37,6 +37,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamp
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -284,12 +285,18 @@ class DynamicsNode(Node):
         if self._publish_clock:
             self._own_time()
 
-        self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10)
-        self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10)
-        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
-        self._marker_pub = self.create_publisher(MarkerArray, 'markers', 1)
-        self._path_pub = self.create_publisher(Path, 'path', 1)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # No QoS-event handlers on the outputs: each is one more waitable the executor visits
+        # on every wake-up (1000 a second), and an incompatible reader is told on its own side.
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10, event_callbacks=quiet)
+        self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10,
+                                                event_callbacks=quiet)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', 10, event_callbacks=quiet)
+        self._marker_pub = self.create_publisher(MarkerArray, 'markers', 1,
+                                                 event_callbacks=quiet)
+        self._path_pub = self.create_publisher(Path, 'path', 1, event_callbacks=quiet)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
+                                               event_callbacks=quiet)
         self.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
                                  10)
@@ -327,7 +334,8 @@ class DynamicsNode(Node):
         self._last_steady_ns: int | None = None
         # Reliable, depth 1: matches rclpy's best-effort TimeSource and reliable readers alike.
         self._clock_pub = self.create_publisher(
-            ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self.add_on_set_parameters_callback(self._refuse_use_sim_time)
 
     def _refuse_use_sim_time(self, params) -> SetParametersResult:
