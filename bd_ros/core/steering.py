@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -626,7 +627,7 @@ class _PoseBuffer:
     def clear(self):
         self.t: list[float] = []
         self.rows: list[tuple[float, float, float, float]] = []   # (t_abs, x, y, yaw)
-        self._S = [(0.0,) * 7]       # prefix sums of t, x, y, tt, tx, ty, yaw
+        self._S = [(0.0,) * 8]       # prefix sums of t, x, y, tt, tx, ty, yaw, t yaw
         self.head = 0
         self.t_ref = 0.0
 
@@ -639,7 +640,7 @@ class _PoseBuffer:
         r = t - self.t_ref
         S = self._S[-1]
         self._S.append((S[0] + r, S[1] + x, S[2] + y, S[3] + r * r, S[4] + r * x,
-                        S[5] + r * y, S[6] + yaw))
+                        S[5] + r * y, S[6] + yaw, S[7] + r * yaw))
         self.t.append(t)
         self.rows.append((t, x, y, yaw))
         while self.head < len(self.t) and self.t[self.head] < t - self.horizon:
@@ -700,10 +701,12 @@ class HeadingController:
     """
 
     #: Loop gain relative to the faster of the state's rate and its rotation authority.
-    GAIN = 2.0
+    GAIN = 3.0
     #: Integral time in units of 1/k, and the error band (rad) in which it integrates.
-    INTEGRAL_TIME = 3.0
-    INTEGRAL_BAND_RAD = math.radians(5.0)
+    INTEGRAL_TIME = 2.0
+    INTEGRAL_BAND_RAD = 0.5
+    #: Time (in units of 1/k) the error must stay in the band before it is integrated.
+    INTEGRAL_DWELL = 1.0
     #: Heading averaging window, in forcing periods (removes the full model's fast wobble).
     HEADING_WINDOW_PERIODS = 10
     #: Course window, in closed-loop time constants (clamped to [COURSE_WINDOW_MIN_PERIODS
@@ -711,8 +714,12 @@ class HeadingController:
     COURSE_WINDOW_TAU = 1.0
     COURSE_WINDOW_MIN_PERIODS = 40
     COURSE_WINDOW_MAX_S = 60.0
-    #: Outer course loop: rate (in units of 1/course window) and the largest trim (rad).
-    COURSE_GAIN = 0.3
+    #: Rate-gain adaptation: forgetting time (in units of 1/k), the smallest commanded rate
+    #: (fraction of the authority) that is informative, and the range of the estimate.
+    ADAPT_TIME = 5.0
+    ADAPT_MIN_RATE = 0.1
+    ADAPT_RANGE = (0.25, 4.0)
+    #: Largest heading trim (rad) the measured course may ask for.
     COURSE_TRIM_MAX_RAD = math.radians(5.0)
 
     def __init__(self, steering: Steering, control_period_s: float,
@@ -741,6 +748,11 @@ class HeadingController:
         self.period_s = 2 * math.pi / steering.robot.omega_rad_s
         self.goal_kind: str | None = None
         self.goal_value: Any = None
+        # Plant rotation rate over the model's, estimated online (see _adapt_gain); a property
+        # of the plant, so it survives goal changes.
+        self.rate_gain = 1.0
+        self._adapt = [0.0] * 5      # forgetting sums of 1, w, w^2, y, y w (_adapt_gain)
+        self._commanded: deque = deque()
         self._samples = _PoseBuffer(max(self.COURSE_WINDOW_MAX_S,
                                         self.HEADING_WINDOW_PERIODS * self.period_s))
         self._last_yaw: float | None = None
@@ -750,9 +762,10 @@ class HeadingController:
     # ------------------------------------------------------------------ goals
     def _reset_loop(self):
         self._z = 0.0
+        self._band_since: float | None = None
+        self._settled_since: float | None = None
         self._trim = 0.0
         self._t_prev: float | None = None
-        self._settled_since: float | None = None
         self._goal_since: float | None = None
         self.arrived = False
         self._solution: SteeringSolution | None = None
@@ -774,6 +787,15 @@ class HeadingController:
         self.goal_kind, self.goal_value = 'pose', (x, y)
         self._reset_loop()
 
+    def carry_over(self, old: 'HeadingController') -> None:
+        """Take the goal, the measured poses and the last command of ``old`` (its parameters
+        changed at run time; the loop state restarts)."""
+        self._samples, self._last_yaw = old._samples, old._last_yaw
+        self.goal_kind, self.goal_value = old.goal_kind, old.goal_value
+        self.last_forcing = old.last_forcing
+        self._reset_loop()
+        self.arrived = old.arrived
+
     def clear_goal(self) -> None:
         self.goal_kind, self.goal_value = None, None
         self._reset_loop()
@@ -791,13 +813,22 @@ class HeadingController:
         self._last_yaw = yaw_rad
         self._samples.append(t_s, x_m, y_m, yaw_rad)
 
-    def measured_heading(self) -> float | None:
-        """Mean yaw over the last few forcing periods (unwrapped)."""
+    def measured_heading(self) -> tuple[float, float | None] | None:
+        """``(heading, rate)``: a straight-line fit of the (unwrapped) yaw over the last few
+        forcing periods, evaluated at the last sample, and its slope (``None`` with fewer than
+        three samples). The fit averages the full model's wobble out without the lag of a
+        plain mean."""
         if not len(self._samples):
             return None
         t_end = self._samples.last[0]
-        n, _, _, S = self._samples.sums(t_end - self.HEADING_WINDOW_PERIODS * self.period_s)
-        return S[6] / n
+        n, _, span, S = self._samples.sums(t_end - self.HEADING_WINDOW_PERIODS * self.period_s)
+        mean = S[6] / n
+        den = n * S[3] - S[0] * S[0]
+        if n < 3 or den <= 1e-12 * max(1.0, n * S[3]):
+            return self._samples.last[3], None
+        slope = (n * S[7] - S[0] * S[6]) / den
+        r_end = t_end - self._samples.t_ref
+        return mean + slope * (r_end - S[0] / n), slope
 
     def measured_course(self, span_s: float) -> tuple[float, float] | None:
         """``(course, speed)`` from a straight-line fit of the positions over ``span_s``;
@@ -815,6 +846,14 @@ class HeadingController:
         if vx == 0.0 and vy == 0.0:
             return None
         return math.atan2(vy, vx), math.hypot(vx, vy)
+
+    def measured_course_bias(self, span_s: float, side: int) -> float | None:
+        """Measured course minus (mean yaw + side * pi/2) over the same window."""
+        meas = self.measured_course(span_s)
+        if meas is None:
+            return None
+        n, _, _, S = self._samples.sums(self._samples.last[0] - span_s)
+        return wrap_angle(meas[0] - S[6] / n - side * math.pi / 2)
 
     # ------------------------------------------------------------------ the loop
     def _solve(self, phi: float | None) -> SteeringSolution:
@@ -848,7 +887,8 @@ class HeadingController:
         """One control step at time ``t_s``: the forcing to command and the status."""
         status: dict[str, Any] = {'mode': self.goal_kind or 'idle', 'goal': self._goal_doc(),
                                   'arrived': self.arrived}
-        phi = self.measured_heading()
+        measured = self.measured_heading()
+        phi, rate_measured = measured if measured is not None else (None, None)
         if self.goal_kind is None or phi is None:
             status.update({'feasible': None, 'reason': 'no goal' if self.goal_kind is None
                            else 'no pose received yet'})
@@ -885,33 +925,52 @@ class HeadingController:
         if self.feedback:
             k = self._gain(sol)
             t_i = self.INTEGRAL_TIME / k if k > 0 else math.inf
-            if abs(e) < self.INTEGRAL_BAND_RAD and dt > 0:
+            # Integrate only once the error has stayed in the band for a loop time constant:
+            # a steady offset (a mismatched model) is removed, a transient passing through
+            # the band does not wind the integral up.
+            # The band is the loop's linear range: an offset left by a mismatched model can
+            # be anywhere in it.
+            band = min(self.INTEGRAL_BAND_RAD, sol.authority_rad_s / k) if k > 0 else 0.0
+            if abs(e) < band:
+                if self._band_since is None:
+                    self._band_since = t_s
+            else:
+                self._band_since = None
+            if (self._band_since is not None and dt > 0
+                    and t_s - self._band_since >= self.INTEGRAL_DWELL / k):
                 self._z += e * dt
                 z_max = 0.5 * sol.authority_rad_s * t_i / k if k > 0 else 0.0
                 self._z = min(max(self._z, -z_max), z_max)
             rate = -k * (e + self._z / t_i)
-            forcing, _ = self.steering.rate_forcing(sol, phi, rate)
-            # Outer course loop (course and pose goals), once the heading has settled for a
-            # whole course window, so that the measured course belongs to this heading.
-            if abs(e) < 2 * self.heading_tol:
+            self._adapt_gain(t_s, dt, rate_measured, sol, k)
+            forcing, model_rate = self.steering.rate_forcing(sol, phi, rate / self.rate_gain)
+            self._commanded.append((t_s, model_rate))
+            # Course goals: trim the heading target by the measured angle between the travel
+            # direction and the mean axis over the same window (zero in the averaged model,
+            # ~0.1 deg in the full one); the window's lag cancels in the difference.
+            # Only from a window in which the heading stayed settled and the robot travelled
+            # at about the predicted speed: in a transient the direction of travel says little.
+            if abs(e) <= self.heading_tol:
                 if self._settled_since is None:
                     self._settled_since = t_s
             else:
                 self._settled_since = None
-            if (self.goal_kind in ('course', 'pose') and meas is not None and dt > 0
-                    and self._settled_since is not None
-                    and t_s - self._settled_since >= course_span):
-                err = wrap_angle(course_goal - meas[0])
-                self._trim += self.COURSE_GAIN / course_span * err * dt
-                self._trim = min(max(self._trim, -self.COURSE_TRIM_MAX_RAD),
-                                 self.COURSE_TRIM_MAX_RAD)
+            if (self.goal_kind in ('course', 'pose') and dt > 0 and sol.travel_side
+                    and meas is not None and self._settled_since is not None
+                    and t_s - self._settled_since >= course_span
+                    and 0.5 * sol.speed_m_s <= meas[1] <= 2.0 * sol.speed_m_s):
+                bias = self.measured_course_bias(course_span, sol.travel_side)
+                if bias is not None and abs(bias) < self.COURSE_TRIM_MAX_RAD:
+                    self._trim += (-bias - self._trim) * min(1.0, dt / course_span)
+                    self._trim = min(max(self._trim, -self.COURSE_TRIM_MAX_RAD),
+                                     self.COURSE_TRIM_MAX_RAD)
         else:
             forcing = sol.forcing
         forcing = self.steering.safe(forcing)
         self.last_forcing = forcing
         status.update({
             'forcing': list(forcing), 'phi0': target, 'heading_error_rad': e,
-            'heading_trim_rad': self._trim,
+            'heading_trim_rad': self._trim, 'rate_gain': self.rate_gain,
             'course_measured_rad': None if meas is None else meas[0],
             'speed_measured_m_s': None if meas is None else meas[1],
             'course_error_rad': None if meas is None or course_goal is None
@@ -921,6 +980,35 @@ class HeadingController:
             status['heading_error_rad'] = wrap_angle(phi - self.goal_value)
         status['settled'] = self._settled(status)
         return ControlOutput(forcing, status)
+
+    def _adapt_gain(self, t_s: float, dt: float, rate_measured: float | None,
+                    sol: SteeringSolution, k: float) -> None:
+        """Track ``rate_gain``, the plant's rotation rate over the model's, so that a plant
+        turning slower or faster than its model still gets the designed loop gain.
+
+        Fits ``measured = g * commanded + offset`` by least squares with forgetting (the
+        offset, a mismatched equilibrium, is the integral's job; fitting it here keeps it out
+        of the gain), and updates ``g`` only while the commanded rate varies enough to tell
+        the two apart.
+        """
+        window = self.HEADING_WINDOW_PERIODS * self.period_s
+        while self._commanded and self._commanded[0][0] < t_s - window - self.dt:
+            self._commanded.popleft()
+        if rate_measured is None or dt <= 0 or len(self._commanded) < 2 or k <= 0:
+            return
+        # The fit's slope is the mean rate over the heading window: compare it with the mean
+        # of the model rates commanded over the same window.
+        cmd = [w for (tc, w) in self._commanded if tc >= t_s - window - self.dt]
+        w = sum(cmd) / len(cmd)
+        lam = min(1.0, dt * k / self.ADAPT_TIME)
+        S = self._adapt
+        for i, v in enumerate((1.0, w, w * w, rate_measured, rate_measured * w)):
+            S[i] = (1 - lam) * S[i] + lam * v
+        n, sw, sww, sy, syw = S
+        var = n * sww - sw * sw
+        if var > (self.ADAPT_MIN_RATE * sol.authority_rad_s * n) ** 2:
+            g = (n * syw - sw * sy) / var
+            self.rate_gain = min(max(g, self.ADAPT_RANGE[0]), self.ADAPT_RANGE[1])
 
     def _settled(self, status: dict) -> bool:
         if self.goal_kind == 'heading':

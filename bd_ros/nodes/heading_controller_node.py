@@ -1,0 +1,250 @@
+"""The heading controller node: steer the robot by tuning Phi (issue 4).
+
+Given a wanted heading, course or point, it chooses the forcing ``(a, b, stiffness)`` whose
+stable straight-line state gives it (:class:`~bd_ros.core.steering.Steering`), commands it to the
+dynamics node and corrects from the measured pose
+(:class:`~bd_ros.core.steering.HeadingController`). Topic names are relative, like the dynamics
+node's, so a namespace steers one robot of several:
+
+========================  ==============================================  ==================
+``heading_goal``          ``std_msgs/Float64`` (rad, odom, CCW from +x)   in
+``course_goal``           ``std_msgs/Float64`` (rad: direction of travel)  in
+``goal_pose``             ``geometry_msgs/PoseStamped`` (RViz 2D Goal)    in: go there, stop
+``pose``                  ``geometry_msgs/PoseStamped``                   in (dynamics node)
+``forcing``               ``std_msgs/Float64MultiArray`` ``[a, b, third]``  out, control_rate_hz
+``~/status``              ``std_msgs/String`` (JSON)                      out, control_rate_hz
+``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz node clock
+========================  ==============================================  ==================
+
+The status JSON holds ``mode`` (idle, heading, course, pose, arrived), ``goal``, the chosen
+straight-line state (``phi0``, ``Phi``, ``course_rad``, ``predicted_speed_m_s``,
+``time_constant_s``, ``travel_side``), the measured ``heading_rad``, ``heading_error_rad``,
+``course_measured_rad``, ``course_error_rad``, ``distance_to_goal_m``, ``feasible`` with
+``reason``, ``settled``, ``arrived`` and the commanded ``forcing``. Before the first goal
+nothing is commanded (the dynamics node keeps its own forcing).
+
+A goal replaces the previous one; a non-finite goal (or a goal pose in another frame than the
+poses) is rejected with a warning and the current goal kept. Every timer runs on the node
+clock: with a dynamics node that owns ``/clock`` (``publish_clock``), run this one with
+``use_sim_time:=true``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Mapping
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from bd_ros import conversions as conv
+from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
+from bd_ros.core.steering import HeadingController, Steering, SteeringBounds
+from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+
+from rclpy.node import Node
+
+__all__ = ['HeadingControllerNode', 'make_steering', 'make_controller', 'main']
+
+#: Period of /diagnostics on the node clock [s] (the status topic carries every update).
+DIAGNOSTICS_PERIOD_S = 1.0
+#: Distance kept from degenerate headings, as a fraction of the heading tolerance, so that the
+#: nearest achievable heading of a degenerate goal is still within the tolerance of it.
+MARGIN_FRACTION = 0.5
+
+
+def make_steering(values: Mapping[str, Any]) -> Steering:
+    """The steering a parameter set describes (``ValueError`` naming a broken rule)."""
+    margin = min(MARGIN_FRACTION * values['heading_tolerance_rad'], math.radians(5.0))
+    bounds = SteeringBounds(
+        max_amplitude_m_s2=values['max_amplitude_m_s2'],
+        min_stiffness_n_m=values['min_stiffness_n_m'],
+        max_stiffness_n_m=values['max_stiffness_n_m'],
+        speed_mode=values['speed_mode'], target_speed_m_s=values['target_speed_m_s'],
+        margin_rad=max(margin, 1e-6))
+    return Steering(robot_from_values(values), bounds)
+
+
+def make_controller(values: Mapping[str, Any]) -> HeadingController:
+    return HeadingController(
+        make_steering(values), 1.0 / values['control_rate_hz'],
+        heading_tolerance_rad=values['heading_tolerance_rad'],
+        course_tolerance_rad=values['course_tolerance_rad'],
+        goal_tolerance_m=values['goal_tolerance_m'], travel_side=values['travel_side'],
+        arrival_action=values['arrival_action'])
+
+
+def _check_values(values: Mapping[str, Any]) -> str | None:
+    try:
+        make_controller(values)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _json_safe(v):
+    """JSON has no NaN or infinity: they become ``null``."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if hasattr(v, 'item'):          # numpy scalars
+        return _json_safe(v.item())
+    return v
+
+
+class HeadingControllerNode(Node):
+    """The ROS side of :class:`~bd_ros.core.steering.HeadingController`."""
+
+    def __init__(self, node_name: str = 'heading_controller_node', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
+        self.params = SchemaParameters(self, CONTROLLER_PARAMS, extra_check=_check_values)
+        self.controller = make_controller(self.params.values)
+        self._pose_frame: str | None = None
+        self._last_diag_ns: int | None = None
+        self._last_feasible: bool | None = None
+        self._arrived_logged = False
+
+        self._forcing_pub = self.create_publisher(Float64MultiArray, 'forcing', 10)
+        self._status_pub = self.create_publisher(String, '~/status', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64, 'heading_goal', self._on_heading_goal, 10)
+        self.create_subscription(Float64, 'course_goal', self._on_course_goal, 10)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, 10)
+        # Poses can arrive in bursts when the simulation runs faster than real time.
+        self.create_subscription(PoseStamped, 'pose', self._on_pose, 100)
+        self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
+                                        self._on_timer)
+        v = self.params.values
+        self.get_logger().info(
+            f'{v["robot_type"]} robot model; |a|, |b| <= {v["max_amplitude_m_s2"]:g} m/s^2, '
+            f'stiffness in [{v["min_stiffness_n_m"]:g}, {v["max_stiffness_n_m"]:g}] N/m, '
+            f'speed {v["speed_mode"]}, {v["control_rate_hz"]:g} Hz')
+
+    # ------------------------------------------------------------------ inputs
+    def _reject(self, topic: str, reason: str) -> None:
+        self._warnings.warn(topic, f'rejected {topic}: {reason}; keeping the current goal')
+
+    def _on_heading_goal(self, msg: Float64) -> None:
+        try:
+            self.controller.set_heading_goal(msg.data)
+        except ValueError as exc:
+            self._reject('heading_goal', str(exc))
+            return
+        self._new_goal(f'heading {math.degrees(self.controller.goal_value):.2f} deg')
+
+    def _on_course_goal(self, msg: Float64) -> None:
+        try:
+            self.controller.set_course_goal(msg.data)
+        except ValueError as exc:
+            self._reject('course_goal', str(exc))
+            return
+        self._new_goal(f'course {math.degrees(self.controller.goal_value):.2f} deg')
+
+    def _on_goal_pose(self, msg: PoseStamped) -> None:
+        try:
+            frame = msg.header.frame_id
+            if frame and self._pose_frame and frame.lstrip('/') != self._pose_frame.lstrip('/'):
+                raise ValueError(f"goal_pose is in frame '{frame}', the poses in "
+                                 f"'{self._pose_frame}' (no transform is done)")
+            x, y, _ = conv.planar_pose(msg.pose)
+            self.controller.set_goal_pose(x, y)
+        except ValueError as exc:
+            self._reject('goal_pose', str(exc))
+            return
+        self._new_goal(f'point ({x:.4g}, {y:.4g}) m')
+
+    def _new_goal(self, text: str) -> None:
+        self._last_feasible = None
+        self._arrived_logged = False
+        self._last_diag_ns = None           # report the new goal at once
+        self.get_logger().info(f'new goal: {text}')
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            x, y, yaw = conv.pose_from_pose_stamped(msg)
+        except conv.InputError as exc:
+            self._warnings.warn('pose', f'ignored pose: {exc}')
+            return
+        self._pose_frame = msg.header.frame_id or self._pose_frame
+        self.controller.add_pose(conv.stamp_to_s(msg.header.stamp), x, y, yaw)
+
+    # ------------------------------------------------------------------ the loop
+    def _apply_parameters(self) -> None:
+        changed = self.params.take_update()
+        if not changed:
+            return
+        old = self.controller
+        self.controller = make_controller(self.params.values)
+        self.controller.carry_over(old)
+        if 'control_rate_hz' in changed:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
+                                            self._on_timer)
+        self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+
+    def _on_timer(self) -> None:
+        self._apply_parameters()
+        now_ns = self.get_clock().now().nanoseconds
+        out = self.controller.update(now_ns * 1e-9)
+        if out.forcing is not None:
+            self._forcing_pub.publish(conv.forcing_to_msg(*out.forcing))
+        status = _json_safe(out.status)
+        status['stamp_s'] = now_ns * 1e-9
+        self._status_pub.publish(String(data=json.dumps(status, allow_nan=False)))
+        self._log_changes(status)
+        if (self._last_diag_ns is None or now_ns - self._last_diag_ns
+                >= DIAGNOSTICS_PERIOD_S * 1e9 or now_ns < self._last_diag_ns):
+            self._last_diag_ns = now_ns
+            self._publish_diagnostics(status, now_ns)
+
+    def _log_changes(self, status: dict) -> None:
+        feasible = status.get('feasible')
+        if feasible is not None and feasible != self._last_feasible:
+            if not feasible:
+                self.get_logger().warning(f'goal infeasible within the bounds: '
+                                          f'{status.get("reason")}')
+            self._last_feasible = feasible
+        if status.get('arrived') and not self._arrived_logged:
+            self._arrived_logged = True
+            d = status.get('distance_to_goal_m')
+            self.get_logger().info(
+                f'arrived at goal_pose ({d:.3g} m from it); '
+                f'{self.params.values["arrival_action"]}' if d is not None else 'arrived')
+
+    def _publish_diagnostics(self, status: dict, now_ns: int) -> None:
+        mode = status.get('mode', 'idle')
+        feasible = status.get('feasible')
+        if mode == 'idle' or feasible is None:
+            level, message = 'ok', status.get('reason') or 'no goal'
+        elif not feasible:
+            level, message = 'warn', f'infeasible goal: {status.get("reason")}'
+        elif mode == 'arrived':
+            level, message = 'ok', 'arrived at goal_pose'
+        else:
+            level = 'ok'
+            message = (f'{mode} goal, settled' if status.get('settled')
+                       else f'{mode} goal, settling')
+        values = {}
+        for k, v in status.items():
+            if isinstance(v, (dict, list)):
+                v = json.dumps(v)
+            values[k] = '' if v is None else v
+        st = conv.diagnostic_status(f'{self.get_fully_qualified_name()}: heading controller',
+                                    level, message, values, hardware_id='bd_ros controller')
+        self._diag_pub.publish(conv.diagnostic_array([st], now_ns))
+
+
+def main(args=None) -> int:
+    return run_node(HeadingControllerNode, 'heading_controller_node',
+                    'Steer a BD micro-robot: heading_goal, course_goal or goal_pose in, forcing '
+                    'commands out, closing the loop on the pose (topics relative to the node '
+                    'namespace).', schema=CONTROLLER_PARAMS, args=args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
