@@ -1,13 +1,15 @@
 """Plumbing shared by the bd_ros nodes: parameters from the schema, validation, ``main``.
 
-* :func:`parameter_descriptor` / :func:`declare_from_schema`: each :class:`~bd_ros.config.ParamSpec`
-  becomes one ``declare_parameter`` call whose ``ParameterDescriptor`` carries the description
-  with units, the range and the read-only flag (the schema is the only list of parameters).
+* :func:`parameter_descriptor` / :func:`declare_from_schema`: each
+  :class:`~bd_ros.config.ParamSpec` becomes one ``declare_parameter`` call whose
+  ``ParameterDescriptor`` carries the description with units, the range and the read-only flag
+  (the schema is the only list of parameters).
 * :class:`SchemaParameters`: declares a node's parameters, validates the start-up set and every
-  run-time change *as a whole* (the schema's rules, the core's rules via ``robot_from_values`` and a
-  node-specific check), answers ``SetParametersResult(successful=False, reason=...)`` when a rule
-  breaks, and hands the accepted set to the node at one known point (:meth:`take_update`), so a
-  node works on a snapshot that never changes halfway through a callback.
+  run-time change *as a whole* (the schema's rules, the core's rules via ``robot_from_values``
+  and a node-specific check), answers ``SetParametersResult(successful=False, reason=...)``
+  when a rule breaks, and hands the accepted set to the node at one known point
+  (:meth:`take_update`), so a node works on a snapshot that never changes halfway through a
+  callback.
 * :class:`ThrottledWarnings`: one warning per kind of problem per period (a flood of bad commands
   logs once a second, and a different problem is not hidden behind the first).
 * :func:`run_node`: the ``main`` of every node: ``--help`` parsed before ``rclpy.init`` (ROS

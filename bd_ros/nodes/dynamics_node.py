@@ -32,15 +32,14 @@ import re
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-import rclpy
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -323,7 +322,7 @@ class DynamicsNode(Node):
         if self.get_parameter('use_sim_time').value:
             # A launch file's global use_sim_time would make the clock follow our own /clock
             # messages a little late, i.e. jump backwards; this node sets it directly instead.
-            self.set_parameters([rclpy.parameter.Parameter('use_sim_time', value=False)])
+            self.set_parameters([Parameter('use_sim_time', value=False)])
             self.get_logger().info('publish_clock: this node runs on the simulated time it '
                                    'publishes itself; use_sim_time is not needed')
         self._sim_time = TimeSource()
@@ -353,7 +352,8 @@ class DynamicsNode(Node):
         # A stalled process (suspended, overloaded) resumes without a huge jump of time.
         wall_ns = min(now - self._last_steady_ns, _NS // 4)
         self._last_steady_ns = now
-        target = self._sim_ns + max(1, int(round(wall_ns * self.params.values['real_time_factor'])))
+        rtf = self.params.values['real_time_factor']
+        target = self._sim_ns + max(1, int(round(wall_ns * rtf)))
         # A model slower than real_time_factor slows time down rather than lagging behind it.
         state, step = self.ticker.state_ns, self.ticker.max_step_ns
         if state is not None and step is not None:
