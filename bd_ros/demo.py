@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import math
 import os
 import random
@@ -69,6 +70,7 @@ class Track:
 
     samples: list = field(default_factory=list)
     forcing: tuple | None = None
+    status: dict | None = None
 
     def window(self, t_end: float, width: float):
         first = next((s for s in self.samples if s[0] >= t_end - width), None)
@@ -98,7 +100,7 @@ def run(args) -> int:
     from geometry_msgs.msg import PoseStamped
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64, Float64MultiArray, String
 
     from bd_ros.conversions import quaternion_to_yaw
 
@@ -145,8 +147,15 @@ def run(args) -> int:
         def on_forcing(msg):
             track.forcing = tuple(msg.data)
 
+        def on_status(msg):
+            try:
+                track.status = json.loads(msg.data)
+            except ValueError:
+                pass
+
         node.create_subscription(PoseStamped, 'pose', on_pose, 50)
         node.create_subscription(Float64MultiArray, 'forcing', on_forcing, 10)
+        node.create_subscription(String, 'heading_controller_node/status', on_status, 10)
         course_pub = node.create_publisher(Float64, 'course_goal', 10)
         goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
 
@@ -164,13 +173,33 @@ def run(args) -> int:
         def now() -> float:
             return track.samples[-1][0] if track.samples else 0.0
 
+        def send_goal(publish, taken, what: str):
+            # A message sent just after discovery can be lost (the subscriber may not have
+            # matched the publisher yet): send until the controller's status shows the goal.
+            deadline = time.monotonic()
+            for _ in range(40):
+                publish()
+                deadline += 0.5
+                try:
+                    spin_until(lambda: taken((track.status or {}).get('goal') or {}),
+                               max(0.0, deadline - time.monotonic()), what)
+                    return
+                except RuntimeError as exc:
+                    if 'timed out' not in str(exc):
+                        raise
+            raise RuntimeError(f'the controller did not take the {what}')
+
         spin_until(lambda: len(track.samples) > 2 and
                    course_pub.get_subscription_count() > 0 and
                    goal_pub.get_subscription_count() > 0, 30.0, 'the nodes to start')
         wall_per_sim = 1.0 / float(rtf)
         for course_deg in COURSES_DEG:
             t_goal = now()
-            course_pub.publish(Float64(data=math.radians(course_deg)))
+            want = math.radians(course_deg)
+            send_goal(lambda: course_pub.publish(Float64(data=want)),
+                      lambda g: g.get('kind') == 'course' and abs(
+                          wrap_angle(g.get('rad', math.nan) - want)) < 1e-9,
+                      f'course goal {course_deg}')
             say(f'[demo] t = {t_goal:7.1f} s: course goal {course_deg:.0f} deg')
             spin_until(lambda: now() >= t_goal + COURSE_TIME_S,
                        COURSE_TIME_S * wall_per_sim * 5 + 20, f'course {course_deg}')
@@ -187,7 +216,9 @@ def run(args) -> int:
         goal.header.frame_id = values['odom_frame_id']
         goal.pose.position.x, goal.pose.position.y = gx, gy
         goal.pose.orientation.w = 1.0
-        goal_pub.publish(goal)
+        send_goal(lambda: goal_pub.publish(goal),
+                  lambda g: g.get('kind') == 'pose' and abs(g.get('x_m', math.nan) - gx) < 1e-12,
+                  'goal point')
         say(f'[demo] t = {t0:7.1f} s: goal point ({gx * 1e6:.0f}, {gy * 1e6:.0f}) um')
 
         def arrived():
