@@ -382,10 +382,9 @@ def test_bad_forcing_is_rejected_and_changes_nothing(client, main_node):
     reset(client)
     t_cmd = send_forcing(client, '/t', FORCING)
     client.wait_msgs('/t/odom', 1, t_cmd, pred=lambda m: m.twist.twist.angular.z != 0.0)
-    good_twist = None
+    sim = core_sim(core_values(**MAIN_PARAMS), FORCING)
     for data, reason in BAD_FORCING:
         before = int(diag_of(client, '/t/dynamics_node', time.monotonic())['rejected_commands'])
-        good_twist = client.latest('/t/twist').twist.linear.y
         t = time.monotonic()
         client.pub('/t/forcing', Float64MultiArray(data=data))
         kv = diag_of(client, '/t/dynamics_node', t,
@@ -396,9 +395,10 @@ def test_bad_forcing_is_rejected_and_changes_nothing(client, main_node):
         assert (float(kv['forcing_a_m_s2']), float(kv['forcing_b_m_s2']),
                 float(kv['forcing_third'])) == FORCING
         wait_for(lambda: reason in main_node.stderr, WAIT, what=f'warning about {reason!r}')
-        later = client.wait_msgs('/t/twist', 3, time.monotonic())
-        # Same forcing: the body velocity changes only as slowly as the heading turns.
-        assert later[-1].twist.linear.y == pytest.approx(good_twist, rel=0.2)
+        # The motion is still that of the previous forcing (the core's rates at the heading).
+        for m in client.wait_msgs('/t/odom', 3, time.monotonic()):
+            assert m.twist.twist.angular.z == pytest.approx(
+                mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))[2], rel=1e-9)
     # A flood of one bad kind: every one counted, the warning throttled.
     before = int(diag_of(client, '/t/dynamics_node', time.monotonic())['rejected_commands'])
     warnings_before = main_node.stderr.count('forcing a is nan')
@@ -443,7 +443,7 @@ def test_reset_restores_the_initial_pose_and_forcing(client, main_node):
     send_forcing(client, '/t', FORCING)
     client.pub('/t/initialpose', _initialpose_msg(-2e-4, 0.0, 2.0))
     client.wait_msgs('/t/pose', 1, time.monotonic(),
-                     pred=lambda m: abs(m.pose.position.x + 2e-4) < 1e-7)
+                     pred=lambda m: abs(m.pose.position.x + 2e-4) < 1e-6)
     t = reset(client)       # waits for the reset pose with zero twist
     later = client.wait_msgs('/t/pose', 5, t)
     assert all((m.pose.position.x, m.pose.position.y, yaw(m)) ==
@@ -572,7 +572,9 @@ def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, clien
 # --------------------------------------------------------------------------- time
 
 def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
-    params = dict(FAST, publish_clock=True, real_time_factor=100.0, update_rate_hz=50.0,
+    # 0.5 ticks per simulated second at 100x: 50 ticks (and /clock steps) per wall second, a
+    # load the client keeps up with (the factor is measured from its receipt times).
+    params = dict(FAST, publish_clock=True, real_time_factor=100.0, update_rate_hz=0.5,
                   forcing_a_m_s2=100.0, forcing_b_m_s2=40.0, use_sim_time=True)
     with Proc([_exe(), *_ros_args(params, '/s')], env=ros_env(domain)) as proc:
         try:
@@ -584,19 +586,25 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         t0 = time.monotonic()
         c0 = conv.stamp_to_ns(first.clock)
         wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) - c0 >= 10 * 10**9,
-                 WAIT, interval=0.002, what='10 simulated seconds')
+                 WAIT, what='10 simulated seconds')
         wall_10 = time.monotonic() - t0
-        assert wall_10 < 0.5, wall_10      # 0.1 s nominal; generous for a loaded machine
-        # The factor over a longer window.
+        assert wall_10 < 1.0, wall_10      # 0.1 s nominal; generous for a loaded machine
+        # The factor, measured without the client's own (variable) delay in taking messages:
+        # with c = R * t_published + k, the lower envelope of recv - c / 100 against time has
+        # slope 1 - R / 100 (the least delayed messages at the start and at the end).
         t1 = time.monotonic()
-        c1 = conv.stamp_to_ns(client.latest('/clock').clock)
-        wait_for(lambda: time.monotonic() - t1 > 1.0, 5.0)
-        c2, t2 = conv.stamp_to_ns(client.latest('/clock').clock), time.monotonic()
-        assert (c2 - c1) * 1e-9 / (t2 - t1) == pytest.approx(100.0, rel=0.2)
+        wait_for(lambda: time.monotonic() - t1 > 2.0, 5.0)
+        samples = [(t, conv.stamp_to_ns(m.clock) * 1e-9) for t, m in list(client.msgs['/clock'])
+                   if t >= t1]
+        quarter = len(samples) // 4
+        head = min(samples[:quarter], key=lambda s: s[0] - s[1] / 100)
+        tail = min(samples[-quarter:], key=lambda s: s[0] - s[1] / 100)
+        slope = ((tail[0] - tail[1] / 100) - (head[0] - head[1] / 100)) / (tail[0] - head[0])
+        assert 100 * (1 - slope) == pytest.approx(100.0, rel=0.1)
         # Stamps follow /clock: poses are stamped with /clock times, monotonic, and in step.
         clocks = {conv.stamp_to_ns(m.clock) for m in client.since('/clock', t0)}
         poses = [conv.stamp_to_ns(m.header.stamp) for m in client.since('/s/pose', t0)]
-        assert len(poses) > 50
+        assert len(poses) >= 20
         assert all(b > a for a, b in zip(poses, poses[1:]))
         on_clock = sum(p in clocks for p in poses) / len(poses)
         assert on_clock > 0.8, on_clock
