@@ -567,6 +567,9 @@ class Steering:
             a, b = r * math.cos(0.5 * two_th), r * math.sin(0.5 * two_th)
             if a * sol.forcing[0] + b * sol.forcing[1] < 0:
                 a, b = -a, -b          # the same forcing half a period later: stay continuous
+            over = max(abs(a), abs(b)) / A if A > 0 else 0.0
+            if over > 1.0:             # shrink the ellipse into the box: same sign of rate
+                a, b = a / over, b / over
             f = self.safe((a, b, st))
             return f, self.rotation_rate(phi, f)
         # Turning: all ellipses at the box, at the feedforward stiffness and at the bound.
@@ -627,7 +630,7 @@ class _PoseBuffer:
     def clear(self):
         self.t: list[float] = []
         self.rows: list[tuple[float, float, float, float]] = []   # (t_abs, x, y, yaw)
-        self._S = [(0.0,) * 8]       # prefix sums of t, x, y, tt, tx, ty, yaw, t yaw
+        self._S = [(0.0,) * 7]       # prefix sums of t, x, y, tt, tx, ty, yaw
         self.head = 0
         self.t_ref = 0.0
 
@@ -640,7 +643,7 @@ class _PoseBuffer:
         r = t - self.t_ref
         S = self._S[-1]
         self._S.append((S[0] + r, S[1] + x, S[2] + y, S[3] + r * r, S[4] + r * x,
-                        S[5] + r * y, S[6] + yaw, S[7] + r * yaw))
+                        S[5] + r * y, S[6] + yaw))
         self.t.append(t)
         self.rows.append((t, x, y, yaw))
         while self.head < len(self.t) and self.t[self.head] < t - self.horizon:
@@ -654,6 +657,14 @@ class _PoseBuffer:
     @property
     def last(self):
         return self.rows[-1]
+
+    def sums_last(self, n: int, skip: int = 0):
+        """Sums over the ``n`` samples before the last ``skip`` ones (``None`` if fewer)."""
+        end = len(self.t) - skip
+        start = end - n
+        if n <= 0 or start < self.head:
+            return None
+        return tuple(a - b for a, b in zip(self._S[end], self._S[start]))
 
     def sums(self, t_start: float):
         """``(n, t0, span, sums)`` over samples with ``t >= t_start``."""
@@ -707,8 +718,10 @@ class HeadingController:
     INTEGRAL_BAND_RAD = 0.5
     #: Time (in units of 1/k) the error must stay in the band before it is integrated.
     INTEGRAL_DWELL = 1.0
-    #: Heading averaging window, in forcing periods (removes the full model's fast wobble).
-    HEADING_WINDOW_PERIODS = 10
+    #: Heading averaging window, in forcing periods (removes the full model's fast wobble),
+    #: and at least this many pose samples.
+    HEADING_WINDOW_PERIODS = 2
+    HEADING_WINDOW_SAMPLES = 3
     #: Course window, in closed-loop time constants (clamped to [COURSE_WINDOW_MIN_PERIODS
     #: forcing periods, COURSE_WINDOW_MAX_S]).
     COURSE_WINDOW_TAU = 1.0
@@ -718,7 +731,9 @@ class HeadingController:
     #: (fraction of the authority) that is informative, and the range of the estimate.
     ADAPT_TIME = 5.0
     ADAPT_MIN_RATE = 0.1
-    ADAPT_RANGE = (0.25, 4.0)
+    ADAPT_RANGE = (1 / 3, 3.0)
+    #: Largest heading change commanded per control period (rad).
+    MAX_TURN_PER_PERIOD_RAD = 0.05
     #: Largest heading trim (rad) the measured course may ask for.
     COURSE_TRIM_MAX_RAD = math.radians(5.0)
 
@@ -754,7 +769,7 @@ class HeadingController:
         self._adapt = [0.0] * 5      # forgetting sums of 1, w, w^2, y, y w (_adapt_gain)
         self._commanded: deque = deque()
         self._samples = _PoseBuffer(max(self.COURSE_WINDOW_MAX_S,
-                                        self.HEADING_WINDOW_PERIODS * self.period_s))
+                                        100 * self.HEADING_WINDOW_PERIODS * self.period_s))
         self._last_yaw: float | None = None
         self._reset_loop()
         self.last_forcing: tuple[float, float, float] | None = None
@@ -813,22 +828,51 @@ class HeadingController:
         self._last_yaw = yaw_rad
         self._samples.append(t_s, x_m, y_m, yaw_rad)
 
+    def heading_window_samples(self) -> int:
+        """Samples in a heading window: a few forcing periods (a whole number of them when the
+        poses come at a steady rate), and at least HEADING_WINDOW_SAMPLES."""
+        buf = self._samples
+        n = min(len(buf), 16)
+        if n < 2:
+            return self.HEADING_WINDOW_SAMPLES
+        interval = (buf.t[-1] - buf.t[-n]) / (n - 1)
+        if interval <= 0:
+            return self.HEADING_WINDOW_SAMPLES
+        return max(self.HEADING_WINDOW_SAMPLES,
+                   round(self.HEADING_WINDOW_PERIODS * self.period_s / interval))
+
+    def heading_window_s(self) -> float:
+        buf = self._samples
+        n = min(len(buf), 16)
+        interval = (buf.t[-1] - buf.t[-n]) / (n - 1) if n >= 2 else self.period_s
+        return self.heading_window_samples() * interval
+
     def measured_heading(self) -> tuple[float, float | None] | None:
-        """``(heading, rate)``: a straight-line fit of the (unwrapped) yaw over the last few
-        forcing periods, evaluated at the last sample, and its slope (``None`` with fewer than
-        three samples). The fit averages the full model's wobble out without the lag of a
-        plain mean."""
-        if not len(self._samples):
+        """``(heading, rate)`` from the mean (unwrapped) yaw over the last window of a few
+        forcing periods and over the window before it: the later mean plus half the change,
+        i.e. extrapolated to the last sample, and the change over the window length.
+
+        Means over whole forcing periods remove the full model's wobble exactly (a line fit
+        does not: sampled in step with the forcing, the wobble biases its slope); the
+        extrapolation removes the half-window lag of a plain mean. ``rate`` is ``None`` until
+        two windows have been seen.
+        """
+        buf = self._samples
+        if not len(buf):
             return None
-        t_end = self._samples.last[0]
-        n, _, span, S = self._samples.sums(t_end - self.HEADING_WINDOW_PERIODS * self.period_s)
-        mean = S[6] / n
-        den = n * S[3] - S[0] * S[0]
-        if n < 3 or den <= 1e-12 * max(1.0, n * S[3]):
-            return self._samples.last[3], None
-        slope = (n * S[7] - S[0] * S[6]) / den
-        r_end = t_end - self._samples.t_ref
-        return mean + slope * (r_end - S[0] / n), slope
+        n = self.heading_window_samples()
+        S2 = buf.sums_last(n)
+        if S2 is None:
+            return buf.last[3], None
+        m2, c2 = S2[6] / n, S2[0] / n
+        S1 = buf.sums_last(n, skip=n)
+        if S1 is None:
+            return m2, None
+        m1, c1 = S1[6] / n, S1[0] / n
+        if c2 - c1 <= 0:
+            return m2, None
+        rate = (m2 - m1) / (c2 - c1)
+        return m2 + rate * (buf.last[0] - buf.t_ref - c2), rate
 
     def measured_course(self, span_s: float) -> tuple[float, float] | None:
         """``(course, speed)`` from a straight-line fit of the positions over ``span_s``;
@@ -942,7 +986,12 @@ class HeadingController:
                 z_max = 0.5 * sol.authority_rad_s * t_i / k if k > 0 else 0.0
                 self._z = min(max(self._z, -z_max), z_max)
             rate = -k * (e + self._z / t_i)
-            self._adapt_gain(t_s, dt, rate_measured, sol, k)
+            # A turn faster than MAX_TURN_PER_PERIOD per control period cannot be stopped in
+            # time by a loop that sees the heading a period or two late.
+            rate_max = self.MAX_TURN_PER_PERIOD_RAD / self.dt
+            rate = min(max(rate, -rate_max), rate_max)
+            linear = abs(rate) <= sol.authority_rad_s * self.rate_gain
+            self._adapt_gain(t_s, dt, rate_measured, sol, k, linear)
             forcing, model_rate = self.steering.rate_forcing(sol, phi, rate / self.rate_gain)
             self._commanded.append((t_s, model_rate))
             # Course goals: trim the heading target by the measured angle between the travel
@@ -982,7 +1031,7 @@ class HeadingController:
         return ControlOutput(forcing, status)
 
     def _adapt_gain(self, t_s: float, dt: float, rate_measured: float | None,
-                    sol: SteeringSolution, k: float) -> None:
+                    sol: SteeringSolution, k: float, linear: bool) -> None:
         """Track ``rate_gain``, the plant's rotation rate over the model's, so that a plant
         turning slower or faster than its model still gets the designed loop gain.
 
@@ -991,10 +1040,14 @@ class HeadingController:
         of the gain), and updates ``g`` only while the commanded rate varies enough to tell
         the two apart.
         """
-        window = self.HEADING_WINDOW_PERIODS * self.period_s
+        window = self.heading_window_s()
         while self._commanded and self._commanded[0][0] < t_s - window - self.dt:
             self._commanded.popleft()
         if rate_measured is None or dt <= 0 or len(self._commanded) < 2 or k <= 0:
+            return
+        if not linear:
+            # Saturated turns use other forcings (stiffness at its bound): a different gain.
+            self._adapt = [0.0] * 5
             return
         # The fit's slope is the mean rate over the heading window: compare it with the mean
         # of the model rates commanded over the same window.
