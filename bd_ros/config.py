@@ -22,7 +22,7 @@ import yaml
 __all__ = [
     'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'RECORDER_PARAMS',
     'NODE_SCHEMAS',
-    'defaults', 'validate_values', 'load_params_file', 'robot_from_values',
+    'defaults', 'validate_values', 'read_yaml', 'load_params_file', 'robot_from_values',
 ]
 
 
@@ -263,6 +263,19 @@ def validate_values(schema: Iterable[ParamSpec], values: Mapping[str, Any]) -> d
     return out
 
 
+def read_yaml(path: str) -> Any:
+    """Parse a YAML file; ``ValueError`` with a one-line message if unreadable or malformed."""
+    try:
+        with open(path, encoding='utf-8') as f:
+            return yaml.safe_load(f)
+    except OSError as exc:
+        raise ValueError(f'cannot read {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ValueError(f'{path}: malformed YAML{where}') from None
+
+
 def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, Any]:
     """Read a ``--params-file`` YAML and return the validated parameters of ``node_name``.
 
@@ -270,15 +283,7 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
     (wildcard, merged first) and namespaced ``/ns/node_name``. Raises ``ValueError`` with a
     one-line message for malformed files.
     """
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f)
-    except OSError as exc:
-        raise ValueError(f'cannot read {path}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}' if mark is not None else ''
-        raise ValueError(f'{path}: malformed YAML{where}') from None
+    doc = read_yaml(path)
     if not isinstance(doc, dict):
         raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
     merged: dict[str, Any] = {}

@@ -184,18 +184,12 @@ class Case:
 
 
 def _load_forcing_file(path: str):
-    import yaml
-
+    from bd_ros.config import read_yaml
     from bd_ros.core.forcing import Forcing
     try:
-        with open(path, encoding='utf-8') as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as exc:
-        raise UsageError(f'cannot read forcing file {path}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}' if mark is not None else ''
-        raise UsageError(f'{path}: malformed YAML{where}') from None
+        doc = read_yaml(path)
+    except ValueError as exc:
+        raise UsageError(f'forcing file: {exc}') from None
     try:
         return Forcing.from_dict(doc)
     except ValueError as exc:
