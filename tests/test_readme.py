@@ -21,3 +21,78 @@ def test_quick_start_is_two_commands_and_ci_runs_the_second():
     assert len(lines) == 2
     ci = (Path(__file__).resolve().parent.parent / '.ci' / 'run').read_text()
     assert lines[1] in ci
+
+
+GRAPH_SCRIPT = r'''
+import json, sys, time
+import rclpy
+from rclpy.node import Node
+rclpy.init()
+n = Node('readme_graph_probe')
+want = sys.argv[1:]
+deadline = time.monotonic() + 20
+out = {}
+while time.monotonic() < deadline:
+    rclpy.spin_once(n, timeout_sec=0.1)
+    names = {name for name, ns in n.get_node_names_and_namespaces()}
+    if all(w in names for w in want):
+        time.sleep(0.5)  # let every endpoint of the found nodes arrive
+        rclpy.spin_once(n, timeout_sec=0.1)
+        for w in want:
+            out[w] = {
+                'out': n.get_publisher_names_and_types_by_node(w, '/'),
+                'in': n.get_subscriber_names_and_types_by_node(w, '/'),
+                'service': n.get_service_names_and_types_by_node(w, '/'),
+            }
+        if all(out[w]['out'] for w in want):
+            break
+print(json.dumps(out))
+'''
+
+#: Endpoints every rclpy node has; the README documents the package's own.
+_STANDARD = {'/rosout', '/parameter_events'}
+
+
+def _readme_rows(node):
+    m = re.search(rf'<!-- topics:{node} -->\n(.*?)\n<!-- /topics:{node} -->', README, re.S)
+    assert m, f'README has no topic table for {node}'
+    rows = set()
+    for line in m.group(1).splitlines()[2:]:
+        cells = [c.strip().strip('`') for c in line.strip('|').split('|')]
+        name = cells[0]
+        if name.startswith('~/'):
+            name = f'/{node}/{name[2:]}'
+        elif not name.startswith('/'):
+            name = '/' + name
+        rows.add((name, cells[1], cells[2]))
+    return rows
+
+
+def test_topic_tables_match_the_running_nodes(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from ros_helpers import Proc, domain_id_lease, ros_env
+
+    with domain_id_lease() as dom:
+        env = ros_env(dom)
+        with Proc(['dynamics_node', '--ros-args', '-p', 'publish_clock:=true'], env=env), \
+                Proc(['heading_controller_node'], env=env):
+            res = subprocess.run([sys.executable, '-c', GRAPH_SCRIPT, 'dynamics_node',
+                                  'heading_controller_node'], env=env, capture_output=True,
+                                 text=True, timeout=60)
+    graph = json.loads(res.stdout.strip().splitlines()[-1])
+    for node in ('dynamics_node', 'heading_controller_node'):
+        live = set()
+        for direction in ('out', 'in', 'service'):
+            for name, types in graph[node][direction]:
+                if name in _STANDARD or name.startswith(f'/{node}/') and name.endswith(
+                        ('_parameters', '_parameter_types', '_parameters_atomically',
+                         'describe_parameters', 'get_type_description')):
+                    continue
+                for t in types:
+                    live.add((name, t, direction))
+        assert live == _readme_rows(node), (
+            f'{node}: README lists {sorted(_readme_rows(node) - live)} that the node lacks; '
+            f'the node has {sorted(live - _readme_rows(node))} that the README lacks')
