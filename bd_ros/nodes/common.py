@@ -161,6 +161,11 @@ class SchemaParameters:
         (validate new commands against this)."""
         return self._accepted
 
+    @property
+    def pending(self) -> bool:
+        """True if accepted changes wait for :meth:`take_update`."""
+        return bool(self._changed)
+
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         ours = [p for p in params if p.name in self._names]
         if not ours:

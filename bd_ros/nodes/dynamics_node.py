@@ -132,8 +132,11 @@ class DynamicsTicker:
         except ValueError as exc:
             raise conv.InputError(str(exc)) from None
 
-    def command_forcing(self, forcing: tuple[float, float, float], t_ns: int) -> None:
-        self.check_forcing(*forcing)
+    def command_forcing(self, forcing: tuple[float, float, float], t_ns: int,
+                        values: Mapping[str, Any] | None = None) -> None:
+        """Queue a forcing command that arrived at ``t_ns``; check it first against ``values``
+        (parameters accepted but not yet applied) or the current ones."""
+        self.check_forcing(*forcing, values=values)
         self._events.append(_Event(t_ns, 'forcing', tuple(forcing)))
 
     def command_pose(self, pose: tuple[float, float, float], t_ns: int) -> None:
@@ -172,6 +175,13 @@ class DynamicsTicker:
         tick longer than the last."""
         if self.sim.model != 'full':
             return None
+        return int(4 * _NS / self.values['update_rate_hz'])
+
+    @property
+    def lead_ns(self) -> int:
+        """How far an owned clock (``publish_clock``) may run ahead of the state: four tick
+        periods. A model that cannot integrate ``real_time_factor`` simulated seconds per
+        second then slows simulated time down instead of falling ever further behind it."""
         return int(4 * _NS / self.values['update_rate_hz'])
 
     @property
@@ -260,6 +270,7 @@ class DynamicsTicker:
         out = conv.dynamics_diagnostic_values(
             self.prediction(), self.sim.forcing_command, self.sim.model, self.sim_time_s,
             self.rejected_commands, self.last_rejection)
+        out['forcing_third_is'] = _third_param(self.values)
         out['forcing_timed_out'] = self.timed_out
         return out
 
@@ -355,9 +366,8 @@ class DynamicsNode(Node):
         rtf = self.params.values['real_time_factor']
         target = self._sim_ns + max(1, int(round(wall_ns * rtf)))
         # A model slower than real_time_factor slows time down rather than lagging behind it.
-        state, step = self.ticker.state_ns, self.ticker.max_step_ns
-        if state is not None and step is not None:
-            target = min(target, state + step)
+        if self.ticker.state_ns is not None:
+            target = min(target, self.ticker.state_ns + self.ticker.lead_ns)
         if target <= self._sim_ns:
             return
         self._sim_ns = target
@@ -429,7 +439,9 @@ class DynamicsNode(Node):
         try:
             limits = conv.ForcingLimits.from_values(self.params.latest)
             forcing = conv.forcing_from_msg(msg, limits)
-            self.ticker.command_forcing(forcing, self._now_ns())
+            self.ticker.command_forcing(
+                forcing, self._now_ns(),
+                values=self.params.latest if self.params.pending else None)
         except conv.InputError as exc:
             self._reject('forcing', str(exc))
 
