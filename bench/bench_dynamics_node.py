@@ -126,7 +126,8 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
         for s in msg.status:
             kv = {k.key: k.value for k in s.values}
             if 'published_ticks' in kv:
-                st['diag'].append((time.monotonic(), int(kv['published_ticks'])))
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                st['diag'].append((stamp, int(kv['published_ticks'])))
 
     node.create_subscription(PoseStamped, 'pose', on_pose, 10)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
@@ -148,7 +149,6 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
     time.sleep(1.0)                                         # settle (discovery, first ticks)
     target = psutil.Process(target_pid)
     # 1. rate, CPU and loss over the window.
-    d0 = st['diag'][-1] if st['diag'] else None
     cpu0, t0 = target.cpu_times(), time.monotonic()
     with lock:
         st['counting'] = True
@@ -163,14 +163,16 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
     result = {'received': st['count'], 'window_s': window, 'rate_hz': st['count'] / window,
               'cpu_percent': cpu,
               'max_gap_ms': max(gaps) / 1e6 if gaps else None}
-    if d0 is not None:
-        wait(lambda: st['diag'][-1][0] > t1 + 0.05, 10, 'diagnostics after the window')
-        # Ticks published between the two diagnostics nearest the window's ends.
-        d_start = max((d for d in st['diag'] if d[0] <= t0), default=st['diag'][0])
-        d_end = min((d for d in st['diag'] if d[0] >= t1), default=st['diag'][-1])
-        result['published_in_diag_span'] = d_end[1] - d_start[1]
-        result['diag_span_s'] = d_end[0] - d_start[0]
-        result['published_rate_hz'] = result['published_in_diag_span'] / result['diag_span_s']
+    if st['diag']:
+        # Loss, exactly: the node counts the poses it published up to each diagnostics stamp
+        # (same thread, so a tick is either before or after); compare with the poses received
+        # whose stamps fall between two such reports inside the counting window.
+        inside = [d for d in st['diag'] if stamps and stamps[0] < d[0] < stamps[-1] - 2 * 10**8]
+        if len(inside) >= 2:
+            (s0, n0), (s1, n1) = inside[0], inside[-1]
+            got = sum(1 for s in stamps if s0 < s <= s1)
+            result['loss'] = {'published': n1 - n0, 'received': got, 'lost': n1 - n0 - got,
+                              'span_s': (s1 - s0) * 1e-9}
     # 2. forcing -> first pose that reflects it.
     for _ in range(cycles):
         still.clear()
@@ -229,9 +231,10 @@ def measure(name: str, cmd: list[str], env: dict, args) -> dict:
 def _print(name: str, r: dict, rate: float) -> None:
     lat = r['latency_ms']
     loss = ''
-    if 'published_in_diag_span' in r:
-        loss = (f", published {r['published_rate_hz']:.1f}/s by its own count "
-                f"(received/published {r['rate_hz'] / r['published_rate_hz']:.4f})")
+    if 'loss' in r:
+        lo = r['loss']
+        loss = (f", lost {lo['lost']} of {lo['published']} published in {lo['span_s']:.2f} s "
+                f"(by the node's own count)")
     print(f"{name:>14}: received {r['rate_hz']:7.1f}/s of {rate:g}/s{loss}; max stamp gap "
           f"{r['max_gap_ms']:.2f} ms")
     print(f"{'':>14}  CPU {r['cpu_percent']:5.1f}% of one core; forcing -> first reflecting "

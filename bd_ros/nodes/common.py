@@ -21,6 +21,7 @@ import argparse
 import math
 import os
 import sys
+import threading
 import time
 import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -150,7 +151,9 @@ class SchemaParameters:
         self._names = {s.name for s in self._schema}
         declared = declare_from_schema(node, self._schema)
         self.values: dict[str, Any] = check_values(self._schema, declared, extra_check)
-        # The latest accepted set (pending until take_update) and the names changed since.
+        # The latest accepted set (pending until take_update) and the names changed since;
+        # the lock lets take_update run in another thread than the parameter services.
+        self._lock = threading.Lock()
         self._accepted = dict(self.values)
         self._changed: set[str] = set()
         node.add_on_set_parameters_callback(self._on_set_parameters)
@@ -170,24 +173,29 @@ class SchemaParameters:
         ours = [p for p in params if p.name in self._names]
         if not ours:
             return SetParametersResult(successful=True)   # someone else's (e.g. use_sim_time)
-        merged = dict(self._accepted)
-        for p in ours:
-            merged[p.name] = p.value
-        try:
-            merged = check_values(self._schema, merged, self._extra_check)
-        except ValueError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        changed = {p.name for p in ours if merged[p.name] != self._accepted[p.name]}
-        self._accepted = merged
-        self._changed |= changed
+        with self._lock:
+            merged = dict(self._accepted)
+            for p in ours:
+                merged[p.name] = p.value
+            try:
+                merged = check_values(self._schema, merged, self._extra_check)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            changed = {p.name for p in ours if merged[p.name] != self._accepted[p.name]}
+            self._accepted = merged
+            self._changed |= changed
         return SetParametersResult(successful=True)
 
     def take_update(self) -> set[str]:
-        """Make the accepted changes current; return the names that changed (empty: none)."""
+        """Make the accepted changes current; return the names that changed (empty: none).
+
+        Thread-safe: the node's worker may call it while the executor serves parameters.
+        """
         if not self._changed:
             return set()
-        changed, self._changed = self._changed, set()
-        self.values = dict(self._accepted)
+        with self._lock:
+            changed, self._changed = self._changed, set()
+            self.values = dict(self._accepted)
         return changed
 
 
@@ -285,6 +293,8 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
                 raise
         finally:
             executor.shutdown(timeout_sec=0.5)
+        # A node whose own work failed (and shut the context down) says so in its exit_status.
+        status = getattr(node, 'exit_status', EXIT_OK)
         return status
     except KeyboardInterrupt:
         return status

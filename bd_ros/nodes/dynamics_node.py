@@ -29,13 +29,16 @@ from __future__ import annotations
 import collections
 import math
 import re
+import threading
+import traceback
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -280,11 +283,28 @@ def _rejection_key(topic: str, reason: str) -> str:
     return topic + ':' + re.sub(r'[-+]?[0-9][0-9.eE+-]*', '#', reason)
 
 
+#: The outputs published "when due" after a tick, with the parameter giving their rate.
+_OUTPUT_RATES = {'markers': 'marker_rate_hz', 'path': 'path_rate_hz',
+                 'diagnostics': 'diagnostics_rate_hz'}
+
+
 class DynamicsNode(Node):
-    """The ROS side of :class:`DynamicsTicker`: parameters, topics, service and timers."""
+    """The ROS side of :class:`DynamicsTicker`: parameters, topics, service and the tick.
+
+    The tick runs in its own thread, paced by the node clock (system time, ``/clock`` under
+    ``use_sim_time``, or the node's own simulated time with ``publish_clock``): it sleeps until
+    the next tick is due on that clock, ticks, then publishes whichever of markers, path and
+    diagnostics is due. It does what a timer on the node clock would do, without the
+    executor's per-wake-up cost (at 1 kHz rclpy's executor spends more CPU deciding what to
+    run than the tick takes: 60% of a core against 27%, measured). The executor (the main
+    thread) serves subscriptions, services and parameters; both sides meet under one lock.
+    """
 
     def __init__(self, node_name: str = 'dynamics_node', **kwargs):
         super().__init__(node_name, **kwargs)
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self.exit_status = 0            # set to 1 if the tick loop fails (run_node returns it)
         self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
         self.params = SchemaParameters(self, DYNAMICS_PARAMS, extra_check=self._check_values)
         self.ticker = DynamicsTicker(self.params.values)
@@ -294,19 +314,26 @@ class DynamicsNode(Node):
         self._clock_pub = None
         if self._publish_clock:
             self._own_time()
+        else:
+            # Wake the tick loop whenever the node clock jumps (each /clock message under
+            # use_sim_time), so a tick due in simulated time runs as soon as it is.
+            self._jump_handle = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1),
+                              min_backward=Duration(nanoseconds=-1), on_clock_change=True),
+                post_callback=lambda _jump: self._wake.set())
 
-        # No QoS-event handlers on the outputs: each is one more waitable the executor visits
-        # on every wake-up (1000 a second), and an incompatible reader is told on its own side.
+        # No QoS-event handlers on the outputs (one waitable less each for the executor); an
+        # incompatible reader is told on its own side.
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10, event_callbacks=quiet)
         self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10,
                                                 event_callbacks=quiet)
         self._odom_pub = self.create_publisher(Odometry, 'odom', 10, event_callbacks=quiet)
-        self._marker_pub = self.create_publisher(MarkerArray, 'markers', 1,
-                                                 event_callbacks=quiet)
-        self._path_pub = self.create_publisher(Path, 'path', 1, event_callbacks=quiet)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
-                                               event_callbacks=quiet)
+        self._output_pubs = {
+            'markers': self.create_publisher(MarkerArray, 'markers', 1, event_callbacks=quiet),
+            'path': self.create_publisher(Path, 'path', 1, event_callbacks=quiet),
+            'diagnostics': self.create_publisher(DiagnosticArray, '/diagnostics', 10,
+                                                 event_callbacks=quiet)}
         self.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
                                  10)
@@ -315,15 +342,25 @@ class DynamicsNode(Node):
         self._path = collections.deque(maxlen=v['path_max_length'])
         self._state_msgs = conv.StateMessages(v['odom_frame_id'], v['base_frame_id'])
         self._published_ticks = 0       # pose/twist/odom triples published (for loss checks)
-        self._our_timers: dict[str, Any] = {}
-        self._make_timers({'update_rate_hz', 'marker_rate_hz', 'path_rate_hz',
-                           'diagnostics_rate_hz', 'real_time_factor'})
+        self._due_ns: dict[str, int | None] = {'tick': None, **{k: None for k in _OUTPUT_RATES}}
+        self._next_step_ns: int | None = None       # steady time of the next /clock step
         x, y, h = self.ticker.sim.pose
         self.get_logger().info(
             f'{v["robot_type"]} robot, {v["model"]} model, {v["update_rate_hz"]:g} Hz, '
             f'pose ({x:g} m, {y:g} m, {h:g} rad), forcing {self.ticker.sim.forcing_command}'
             + (f', owning /clock at {v["real_time_factor"]:g}x real time'
                if self._publish_clock else ''))
+        self._running = True
+        self.context.on_shutdown(self._wake.set)
+        self._thread = threading.Thread(target=self._loop, name='dynamics_tick', daemon=True)
+        self._thread.start()
+
+    def destroy_node(self) -> None:
+        self._running = False
+        self._wake.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(2.0)
+        super().destroy_node()
 
     # ------------------------------------------------------------------ time
     def _own_time(self) -> None:
@@ -355,14 +392,13 @@ class DynamicsNode(Node):
                                          'and always runs on the simulated time it publishes')
         return SetParametersResult(successful=True)
 
-    def _on_clock_step(self) -> None:
+    def _step_clock(self, now_steady_ns: int) -> None:
         """Advance simulated time by real_time_factor times the steady time elapsed."""
-        now = self._steady.now().nanoseconds
         if self._last_steady_ns is None:
-            self._last_steady_ns = now
+            self._last_steady_ns = now_steady_ns
         # A stalled process (suspended, overloaded) resumes without a huge jump of time.
-        wall_ns = min(now - self._last_steady_ns, _NS // 4)
-        self._last_steady_ns = now
+        wall_ns = min(now_steady_ns - self._last_steady_ns, _NS // 4)
+        self._last_steady_ns = now_steady_ns
         rtf = self.params.values['real_time_factor']
         target = self._sim_ns + max(1, int(round(wall_ns * rtf)))
         # A model slower than real_time_factor slows time down rather than lagging behind it.
@@ -383,27 +419,89 @@ class DynamicsNode(Node):
         # 100 a 50 Hz tick would need 5000 steps a second: ticks then integrate longer steps).
         return min(max(rate, 10.0), max(200.0, v['update_rate_hz']))
 
-    def _make_timers(self, changed: set[str]) -> None:
+    # ------------------------------------------------------------------ the tick loop
+    def _loop(self) -> None:
+        try:
+            while self._running and self.context.ok():
+                self._wake.clear()
+                timeout = self._run_due()
+                if timeout > 0.0:
+                    self._wake.wait(timeout)
+        except Exception:  # noqa: BLE001 - the process must not live on without its tick
+            if self._running and self.context.ok():
+                self.get_logger().fatal('tick loop failed:\n' + traceback.format_exc())
+                self.exit_status = 1
+                self.context.try_shutdown()
+
+    def _run_due(self) -> float:
+        """Step the owned clock and run the tick and outputs that are due; return how long (s,
+        wall) to sleep before the next is due, at most 0.1 s."""
+        wait = 0.1
+        if self._publish_clock:
+            now = self._steady.now().nanoseconds
+            period = int(_NS / self._clock_step_hz())
+            if self._next_step_ns is None or now >= self._next_step_ns:
+                self._step_clock(now)
+                self._next_step_ns = _next_due(self._next_step_ns, now, period)
+            wait = min(wait, (self._next_step_ns - now) / _NS)
+        now = self._now_ns()
+        if now <= 0:
+            return wait             # no time yet (use_sim_time before the first /clock)
+        due = self._due_ns['tick']
+        period = int(_NS / self.params.values['update_rate_hz'])
+        if due is not None and now < due - 2 * period:
+            due = None              # the clock jumped back: start again from now
+        if due is None or now >= due:
+            self._tick(now)
+            self._due_ns['tick'] = due = _next_due(due, now, period)
+        if not self._publish_clock and not self.get_clock().ros_time_is_active:
+            wait = min(wait, (due - now) / _NS)
+        # (Under simulated time the jump callback or the clock step wakes the loop.)
+        return max(wait, 0.0)
+
+    def _tick(self, now: int) -> None:
+        changed = self.params.take_update()
+        with self._lock:
+            if changed:
+                self._apply(changed)
+            was_timed_out = self.ticker.timed_out
+            if not self.ticker.tick(now):
+                return
+            v = self.params.values
+            sim = self.ticker.sim
+            pose_msg, twist_msg, odom_msg = self._state_msgs.fill(
+                sim.pose, sim.body_twist, self.ticker.state_ns, v['odom_frame_id'],
+                v['base_frame_id'])
+            self._pose_pub.publish(pose_msg)
+            self._twist_pub.publish(twist_msg)
+            self._odom_pub.publish(odom_msg)
+            self._published_ticks += 1
+            for name, param in _OUTPUT_RATES.items():
+                rate = v[param]
+                due = self._due_ns[name]
+                if rate > 0 and (due is None or now >= due or now < due - 2 * _NS / rate):
+                    getattr(self, f'_publish_{name}')()
+                    self._due_ns[name] = _next_due(due, now, int(_NS / rate))
+        if self.ticker.timed_out and not was_timed_out:
+            self.get_logger().warning(
+                f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
+                f'forcing set to zero')
+        lag = self.ticker.lag_s
+        if lag > 0.0:
+            self._warnings.warn('lag', f'the {self.ticker.sim.model} model is slower than the '
+                                       f'clock: the state lags it by {lag:.3g} s (stamps show '
+                                       f'the state\'s time)')
+
+    def _apply(self, changed: set[str]) -> None:
+        """Make accepted parameter changes current (at a tick, under the lock)."""
         v = self.params.values
-        specs = {'tick': ('update_rate_hz', self._on_tick),
-                 'markers': ('marker_rate_hz', self._on_markers),
-                 'path': ('path_rate_hz', self._on_path),
-                 'diagnostics': ('diagnostics_rate_hz', self._on_diagnostics)}
-        for name, (param, callback) in specs.items():
-            if param not in changed:
-                continue
-            old = self._our_timers.pop(name, None)
-            if old is not None:
-                self.destroy_timer(old)
-            if v[param] > 0:
-                # On the node clock: simulated time under use_sim_time or publish_clock.
-                self._our_timers[name] = self.create_timer(1.0 / v[param], callback)
-        if self._publish_clock and changed & {'update_rate_hz', 'real_time_factor'}:
-            old = self._our_timers.pop('clock', None)
-            if old is not None:
-                self.destroy_timer(old)
-            self._our_timers['clock'] = self.create_timer(1.0 / self._clock_step_hz(),
-                                                      self._on_clock_step, clock=self._steady)
+        self.ticker.apply_values(v, changed)
+        if 'path_max_length' in changed:
+            self._path = collections.deque(self._path, maxlen=v['path_max_length'])
+        for name, param in _OUTPUT_RATES.items():
+            if param in changed:
+                self._due_ns[name] = None       # due now, then at the new rate
+        self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
 
     # ------------------------------------------------------------------ parameters
     def _check_values(self, values: Mapping[str, Any]) -> str | None:
@@ -436,85 +534,53 @@ class DynamicsNode(Node):
                             f'({self.ticker.rejected_commands} rejected so far)')
 
     def _on_forcing(self, msg: Float64MultiArray) -> None:
-        try:
-            limits = conv.ForcingLimits.from_values(self.params.latest)
-            forcing = conv.forcing_from_msg(msg, limits)
-            self.ticker.command_forcing(
-                forcing, self._now_ns(),
-                values=self.params.latest if self.params.pending else None)
-        except conv.InputError as exc:
-            self._reject('forcing', str(exc))
+        with self._lock:
+            try:
+                limits = conv.ForcingLimits.from_values(self.params.latest)
+                forcing = conv.forcing_from_msg(msg, limits)
+                self.ticker.command_forcing(
+                    forcing, self._now_ns(),
+                    values=self.params.latest if self.params.pending else None)
+            except conv.InputError as exc:
+                self._reject('forcing', str(exc))
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
-        try:
-            pose = conv.pose_from_initialpose(msg, self.params.latest['odom_frame_id'])
-            self.ticker.command_pose(pose, self._now_ns())
-        except conv.InputError as exc:
-            self._reject('initialpose', str(exc))
+        with self._lock:
+            try:
+                pose = conv.pose_from_initialpose(msg, self.params.latest['odom_frame_id'])
+                self.ticker.command_pose(pose, self._now_ns())
+            except conv.InputError as exc:
+                self._reject('initialpose', str(exc))
 
     def _on_reset(self, request, response):
-        self.ticker.request_reset(self._now_ns())
-        self._path.clear()
+        with self._lock:
+            self.ticker.request_reset(self._now_ns())
+            self._path.clear()
         v = self.params.latest
         response.success = True
         response.message = (f'reset to pose {initial_pose(v)} and forcing {initial_forcing(v)} '
                             f'at the next tick')
         return response
 
-    # ------------------------------------------------------------------ outputs
-    def _on_tick(self) -> None:
-        changed = self.params.take_update()
-        if changed:
-            self.ticker.apply_values(self.params.values, changed)
-            if 'path_max_length' in changed:
-                self._path = collections.deque(self._path,
-                                               maxlen=self.params.values['path_max_length'])
-            self._make_timers(changed)
-            self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
-        was_timed_out = self.ticker.timed_out
-        if not self.ticker.tick(self._now_ns()):
-            return
-        if self.ticker.timed_out and not was_timed_out:
-            self.get_logger().warning(
-                f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
-                f'forcing set to zero')
-        lag = self.ticker.lag_s
-        if lag > 0.0:
-            self._warnings.warn('lag', f'the {self.ticker.sim.model} model is slower than the '
-                                       f'clock: the state lags it by {lag:.3g} s (stamps show '
-                                       f'the state\'s time)')
-        v = self.params.values
-        sim = self.ticker.sim
-        pose_msg, twist_msg, odom_msg = self._state_msgs.fill(
-            sim.pose, sim.body_twist, self.ticker.state_ns, v['odom_frame_id'],
-            v['base_frame_id'])
-        self._pose_pub.publish(pose_msg)
-        self._twist_pub.publish(twist_msg)
-        self._odom_pub.publish(odom_msg)
-        self._published_ticks += 1
-
+    # ------------------------------------------------------------------ low-rate outputs
     def _state_stamp(self):
         return conv.ns_to_stamp(self.ticker.state_ns)
 
-    def _on_markers(self) -> None:
-        if self.ticker.state_ns is None:
-            return
+    def _publish_markers(self) -> None:
         sim, v = self.ticker.sim, self.params.values
-        self._marker_pub.publish(conv.dumbbell_markers(
+        self._output_pubs['markers'].publish(conv.dumbbell_markers(
             sim.sphere_centres(), (v['radius1_m'], v['radius2_m']), self._state_stamp(),
             v['odom_frame_id'], ns=self.get_name()))
 
-    def _on_path(self) -> None:
-        if self.ticker.state_ns is None:
-            return
+    def _publish_path(self) -> None:
+        frame = self.params.values['odom_frame_id']
         if not self._path or conv.stamp_to_ns(self._path[-1].header.stamp) != \
                 self.ticker.state_ns:
             self._path.append(conv.pose_stamped(self.ticker.sim.pose, self.ticker.state_ns,
-                                                self.params.values['odom_frame_id']))
-        self._path_pub.publish(conv.path_msg(self._path, self._state_stamp(),
-                                             self.params.values['odom_frame_id']))
+                                                frame))
+        self._output_pubs['path'].publish(conv.path_msg(self._path, self._state_stamp(), frame))
 
-    def _on_diagnostics(self) -> None:
+    def _publish_diagnostics(self) -> None:
         values = self.ticker.diagnostic_values()
         values['published_ticks'] = self._published_ticks
         pred = self.ticker.prediction()
@@ -533,7 +599,30 @@ class DynamicsNode(Node):
             message += ' (forcing timed out)'
         status = conv.diagnostic_status(f'{self.get_fully_qualified_name()}: dynamics', level,
                                         message, values, hardware_id='bd_ros simulator')
-        self._diag_pub.publish(conv.diagnostic_array([status], self._now_ns()))
+        self._output_pubs['diagnostics'].publish(
+            conv.diagnostic_array([status], self.ticker.state_ns))
+
+
+#: Ticks late by up to this many periods are caught up (run back to back), so that a loaded
+#: machine still publishes the nominal rate on average; beyond it the schedule restarts.
+_CATCH_UP_PERIODS = 5
+
+
+def _next_due(due: int | None, now: int, period: int) -> int:
+    """When to run next after running at ``now`` something that was due at ``due``.
+
+    ``due + period``, so that short delays are caught up; if that is more than
+    :data:`_CATCH_UP_PERIODS` behind ``now`` (a stall, a clock jump), the missed ones are
+    skipped as rcl timers do. ``now + period`` for the first.
+    """
+    if due is None:
+        return now + period
+    if now < due:
+        return due
+    nxt = due + period
+    if nxt <= now - _CATCH_UP_PERIODS * period:
+        nxt = due + ((now - due) // period + 1) * period
+    return nxt
 
 
 def main(args=None) -> int:
