@@ -631,6 +631,51 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         assert proc.wait(5) == 0, proc.describe()
 
 
+def test_use_sim_time_follows_an_external_clock(domain, client):
+    """With use_sim_time (a replay, another simulator) the node ticks on /clock alone: nothing
+    before the first message, stamps equal to /clock values, motion integrated over simulated
+    time."""
+    params = dict(FAST, use_sim_time=True, update_rate_hz=10.0, forcing_a_m_s2=100.0,
+                  forcing_b_m_s2=40.0)
+    client.sub('/e/pose', PoseStamped)
+    with Proc([_exe(), *_ros_args(params, '/e')], env=ros_env(domain)) as proc:
+        try:
+            client.call(Trigger, '/e/dynamics_node/reset', Trigger.Request(), timeout=TIMEOUT)
+        except AssertionError:
+            raise AssertionError(proc.describe()) from None
+        assert not client.msgs['/e/pose']           # no time, no tick
+        t0_ns, step = 100 * 10**9, 50_000_000       # 20 Hz of /clock, ticks due every 0.1 s
+        stamps = []
+        for k in range(21):
+            now = t0_ns + k * step
+
+            def seen(now=now):
+                # (Re)publish until the node ticks at it: /clock is best effort.
+                client.pub('/clock', ClockMsg(clock=conv.ns_to_stamp(now)),
+                           wait_subscriber=False)
+                got = [m for m in client.since('/e/pose', 0.0)
+                       if conv.stamp_to_ns(m.header.stamp) == now]
+                return got[-1] if got else None
+            if k % 2 == 0:
+                stamps.append(state(wait_for(seen, WAIT, what=f'a pose at {now} ns')))
+            else:
+                seen()
+        poses = [state(m) for m in client.since('/e/pose', 0.0)]
+        valid = {t0_ns + k * step for k in range(21)}
+        assert all(p[0] in valid for p in poses)
+        assert all(b[0] > a[0] for a, b in zip(poses, poses[1:]))
+        # One simulated second of motion, whatever the wall time it took.
+        (ta, xa, ya, ha), (tb, xb, yb, hb) = stamps[0], stamps[-1]
+        assert tb - ta == 10**9
+        sim = core_sim(core_values(**FAST), FORCING)
+        L, om = sim.robot.rest_length_m, sim.robot.omega_rad_s
+        _, y = integrate_averaged(sim.params, sim.forcing, (xa / L, ya / L, ha), om)
+        assert math.hypot(y[0, -1] * L - xb, y[1, -1] * L - yb) < 1e-6 * math.hypot(
+            xb - xa, yb - ya)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(5) == 0, proc.describe()
+
+
 def test_full_model_shows_the_fast_oscillation(domain, client):
     params = dict(FAST, model='full', update_rate_hz=200.0, forcing_a_m_s2=100.0,
                   forcing_b_m_s2=40.0)
