@@ -96,3 +96,29 @@ def test_topic_tables_match_the_running_nodes(tmp_path):
         assert live == _readme_rows(node), (
             f'{node}: README lists {sorted(_readme_rows(node) - live)} that the node lacks; '
             f'the node has {sorted(live - _readme_rows(node))} that the README lacks')
+
+
+def _bd_sim_examples():
+    blocks = re.findall(r'```bash\n(.*?)```', README, re.S)
+    cmds = []
+    for block in blocks:
+        text = block.replace('\\\n', ' ')
+        for line in text.splitlines():
+            line = line.split('#')[0].strip()
+            if line.startswith('bd-sim ') and '--forcing-from' not in line:
+                cmds.append(line)
+    return cmds
+
+
+def test_readme_bd_sim_examples_run():
+    import shlex
+    import subprocess
+
+    cmds = _bd_sim_examples()
+    assert len(cmds) >= 3
+    root = Path(__file__).resolve().parent.parent
+    for cmd in cmds:
+        res = subprocess.run(shlex.split(cmd), cwd=root, capture_output=True, text=True,
+                             timeout=300)
+        assert res.returncode == 0, f'{cmd}\n{res.stderr}'
+        assert res.stdout.strip(), cmd
