@@ -759,3 +759,83 @@ def test_ten_thousand_ticks_match_the_cores_high_accuracy_solution():
     assert err < 1e-6 * travelled, err / travelled
     assert abs(math.remainder(h - path[2, -1], 2 * math.pi)) < 1e-8
     assert ticker.sim_time_s == pytest.approx((now - t0) * 1e-9, abs=1e-9)
+
+
+def _ticker(**params) -> DynamicsTicker:
+    return DynamicsTicker(core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
+                                             **params)))
+
+
+def test_a_command_between_ticks_acts_from_its_arrival():
+    """Ticks at 0, 20, 40 ms with a command arriving at 13 ms give the state of ticks at 0,
+    13, 40 ms with the command at 13 ms: where a command falls between ticks does not
+    matter."""
+    ms = 1_000_000
+    t0 = 10**12
+    a, b = _ticker(), _ticker()
+    a.tick(t0)
+    b.tick(t0)
+    a.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
+    a.tick(t0 + 20 * ms)
+    a.tick(t0 + 40 * ms)
+    b.tick(t0 + 13 * ms)
+    b.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
+    b.tick(t0 + 13 * ms)
+    b.tick(t0 + 40 * ms)
+    assert a.sim.forcing_command == b.sim.forcing_command == (30.0, -90.0, 4e-5)
+    assert a.sim.pose == pytest.approx(b.sim.pose, rel=1e-12, abs=1e-18)
+
+
+def test_watchdog_zeroes_the_forcing_exactly_at_the_timeout():
+    ms = 1_000_000
+    t0 = 10**12
+    w = _ticker(forcing_timeout_s=0.5)
+    ref = _ticker()
+    w.tick(t0)
+    ref.tick(t0)
+    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 100 * ms)
+    for k in range(1, 6):
+        w.tick(t0 + k * 200 * ms)
+    assert w.timed_out and w.sim.forcing_command[:2] == (0.0, 0.0)
+    ref.tick(t0 + 600 * ms)         # where the command ran out (100 ms + 500 ms)
+    assert w.sim.pose == pytest.approx(ref.sim.pose, rel=1e-12, abs=1e-18)
+    assert w.prediction().regime == 'still'
+    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 1100 * ms)   # a new command: moving again
+    w.tick(t0 + 1200 * ms)
+    assert not w.timed_out and w.sim.body_twist[2] != 0.0
+
+
+def test_a_clock_jumping_back_restarts_the_origin_without_integrating():
+    t = _ticker()
+    t.tick(10**12)
+    t.tick(10**12 + 10**8)
+    pose, time_s = t.sim.pose, t.sim_time_s
+    assert t.tick(5 * 10**11)           # e.g. a replay looping
+    assert t.sim.pose == pose and t.sim_time_s == time_s
+    t.tick(5 * 10**11 + 10**8)
+    assert t.sim_time_s == pytest.approx(time_s + 0.1)
+    assert not t.tick(0)                # no clock yet: nothing
+
+
+def test_rejected_commands_change_nothing_in_the_ticker():
+    t = _ticker(max_amplitude_m_s2=200.0)
+    t.tick(10**12)
+    before = (t.sim.forcing_command, t.sim.pose)
+    for bad in [(300.0, 0.0, 1e-6), (0.0, 0.0, -1e-6), (0.0, 0.0, 2e-3)]:
+        with pytest.raises(conv.InputError):
+            t.command_forcing(bad, 10**12 + 1)
+    with pytest.raises(conv.InputError):
+        t.command_pose((math.nan, 0.0, 0.0), 10**12 + 1)
+    t.tick(10**12 + 10**6)
+    assert t.sim.forcing_command == before[0]
+
+
+def test_full_model_lags_instead_of_stalling():
+    """A full-model tick integrates at most four tick periods: a clock far ahead makes the
+    state lag (reported), and the stamps (state time) stay truthful."""
+    t = _ticker(model='full', update_rate_hz=100.0)
+    t.tick(10**12)
+    t.tick(10**12 + 10**9)              # one second later: only 40 ms integrated
+    assert t.state_ns == 10**12 + 40_000_000
+    assert t.lag_s == pytest.approx(0.96)
+    assert t.sim.time_s == pytest.approx(0.04)

@@ -18,11 +18,16 @@ first:
 ``/clock``                ``rosgraph_msgs/Clock`` (with publish_clock)    out
 ========================  ==============================================  ====================
 
+Markers, path and diagnostics show the state, which changes only at ticks: each is published
+after the first tick at which it is due (at most once a tick). All rates are per second of the
+node clock (simulated seconds under ``use_sim_time`` or ``publish_clock``).
+
 The work is split in two: :class:`DynamicsTicker` is plain Python (no rclpy): the robot, the
 commands waiting for the next tick, the watchdog and the rejected count, advanced by
 :meth:`DynamicsTicker.tick` to a node-clock time. :class:`DynamicsNode` only converts messages
-(:mod:`bd_ros.conversions`), stores the latest input and calls the ticker from a timer on the
-node clock. The ticker is what ``tests/test_dynamics_node.py`` checks for long-run accuracy.
+(:mod:`bd_ros.conversions`), stores the latest input and calls the ticker at each tick, paced
+by the node clock. The ticker is what ``tests/test_dynamics_node.py`` checks for long-run
+accuracy.
 """
 from __future__ import annotations
 
