@@ -129,7 +129,9 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
                 stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
                 st['diag'].append((stamp, int(kv['published_ticks'])))
 
-    node.create_subscription(PoseStamped, 'pose', on_pose, 10)
+    # Depth 100: a probe briefly starved on a loaded machine must not count its own drops as
+    # the node's losses.
+    node.create_subscription(PoseStamped, 'pose', on_pose, 100)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
