@@ -28,8 +28,11 @@ from bd_ros.core.params import RobotParams  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
 from bd_ros.core.steering import HeadingController, Steering, SteeringBounds  # noqa: E402
 
-#: The 20% mismatch: the controller believes these parameters, the plant has the defaults.
+#: The 20% mismatches: the controller believes the plant's parameters times these. ``slow``
+#: makes the model turn ~2.7x slower than the plant, ``fast`` ~2.5x faster.
 MISMATCH = {'viscosity_pa_s': 1.2, 'excess_mass_kg': 0.8, 'radius1_m': 1.2}
+MISMATCHES = {'slow': MISMATCH,
+              'fast': {'viscosity_pa_s': 0.8, 'excess_mass_kg': 1.2, 'radius2_m': 1.2}}
 
 
 def mismatched(robot: RobotParams, factors: dict[str, float] = MISMATCH) -> RobotParams:
@@ -41,22 +44,44 @@ def default_bounds() -> SteeringBounds:
                           max_stiffness_n_m=1e-3)
 
 
-def measured_course(ts, xs, ys, t_end, span):
-    """Direction of travel from a straight-line fit of the positions over ``[t_end - span,
-    t_end]``."""
-    sel = (ts >= t_end - span) & (ts <= t_end)
-    t = ts[sel] - ts[sel].mean()
-    vx = np.dot(t, xs[sel] - xs[sel].mean())
-    vy = np.dot(t, ys[sel] - ys[sel].mean())
-    return math.atan2(vy, vx)
+def trend_velocity(t, xy, omega):
+    """Mean velocity of positions ``xy`` (shape (m, 2)) at times ``t``: least squares on
+    ``1, t`` and the first two harmonics of ``omega`` (the full model's wobble), the harmonics
+    left out when the sample phases do not spread over the period."""
+    tt = t - t.mean()
+    cols = [np.ones_like(tt), tt]
+    if len(t) >= 10:
+        for j in (1, 2):
+            ph = np.exp(1j * j * omega * t)
+            if abs(ph.mean()) < 0.7:
+                cols += [ph.real, ph.imag]
+    coef, *_ = np.linalg.lstsq(np.column_stack(cols), xy, rcond=None)
+    return coef[1]
+
+
+def measured_course(ts, xy, t_end, span, omega):
+    """Direction of travel over ``[t_end - span, t_end]``."""
+    i1 = int(np.searchsorted(ts, t_end, side='right'))
+    i0 = int(np.searchsorted(ts, t_end - span, side='left'))
+    if i1 - i0 < 3:
+        return math.nan
+    v = trend_velocity(ts[i0:i1], xy[i0:i1], omega)
+    return math.atan2(v[1], v[0])
 
 
 def run_goal(plant: RobotParams, model_robot: RobotParams, course: float, *,
              model: str = 'averaged', start_heading: float = 0.0, feedback: bool = True,
              duration_tau: float = 8.0, control_period_s: float = 0.1,
              sample_period_s: float | None = None, bounds: SteeringBounds | None = None,
-             tolerance_rad: float = math.radians(1.0)) -> dict:
-    """Drive a course goal from rest at ``start_heading``; return settle time and errors."""
+             tolerance_rad: float = math.radians(1.0), jitter: float = 0.0,
+             seed: int = 0) -> dict:
+    """Drive a course goal from rest at ``start_heading``; return settle time and errors.
+
+    Poses are sampled every ``sample_period_s`` (times jittered by up to ``jitter`` of it, as
+    the dynamics node's ticks are when its clock steps unevenly) and the controller updated
+    every ``control_period_s``.
+    """
+    rng = np.random.default_rng(seed)
     steering = Steering(model_robot, bounds or default_bounds())
     ctl = HeadingController(steering, control_period_s, feedback=feedback)
     ctl.set_course_goal(course)
@@ -76,7 +101,7 @@ def run_goal(plant: RobotParams, model_robot: RobotParams, course: float, *,
             ts.append(sim.time_s)
             xs.append(x)
             ys.append(y)
-            sim.advance(control_period_s / n_sub)
+            sim.advance(control_period_s / n_sub * (1 + jitter * rng.uniform(-1, 1)))
         t = sim.time_s
         out = ctl.update(t)
         if out.forcing is not None:
@@ -84,10 +109,12 @@ def run_goal(plant: RobotParams, model_robot: RobotParams, course: float, *,
     ts, xs, ys = np.array(ts), np.array(xs), np.array(ys)
     # Measured course on a grid of window ends; the window is a fifth of the time constant
     # (at least 40 forcing periods, to average the full model's wobble out).
-    span = max(0.2 * tau, 40 * 2 * math.pi / plant.omega_rad_s)
+    period = 2 * math.pi / plant.omega_rad_s
+    span = max(0.2 * tau, 40 * period)
+    xy = np.column_stack([xs, ys])
     ends = np.arange(span, ts[-1], min(span / 4, tau / 20))
-    err = np.array([abs(wrap_angle(measured_course(ts, xs, ys, te, span) - course))
-                    for te in ends])
+    err = np.array([abs(wrap_angle(measured_course(ts, xy, te, span, plant.omega_rad_s)
+                                   - course)) for te in ends])
     outside = np.flatnonzero(err > tolerance_rad)
     if outside.size == 0:
         settle = ends[0] - span / 2
@@ -120,23 +147,31 @@ def main(argv=None) -> int:
     ap.add_argument('--model', choices=('averaged', 'full'), default='averaged')
     ap.add_argument('--courses', type=int, default=36)
     ap.add_argument('--start-heading-deg', type=float, default=0.0)
-    ap.add_argument('--duration-tau', type=float, default=8.0)
+    ap.add_argument('--duration-tau', type=float, default=7.0)
+    ap.add_argument('--cases', nargs='*', default=None,
+                    help='subset of: ff-exact cl-exact ff-slow cl-slow ff-fast cl-fast')
     args = ap.parse_args(argv)
     robot = RobotParams()
-    courses = [math.radians(5 + 360 * i / args.courses) for i in range(args.courses)]
-    courses = [wrap_angle(c) for c in courses]
+    courses = [wrap_angle(math.radians(5 + 360 * i / args.courses))
+               for i in range(args.courses)]
     start = math.radians(args.start_heading_deg)
-    print(f'plant model: {args.model}; {len(courses)} courses; start heading '
-          f'{args.start_heading_deg:g} deg; settle = measured travel direction within 1 deg')
-    cases = [('feedforward only, exact model', robot, False),
-             ('closed loop, exact model', robot, True),
-             ('feedforward only, 20% mismatch', mismatched(robot), False),
-             ('closed loop, 20% mismatch', mismatched(robot), True)]
-    for name, model_robot, fb in cases:
+    print(f'plant: default robot, {args.model} model; {len(courses)} courses from 5 deg, start '
+          f'heading {args.start_heading_deg:g} deg; settle: measured travel direction stays '
+          f'within 1 deg (time in units of the chosen state\'s time constant, from the '
+          f'controller\'s model)')
+    cases = {'ff-exact': ('feedforward only, exact model', robot, False),
+             'cl-exact': ('closed loop, exact model', robot, True)}
+    for name, factors in MISMATCHES.items():
+        cases[f'ff-{name}'] = (f'feedforward only, 20% mismatch ({name})',
+                               mismatched(robot, factors), False)
+        cases[f'cl-{name}'] = (f'closed loop, 20% mismatch ({name})',
+                               mismatched(robot, factors), True)
+    for key in args.cases or list(cases):
+        name, model_robot, fb = cases[key]
         t0 = time.perf_counter()
         rows = sweep(robot, model_robot, courses, model=args.model, feedback=fb,
                      start_heading=start, duration_tau=args.duration_tau)
-        print(f'{name:34s} {summary(rows)}   [{time.perf_counter() - t0:.1f} s]')
+        print(f'{name:42s} {summary(rows)}   [{time.perf_counter() - t0:.0f} s]', flush=True)
     return 0
 
 

@@ -38,9 +38,7 @@ infeasible and the ``fastest`` state commanded.
 """
 from __future__ import annotations
 
-import bisect
 import math
-from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -617,63 +615,78 @@ def _join(*parts: str) -> str:
 # ====================================================================== closed loop
 
 class _PoseBuffer:
-    """Recent poses with prefix sums, so window means and line fits cost O(log n).
-
-    Times are kept relative to a reference that moves forward when old samples are dropped, so
-    the sums stay well conditioned however long the node runs.
-    """
+    """Recent poses ``(t, x, y, yaw)`` (yaw unwrapped), as rows of an array, for window fits."""
 
     def __init__(self, horizon_s: float):
         self.horizon = horizon_s
         self.clear()
 
     def clear(self):
-        self.t: list[float] = []
-        self.rows: list[tuple[float, float, float, float]] = []   # (t_abs, x, y, yaw)
-        self._S = [(0.0,) * 7]       # prefix sums of t, x, y, tt, tx, ty, yaw
+        self.rows: list[tuple[float, float, float, float]] = []
         self.head = 0
-        self.t_ref = 0.0
 
     def __len__(self):
-        return len(self.t) - self.head
+        return len(self.rows) - self.head
 
     def append(self, t, x, y, yaw):
-        if not self.t:
-            self.t_ref = t
-        r = t - self.t_ref
-        S = self._S[-1]
-        self._S.append((S[0] + r, S[1] + x, S[2] + y, S[3] + r * r, S[4] + r * x,
-                        S[5] + r * y, S[6] + yaw))
-        self.t.append(t)
         self.rows.append((t, x, y, yaw))
-        while self.head < len(self.t) and self.t[self.head] < t - self.horizon:
+        while self.head < len(self.rows) and self.rows[self.head][0] < t - self.horizon:
             self.head += 1
-        if self.head > 256 and self.head > len(self.t) // 2:
-            rows = self.rows[self.head:]
-            self.clear()
-            for row in rows:
-                self.append(*row)
+        if self.head > 1024 and self.head > len(self.rows) // 2:
+            self.rows = self.rows[self.head:]
+            self.head = 0
 
     @property
     def last(self):
         return self.rows[-1]
 
-    def sums_last(self, n: int, skip: int = 0):
-        """Sums over the ``n`` samples before the last ``skip`` ones (``None`` if fewer)."""
-        end = len(self.t) - skip
-        start = end - n
-        if n <= 0 or start < self.head:
-            return None
-        return tuple(a - b for a, b in zip(self._S[end], self._S[start]))
+    def times(self, n: int) -> list[float]:
+        return [r[0] for r in self.rows[max(self.head, len(self.rows) - n):]]
 
-    def sums(self, t_start: float):
-        """``(n, t0, span, sums)`` over samples with ``t >= t_start``."""
-        i = bisect.bisect_left(self.t, t_start, lo=self.head)
-        n = len(self.t) - i
-        if n <= 0:
-            return 0, 0.0, 0.0, None
-        S1, S0 = self._S[-1], self._S[i]
-        return n, self.t[i], self.t[-1] - self.t[i], tuple(a - b for a, b in zip(S1, S0))
+    def last_rows(self, n: int) -> np.ndarray:
+        """The last ``n`` rows (fewer if there are not so many), shape ``(m, 4)``."""
+        return np.array(self.rows[max(self.head, len(self.rows) - n):], dtype=float)
+
+    def rows_since(self, t_start: float) -> np.ndarray:
+        lo, hi = self.head, len(self.rows)
+        while lo < hi:                          # bisect on time
+            mid = (lo + hi) // 2
+            if self.rows[mid][0] < t_start:
+                lo = mid + 1
+            else:
+                hi = mid
+        return np.array(self.rows[lo:], dtype=float)
+
+
+def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Mean trend of ``values`` (shape ``(m, k)``) sampled at times ``t``: least squares on
+    ``1, t`` and the first two harmonics of the forcing frequency ``omega``, so that the full
+    model's fast wobble is fitted out whatever the sample times. Returns the trend's value at
+    ``t_eval`` and its slope (each shape ``(k,)``), or ``None`` with fewer than two samples.
+
+    When the sample phases do not spread over the forcing period (poses in step with it) the
+    wobble cannot be told from the mean and the harmonics are left out.
+    """
+    m = len(t)
+    if m < 2 or t[-1] - t[0] <= 0:
+        return None
+    tt = t - t_eval
+    cols = [np.ones(m), tt]
+    if m >= _WOBBLE_MIN_SAMPLES:
+        for j in (1, 2):
+            ph = np.exp(1j * j * omega * t)
+            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
+                cols += [ph.real, ph.imag]
+    A = np.column_stack(cols)
+    coef, *_ = np.linalg.lstsq(A, values, rcond=None)
+    return coef[0], coef[1]
+
+
+#: Samples needed before the wobble harmonics are fitted, and the largest resultant length of
+#: the sample phases (1: all in step) at which a harmonic is still fitted.
+_WOBBLE_MIN_SAMPLES = 10
+_WOBBLE_PHASE_SPREAD = 0.7
 
 
 @dataclass(frozen=True)
@@ -687,15 +700,29 @@ class ControlOutput:
 class HeadingController:
     """Feedforward from :class:`Steering` plus feedback on the measured pose.
 
-    The heading loop commands a rotation rate, ``dphi/dt = -k (e + z / T_i)`` with ``e`` the
-    heading error and ``z`` its integral (near the goal only), and realises it with
-    :meth:`Steering.rate_forcing`; at ``e = 0`` the command is the feedforward forcing. ``k``
-    is twice the faster of the state's own convergence rate and its rotation authority, so the
-    loop settles faster than the open-loop state and does not depend on it being stable
-    (diagonal headings, mismatched parameters). The integral removes the steady error a
-    mismatched model leaves. For course goals a slower outer loop trims the heading target from
-    the measured course (pose differences over a window), for a plant whose velocity is not
-    exactly perpendicular to its mean axis (the full model).
+    Heading loop: a rate command ``dphi/dt = -k (e + z / T_i)``, with ``e`` the measured heading
+    minus the target and ``z`` its integral, realised with :meth:`Steering.rate_forcing`
+    (which gives the feedforward forcing itself at ``e = 0``). ``k`` is GAIN times the faster of
+    the chosen state's own convergence rate and its rotation authority, so the loop converges
+    faster than the open-loop state and does not rely on that state being stable (diagonal
+    headings, a mismatched model). The rate is capped at MAX_TURN_PER_PERIOD_RAD per control
+    period (a loop that sees the heading a period late cannot stop a faster turn) and ``k`` at
+    0.2 per period. The integral removes the offset a mismatched model leaves; it integrates
+    only while the loop is *stalled* (the heading closes on the target at less than
+    INTEGRAL_STALL of the rate asked for), so a transient does not wind it up.
+
+    Measurements: the heading is the trend of the yaw over a window of a few forcing periods,
+    fitted by least squares together with the first two harmonics of the forcing frequency
+    (which removes the full model's fast wobble for any sample times, and has no lag at the
+    last pose); the course is the direction of the same kind of trend of the positions over a
+    longer window. For course goals the heading
+    target is trimmed by the measured angle between travel and the mean axis (zero in the
+    averaged model; the full model travels within ~0.15 deg of perpendicular), taken only from
+    windows in which the heading stayed settled.
+
+    Works when there are ~25 or more control periods per time constant of the chosen state
+    (the default robot at the default 10 Hz has ~100); a reversal takes about
+    ``pi / min(plant turning rate, MAX_TURN_PER_PERIOD_RAD / period)``.
 
     Parameters
     ----------
@@ -713,13 +740,15 @@ class HeadingController:
 
     #: Loop gain relative to the faster of the state's rate and its rotation authority.
     GAIN = 3.0
-    #: Integral time in units of 1/k, and the error band (rad) in which it integrates.
+    #: Integral time in units of 1/k, and the largest error (rad) at which it integrates
+    #: (also at most the loop's linear range, authority / k).
     INTEGRAL_TIME = 2.0
     INTEGRAL_BAND_RAD = 0.5
-    #: Time (in units of 1/k) the error must stay in the band before it is integrated.
-    INTEGRAL_DWELL = 1.0
-    #: Heading averaging window, in forcing periods (removes the full model's fast wobble),
-    #: and at least this many pose samples.
+    #: The loop counts as stalled when the heading closes on the target at less than this
+    #: fraction of the rate the proportional term asks for.
+    INTEGRAL_STALL = 0.5
+    #: Heading window: at least this many forcing periods and pose samples (see
+    #: heading_window_samples).
     HEADING_WINDOW_PERIODS = 2
     HEADING_WINDOW_SAMPLES = 3
     #: Course window, in closed-loop time constants (clamped to [COURSE_WINDOW_MIN_PERIODS
@@ -727,13 +756,8 @@ class HeadingController:
     COURSE_WINDOW_TAU = 1.0
     COURSE_WINDOW_MIN_PERIODS = 40
     COURSE_WINDOW_MAX_S = 60.0
-    #: Rate-gain adaptation: forgetting time (in units of 1/k), the smallest commanded rate
-    #: (fraction of the authority) that is informative, and the range of the estimate.
-    ADAPT_TIME = 5.0
-    ADAPT_MIN_RATE = 0.1
-    ADAPT_RANGE = (1 / 3, 3.0)
     #: Largest heading change commanded per control period (rad).
-    MAX_TURN_PER_PERIOD_RAD = 0.05
+    MAX_TURN_PER_PERIOD_RAD = 0.16
     #: Largest heading trim (rad) the measured course may ask for.
     COURSE_TRIM_MAX_RAD = math.radians(5.0)
 
@@ -763,13 +787,9 @@ class HeadingController:
         self.period_s = 2 * math.pi / steering.robot.omega_rad_s
         self.goal_kind: str | None = None
         self.goal_value: Any = None
-        # Plant rotation rate over the model's, estimated online (see _adapt_gain); a property
-        # of the plant, so it survives goal changes.
-        self.rate_gain = 1.0
-        self._adapt = [0.0] * 5      # forgetting sums of 1, w, w^2, y, y w (_adapt_gain)
-        self._commanded: deque = deque()
-        self._samples = _PoseBuffer(max(self.COURSE_WINDOW_MAX_S,
-                                        100 * self.HEADING_WINDOW_PERIODS * self.period_s))
+        self._dt_measured = self.dt
+        self._samples = _PoseBuffer(self.COURSE_WINDOW_MAX_S)
+        self._omega = steering.robot.omega_rad_s
         self._last_yaw: float | None = None
         self._reset_loop()
         self.last_forcing: tuple[float, float, float] | None = None
@@ -777,7 +797,6 @@ class HeadingController:
     # ------------------------------------------------------------------ goals
     def _reset_loop(self):
         self._z = 0.0
-        self._band_since: float | None = None
         self._settled_since: float | None = None
         self._trim = 0.0
         self._t_prev: float | None = None
@@ -828,76 +847,69 @@ class HeadingController:
         self._last_yaw = yaw_rad
         self._samples.append(t_s, x_m, y_m, yaw_rad)
 
-    def heading_window_samples(self) -> int:
-        """Samples in a heading window: a few forcing periods (a whole number of them when the
-        poses come at a steady rate), and at least HEADING_WINDOW_SAMPLES."""
-        buf = self._samples
-        n = min(len(buf), 16)
-        if n < 2:
-            return self.HEADING_WINDOW_SAMPLES
-        interval = (buf.t[-1] - buf.t[-n]) / (n - 1)
-        if interval <= 0:
-            return self.HEADING_WINDOW_SAMPLES
-        return max(self.HEADING_WINDOW_SAMPLES,
-                   round(self.HEADING_WINDOW_PERIODS * self.period_s / interval))
+    def _sample_interval(self) -> float | None:
+        """Median interval of the recent poses (robust to a dropped one)."""
+        t = self._samples.times(17)
+        return float(np.median(np.diff(t))) if len(t) >= 2 else None
 
-    def heading_window_s(self) -> float:
-        buf = self._samples
-        n = min(len(buf), 16)
-        interval = (buf.t[-1] - buf.t[-n]) / (n - 1) if n >= 2 else self.period_s
-        return self.heading_window_samples() * interval
+    def heading_window_samples(self) -> int:
+        """Poses in the heading window: enough to span HEADING_WINDOW_PERIODS forcing periods,
+        at least HEADING_WINDOW_SAMPLES, and enough to fit the wobble out when the pose rate
+        resolves it (see :func:`_wobble_fit`)."""
+        interval = self._sample_interval()
+        if not interval or interval <= 0:
+            return self.HEADING_WINDOW_SAMPLES
+        n = max(self.HEADING_WINDOW_SAMPLES,
+                math.ceil(self.HEADING_WINDOW_PERIODS * self.period_s / interval - 1e-9))
+        # Poses at phases spread over the forcing period see the wobble, and enough of them
+        # fit it out (whether or not the pose rate resolves it: the frequency is known).
+        m = _WOBBLE_MIN_SAMPLES + 2
+        t = np.array(self._samples.times(m))
+        if len(t) == m and abs(np.exp(1j * self._omega * t).mean()) < _WOBBLE_PHASE_SPREAD:
+            n = max(n, m)
+        return n
 
     def measured_heading(self) -> tuple[float, float | None] | None:
-        """``(heading, rate)`` from the mean (unwrapped) yaw over the last window of a few
-        forcing periods and over the window before it: the later mean plus half the change,
-        i.e. extrapolated to the last sample, and the change over the window length.
-
-        Means over whole forcing periods remove the full model's wobble exactly (a line fit
-        does not: sampled in step with the forcing, the wobble biases its slope); the
-        extrapolation removes the half-window lag of a plain mean. ``rate`` is ``None`` until
-        two windows have been seen.
-        """
+        """``(heading, rate)``: the mean trend of the (unwrapped) yaw over the heading window,
+        at the last pose, and its slope (``None`` from a single pose)."""
         buf = self._samples
         if not len(buf):
             return None
-        n = self.heading_window_samples()
-        S2 = buf.sums_last(n)
-        if S2 is None:
-            return buf.last[3], None
-        m2, c2 = S2[6] / n, S2[0] / n
-        S1 = buf.sums_last(n, skip=n)
-        if S1 is None:
-            return m2, None
-        m1, c1 = S1[6] / n, S1[0] / n
-        if c2 - c1 <= 0:
-            return m2, None
-        rate = (m2 - m1) / (c2 - c1)
-        return m2 + rate * (buf.last[0] - buf.t_ref - c2), rate
+        rows = buf.last_rows(self.heading_window_samples())
+        fit = _wobble_fit(rows[:, 0], rows[:, 3:4], self._omega, rows[-1, 0])
+        if fit is None:
+            return float(rows[-1, 3]), None
+        return float(fit[0][0]), float(fit[1][0])
 
     def measured_course(self, span_s: float) -> tuple[float, float] | None:
-        """``(course, speed)`` from a straight-line fit of the positions over ``span_s``;
-        ``None`` until the window is (nearly) full."""
-        if not len(self._samples):
+        """``(course, speed)``: direction and size of the mean velocity over the last
+        ``span_s`` (trend fit of the positions, wobble fitted out); ``None`` until the window
+        is (nearly) full."""
+        fit = self._course_fit(span_s)
+        if fit is None:
             return None
-        n, _, span, S = self._samples.sums(self._samples.last[0] - span_s)
-        if n < 3 or span < 0.8 * span_s:
-            return None
-        St, Sx, Sy, Stt, Stx, Sty = S[:6]
-        den = n * Stt - St * St
-        if den <= 0:
-            return None
-        vx, vy = (n * Stx - St * Sx) / den, (n * Sty - St * Sy) / den
+        vx, vy = fit[1][0], fit[1][1]
         if vx == 0.0 and vy == 0.0:
             return None
         return math.atan2(vy, vx), math.hypot(vx, vy)
 
+    def _course_fit(self, span_s: float):
+        buf = self._samples
+        if not len(buf):
+            return None
+        rows = buf.rows_since(buf.last[0] - span_s)
+        if len(rows) < 3 or rows[-1, 0] - rows[0, 0] < 0.8 * span_s:
+            return None
+        t_mid = 0.5 * (rows[0, 0] + rows[-1, 0])
+        return _wobble_fit(rows[:, 0], rows[:, 1:4], self._omega, t_mid)
+
     def measured_course_bias(self, span_s: float, side: int) -> float | None:
         """Measured course minus (mean yaw + side * pi/2) over the same window."""
-        meas = self.measured_course(span_s)
-        if meas is None:
+        fit = self._course_fit(span_s)
+        if fit is None or (fit[1][0] == 0.0 and fit[1][1] == 0.0):
             return None
-        n, _, _, S = self._samples.sums(self._samples.last[0] - span_s)
-        return wrap_angle(meas[0] - S[6] / n - side * math.pi / 2)
+        course = math.atan2(fit[1][1], fit[1][0])
+        return wrap_angle(course - fit[0][2] - side * math.pi / 2)
 
     # ------------------------------------------------------------------ the loop
     def _solve(self, phi: float | None) -> SteeringSolution:
@@ -923,9 +935,15 @@ class HeadingController:
         return min(max(span, self.COURSE_WINDOW_MIN_PERIODS * self.period_s),
                    self.COURSE_WINDOW_MAX_S)
 
+    @property
+    def control_period_s(self) -> float:
+        """The configured period, or the measured one when updates come further apart (a
+        simulation that cannot keep up with its clock skips ticks)."""
+        return max(self.dt, self._dt_measured)
+
     def _gain(self, sol: SteeringSolution) -> float:
         k = self.GAIN * max(sol.slope_rad_s, sol.authority_rad_s)
-        return min(k, 0.2 / self.dt)
+        return min(k, 0.2 / self.control_period_s)
 
     def update(self, t_s: float) -> ControlOutput:
         """One control step at time ``t_s``: the forcing to command and the status."""
@@ -941,6 +959,8 @@ class HeadingController:
             self._goal_since = t_s
         dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
         self._t_prev = t_s
+        if dt > 0:
+            self._dt_measured += (dt - self._dt_measured) * 0.1
         x, y = self._samples.last[1:3]
         status['heading_rad'] = wrap_angle(phi)
         if self.goal_kind == 'pose':
@@ -952,8 +972,14 @@ class HeadingController:
                     if self.arrival_action == 'zero_forcing' or self.last_forcing is None:
                         third = self.last_forcing[2] if self.last_forcing else None
                         self.last_forcing = self.steering.zero_forcing(third)
+                if self._solution is not None:      # the last state, for plots and logs
+                    status.update(self._solution.as_dict())
                 status.update({'arrived': True, 'mode': 'arrived', 'feasible': True,
-                               'reason': '', 'forcing': list(self.last_forcing)})
+                               'reason': '', 'forcing': list(self.last_forcing),
+                               'predicted_speed_m_s': 0.0 if self.arrival_action ==
+                               'zero_forcing' else status.get('predicted_speed_m_s'),
+                               'heading_error_rad': None, 'course_error_rad': None,
+                               'settled': True})
                 return ControlOutput(self.last_forcing, status)
         sol = self._solve(phi)
         status.update(sol.as_dict())
@@ -969,31 +995,24 @@ class HeadingController:
         if self.feedback:
             k = self._gain(sol)
             t_i = self.INTEGRAL_TIME / k if k > 0 else math.inf
-            # Integrate only once the error has stayed in the band for a loop time constant:
-            # a steady offset (a mismatched model) is removed, a transient passing through
-            # the band does not wind the integral up.
-            # The band is the loop's linear range: an offset left by a mismatched model can
-            # be anywhere in it.
+            # Integrate only while the loop is stalled: the heading moves towards the target
+            # much slower than the proportional loop asks (an offset left by a mismatched
+            # model). A transient converging at the designed rate never winds it up. The band
+            # is the loop's linear range, where such an offset can sit.
             band = min(self.INTEGRAL_BAND_RAD, sol.authority_rad_s / k) if k > 0 else 0.0
-            if abs(e) < band:
-                if self._band_since is None:
-                    self._band_since = t_s
-            else:
-                self._band_since = None
-            if (self._band_since is not None and dt > 0
-                    and t_s - self._band_since >= self.INTEGRAL_DWELL / k):
+            stalled = (rate_measured is not None
+                       and -rate_measured * math.copysign(1.0, e)
+                       < self.INTEGRAL_STALL * k * abs(e))
+            if abs(e) < band and stalled and dt > 0:
                 self._z += e * dt
                 z_max = 0.5 * sol.authority_rad_s * t_i / k if k > 0 else 0.0
                 self._z = min(max(self._z, -z_max), z_max)
             rate = -k * (e + self._z / t_i)
             # A turn faster than MAX_TURN_PER_PERIOD per control period cannot be stopped in
             # time by a loop that sees the heading a period or two late.
-            rate_max = self.MAX_TURN_PER_PERIOD_RAD / self.dt
+            rate_max = self.MAX_TURN_PER_PERIOD_RAD / self.control_period_s
             rate = min(max(rate, -rate_max), rate_max)
-            linear = abs(rate) <= sol.authority_rad_s * self.rate_gain
-            self._adapt_gain(t_s, dt, rate_measured, sol, k, linear)
-            forcing, model_rate = self.steering.rate_forcing(sol, phi, rate / self.rate_gain)
-            self._commanded.append((t_s, model_rate))
+            forcing, _ = self.steering.rate_forcing(sol, phi, rate)
             # Course goals: trim the heading target by the measured angle between the travel
             # direction and the mean axis over the same window (zero in the averaged model,
             # ~0.1 deg in the full one); the window's lag cancels in the difference.
@@ -1019,7 +1038,7 @@ class HeadingController:
         self.last_forcing = forcing
         status.update({
             'forcing': list(forcing), 'phi0': target, 'heading_error_rad': e,
-            'heading_trim_rad': self._trim, 'rate_gain': self.rate_gain,
+            'heading_trim_rad': self._trim,
             'course_measured_rad': None if meas is None else meas[0],
             'speed_measured_m_s': None if meas is None else meas[1],
             'course_error_rad': None if meas is None or course_goal is None
@@ -1029,39 +1048,6 @@ class HeadingController:
             status['heading_error_rad'] = wrap_angle(phi - self.goal_value)
         status['settled'] = self._settled(status)
         return ControlOutput(forcing, status)
-
-    def _adapt_gain(self, t_s: float, dt: float, rate_measured: float | None,
-                    sol: SteeringSolution, k: float, linear: bool) -> None:
-        """Track ``rate_gain``, the plant's rotation rate over the model's, so that a plant
-        turning slower or faster than its model still gets the designed loop gain.
-
-        Fits ``measured = g * commanded + offset`` by least squares with forgetting (the
-        offset, a mismatched equilibrium, is the integral's job; fitting it here keeps it out
-        of the gain), and updates ``g`` only while the commanded rate varies enough to tell
-        the two apart.
-        """
-        window = self.heading_window_s()
-        while self._commanded and self._commanded[0][0] < t_s - window - self.dt:
-            self._commanded.popleft()
-        if rate_measured is None or dt <= 0 or len(self._commanded) < 2 or k <= 0:
-            return
-        if not linear:
-            # Saturated turns use other forcings (stiffness at its bound): a different gain.
-            self._adapt = [0.0] * 5
-            return
-        # The fit's slope is the mean rate over the heading window: compare it with the mean
-        # of the model rates commanded over the same window.
-        cmd = [w for (tc, w) in self._commanded if tc >= t_s - window - self.dt]
-        w = sum(cmd) / len(cmd)
-        lam = min(1.0, dt * k / self.ADAPT_TIME)
-        S = self._adapt
-        for i, v in enumerate((1.0, w, w * w, rate_measured, rate_measured * w)):
-            S[i] = (1 - lam) * S[i] + lam * v
-        n, sw, sww, sy, syw = S
-        var = n * sww - sw * sw
-        if var > (self.ADAPT_MIN_RATE * sol.authority_rad_s * n) ** 2:
-            g = (n * syw - sw * sy) / var
-            self.rate_gain = min(max(g, self.ADAPT_RANGE[0]), self.ADAPT_RANGE[1])
 
     def _settled(self, status: dict) -> bool:
         if self.goal_kind == 'heading':
