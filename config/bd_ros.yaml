@@ -1,7 +1,8 @@
 # bd_ros configuration, in `ros2 run bd_ros <node> --ros-args --params-file` form.
 # Every value here overrides a declared default (see README "Parameters"); bd-sim reads the same
-# file (`bd-sim --config config/bd_ros.yaml`) and simulates the same robot.
-dynamics_node:
+# file (`bd-sim --config config/bd_ros.yaml`) and simulates the same robot. The `/**/` prefix makes
+# a section apply to the node in any namespace (`-r __ns:=/robot2`).
+/**/dynamics_node:
   ros__parameters:
     robot_type: spring
     radius1_m: 26.0e-6        # sphere 1, 1.11 g/cm^3
@@ -19,7 +20,7 @@ dynamics_node:
     initial_heading_rad: 0.0
     update_rate_hz: 50.0
 
-heading_controller_node:
+/**/heading_controller_node:
   ros__parameters:
     robot_type: spring
     radius1_m: 26.0e-6

@@ -536,7 +536,7 @@ def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, clien
                 '/r3': (-80.0, 30.0, 2e-5)}
     # /r1 takes its parameters from a --params-file: the shipped config's dynamics_node
     # section under a key that matches the node in any namespace.
-    shipped = yaml.safe_load((REPO / 'config' / 'bd_ros.yaml').read_text())['dynamics_node']
+    shipped = yaml.safe_load((REPO / 'config' / 'bd_ros.yaml').read_text())['/**/dynamics_node']
     shipped['ros__parameters'].update(FAST, diagnostics_rate_hz=10.0)
     params_file = tmp_path / 'r1.yaml'
     params_file.write_text(yaml.safe_dump({'/**/dynamics_node': shipped}))
