@@ -519,6 +519,36 @@ def test_twenty_percent_mismatch(tmp_path):
         sysm.close()
 
 
+def test_rod_robot(tmp_path):
+    """The rod robot (sin phi0 = -gamma b): course goals, and a heading beyond what the
+    amplitude bound can tilt it to, reported infeasible with the nearest heading commanded."""
+    sysm = System(tmp_path, dynamics={'robot_type': 'rod'},
+                  controller={'robot_type': 'rod', 'max_amplitude_m_s2': 100.0})
+    try:
+        # Within |sin phi0| <= gamma * 100 ~ 0.49: headings near the forcing axis, so courses
+        # near +-90 deg (a reversal).
+        rows = drive_courses(sysm, (110.0, -70.0), tol=1 * DEG)
+        print('rod:', rows)
+        h = math.radians(60.0)
+        st = sysm.goal('heading_goal', Float64(data=h),
+                       lambda g: g.get('kind') == 'heading' and abs(g['rad'] - h) < 1e-9)
+        assert not st['feasible'] and 'max_amplitude_m_s2' in st['reason'], st
+        nearest, tau, t0 = st['phi0'], st['time_constant_s'], st['stamp_s']
+        assert math.sin(nearest) < math.sin(h)
+        n_forcing = len(sysm.client.forcing)
+        settle, final, _ = hold_until_settled(
+            sysm, t0, tau, lambda poses: yaw_errors(poses, nearest, 1.0, 0.5), 1 * DEG, 1.0)
+        assert settle <= 5 * tau and math.degrees(final) <= 1.0, (settle, tau, final)
+        sent = sysm.client.forcing[n_forcing:]
+        assert sent and all(abs(a) <= 100.0 and abs(b) <= 100.0 and k == 75e-6
+                            for a, b, k in sent)
+        wait_for(lambda: sysm.dynamics_diagnostics().get('rejected_commands') == '0'
+                 and float(sysm.dynamics_diagnostics().get('sim_time_s', 0)) > t0, WAIT,
+                 what='dynamics diagnostics')
+    finally:
+        sysm.close()
+
+
 def test_help_needs_no_ros_graph():
     out = subprocess.run([_exe('heading_controller_node'), '--help'], capture_output=True,
                          text=True, timeout=60)

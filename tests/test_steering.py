@@ -311,6 +311,27 @@ def test_rate_forcing_realises_the_asked_rate(rb, goal, phi, frac):
     np.testing.assert_allclose(f0, sol.forcing, rtol=1e-9, atol=1e-9 * b.max_amplitude_m_s2)
 
 
+@settings(max_examples=100, deadline=None)
+@given(robots('rod'), st.floats(50.0, 600.0), angles, angles, st.floats(-1.0, 1.0))
+def test_rod_rate_forcing_realises_the_asked_rate(robot, amplitude, goal, phi, frac):
+    steer = Steering(robot, SteeringBounds(amplitude))
+    sol = steer.for_course(goal)
+    if sol.speed_m_s == 0.0:
+        return
+    p_rate = sol.authority_rad_s * frac
+    forcing, rate = steer.rate_forcing(sol, phi, p_rate)
+    assert steer.safe(forcing) == forcing
+    a, b_, third = forcing
+    p = robot.dimensionless(rod_amplitude_m=third)
+    general = MeanRates(p, Forcing.elliptic(a, b_)).rotation_rate(phi) * robot.omega_rad_s
+    assert rate == pytest.approx(general, rel=1e-9, abs=1e-9 * sol.authority_rad_s)
+    if abs(p_rate) > 1e-6 * sol.authority_rad_s:
+        assert rate * p_rate > 0
+    # Near the state, on the feedforward's (stable) branch: same forcing at zero rate.
+    f0, _ = steer.rate_forcing(sol, sol.heading_rad, 0.0)
+    np.testing.assert_allclose(f0, sol.forcing, rtol=1e-9, atol=1e-9 * amplitude)
+
+
 def test_safe_never_returns_what_the_dynamics_node_rejects():
     robot = RobotParams()
     b = SteeringBounds(300.0, 1e-8, 1e-3)
@@ -347,6 +368,21 @@ def run_loop(plant, ctl, start_heading, t_end, forcing0, dt=0.1, model='averaged
         log.append((sim.time_s, x, y, yaw, out))
         sim.advance(dt)
     return sim, log
+
+
+def test_rod_closed_loop_reaches_course():
+    plant = RobotParams(robot_type='rod')
+    steer = Steering(plant, SteeringBounds(300.0))
+    ctl = HeadingController(steer, 0.1)
+    c = math.radians(200)
+    ctl.set_course_goal(c)
+    tau = steer.for_course(c).time_constant_s
+    first = steer.for_course(math.radians(20))
+    sim, log = run_loop(plant, ctl, first.heading_rad, 5 * tau, first.forcing)
+    t, x, y = (np.array([r[i] for r in log]) for i in range(3))
+    sel = t > t[-1] - tau / 2
+    course = math.atan2(np.polyfit(t[sel], y[sel], 1)[0], np.polyfit(t[sel], x[sel], 1)[0])
+    assert abs(wrap_angle(course - c)) < 1 * DEG
 
 
 @pytest.mark.parametrize('mismatch', [1.0, 1.2])

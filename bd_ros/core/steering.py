@@ -159,8 +159,9 @@ class SteeringSolution:
     feasible: bool
     reason: str
     authority_rad_s: float
-    # Internals for the feedback: stiffness group K (spring), ellipse size r (dimensionless),
-    # and which branch is the stable one (sign of cos 2 phi0, or of -cos phi0 for the rod).
+    # Internals for the feedback: stiffness group K (spring), ellipse size r (dimensionless;
+    # rod: |a|), and which branch is the stable one (spring: sign of cos 2 phi0; rod: sign of
+    # a, i.e. of -cos phi0).
     K: float = field(default=0.0, repr=False)
     r: float = field(default=0.0, repr=False)
     branch: int = field(default=1, repr=False)
@@ -533,7 +534,7 @@ class Steering:
         return SteeringSolution(kind, goal, forcing, h, course, -g * b,
                                 self._speed_coef * abs(a * b), tau, side, not reasons,
                                 '; '.join(reasons), auth, K=0.0, r=abs(a),
-                                branch=1 if ch < 0 else -1)
+                                branch=1 if a >= 0 else -1)
 
     # ------------------------------------------------------------------ feedback
     def rate_forcing(self, sol: SteeringSolution, phi: float, rate_rad_s: float
@@ -590,11 +591,11 @@ class Steering:
     def _rate_rod(self, sol, phi, w):
         A, g = self._A, self._gamma
         sphi = math.sin(phi)
-        a = -sol.branch * sol.r                # the feedforward a (stable-branch sign)
+        a = sol.branch * sol.r                 # the feedforward a (its sign: stable branch)
         k = self._eps2 * g * 0.5
         if a != 0.0:
             b = (w / (k * a) - sphi) / g
-            if abs(b) <= A:
+            if abs(b) <= A * (1 + _BOUND_SLACK):     # (the feedforward b may sit on the bound)
                 f = self.safe((a, b, self.third))
                 return f, self.rotation_rate(phi, f)
         cands = []
@@ -756,6 +757,8 @@ class HeadingController:
     COURSE_WINDOW_TAU = 1.0
     COURSE_WINDOW_MIN_PERIODS = 40
     COURSE_WINDOW_MAX_S = 60.0
+    #: Beyond this heading error (rad) a turn keeps its direction (see _heading_error).
+    TURN_COMMIT_RAD = math.radians(150.0)
     #: Largest heading change commanded per control period (rad).
     MAX_TURN_PER_PERIOD_RAD = 0.16
     #: Largest heading trim (rad) the measured course may ask for.
@@ -797,6 +800,7 @@ class HeadingController:
     # ------------------------------------------------------------------ goals
     def _reset_loop(self):
         self._z = 0.0
+        self._turn_sign: int | None = None
         self._settled_since: float | None = None
         self._trim = 0.0
         self._t_prev: float | None = None
@@ -987,7 +991,7 @@ class HeadingController:
             self.last_forcing = sol.forcing
             return ControlOutput(sol.forcing, status)
         target = wrap_angle(sol.heading_rad + self._trim)
-        e = wrap_angle(phi - target)
+        e = self._heading_error(phi, target)
         course_span = self.course_window_s(sol)
         meas = self.measured_course(course_span)
         course_goal = (self.goal_value if self.goal_kind == 'course'
@@ -1048,6 +1052,21 @@ class HeadingController:
             status['heading_error_rad'] = wrap_angle(phi - self.goal_value)
         status['settled'] = self._settled(status)
         return ControlOutput(forcing, status)
+
+    def _heading_error(self, phi: float, target: float) -> float:
+        """``phi - target`` wrapped, except near half a turn: there the turn keeps the
+        direction it started in (the wrapped error would flip sign as it crosses pi and the
+        robot would dither at the antipode)."""
+        e = wrap_angle(phi - target)
+        if abs(e) > self.TURN_COMMIT_RAD:
+            turn = -1 if e > 0 else 1               # direction the rate command turns
+            if self._turn_sign is None:
+                self._turn_sign = turn
+            elif turn != self._turn_sign:
+                e -= math.copysign(2 * math.pi, e)  # the same error, the other way round
+        elif abs(e) < 0.5 * math.pi:
+            self._turn_sign = None
+        return e
 
     def _settled(self, status: dict) -> bool:
         if self.goal_kind == 'heading':
