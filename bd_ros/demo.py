@@ -106,6 +106,7 @@ def run(args) -> int:
 
     config = Path(args.config) if args.config else find_config()
     values = load_params_file(str(config), 'dynamics_node')
+    goal_tolerance = load_params_file(str(config), 'heading_controller_node')['goal_tolerance_m']
     robot = robot_from_values(values)
     run_dir = Path(args.out or Path('runs') / datetime.datetime.now().strftime(
         'demo_%Y%m%d_%H%M%S')).resolve()
@@ -118,10 +119,15 @@ def run(args) -> int:
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     rtf = str(args.real_time_factor)
     procs = {
+        # Rates are in simulated time: at a real-time factor of 100, 2 Hz is 200 ticks per
+        # wall second. The robot's time constants are tens of simulated seconds.
         'dynamics_node': ['dynamics_node', '--ros-args', '--params-file', str(config),
-                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}'],
+                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}',
+                          '-p', 'update_rate_hz:=2.0', '-p', 'marker_rate_hz:=0.5',
+                          '-p', 'path_rate_hz:=0.5', '-p', 'diagnostics_rate_hz:=0.2'],
         'heading_controller_node': ['heading_controller_node', '--ros-args', '--params-file',
-                                    str(config), '-p', 'use_sim_time:=true'],
+                                    str(config), '-p', 'use_sim_time:=true',
+                                    '-p', 'control_rate_hz:=2.0'],
         'recorder_node': ['recorder_node', '--ros-args', '-p', f'output:={log_path}',
                           '-p', 'use_sim_time:=true'],
     }
@@ -224,7 +230,7 @@ def run(args) -> int:
         def arrived():
             _, x, y, _ = track.samples[-1]
             f = track.forcing
-            return (math.hypot(x - gx, y - gy) < args.goal_tolerance and f is not None
+            return (math.hypot(x - gx, y - gy) <= goal_tolerance and f is not None
                     and f[0] == 0.0 and f[1] == 0.0)
 
         try:
@@ -299,8 +305,11 @@ def _course_result(track: Track, robot, values, course_deg: float, t_goal: float
 
 def _print_table(results: list[GoalResult]) -> None:
     head = ('goal', 'wanted', 'reached', 'speed pred. um/s', 'speed meas. um/s', 'time s', 'ok')
-    rows = [(r.kind, r.wanted, r.reached, f'{r.predicted_speed_um_s:.3f}',
-             f'{r.measured_speed_um_s:.3f}', f'{r.settle_s:.0f}', 'yes' if r.ok else 'NO')
+    def num(v, fmt):
+        return '-' if math.isnan(v) else format(v, fmt)
+
+    rows = [(r.kind, r.wanted, r.reached, num(r.predicted_speed_um_s, '.3f'),
+             num(r.measured_speed_um_s, '.3f'), num(r.settle_s, '.0f'), 'yes' if r.ok else 'NO')
             for r in results]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
     line = '  '.join('{:<%d}' % w for w in widths)
@@ -318,8 +327,6 @@ def main(argv=None) -> int:
     p.add_argument('--out', help='run directory (default runs/demo_<time>)')
     p.add_argument('--real-time-factor', type=float, default=100.0,
                    help='simulated seconds per wall second (default 100)')
-    p.add_argument('--goal-tolerance', type=float, default=20e-6,
-                   help='goal point reached within this distance, m (default 20e-6)')
     p.add_argument('--quiet', action='store_true', help='only the final table')
     args = p.parse_args(argv)
     try:

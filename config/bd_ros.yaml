@@ -32,3 +32,4 @@
     stiffness_n_m: 9.5e-6
     max_amplitude_m_s2: 300.0
     control_rate_hz: 10.0
+    goal_tolerance_m: 5.0e-6   # stop within 5 um of a goal_pose

@@ -165,8 +165,16 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
             speed = distance / span if span > 0 else 0.0
 
     robot, tolerance = _robot_config(reader)
-    heading_goals = _goal_results(reader, 'heading_goal', pose, end_s, tolerance, course=False)
-    course_goals = _goal_results(reader, 'course_goal', pose, end_s, tolerance, course=True)
+    # A goal holds until the controller takes a goal of another kind (its status says which).
+    goal_kinds = _status_goal_kinds(reader)
+
+    def others(kind):
+        return np.array([t for t, k in goal_kinds if k != kind])
+
+    heading_goals = _goal_results(reader, 'heading_goal', pose, end_s, tolerance, course=False,
+                                  other_goals_s=others('heading'))
+    course_goals = _goal_results(reader, 'course_goal', pose, end_s, tolerance, course=True,
+                                 other_goals_s=others('course'))
 
     forcing = None
     ftopic = _find_topic(reader, 'forcing', ['std_msgs/msg/Float64MultiArray'])
@@ -203,7 +211,25 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
                        phi0, robot, software, tolerance)
 
 
-def _goal_results(reader, basename, pose, end_s, tolerance, course) -> list[GoalResult]:
+def _status_goal_kinds(reader) -> list[tuple[float, str]]:
+    """``(time, kind)`` where the controller's status starts reporting a goal of a new kind."""
+    topic = _find_topic(reader, 'status', ['std_msgs/msg/String'])
+    out: list[tuple[float, str]] = []
+    if not topic:
+        return out
+    for m, d in reader.decoded(topic):
+        try:
+            goal = json.loads(d['data']).get('goal')
+        except (ValueError, AttributeError):
+            continue
+        kind = goal.get('kind') if isinstance(goal, dict) else None
+        if isinstance(kind, str) and (not out or out[-1][1] != kind):
+            out.append(((m.log_time_ns - reader.start_ns) / 1e9, kind))
+    return out
+
+
+def _goal_results(reader, basename, pose, end_s, tolerance, course,
+                  other_goals_s=np.empty(0)) -> list[GoalResult]:
     topic = _find_topic(reader, basename, ['std_msgs/msg/Float64'])
     if not topic or pose is None or len(pose.t_s) == 0:
         return []
@@ -215,6 +241,9 @@ def _goal_results(reader, basename, pose, end_s, tolerance, course) -> list[Goal
     v = np.array([r[1] for r in rows], dtype=float)
     out = []
     for start, end, goal in _segments(t, v, end_s):
+        later = other_goals_s[other_goals_s > start]
+        if later.size:
+            end = min(end, float(later[0]))
         inside = np.nonzero((pose.t_s >= start) & (pose.t_s <= end))[0]
         if len(inside) == 0:
             continue
@@ -304,18 +333,29 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     written.append(_save(fig, out_dir / 'trajectory.png', plt))
 
     fig, ax = plt.subplots(figsize=(9, 5))
-    if a.pose is not None and len(a.pose.t_s):
+    have_pose = a.pose is not None and len(a.pose.t_s)
+
+    def near_heading(t, angle):
+        # The heading is unwrapped; draw other angles on the turn nearest to it at time t.
+        if not have_pose:
+            return np.asarray(angle, dtype=float)
+        ref = np.interp(t, a.pose.t_s, a.pose.values['heading_rad'])
+        return angle + 2 * np.pi * np.round((ref - angle) / (2 * np.pi))
+
+    if have_pose:
         ax.plot(a.pose.t_s, np.degrees(a.pose.values['heading_rad']), color='tab:blue',
                 lw=1.8, label='heading (pose)')
     for i, g in enumerate(a.heading_goals):
-        ax.hlines(math.degrees(g.goal_rad), g.start_s, g.end_s, colors='tab:orange', lw=2,
-                  label='heading goal' if i == 0 else None)
+        ax.hlines(math.degrees(near_heading(g.end_s, g.goal_rad)), g.start_s, g.end_s,
+                  colors='tab:orange', lw=2, label='heading goal' if i == 0 else None)
     for i, g in enumerate(a.course_goals):
-        ax.hlines(math.degrees(g.goal_rad), g.start_s, g.end_s, colors='tab:purple', lw=2,
-                  linestyles='dotted', label='course goal' if i == 0 else None)
+        ax.hlines(math.degrees(near_heading(g.end_s, g.goal_rad)), g.start_s, g.end_s,
+                  colors='tab:purple', lw=2, linestyles='dotted',
+                  label='course goal' if i == 0 else None)
     if a.phi0 is not None:
-        ax.step(a.phi0.t_s, np.degrees(a.phi0.values['phi0_rad']), where='post', color='tab:green',
-                lw=1.2, ls='--', label='commanded phi0 (controller status)')
+        ax.step(a.phi0.t_s, np.degrees(near_heading(a.phi0.t_s, a.phi0.values['phi0_rad'])),
+                where='post', color='tab:green', lw=1.2, ls='--',
+                label='commanded phi0 (controller status)')
     ax.set_xlabel('time since log start (s)')
     ax.set_ylabel('angle (deg)')
     ax.set_title('Heading, goals and commanded phi0')
