@@ -11,7 +11,6 @@ issue asks).
 """
 from __future__ import annotations
 
-import collections
 import json
 import math
 import os
@@ -20,7 +19,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np

@@ -25,9 +25,11 @@ course reversal is a half turn of the axis. Degenerate goals: headings on the fo
 (``cos 2phi0 = 0``) are only marginally stable.
 
 Rod robot (``l = L + A sin wt``): ``dphi/dt = eps^2 gamma (a/2) (sin phi + gamma b)``, so
-``sin phi0 = Phi = -gamma b``, stable where ``a cos phi0 < 0``, velocity as for the spring;
-``sign(ab) = sign(sin 2 phi0)``. The rod amplitude is the robot's configured one (the third
-command entry is not steered).
+``sin phi0 = Phi = -gamma b``, stable where ``a cos phi0 < 0`` (one stable heading per forcing:
+the rate has period 2 pi), velocity as for the spring; ``sign(ab) = sign(sin 2 phi0)``, so
+again the heading fixes the side and a course the heading. ``|b| <= max_amplitude`` limits the
+headings to ``|sin phi0| <= gamma max_amplitude``. The rod amplitude is the robot's configured
+one (the third command entry is not steered).
 
 Speed preference. ``set``: the wanted ``|ab|``, and the largest stiffness the amplitude bound
 allows (the convergence rate grows with ``K`` at fixed ``|ab|``). ``fastest``: amplitudes at the
@@ -262,10 +264,12 @@ class Steering:
     def heading_for_course(self, course: float) -> float:
         """The unique heading whose stable state travels along ``course`` (degenerate courses
         give a degenerate heading: see :meth:`for_course`)."""
+        mu = _sign(self._mu)
         if self.is_rod:
             # sign(ab) = sign(sin 2 phi0) and phi0 = c -+ pi/2 give c + sign(mu sin 2c) pi/2.
-            return wrap_angle(course + 0.5 * math.pi * _sign(self._mu) * _sign(math.sin(2 * course)))
-        return wrap_angle(course - 0.5 * math.pi * _sign(self._mu) * _sign(math.sin(4 * course)))
+            return wrap_angle(course + 0.5 * math.pi * mu * _sign(math.sin(2 * course)))
+        # sign(ab) = sign(sin 4 phi0) = sign(sin 4c): phi0 = c - sign(mu sin 4c) pi/2.
+        return wrap_angle(course - 0.5 * math.pi * mu * _sign(math.sin(4 * course)))
 
     def stable_states(self, forcing) -> list:
         """Stable straight-line states of ``forcing`` from the core's general computation
@@ -804,7 +808,6 @@ class HeadingController:
         self._settled_since: float | None = None
         self._trim = 0.0
         self._t_prev: float | None = None
-        self._goal_since: float | None = None
         self.arrived = False
         self._solution: SteeringSolution | None = None
         self._solution_key = None
@@ -959,8 +962,6 @@ class HeadingController:
             status.update({'feasible': None, 'reason': 'no goal' if self.goal_kind is None
                            else 'no pose received yet'})
             return ControlOutput(None, status)
-        if self._goal_since is None:
-            self._goal_since = t_s
         dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
         self._t_prev = t_s
         if dt > 0:
