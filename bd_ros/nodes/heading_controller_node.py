@@ -205,16 +205,16 @@ class HeadingControllerNode(Node):
     def _log_changes(self, status: dict) -> None:
         feasible = status.get('feasible')
         if feasible is not None and feasible != self._last_feasible:
-            if not feasible:
-                self.get_logger().warning(f'goal infeasible within the bounds: '
-                                          f'{status.get("reason")}')
+            if not feasible:        # throttled: a goal pose's bearing can cross back and forth
+                self._warnings.warn('infeasible', f'goal infeasible within the bounds: '
+                                                  f'{status.get("reason")}')
             self._last_feasible = feasible
         if status.get('arrived') and not self._arrived_logged:
             self._arrived_logged = True
             d = status.get('distance_to_goal_m')
-            self.get_logger().info(
-                f'arrived at goal_pose ({d:.3g} m from it); '
-                f'{self.params.values["arrival_action"]}' if d is not None else 'arrived')
+            where = f' ({d:.3g} m from it)' if d is not None else ''
+            self.get_logger().info(f'arrived at goal_pose{where}; '
+                                   f'{self.params.values["arrival_action"]}')
 
     def _publish_diagnostics(self, status: dict, now_ns: int) -> None:
         mode = status.get('mode', 'idle')
