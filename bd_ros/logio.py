@@ -60,6 +60,11 @@ _MAX_CHUNK_BYTES = 1 << 30
 class LogError(Exception):
     """A log cannot be written, read or decoded. ``str()`` is a one-line, user-facing message."""
 
+    def __str__(self) -> str:
+        # Names read from a damaged file can hold any byte: never let one break the line.
+        text = super().__str__()
+        return ''.join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
 
 # --- message definitions -----------------------------------------------------------------------
 
