@@ -32,7 +32,7 @@ COURSES_DEG = (60.0, 240.0, 150.0)
 COURSE_TOLERANCE_DEG = 1.0
 #: Simulated seconds given to each course goal, and the window over which the travel direction
 #: is measured (several linear time constants of the default robot, ~25 s).
-COURSE_TIME_S = 360.0
+COURSE_TIME_S = 450.0
 WINDOW_S = 40.0
 GOAL_DISTANCE_M = 100e-6
 GOAL_TIMEOUT_S = 1500.0
@@ -325,8 +325,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog='bd-demo', description=__doc__.splitlines()[0])
     p.add_argument('--config', help='params file (default: the installed config/bd_ros.yaml)')
     p.add_argument('--out', help='run directory (default runs/demo_<time>)')
-    p.add_argument('--real-time-factor', type=float, default=100.0,
-                   help='simulated seconds per wall second (default 100)')
+    p.add_argument('--real-time-factor', type=float, default=60.0,
+                   help='simulated seconds per wall second (default 60)')
     p.add_argument('--quiet', action='store_true', help='only the final table')
     args = p.parse_args(argv)
     try:
