@@ -139,7 +139,8 @@ def summary(rows) -> str:
     worst = np.max(s) if s.size else math.nan
     return (f'median {med:6.2f} tau, worst {worst:6.2f} tau, '
             f'never settled {n_fail}/{len(s)}'
-            + (f' (worst settled {fin.max():.2f} tau)' if n_fail and fin.size else ''))
+            + (f' (of those that settle: median {np.median(fin):.2f}, worst {fin.max():.2f} tau)'
+               if n_fail and fin.size else ''))
 
 
 def main(argv=None) -> int:
