@@ -493,7 +493,8 @@ class TestOneRobot:
         client.wait_msgs('/t/pose', 5, time.monotonic())
         t = time.monotonic()
         stamps = [conv.stamp_to_ns(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
-        assert np.median(np.diff(stamps)) == pytest.approx(5e6, rel=0.2)
+        # The mean tick period (late ticks are caught up, so single intervals vary under load).
+        assert (stamps[-1] - stamps[0]) / (len(stamps) - 1) == pytest.approx(5e6, rel=0.2)
         # Accepted: a tighter limit makes a previously valid command a rejected one.
         send_forcing(client, '/t', (40.0, 20.0, 9.5e-6))
         diag_of(client, node, time.monotonic(), pred=lambda kv: kv['forcing_a_m_s2'] == '40.0')
