@@ -83,6 +83,38 @@ def wait_for(predicate: Callable[[], object], timeout: float = 10.0, interval: f
         time.sleep(interval)
 
 
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
+                 resend_after: float = 2.0, lock=None):
+    """Call service ``name`` from ``node`` (spun by another thread) and return the response.
+
+    Fast DDS drops a response when the server has not yet matched the client's response reader
+    ("failed to send response (timeout): client will not receive response"), which happens on a
+    loaded machine right after discovery although ``service_is_ready()`` is already true. So the
+    request is sent again every ``resend_after`` s until ``timeout``: only for idempotent
+    requests (reset, set or get parameters), which is all the tests call.
+    """
+    guard = lock if lock is not None else contextlib.nullcontext()
+    with guard:
+        cli = node.create_client(srv_type, name)
+    try:
+        deadline = time.monotonic() + timeout
+        wait_for(cli.service_is_ready, timeout, what=f'service {name}')
+        while True:
+            fut = cli.call_async(request)
+            end = min(deadline, time.monotonic() + resend_after)
+            while not fut.done() and time.monotonic() < end:
+                time.sleep(0.01)
+            if fut.done():
+                return fut.result()
+            cli.remove_pending_request(fut)
+            if time.monotonic() >= deadline:
+                raise AssertionError(f'timed out after {timeout:g} s waiting for the response '
+                                     f'of {name}')
+    finally:
+        with guard:
+            node.destroy_client(cli)
+
+
 class Proc:
     """A child process whose stdout/stderr go to files; killed on exit of the ``with``."""
 

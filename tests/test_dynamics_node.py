@@ -48,7 +48,7 @@ from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  #
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
 from bd_ros.nodes.dynamics_node import DynamicsTicker  # noqa: E402
-from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 #: A fast robot for tests: 10x the default excess mass, so that at a forcing of (100, 40) m/s^2
@@ -145,15 +145,7 @@ class Client:
         return wait_for(enough, timeout, what=f'{n} messages on {topic}')
 
     def call(self, srv_type, name: str, request, timeout: float = WAIT):
-        with self._lock:
-            cli = self.node.create_client(srv_type, name)
-        try:
-            wait_for(cli.service_is_ready, timeout, what=f'service {name}')
-            fut = cli.call_async(request)
-            wait_for(fut.done, timeout, what=f'response of {name}')
-            return fut.result()
-        finally:
-            self.node.destroy_client(cli)
+        return call_service(self.node, srv_type, name, request, timeout, lock=self._lock)
 
     def set_params(self, node_fqn: str, **params):
         """Set parameters one by one through the SetParameters service; list of results."""

@@ -36,7 +36,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.core.averaged import wrap_angle  # noqa: E402
-from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 DEG = math.pi / 180
 STARTUP = 30.0         # s wall: imports and discovery on a loaded 2-core machine
@@ -163,16 +163,10 @@ class Client:
         wait_for(reached, timeout, interval=0.05, what=f'simulated time {t:.1f} s')
 
     def set_params(self, node_fqn: str, **params):
-        cli = self.node.create_client(SetParameters, f'{node_fqn}/set_parameters')
-        try:
-            wait_for(cli.service_is_ready, WAIT, what=f'{node_fqn}/set_parameters')
-            req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                    for k, v in params.items()])
-            fut = cli.call_async(req)
-            wait_for(fut.done, WAIT, what='set_parameters response')
-            return fut.result().results
-        finally:
-            self.node.destroy_client(cli)
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                for k, v in params.items()])
+        return call_service(self.node, SetParameters, f'{node_fqn}/set_parameters', req,
+                            WAIT, lock=self._lock).results
 
     def close(self):
         rclpy.try_shutdown(context=self.context)

@@ -42,6 +42,8 @@ DEFAULT_TOPICS = list(config.RECORDER_DEFAULT_TOPICS)
 DEFAULT_QUERY_NODES = list(config.RECORDER_DEFAULT_QUERY_NODES)
 
 _INFINITE_NS = 9223372036854775807
+#: s without an answer to a parameter query before it is sent again (see _query_parameters).
+QUERY_RESEND_S = 3.0
 
 
 def _duration_dict(duration) -> dict[str, int]:
@@ -245,13 +247,21 @@ class RecorderNode(Node):
 
     def _query_parameters(self) -> None:
         for fq, q in self._queries.items():
+            if q['state'] in ('listing', 'getting') and \
+                    time.monotonic() - q['sent'] > QUERY_RESEND_S:
+                # Fast DDS drops a response sent before the server has matched our response
+                # reader ("client will not receive response"): ask again from the start.
+                q['list' if q['state'] == 'listing' else 'get'].remove_pending_request(
+                    q['future'])
+                q['state'] = 'waiting'
             if q['state'] == 'waiting':
                 if 'list' not in q:
                     q['list'] = self.create_client(ListParameters, fq + '/list_parameters')
                     q['get'] = self.create_client(GetParameters, fq + '/get_parameters')
                 if q['list'].service_is_ready() and q['get'].service_is_ready():
                     q['state'] = 'listing'
-                    fut = q['list'].call_async(ListParameters.Request())
+                    q['sent'] = time.monotonic()
+                    q['future'] = fut = q['list'].call_async(ListParameters.Request())
                     fut.add_done_callback(lambda f, fq=fq: self._on_list(fq, f))
 
     def _on_list(self, fq: str, future) -> None:
@@ -262,7 +272,8 @@ class RecorderNode(Node):
             return
         q['names'] = list(result.result.names)
         q['state'] = 'getting'
-        fut = q['get'].call_async(GetParameters.Request(names=q['names']))
+        q['sent'] = time.monotonic()
+        q['future'] = fut = q['get'].call_async(GetParameters.Request(names=q['names']))
         fut.add_done_callback(lambda f, fq=fq: self._on_get(fq, f))
 
     def _on_get(self, fq: str, future) -> None:
