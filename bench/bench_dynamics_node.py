@@ -90,26 +90,42 @@ def run_bare(rate: float) -> int:
 def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
     import psutil
     import rclpy
+    import rclpy.serialization
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
 
     rclpy.init()
-    node = rclpy.create_node('bench_probe')
+    # A lean instrument: no parameter services or rosout (a smaller wait set to serve).
+    node = rclpy.create_node('bench_probe', start_parameter_services=False,
+                             enable_rosout=False)
     forcing_pub = node.create_publisher(Float64MultiArray, 'forcing', 10)
     lock = threading.Lock()
     st = {'count': 0, 'counting': False, 'last_pos': None, 'phase': None, 't_send': 0.0,
           'prev_equal': 0, 'latencies': [], 'stamps': [], 'diag': []}
     moved, still = threading.Event(), threading.Event()
 
-    def on_pose(msg):
+    # The probe reads poses raw (as `ros2 topic hz` does): stamp and position straight from
+    # the CDR bytes, so that its own decoding cost stays out of the figures it measures.
+    from bd_ros.conversions import CdrPatcher
+    template = PoseStamped()
+    template.header.frame_id = 'odom'
+    size = len(rclpy.serialization.serialize_message(template))
+    (sec_st, sec_off), (ns_st, ns_off), (x_st, x_off), (y_st, y_off) = CdrPatcher.locate(
+        template, [('header.stamp.sec', 'i'), ('header.stamp.nanosec', 'I'),
+                   ('pose.position.x', 'd'), ('pose.position.y', 'd')])
+
+    def on_pose(data: bytes):
         t = time.monotonic()
-        pos = (msg.pose.position.x, msg.pose.position.y)
+        if len(data) != size:
+            raise SystemExit(f'probe: a pose of {len(data)} bytes, not {size} (frame id odom)')
+        pos = (x_st.unpack_from(data, x_off)[0], y_st.unpack_from(data, y_off)[0])
         with lock:
             if st['counting']:
                 st['count'] += 1
-                st['stamps'].append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+                st['stamps'].append(sec_st.unpack_from(data, sec_off)[0] * 10**9
+                                    + ns_st.unpack_from(data, ns_off)[0])
             last, st['last_pos'] = st['last_pos'], pos
             if st['phase'] == 'await_still':
                 st['prev_equal'] = st['prev_equal'] + 1 if pos == last else 0
@@ -131,7 +147,7 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
 
     # Depth 100: a probe briefly starved on a loaded machine must not count its own drops as
     # the node's losses.
-    node.create_subscription(PoseStamped, 'pose', on_pose, 100)
+    node.create_subscription(PoseStamped, 'pose', on_pose, 100, raw=True)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

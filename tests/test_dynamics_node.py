@@ -47,7 +47,7 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
-from bd_ros.nodes.dynamics_node import DynamicsTicker  # noqa: E402
+from bd_ros.nodes.dynamics_node import DynamicsTicker, _Waker  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -832,3 +832,25 @@ def test_full_model_lags_instead_of_stalling():
     assert t.state_ns == 10**12 + 40_000_000
     assert t.lag_s == pytest.approx(0.96)
     assert t.sim.time_s == pytest.approx(0.04)
+
+
+def test_the_tick_loops_waker_behaves_like_an_event():
+    """The tick loop sleeps on _Waker (threading.Event's contract for one waiter): a set()
+    wakes a wait at once, one made while nobody waits is kept for the next wait, several
+    count as one, and a wait without one lasts its timeout."""
+    w = _Waker()
+    t = time.monotonic()
+    w.wait(0.05)
+    assert time.monotonic() - t >= 0.045                 # nothing set: the timeout
+    w.set()
+    w.set()                                              # twice: still one wake-up
+    t = time.monotonic()
+    w.wait(5.0)
+    assert time.monotonic() - t < 1.0                    # kept from before the wait
+    t = time.monotonic()
+    w.wait(0.05)
+    assert time.monotonic() - t >= 0.045                 # ... and consumed by it
+    threading.Timer(0.1, w.set).start()
+    t = time.monotonic()
+    w.wait(5.0)
+    assert 0.05 < time.monotonic() - t < 2.0             # woken from another thread

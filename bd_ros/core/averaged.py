@@ -115,6 +115,13 @@ class RectilinearState:
         return math.inf if self.slope == 0 else 1.0 / abs(self.slope)
 
 
+def _trig_projection(n: int) -> np.ndarray:
+    """Rows projecting ``n`` equally spaced samples onto 1, cos, sin, cos 2, sin 2."""
+    t = 2 * np.pi * np.arange(n) / n
+    return np.vstack([np.full(n, 1.0 / n), (2.0 / n) * np.cos(t), (2.0 / n) * np.sin(t),
+                      (2.0 / n) * np.cos(2 * t), (2.0 / n) * np.sin(2 * t)])
+
+
 class MeanRates:
     """Exact, cheap evaluation of the averaged rates for one robot and forcing.
 
@@ -133,40 +140,49 @@ class MeanRates:
         v_sigma = -v[:, 0] * np.sin(phi) + v[:, 1] * np.cos(phi)
         self._w = self._coefficients(dphi)
         self._v = self._coefficients(v_sigma)
+        # Plain floats for the per-step arithmetic (numpy scalars cost ~10x more each).
+        self._wt = tuple(float(c) for c in self._w)
+        self._vt = tuple(float(c) for c in self._v)
         self.is_zero = not (np.any(self._w) or np.any(self._v))
         # Bounds on |dphi/dt| and |d2phi/dt dphi|, to choose integration steps.
         self.rate_bound = float(np.sum(np.abs(self._w)))
         self.slope_bound = float(np.abs(self._w[1:3]).sum() + 2 * np.abs(self._w[3:5]).sum())
 
+    #: Rows project N equally spaced samples onto 1, cos, sin, cos 2, sin 2 (the real DFT).
+    _PROJECTION = _trig_projection(_N)
+
     @classmethod
     def _coefficients(cls, samples: np.ndarray) -> np.ndarray:
         """``[c0, a1, b1, a2, b2]`` of ``c0 + a1 cos + b1 sin + a2 cos2 + b2 sin2``."""
-        F = np.fft.rfft(samples) / cls._N
-        c = np.array([F[0].real, 2 * F[1].real, -2 * F[1].imag, 2 * F[2].real, -2 * F[2].imag])
+        c = cls._PROJECTION @ samples
         c[np.abs(c) < 1e-15 * max(1e-300, np.abs(c).max())] = 0.0
         return c
 
     @staticmethod
     def _trig(c, phi):
-        return (c[0] + c[1] * math.cos(phi) + c[2] * math.sin(phi)
-                + c[3] * math.cos(2 * phi) + c[4] * math.sin(2 * phi))
+        cs, sn = math.cos(phi), math.sin(phi)
+        return c[0] + c[1] * cs + c[2] * sn + c[3] * (cs * cs - sn * sn) + c[4] * (2 * sn * cs)
 
     def rotation_rate(self, phi: float) -> float:
-        return self._trig(self._w, phi)
+        return self._trig(self._wt, phi)
 
     def slope(self, phi: float) -> float:
-        w = self._w
+        w = self._wt
         return (-w[1] * math.sin(phi) + w[2] * math.cos(phi)
                 - 2 * w[3] * math.sin(2 * phi) + 2 * w[4] * math.cos(2 * phi))
 
     def velocity(self, phi: float) -> tuple[float, float]:
-        vs = self._trig(self._v, phi)
+        vs = self._trig(self._vt, phi)
         return -vs * math.sin(phi), vs * math.cos(phi)
 
     def rhs(self, phi: float) -> tuple[float, float, float]:
-        """``(dx/dt, dy/dt, dphi/dt)`` at ``phi``."""
-        vx, vy = self.velocity(phi)
-        return vx, vy, self.rotation_rate(phi)
+        """``(dx/dt, dy/dt, dphi/dt)`` at ``phi`` (one cosine and one sine)."""
+        cs, sn = math.cos(phi), math.sin(phi)
+        c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+        w0, w1, w2, w3, w4 = self._wt
+        v0, v1, v2, v3, v4 = self._vt
+        vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+        return -vs * sn, vs * cs, w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2
 
     def step(self, x: float, y: float, phi: float, dt: float,
              max_turn: float = 0.01) -> tuple[float, float, float]:

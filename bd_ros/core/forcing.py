@@ -24,6 +24,8 @@ from .params import Dimensionless
 
 __all__ = ['Forcing', 'correlations', 'spring_lt_harmonics']
 
+_ORDER_1 = np.array([1], dtype=int)
+
 
 def _as_harmonics(orders, values, what: str) -> tuple[np.ndarray, np.ndarray]:
     orders = np.asarray(orders, dtype=float).ravel()
@@ -78,6 +80,9 @@ class Forcing:
         for name, v in (('a', a), ('b', b)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f'forcing amplitude {name} must be a finite number, got {v!r}')
+        if lt is None:      # the common case, built directly (a node does it per command)
+            return cls(_ORDER_1.copy(), np.array([1j * a]), np.array([complex(b)]),
+                       np.array([-1j]))
         return cls.from_harmonics({1: 1j * a}, {1: complex(b)}, lt)
 
     @classmethod

@@ -84,6 +84,7 @@ class Simulator:
         self._harmonics = harmonics
         self.tau = 0.0                      # dimensionless time omega * t
         self._L = robot.rest_length_m
+        self._checked = None                # (command, result) of the last check_forcing
         self._set_pose_dimless(*self._check_pose(pose))
         a, b, third = forcing
         self.set_forcing(a, b, self._default_third() if third is None else third)
@@ -96,8 +97,12 @@ class Simulator:
     def check_forcing(self, a: float, b: float, third: float) -> tuple[Dimensionless, Forcing]:
         """Validate a command; return the dimensionless robot and forcing it implies.
 
-        Raises ``ValueError`` naming the bad value; nothing changes.
+        Raises ``ValueError`` naming the bad value; nothing changes. The last command checked
+        is remembered, so that applying it next (:meth:`set_forcing`) does not redo the work.
         """
+        key = tuple((type(v), v) for v in (a, b, third))   # True is not 1 here
+        if self._checked is not None and self._checked[0] == key:
+            return self._checked[1]
         for name, v in (('a', a), ('b', b), ('stiffness' if self.robot.robot_type == 'spring'
                                             else 'rod amplitude', third)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -115,6 +120,7 @@ class Simulator:
                                  f'({gap:.3g} m), got {third!r}')
             p = self.robot.dimensionless(rod_amplitude_m=third)
         f = self._harmonics if self._harmonics is not None else Forcing.elliptic(a, b)
+        self._checked = (key, (p, f))
         return p, f
 
     def set_forcing(self, a: float, b: float, third: float) -> None:

@@ -35,6 +35,7 @@ import collections
 import math
 import re
 import threading
+import time
 import traceback
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -42,7 +43,7 @@ from typing import Any, Mapping
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
@@ -293,6 +294,29 @@ _OUTPUT_RATES = {'markers': 'marker_rate_hz', 'path': 'path_rate_hz',
                  'diagnostics': 'diagnostics_rate_hz'}
 
 
+class _Waker:
+    """``threading.Event`` for one waiting thread, as two C calls on a lock.
+
+    ``wait(timeout)`` returns at the first ``set()`` since the last wait ended, or at the
+    timeout; a ``set()`` while nobody waits makes the next wait return at once. (An Event runs
+    some fifteen lines of Python per wait; at 1 kHz the tick loop's wake-up is a real share of
+    its CPU.)
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._lock.acquire()                # held = not set
+
+    def set(self) -> None:
+        try:
+            self._lock.release()
+        except RuntimeError:                # already set
+            pass
+
+    def wait(self, timeout: float) -> None:
+        self._lock.acquire(timeout=timeout)  # a set() consumed, or the timeout (still held)
+
+
 class DynamicsNode(Node):
     """The ROS side of :class:`DynamicsTicker`: parameters, topics, service and the tick.
 
@@ -308,7 +332,7 @@ class DynamicsNode(Node):
     def __init__(self, node_name: str = 'dynamics_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self._lock = threading.Lock()
-        self._wake = threading.Event()
+        self._wake = _Waker()
         self.exit_status = 0            # set to 1 if the tick loop fails (run_node returns it)
         self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
         self.params = SchemaParameters(self, DYNAMICS_PARAMS, extra_check=self._check_values)
@@ -325,7 +349,8 @@ class DynamicsNode(Node):
             self._jump_handle = self.get_clock().create_jump_callback(
                 JumpThreshold(min_forward=Duration(nanoseconds=1),
                               min_backward=Duration(nanoseconds=-1), on_clock_change=True),
-                post_callback=lambda _jump: self._wake.set())
+                post_callback=self._on_clock_jump)
+        self._ros_time_active = self.get_clock().ros_time_is_active
 
         # No QoS-event handlers on the outputs (one waitable less each for the executor); an
         # incompatible reader is told on its own side.
@@ -356,13 +381,16 @@ class DynamicsNode(Node):
             + (f', owning /clock at {v["real_time_factor"]:g}x real time'
                if self._publish_clock else ''))
         self._running = True
-        self.context.on_shutdown(self._wake.set)
+        self.context.on_shutdown(self._stop_loop)
         self._thread = threading.Thread(target=self._loop, name='dynamics_tick', daemon=True)
         self._thread.start()
 
-    def destroy_node(self) -> None:
+    def _stop_loop(self) -> None:
         self._running = False
         self._wake.set()
+
+    def destroy_node(self) -> None:
+        self._stop_loop()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(2.0)
         super().destroy_node()
@@ -382,7 +410,6 @@ class DynamicsNode(Node):
         self._sim_time.attach_clock(self.get_clock())
         self._sim_time.ros_time_is_active = True
         self._sim_ns = 0
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_steady_ns: int | None = None
         # Reliable, depth 1: matches rclpy's best-effort TimeSource and reliable readers alike.
         self._clock_pub = self.create_publisher(
@@ -427,8 +454,7 @@ class DynamicsNode(Node):
     # ------------------------------------------------------------------ the tick loop
     def _loop(self) -> None:
         try:
-            while self._running and self.context.ok():
-                self._wake.clear()
+            while self._running:            # cleared on shutdown (_stop_loop)
                 timeout = self._run_due()
                 if timeout > 0.0:
                     self._wake.wait(timeout)
@@ -443,7 +469,7 @@ class DynamicsNode(Node):
         wall) to sleep before the next is due, at most 0.1 s."""
         wait = 0.1
         if self._publish_clock:
-            now = self._steady.now().nanoseconds
+            now = time.monotonic_ns()       # rcl's steady clock (CLOCK_MONOTONIC)
             period = int(_NS / self._clock_step_hz())
             if self._next_step_ns is None or now >= self._next_step_ns:
                 self._step_clock(now)
@@ -459,7 +485,7 @@ class DynamicsNode(Node):
         if due is None or now >= due:
             self._tick(now)
             self._due_ns['tick'] = due = _next_due(due, now, period)
-        if not self._publish_clock and not self.get_clock().ros_time_is_active:
+        if not self._publish_clock and not self._ros_time_active:
             wait = min(wait, (due - now) / _NS)
         # (Under simulated time the jump callback or the clock step wakes the loop.)
         return max(wait, 0.0)
@@ -474,7 +500,8 @@ class DynamicsNode(Node):
                 return
             v = self.params.values
             sim = self.ticker.sim
-            pose_msg, twist_msg, odom_msg = self._state_msgs.fill(
+            # Serialized once by the node: a fifth of the cost of publishing message objects.
+            pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
                 sim.pose, sim.body_twist, self.ticker.state_ns, v['odom_frame_id'],
                 v['base_frame_id'])
             self._pose_pub.publish(pose_msg)
@@ -530,7 +557,19 @@ class DynamicsNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """The node clock's time, without building a Time object where it can be helped (a
+        sixth of a 1 kHz tick): the simulated time this node owns, or the system time the
+        ROS clock reads while ROS time is inactive (both CLOCK_REALTIME)."""
+        if self._publish_clock:
+            return self._sim_ns
+        if self._ros_time_active:
+            return self.get_clock().now().nanoseconds
+        return time.time_ns()
+
+    def _on_clock_jump(self, _jump) -> None:
+        # Each /clock message under use_sim_time, and use_sim_time switched on or off.
+        self._ros_time_active = self.get_clock().ros_time_is_active
+        self._wake.set()
 
     def _reject(self, topic: str, reason: str) -> None:
         self.ticker.reject(f'{topic}: {reason}')
