@@ -22,11 +22,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'tests'))
 
 from bd_ros.core.averaged import wrap_angle  # noqa: E402
 from bd_ros.core.params import RobotParams  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
 from bd_ros.core.steering import HeadingController, Steering, SteeringBounds  # noqa: E402
+from ros_helpers import harmonic_trend  # noqa: E402
 
 #: The 20% mismatches: the controller believes the plant's parameters times these. ``slow``
 #: makes the model turn ~2.7x slower than the plant, ``fast`` ~2.5x faster.
@@ -45,18 +47,9 @@ def default_bounds() -> SteeringBounds:
 
 
 def trend_velocity(t, xy, omega):
-    """Mean velocity of positions ``xy`` (shape (m, 2)) at times ``t``: least squares on
-    ``1, t`` and the first two harmonics of ``omega`` (the full model's wobble), the harmonics
-    left out when the sample phases do not spread over the period."""
-    tt = t - t.mean()
-    cols = [np.ones_like(tt), tt]
-    if len(t) >= 10:
-        for j in (1, 2):
-            ph = np.exp(1j * j * omega * t)
-            if abs(ph.mean()) < 0.7:
-                cols += [ph.real, ph.imag]
-    coef, *_ = np.linalg.lstsq(np.column_stack(cols), xy, rcond=None)
-    return coef[1]
+    """Mean velocity of positions ``xy`` (shape (m, 2)) at times ``t``, the full model's
+    wobble at ``omega`` fitted out."""
+    return harmonic_trend(t, xy, omega)[1]
 
 
 def measured_course(ts, xy, t_end, span, omega):

@@ -83,6 +83,41 @@ def wait_for(predicate: Callable[[], object], timeout: float = 10.0, interval: f
         time.sleep(interval)
 
 
+def bd_sim_in_process(*args) -> subprocess.CompletedProcess:
+    """Run ``bd-sim``'s ``main`` in this process (no interpreter start-up, ~1.5 s less per run).
+
+    The console script is ``sys.exit(main())``; argparse's exits arrive as ``SystemExit``.
+    """
+    import io
+
+    from bd_ros.cli.sim import main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:
+            code = exc.code
+    return subprocess.CompletedProcess(['bd-sim', *args], code, out.getvalue(), err.getvalue())
+
+
+def harmonic_trend(t, values, omega: float):
+    """``[mean, slope]`` rows of ``values`` (shape (m, k)) at times ``t`` [s]: least squares
+    about the window centre, with the first two harmonics of ``omega`` [rad/s] (the full
+    model's wobble) fitted out when the sample phases spread over its period (they do unless
+    the samples come in step with it)."""
+    import numpy as np
+    t = np.asarray(t, dtype=float)
+    tt = t - 0.5 * (t[0] + t[-1])
+    cols = [np.ones_like(tt), tt]
+    if len(t) >= 10:
+        for j in (1, 2):
+            ph = np.exp(1j * j * omega * t)
+            if abs(ph.mean()) < 0.7:
+                cols += [ph.real, ph.imag]
+    coef, *_ = np.linalg.lstsq(np.column_stack(cols), values, rcond=None)
+    return coef[:2]
+
+
 def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
                  resend_after: float = 2.0, lock=None):
     """Call service ``name`` from ``node`` (spun by another thread) and return the response.

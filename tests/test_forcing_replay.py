@@ -48,20 +48,7 @@ def bd_sim(*args) -> subprocess.CompletedProcess:
                           timeout=120, env=rh.ros_env(0), cwd=str(rh.REPO_ROOT))
 
 
-def call(*args) -> subprocess.CompletedProcess:
-    """``bd-sim``'s ``main`` in this process (the console script is ``sys.exit(main())``):
-    saves the interpreter and scipy start-up of a subprocess per case."""
-    import contextlib
-    import io
-
-    from bd_ros.cli.sim import main
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in args])
-        except SystemExit as exc:
-            code = exc.code
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+call = rh.bd_sim_in_process
 
 
 def replay_json(log, run=call) -> dict:

@@ -36,7 +36,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.core.averaged import wrap_angle  # noqa: E402
-from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, call_service, domain_id_lease, harmonic_trend, ros_env, wait_for  # noqa: E402
 
 DEG = math.pi / 180
 STARTUP = 30.0         # s wall: imports and discovery on a loaded 2-core machine
@@ -257,18 +257,8 @@ OMEGA = 2 * math.pi * 20
 
 
 def trend(t: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``[mean, slope]`` rows of ``values`` (shape (m, k)) at times ``t`` (least squares about
-    the window centre), with the first two harmonics of the forcing frequency fitted out
-    when the sample phases spread over its period (they do unless poses come in step)."""
-    tt = t - 0.5 * (t[0] + t[-1])
-    cols = [np.ones_like(tt), tt]
-    if len(t) >= 10:
-        for j in (1, 2):
-            ph = np.exp(1j * j * OMEGA * t)
-            if abs(ph.mean()) < 0.7:
-                cols += [ph.real, ph.imag]
-    coef, *_ = np.linalg.lstsq(np.column_stack(cols), values, rcond=None)
-    return coef[:2]
+    """``[mean, slope]`` of ``values`` at ``t``, the forcing's harmonics fitted out."""
+    return harmonic_trend(t, values, OMEGA)
 
 
 def travel_errors(poses: np.ndarray, goal: float, window_s: float, step_s: float):

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ros_helpers import bd_sim_in_process
+
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / 'config' / 'bd_ros.yaml'
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
@@ -66,22 +68,7 @@ def run_json(*args, stderr_empty: bool = True) -> dict:
     return json.loads(r.stdout)
 
 
-def call(*args) -> subprocess.CompletedProcess:
-    """Run ``bd-sim``'s ``main`` in this process (no interpreter start-up, ~1.5 s less per run).
-
-    The console script is ``sys.exit(main())``; argparse's exits arrive as ``SystemExit``.
-    """
-    import contextlib
-    import io
-
-    from bd_ros.cli.sim import main
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in args])
-        except SystemExit as exc:
-            code = exc.code
-    return subprocess.CompletedProcess(['bd-sim', *args], code, out.getvalue(), err.getvalue())
+call = bd_sim_in_process
 
 
 def call_json(*args) -> dict:

@@ -10,8 +10,10 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ['G_SCALE', 'VALIDITY_LIMIT', 'ModelValidityWarning', 'RobotParams', 'Dimensionless']
+__all__ = ['G_SCALE', 'VALIDITY_LIMIT', 'ModelValidityWarning', 'RobotParams', 'Dimensionless',
+           'finite_number']
 
 #: Acceleration unit of the dimensionless forcing (m/s^2): ``a* = a / G_SCALE``.
 G_SCALE = 1.0
@@ -25,7 +27,9 @@ class ModelValidityWarning(UserWarning):
     """Parameters outside the asymptotic range in which the averaged model holds."""
 
 
-def _finite(name: str, value: float) -> float:
+def finite_number(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is a finite real number
+    (a bool is not a number here)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f'{name} must be a number, got {value!r}')
     value = float(value)
@@ -35,14 +39,14 @@ def _finite(name: str, value: float) -> float:
 
 
 def _positive(name: str, value: float) -> float:
-    value = _finite(name, value)
+    value = finite_number(name, value)
     if value <= 0.0:
         raise ValueError(f'{name} must be positive, got {value!r}')
     return value
 
 
 def _non_negative(name: str, value: float) -> float:
-    value = _finite(name, value)
+    value = finite_number(name, value)
     if value < 0.0:
         raise ValueError(f'{name} must be >= 0, got {value!r}')
     return value
@@ -92,7 +96,7 @@ class Dimensionless:
         if delta >= 1.0:
             raise ValueError(f'delta = 3R/(4L) must be < 1 (spheres overlap), got {delta!r}')
         _non_negative('eps', self.eps)
-        _finite('alpha', self.alpha)
+        finite_number('alpha', self.alpha)
         _non_negative('k', self.k)
         if self.robot_type == 'rod' and self.eps == 0.0:
             raise ValueError('eps must be positive for the rod robot (its length oscillates)')
@@ -190,7 +194,7 @@ class RobotParams:
         L = _positive('rest_length_m', self.rest_length_m)
         _positive('viscosity_pa_s', self.viscosity_pa_s)
         _positive('omega_rad_s', self.omega_rad_s)
-        _finite('excess_mass_kg', self.excess_mass_kg)
+        finite_number('excess_mass_kg', self.excess_mass_kg)
         _non_negative('stiffness_n_m', self.stiffness_n_m)
         _non_negative('rod_amplitude_m', self.rod_amplitude_m)
         if r1 + r2 >= L:

@@ -49,7 +49,7 @@ from scipy.optimize import minimize_scalar
 
 from .averaged import MeanRates, wrap_angle
 from .forcing import Forcing
-from .params import RobotParams
+from .params import RobotParams, finite_number
 
 __all__ = ['SPEED_MODES', 'ARRIVAL_ACTIONS', 'SteeringBounds', 'SteeringSolution', 'Steering',
            'HeadingController', 'ControlOutput']
@@ -68,15 +68,6 @@ _BOUND_SLACK = 1e-12
 _ANGLE_SLACK = 1e-12
 #: Directions tried when the feedback asks for more rotation than the feedforward ellipse gives.
 _N_TURN_DIRECTIONS = 72
-
-
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'{name} must be finite, got {value!r}')
-    return value
 
 
 @dataclass(frozen=True)
@@ -106,7 +97,7 @@ class SteeringBounds:
     def __post_init__(self):
         for name in ('max_amplitude_m_s2', 'min_stiffness_n_m', 'max_stiffness_n_m',
                      'target_speed_m_s', 'margin_rad'):
-            if _number(name, getattr(self, name)) < 0.0:
+            if finite_number(name, getattr(self, name)) < 0.0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
         if self.min_stiffness_n_m > self.max_stiffness_n_m:
             raise ValueError(f'min_stiffness_n_m ({self.min_stiffness_n_m!r}) must not exceed '
@@ -316,7 +307,7 @@ class Steering:
         kept. ``current_heading`` breaks ties when a degenerate goal has two nearest
         achievable headings.
         """
-        h = wrap_angle(_number('heading_rad', heading_rad))
+        h = wrap_angle(finite_number('heading_rad', heading_rad))
         if travel_side not in (-1, 0, 1):
             raise ValueError(f'travel_side must be -1, 0 or 1, got {travel_side!r}')
         sol = self._solve_heading(h, 'heading', h, current_heading)
@@ -332,7 +323,7 @@ class Steering:
     def for_course(self, course_rad: float, current_heading: float | None = None
                    ) -> SteeringSolution:
         """The forcing whose stable state travels along ``course_rad``."""
-        c = wrap_angle(_number('course_rad', course_rad))
+        c = wrap_angle(finite_number('course_rad', course_rad))
         why = self._unsteerable_reason() or ('' if self._mu != 0 else
                                              'equal spheres (mu = 0): the robot does not travel')
         if why:
@@ -773,12 +764,12 @@ class HeadingController:
                  course_tolerance_rad: float = math.radians(1.0),
                  goal_tolerance_m: float = 20e-6, travel_side: int = 0,
                  arrival_action: str = 'zero_forcing', feedback: bool = True):
-        if _number('control_period_s', control_period_s) <= 0:
+        if finite_number('control_period_s', control_period_s) <= 0:
             raise ValueError(f'control_period_s must be positive, got {control_period_s!r}')
         for name, v in (('heading_tolerance_rad', heading_tolerance_rad),
                         ('course_tolerance_rad', course_tolerance_rad),
                         ('goal_tolerance_m', goal_tolerance_m)):
-            if _number(name, v) < 0:
+            if finite_number(name, v) < 0:
                 raise ValueError(f'{name} must be >= 0, got {v!r}')
         if travel_side not in (-1, 0, 1):
             raise ValueError(f'travel_side must be -1, 0 or 1, got {travel_side!r}')
@@ -814,17 +805,17 @@ class HeadingController:
 
     def set_heading_goal(self, heading_rad: float) -> None:
         """New heading goal; raises ``ValueError`` (goal unchanged) if not finite."""
-        h = _number('heading goal', heading_rad)
+        h = finite_number('heading goal', heading_rad)
         self.goal_kind, self.goal_value = 'heading', wrap_angle(h)
         self._reset_loop()
 
     def set_course_goal(self, course_rad: float) -> None:
-        c = _number('course goal', course_rad)
+        c = finite_number('course goal', course_rad)
         self.goal_kind, self.goal_value = 'course', wrap_angle(c)
         self._reset_loop()
 
     def set_goal_pose(self, x_m: float, y_m: float) -> None:
-        x, y = _number('goal x', x_m), _number('goal y', y_m)
+        x, y = finite_number('goal x', x_m), finite_number('goal y', y_m)
         self.goal_kind, self.goal_value = 'pose', (x, y)
         self._reset_loop()
 
