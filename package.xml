@@ -25,8 +25,11 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- The mcap Python library is on PyPI only: where rosdep has no key for it, `rosdep install
+       -r` and `pip install mcap`. numba is optional (the full model compiles with it, and runs
+       as plain Python without it); rosdep's python3-numba resolves on Debian, not on Ubuntu
+       noble, so it is not listed: `pip install numba` for the fast full model. -->
   <exec_depend>python3-mcap</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
