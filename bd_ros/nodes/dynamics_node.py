@@ -116,6 +116,7 @@ class DynamicsTicker:
 
     def __init__(self, values: Mapping[str, Any]):
         self.values = dict(values)
+        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
         self.sim = make_simulator(self.values)
         self.limits = conv.ForcingLimits.from_values(self.values)
         self.limits.check(*initial_forcing(self.values))
@@ -170,6 +171,7 @@ class DynamicsTicker:
     def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
         """Make a validated parameter set current (at a tick boundary)."""
         self.values = dict(values)
+        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
         self.limits = conv.ForcingLimits.from_values(self.values)
         if changed & ROBOT_FIELDS:
             self.sim = make_simulator(self.values, self.sim.forcing_command, self.sim.pose)
@@ -245,8 +247,9 @@ class DynamicsTicker:
         target = now_ns
         if self.max_step_ns is not None:
             target = min(target, self.state_ns + self.max_step_ns)
-        timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
-        self._events.sort(key=lambda e: e.t_ns)
+        timeout_ns = self._timeout_ns
+        if len(self._events) > 1:
+            self._events.sort(key=lambda e: e.t_ns)
         while self._events and self._events[0].t_ns <= target:
             ev = self._events.pop(0)
             ev.t_ns = max(ev.t_ns, self.state_ns)
@@ -373,6 +376,8 @@ class DynamicsNode(Node):
         self._state_msgs = conv.StateMessages(v['odom_frame_id'], v['base_frame_id'])
         self._published_ticks = 0       # pose/twist/odom triples published (for loss checks)
         self._due_ns: dict[str, int | None] = {'tick': None, **{k: None for k in _OUTPUT_RATES}}
+        # Node-clock window [prev, next) in which no low-rate output can be due (see _tick).
+        self._outputs_prev_ns, self._outputs_next_ns = math.inf, -math.inf
         self._next_step_ns: int | None = None       # steady time of the next /clock step
         x, y, h = self.ticker.sim.pose
         self.get_logger().info(
@@ -508,12 +513,19 @@ class DynamicsNode(Node):
             self._twist_pub.publish(twist_msg)
             self._odom_pub.publish(odom_msg)
             self._published_ticks += 1
-            for name, param in _OUTPUT_RATES.items():
-                rate = v[param]
-                due = self._due_ns[name]
-                if rate > 0 and (due is None or now >= due or now < due - 2 * _NS / rate):
-                    getattr(self, f'_publish_{name}')()
-                    self._due_ns[name] = _next_due(due, now, int(_NS / rate))
+            # The low-rate outputs: looked at only when one may be due (or time went back).
+            if not self._outputs_prev_ns <= now < self._outputs_next_ns:
+                soonest = math.inf
+                for name, param in _OUTPUT_RATES.items():
+                    rate = v[param]
+                    due = self._due_ns[name]
+                    if rate > 0 and (due is None or now >= due or now < due - 2 * _NS / rate):
+                        getattr(self, f'_publish_{name}')()
+                        self._due_ns[name] = due = _next_due(due, now, int(_NS / rate))
+                    if rate > 0:
+                        soonest = min(soonest, due)
+                self._outputs_next_ns = soonest
+            self._outputs_prev_ns = now
         if self.ticker.timed_out and not was_timed_out:
             self.get_logger().warning(
                 f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
@@ -533,6 +545,7 @@ class DynamicsNode(Node):
         for name, param in _OUTPUT_RATES.items():
             if param in changed:
                 self._due_ns[name] = None       # due now, then at the new rate
+                self._outputs_next_ns = -math.inf
         self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
 
     # ------------------------------------------------------------------ parameters
