@@ -9,7 +9,11 @@ from .averaged import (MeanRates, RectilinearState, averaged_rates, integrate_av
 from .forcing import Forcing, correlations
 from .full import FullModel
 from .params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams
+from .simulator import Prediction, Simulator
+from .steering import HeadingController, Steering, SteeringBounds, SteeringSolution
 
 __all__ = ['Dimensionless', 'RobotParams', 'G_SCALE', 'ModelValidityWarning', 'Forcing',
            'correlations', 'averaged_rates', 'MeanRates', 'RectilinearState',
-           'rectilinear_states', 'regime', 'integrate_averaged', 'wrap_angle', 'FullModel']
+           'rectilinear_states', 'regime', 'integrate_averaged', 'wrap_angle', 'FullModel',
+           'Simulator', 'Prediction', 'Steering', 'SteeringBounds', 'SteeringSolution',
+           'HeadingController']
