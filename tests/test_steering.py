@@ -417,6 +417,35 @@ def test_goal_pose_arrives_and_stops():
     assert math.hypot(x + 40e-6, y - 25e-6) <= 5e-6 * 1.05
 
 
+@pytest.mark.parametrize('goal_um, start_heading', [
+    ((-60.0, 0.0), 0.3),        # due west: a forcing axis
+    ((0.0, 50.0), 2.0),         # due north
+    ((40.0, 40.0), 0.3),        # a diagonal
+    ((100.0, -1.0), 2.0),       # 0.6 deg off an axis
+])
+def test_goal_pose_on_a_degenerate_bearing_is_reached_without_dithering(goal_um, start_heading):
+    """A goal straight along a course no forcing gives (a forcing axis or diagonal) is still
+    reached, about as fast as any other, with at most one half turn of the axis on the way:
+    aiming straight at it would flip the axis each time the robot drifts across the line (the
+    courses on either side need headings half a turn apart) and never arrive."""
+    plant = RobotParams()
+    steer = Steering(plant, SteeringBounds(300.0, 1e-8, 1e-3))
+    ctl = HeadingController(steer, 0.5, goal_tolerance_m=5e-6)
+    gx, gy = goal_um[0] * 1e-6, goal_um[1] * 1e-6
+    ctl.set_goal_pose(gx, gy)
+    sim, log = run_loop(plant, ctl, start_heading, 600.0, steer.zero_forcing(1e-6), dt=0.5)
+    arrived = [t for t, *_, out in log if out.status['arrived']]
+    assert arrived, f'not arrived in 600 s: {math.hypot(sim.pose[0] - gx, sim.pose[1] - gy)} m'
+    assert arrived[0] < 300.0
+    x, y, _ = sim.pose
+    assert math.hypot(x - gx, y - gy) <= 5e-6 * 1.05
+    phi0 = [out.status['phi0'] for *_, out in log if out.status.get('phi0') is not None]
+    flips = sum(abs(wrap_angle(b - a)) > 2.0 for a, b in zip(phi0, phi0[1:]))
+    assert flips <= 1
+    if abs(goal_um[0]) < 1e-9 or abs(goal_um[1] / goal_um[0]) in (0.0, 1.0):
+        assert any(out.status.get('tacking') for *_, out in log[:10])   # and says so
+
+
 def test_controller_rejects_non_finite_goals_and_keeps_the_current_one():
     steer = Steering(RobotParams(), SteeringBounds(300.0, 1e-8, 1e-3))
     ctl = HeadingController(steer, 0.1)

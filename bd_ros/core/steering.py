@@ -758,6 +758,9 @@ class HeadingController:
     MAX_TURN_PER_PERIOD_RAD = 0.16
     #: Largest heading trim (rad) the measured course may ask for.
     COURSE_TRIM_MAX_RAD = math.radians(5.0)
+    #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
+    #: tacking (see _pose_course).
+    NO_GO_RAD = math.radians(5.0)
 
     def __init__(self, steering: Steering, control_period_s: float,
                  heading_tolerance_rad: float = math.radians(1.0),
@@ -802,6 +805,7 @@ class HeadingController:
         self.arrived = False
         self._solution: SteeringSolution | None = None
         self._solution_key = None
+        self._tack: tuple[float, int] | None = None   # goal pose: (degenerate course, side)
 
     def set_heading_goal(self, heading_rad: float) -> None:
         """New heading goal; raises ``ValueError`` (goal unchanged) if not finite."""
@@ -920,12 +924,42 @@ class HeadingController:
             c = value if kind == 'course' else None
             if kind == 'pose':
                 x, y = self._samples.last[1:3]
-                c = math.atan2(value[1] - y, value[0] - x)
+                c = self._pose_course(math.atan2(value[1] - y, value[0] - x), phi)
             key = ('course', round(c, 6))
             if key != self._solution_key:
                 self._solution = self.steering.for_course(c, phi)
         self._solution_key = key
         return self._solution
+
+    def _pose_course(self, bearing: float, phi: float | None) -> float:
+        """The course to steer for a goal pose at ``bearing`` from the robot.
+
+        Straight at the goal, unless the bearing is within NO_GO_RAD of a degenerate course
+        (a multiple of pi/4, pi/2 for the rod: see :meth:`Steering.for_course`). Those
+        cannot be travelled, and the courses on either side of one need headings half a turn
+        apart, so aiming straight at such a goal makes the robot flip its axis every time it
+        drifts across the line, and never arrive. Instead it tacks: it travels the middle of
+        the feasible sector on the side whose heading is nearer its axis until the goal lies
+        in the middle of the sector on the other side (one half turn), or back out of the
+        cone on its own side; then straight at the goal again.
+        """
+        step = math.pi / 2 if self.steering.is_rod else math.pi / 4
+        if self._tack is not None:
+            line, side = self._tack
+            off = side * wrap_angle(bearing - line)
+            if -0.5 * step <= off <= self.NO_GO_RAD:
+                return wrap_angle(line + side * 0.5 * step)
+            self._tack = None
+        line = step * round(bearing / step)
+        if abs(wrap_angle(bearing - line)) >= self.NO_GO_RAD:
+            return bearing
+        options = (1, -1)
+        if phi is not None:
+            options = sorted(options, key=lambda sd: (round(abs(wrap_angle(
+                self.steering.heading_for_course(line + sd * 0.5 * step) - phi)), 9),
+                abs(wrap_angle(line + sd * 0.5 * step - bearing))))
+        self._tack = (line, options[0])
+        return wrap_angle(line + options[0] * 0.5 * step)
 
     def course_window_s(self, sol: SteeringSolution) -> float:
         k = self._gain(sol)
@@ -962,6 +996,7 @@ class HeadingController:
         if self.goal_kind == 'pose':
             dist = math.hypot(self.goal_value[0] - x, self.goal_value[1] - y)
             status['distance_to_goal_m'] = dist
+            status['tacking'] = False
             if self.arrived or dist <= self.goal_tol:
                 if not self.arrived:
                     self.arrived = True
@@ -979,6 +1014,8 @@ class HeadingController:
                 return ControlOutput(self.last_forcing, status)
         sol = self._solve(phi)
         status.update(sol.as_dict())
+        if self.goal_kind == 'pose':
+            status['tacking'] = self._tack is not None
         if sol.speed_m_s == 0.0 and sol.forcing[0] == 0.0 and sol.forcing[1] == 0.0:
             self.last_forcing = sol.forcing
             return ControlOutput(sol.forcing, status)

@@ -19,8 +19,9 @@ node's, so a namespace steers one robot of several:
 The status JSON holds ``mode`` (idle, heading, course, pose, arrived), ``goal``, the chosen
 straight-line state (``phi0``, ``Phi``, ``course_rad``, ``predicted_speed_m_s``,
 ``time_constant_s``, ``travel_side``), the measured ``heading_rad``, ``heading_error_rad``,
-``course_measured_rad``, ``course_error_rad``, ``distance_to_goal_m``, ``feasible`` with
-``reason``, ``settled``, ``arrived`` and the commanded ``forcing``. Before the first goal
+``course_measured_rad``, ``course_error_rad``, ``distance_to_goal_m``, ``tacking`` (a goal pose
+along a course the forcing cannot give, reached round it), ``feasible`` with ``reason``,
+``settled``, ``arrived`` and the commanded ``forcing``. Before the first goal
 nothing is commanded (the dynamics node keeps its own forcing).
 
 A goal replaces the previous one; a non-finite goal (or a goal pose in another frame than the
