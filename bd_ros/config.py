@@ -188,8 +188,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
        0.0, math.pi),
     _f('goal_tolerance_m', 20e-6, 'goal_pose counted as reached within this distance', 'm',
        0.0, 10.0),
-    ParamSpec('travel_side', int, 1,
-              'for heading goals: +1 travels along +sigma (heading + 90 deg), -1 along -sigma',
+    ParamSpec('travel_side', int, 0,
+              'for heading goals: the side to travel, +1 along +sigma (heading + 90 deg), -1 '
+              'along -sigma, 0 either; the heading fixes the side, so a heading whose side is '
+              'not this one is reported infeasible (and still held)',
               '', -1, 1),
     ParamSpec('arrival_action', str, 'zero_forcing',
               'what to do on reaching goal_pose: zero_forcing stops the robot',

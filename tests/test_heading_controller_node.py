@@ -245,7 +245,8 @@ class System:
 
 @pytest.fixture(scope='module')
 def averaged_system(tmp_path_factory):
-    sys_ = System(tmp_path_factory.mktemp('averaged'))
+    # travel_side 1 (not the default, either side) so that the side check shows.
+    sys_ = System(tmp_path_factory.mktemp('averaged'), controller={'travel_side': 1})
     yield sys_
     sys_.close()
 

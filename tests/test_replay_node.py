@@ -122,6 +122,21 @@ def interval_errors(recv_ns, log_ns, rate):
     return np.abs(np.diff(np.asarray(recv_ns, float)) - np.diff(np.asarray(log_ns, float)) / rate)
 
 
+#: Intervals beyond the p99 that may miss the bound: one stall of the whole machine (~22 ms,
+#: seen here in every process at once, and once in a CI run) spoils the ~5 intervals of a
+#: 200 Hz stream that it spans; a replay that is late by itself spoils far more.
+STALL_INTERVALS = 6
+
+
+def assert_intervals_kept(jitter: SchedulerJitter, recv_ns, log_ns, rate):
+    """The replay keeps the recorded intervals (scaled by ``rate``) to 2 ms at p99, plus the
+    machine's own wake-up lateness, allowing one stall of the machine."""
+    errors = np.sort(interval_errors(recv_ns, log_ns, rate))
+    k = int(np.ceil(0.01 * len(errors))) + STALL_INTERVALS
+    bound = 2e6 + 2 * jitter.p99_ns
+    assert errors[-k - 1] < bound, (errors[-k - 1], jitter.p99_ns, errors[-k - 1:].tolist())
+
+
 def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
     with SchedulerJitter() as jitter:
         got, progress, reader = run_replay(domain, tmp_path, log)
@@ -134,9 +149,7 @@ def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
     received = [t for t, _ in got['messages']['/pose']]
     want_span = pose_log[-1] - pose_log[0]
     assert abs((received[-1] - received[0]) - want_span) < 0.02 * want_span + 2 * jitter.p99_ns
-    errors = interval_errors(received, pose_log, 1.0)
-    p99 = np.percentile(errors, 99)
-    assert p99 < 2e6 + 2 * jitter.p99_ns, (p99, jitter.p99_ns)
+    assert_intervals_kept(jitter, received, pose_log, 1.0)
     assert got['publisher_qos']['/goal_pose'][0]['durability'] == 'transient_local'
     assert got['publisher_qos']['/pose'][0]['reliability'] == 'reliable'
     assert 'replay:' in progress and '100.0%' in progress and 'Traceback' not in progress
@@ -154,9 +167,7 @@ def test_rate_10_is_ten_times_faster(domain, tmp_path, log):
     want_span = (pose_log[-1] - pose_log[0]) / 10
     assert abs(replay_span - want_span) < 0.05 * want_span + 2 * jitter.p99_ns, \
         (replay_span, want_span, jitter.p99_ns)
-    errors = interval_errors(received, pose_log, 10.0)
-    p99 = np.percentile(errors, 99)
-    assert p99 < 2e6 + 2 * jitter.p99_ns, (p99, jitter.p99_ns)
+    assert_intervals_kept(jitter, received, pose_log, 10.0)
 
 
 def test_topics_start_offset_and_clock(domain, tmp_path, log):
