@@ -115,10 +115,8 @@ class DynamicsTicker:
     """
 
     def __init__(self, values: Mapping[str, Any]):
-        self.values = dict(values)
-        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
+        self._set_values(values)
         self.sim = make_simulator(self.values)
-        self.limits = conv.ForcingLimits.from_values(self.values)
         self.limits.check(*initial_forcing(self.values))
         self.rejected_commands = 0
         self.last_rejection = ''
@@ -170,12 +168,16 @@ class DynamicsTicker:
     # ------------------------------------------------------------------ parameters
     def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
         """Make a validated parameter set current (at a tick boundary)."""
-        self.values = dict(values)
-        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
-        self.limits = conv.ForcingLimits.from_values(self.values)
+        self._set_values(values)
         if changed & ROBOT_FIELDS:
             self.sim = make_simulator(self.values, self.sim.forcing_command, self.sim.pose)
             self._prediction = None
+
+    def _set_values(self, values: Mapping[str, Any]) -> None:
+        """The parameter set and what the tick derives from it."""
+        self.values = dict(values)
+        self.limits = conv.ForcingLimits.from_values(self.values)
+        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
 
     # ------------------------------------------------------------------ stepping
     @property
@@ -507,8 +509,7 @@ class DynamicsNode(Node):
             sim = self.ticker.sim
             # Serialized once by the node: a fifth of the cost of publishing message objects.
             pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
-                sim.pose, sim.body_twist, self.ticker.state_ns, v['odom_frame_id'],
-                v['base_frame_id'])
+                sim.pose, sim.body_twist, self.ticker.state_ns)
             self._pose_pub.publish(pose_msg)
             self._twist_pub.publish(twist_msg)
             self._odom_pub.publish(odom_msg)
@@ -542,6 +543,8 @@ class DynamicsNode(Node):
         self.ticker.apply_values(v, changed)
         if 'path_max_length' in changed:
             self._path = collections.deque(self._path, maxlen=v['path_max_length'])
+        if changed & {'odom_frame_id', 'base_frame_id'}:
+            self._state_msgs.set_frames(v['odom_frame_id'], v['base_frame_id'])
         for name, param in _OUTPUT_RATES.items():
             if param in changed:
                 self._due_ns[name] = None       # due now, then at the new rate

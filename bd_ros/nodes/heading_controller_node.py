@@ -131,20 +131,18 @@ class HeadingControllerNode(Node):
         self._warnings.warn(topic, f'rejected {topic}: {reason}; keeping the current goal')
 
     def _on_heading_goal(self, msg: Float64) -> None:
-        try:
-            self.controller.set_heading_goal(msg.data)
-        except ValueError as exc:
-            self._reject('heading_goal', str(exc))
-            return
-        self._new_goal(f'heading {math.degrees(self.controller.goal_value):.2f} deg')
+        self._angle_goal('heading', self.controller.set_heading_goal, msg.data)
 
     def _on_course_goal(self, msg: Float64) -> None:
+        self._angle_goal('course', self.controller.set_course_goal, msg.data)
+
+    def _angle_goal(self, kind: str, set_goal, value: float) -> None:
         try:
-            self.controller.set_course_goal(msg.data)
+            set_goal(value)
         except ValueError as exc:
-            self._reject('course_goal', str(exc))
+            self._reject(f'{kind}_goal', str(exc))
             return
-        self._new_goal(f'course {math.degrees(self.controller.goal_value):.2f} deg')
+        self._new_goal(f'{kind} {math.degrees(self.controller.goal_value):.2f} deg')
 
     def _on_goal_pose(self, msg: PoseStamped) -> None:
         try:
