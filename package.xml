@@ -25,6 +25,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- The mcap Python library is on PyPI only: where rosdep has no key for it, `rosdep install
        -r` and `pip install mcap`. numba is optional (the full model compiles with it, and runs
        as plain Python without it); rosdep's python3-numba resolves on Debian, not on Ubuntu
