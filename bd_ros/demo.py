@@ -6,10 +6,14 @@ real-time factor, and runs a scenario: straight travel on three courses that nee
 forcings (one a reversal), then a goal point. It measures every goal itself from the published
 pose (not from what the controller says), prints a table, writes the log and the report's plots,
 and exits non-zero if any goal was missed.
+
+The parts: :class:`NodeProcesses` starts and stops the nodes; :class:`DemoClient` is the demo's
+own node (goals out; poses, forcing and status in); :func:`drive_course`,
+:func:`drive_to_goal_point` and :func:`write_report` are the scenario's steps, which :func:`run`
+calls in order.
 """
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import math
@@ -19,33 +23,54 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Mapping, Sequence
 
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from bd_ros.cli.common import ArgumentParser
 from bd_ros.config import load_params_file, robot_from_values
-from bd_ros.core.averaged import wrap_angle
+from bd_ros.conversions import (InputError, forcing_from_msg, pose_from_pose_stamped,
+                                pose_stamped, stamp_to_s)
+from bd_ros.core.angles import angle_difference
 from bd_ros.core.simulator import Simulator
 
 #: Courses of the scenario, degrees: the second reverses the first; the third needs yet
 #: another forcing.
 COURSES_DEG = (60.0, 240.0, 150.0)
+#: A course goal is reached when the measured course is this close to it (degrees).
 COURSE_TOLERANCE_DEG = 1.0
 #: Simulated seconds given to each course goal, and the window over which the travel direction
 #: is measured (several linear time constants of the default robot, ~25 s).
 COURSE_TIME_S = 450.0
 WINDOW_S = 40.0
+#: The goal point: this far from the robot, at this angle (CCW) from its course at the time.
 GOAL_DISTANCE_M = 100e-6
+GOAL_BEARING_FROM_COURSE_RAD = 0.6
+#: Simulated seconds the robot has to reach the goal point and stop there.
 GOAL_TIMEOUT_S = 1500.0
+#: The nodes, in the order they start (the recorder first, so that it sees every topic from
+#: the start); they stop in the reverse order.
+NODE_NAMES = ('recorder_node', 'dynamics_node', 'heading_controller_node')
+
+#: One pose sample: (simulated time s, x m, y m).
+Sample = tuple[float, float, float]
 
 
 def find_config(name: str = 'bd_ros.yaml') -> Path:
     """The installed ``share/bd_ros/config`` file, else the source tree's."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
     try:
-        from ament_index_python.packages import get_package_share_directory
         p = Path(get_package_share_directory('bd_ros')) / 'config' / name
         if p.is_file():
             return p
-    except Exception:  # not in an ament index (e.g. a pip editable install)
+    except PackageNotFoundError:  # not in an ament index (e.g. a pip editable install)
         pass
     p = Path(__file__).resolve().parent.parent / 'config' / name
     if not p.is_file():
@@ -55,6 +80,8 @@ def find_config(name: str = 'bd_ros.yaml') -> Path:
 
 @dataclass
 class GoalResult:
+    """One row of the demo's table."""
+
     kind: str
     wanted: str
     reached: str
@@ -64,247 +91,327 @@ class GoalResult:
     settle_s: float = math.nan
 
 
-@dataclass
-class Track:
-    """Pose samples (sim time, x, y, yaw) and the last forcing command seen."""
+# --------------------------------------------------------------------------- the node processes
 
-    samples: list = field(default_factory=list)
-    forcing: tuple | None = None
-    status: dict | None = None
+class NodeProcesses:
+    """The demo's nodes as child processes, started and stopped as a context manager.
 
-    def window(self, t_end: float, width: float):
-        first = next((s for s in self.samples if s[0] >= t_end - width), None)
-        last = self.samples[-1] if self.samples else None
-        return first, last
+    Entering starts each command of ``commands`` (name -> argv) in their order, each in its own
+    session with stdout and stderr in ``<out_dir>/<name>.out``. Leaving stops them in the
+    reverse order (SIGINT, then SIGKILL after ``stop_timeout_s``), closes every output file and
+    fills :attr:`exit_codes`.
 
+    Attributes
+    ----------
+    exit_codes : dict
+        Exit status of each node started, once the context has been left (``-N``: signal N).
+    """
 
-def _spawn(cmd: list[str], log: Path, env: dict) -> subprocess.Popen:
-    f = open(log, 'w')
-    return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env,
-                            start_new_session=True)
+    def __init__(self, commands: Mapping[str, Sequence[str]], out_dir: Path,
+                 env: Mapping[str, str], stop_timeout_s: float = 10.0):
+        self._commands = {name: list(cmd) for name, cmd in commands.items()}
+        self._out_dir = Path(out_dir)
+        self._env = dict(env)
+        self._stop_timeout_s = stop_timeout_s
+        self._procs: dict[str, subprocess.Popen] = {}
+        self._files = []
+        self.exit_codes: dict[str, int] = {}
 
+    def output_path(self, name: str) -> Path:
+        """Where node ``name`` writes its output."""
+        return self._out_dir / f'{name}.out'
 
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+    def __enter__(self) -> NodeProcesses:
         try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+            for name, cmd in self._commands.items():
+                f = open(self.output_path(name), 'w')
+                self._files.append(f)
+                self._procs[name] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
+                                                     env=self._env, start_new_session=True)
+        except BaseException:
+            self._stop_all()
+            raise
+        return self
 
+    def __exit__(self, *exc) -> None:
+        self._stop_all()
 
-def run(args) -> int:
-    import rclpy
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from std_msgs.msg import Float64, Float64MultiArray, String
+    def check(self) -> None:
+        """Raise ``RuntimeError`` naming the first node that has exited (and its output file)."""
+        for name, p in self._procs.items():
+            if p.poll() is not None:
+                raise RuntimeError(f'{name} exited with status {p.returncode}; see '
+                                   f'{self.output_path(name)}')
 
-    from bd_ros.conversions import quaternion_to_yaw
+    def _stop_all(self) -> None:
+        try:
+            for name in reversed(list(self._procs)):
+                self.exit_codes[name] = self._stop(self._procs[name])
+        finally:
+            for f in self._files:
+                f.close()
+            self._files.clear()
 
-    config = Path(args.config) if args.config else find_config()
-    values = load_params_file(str(config), 'dynamics_node')
-    goal_tolerance = load_params_file(str(config), 'heading_controller_node')['goal_tolerance_m']
-    robot = robot_from_values(values)
-    run_dir = Path(args.out or Path('runs') / datetime.datetime.now().strftime(
-        'demo_%Y%m%d_%H%M%S')).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    log_path = run_dir / 'log'
-
-    env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 101)))
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
-    rtf = str(args.real_time_factor)
-    procs = {
-        # Rates are in simulated time: at a real-time factor of 100, 2 Hz is 200 ticks per
-        # wall second. The robot's time constants are tens of simulated seconds.
-        'dynamics_node': ['dynamics_node', '--ros-args', '--params-file', str(config),
-                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}',
-                          '-p', 'update_rate_hz:=2.0', '-p', 'marker_rate_hz:=0.5',
-                          '-p', 'path_rate_hz:=0.5', '-p', 'diagnostics_rate_hz:=0.2'],
-        'heading_controller_node': ['heading_controller_node', '--ros-args', '--params-file',
-                                    str(config), '-p', 'use_sim_time:=true',
-                                    '-p', 'control_rate_hz:=2.0'],
-        'recorder_node': ['recorder_node', '--ros-args', '-p', f'output:={log_path}',
-                          '-p', 'use_sim_time:=true'],
-    }
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    say(f'[demo] robot: spheres {robot.radius1_m * 1e6:.0f} um and {robot.radius2_m * 1e6:.0f} '
-        f'um, {robot.rest_length_m * 1e3:.2f} mm apart, forcing at '
-        f'{robot.omega_rad_s / (2 * math.pi):.0f} Hz; sim time x{rtf}; run dir {run_dir}')
-    started = {}
-    results: list[GoalResult] = []
-    rclpy.init()
-    node = Node('bd_demo', parameter_overrides=[Parameter('use_sim_time', value=True)])
-    try:
-        # The recorder first, so that it sees every topic from the start.
-        for name in ('recorder_node', 'dynamics_node', 'heading_controller_node'):
-            started[name] = _spawn(procs[name], run_dir / f'{name}.out', env)
-        track = Track()
-
-        def on_pose(msg):
-            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            track.samples.append((t, msg.pose.position.x, msg.pose.position.y,
-                                  quaternion_to_yaw(msg.pose.orientation)))
-
-        def on_forcing(msg):
-            track.forcing = tuple(msg.data)
-
-        def on_status(msg):
+    def _stop(self, proc: subprocess.Popen) -> int:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
             try:
-                track.status = json.loads(msg.data)
-            except ValueError:
-                pass
+                proc.wait(self._stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        return proc.returncode
 
-        node.create_subscription(PoseStamped, 'pose', on_pose, 50)
-        node.create_subscription(Float64MultiArray, 'forcing', on_forcing, 10)
-        node.create_subscription(String, 'heading_controller_node/status', on_status, 10)
-        course_pub = node.create_publisher(Float64, 'course_goal', 10)
-        goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
 
-        def spin_until(cond, wall_timeout: float, what: str):
-            deadline = time.monotonic() + wall_timeout
-            while not cond():
-                for name, p in started.items():
-                    if p.poll() is not None:
-                        raise RuntimeError(f'{name} exited with status {p.returncode}; see '
-                                           f'{run_dir / (name + ".out")}')
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f'timed out waiting for {what}')
-                rclpy.spin_once(node, timeout_sec=0.05)
+# --------------------------------------------------------------------------- the demo's node
 
-        def now() -> float:
-            return track.samples[-1][0] if track.samples else 0.0
+class DemoClient:
+    """The demo's own node: sends goals to the heading controller, reads what the nodes publish.
 
-        def send_goal(publish, taken, what: str):
-            # A message sent just after discovery can be lost (the subscriber may not have
-            # matched the publisher yet): send until the controller's status shows the goal.
-            deadline = time.monotonic()
-            for _ in range(40):
-                publish()
-                deadline += 0.5
-                try:
-                    spin_until(lambda: taken((track.status or {}).get('goal') or {}),
-                               max(0.0, deadline - time.monotonic()), what)
-                    return
-                except RuntimeError as exc:
-                    if 'timed out' not in str(exc):
-                        raise
-            raise RuntimeError(f'the controller did not take the {what}')
+    A context manager: entering creates an rclpy context and the node ``bd_demo`` (simulated
+    time, from ``/clock``); leaving destroys both. It subscribes to ``pose`` (kept as
+    :attr:`samples`), ``forcing`` (the latest command) and ``heading_controller_node/status``
+    (the latest status), and publishes ``course_goal`` and ``goal_pose``.
 
-        spin_until(lambda: len(track.samples) > 2 and
-                   course_pub.get_subscription_count() > 0 and
-                   goal_pub.get_subscription_count() > 0, 30.0, 'the nodes to start')
-        wall_per_sim = 1.0 / float(rtf)
-        for course_deg in COURSES_DEG:
-            t_goal = now()
-            want = math.radians(course_deg)
-            send_goal(lambda: course_pub.publish(Float64(data=want)),
-                      lambda g: g.get('kind') == 'course' and abs(
-                          wrap_angle(g.get('rad', math.nan) - want)) < 1e-9,
-                      f'course goal {course_deg}')
-            say(f'[demo] t = {t_goal:7.1f} s: course goal {course_deg:.0f} deg')
-            spin_until(lambda: now() >= t_goal + COURSE_TIME_S,
-                       COURSE_TIME_S * wall_per_sim * 5 + 20, f'course {course_deg}')
-            results.append(_course_result(track, robot, values, course_deg, t_goal))
-            r = results[-1]
-            say(f'[demo]   reached {r.reached}, speed {r.measured_speed_um_s:.3f} um/s '
-                f'(predicted {r.predicted_speed_um_s:.3f}), settled after {r.settle_s:.0f} s')
-        # A goal point ahead on the current course.
-        t0, x0, y0, _ = track.samples[-1]
-        first, _ = track.window(t0, WINDOW_S)
-        c = math.atan2(y0 - first[2], x0 - first[1])
-        gx, gy = x0 + GOAL_DISTANCE_M * math.cos(c + 0.6), y0 + GOAL_DISTANCE_M * math.sin(c + 0.6)
-        goal = PoseStamped()
-        goal.header.frame_id = values['odom_frame_id']
-        goal.pose.position.x, goal.pose.position.y = gx, gy
-        goal.pose.orientation.w = 1.0
-        send_goal(lambda: goal_pub.publish(goal),
-                  lambda g: g.get('kind') == 'pose' and abs(g.get('x_m', math.nan) - gx) < 1e-12,
-                  'goal point')
-        say(f'[demo] t = {t0:7.1f} s: goal point ({gx * 1e6:.0f}, {gy * 1e6:.0f}) um')
+    Parameters
+    ----------
+    check : callable, optional
+        Called while waiting; raises to stop the wait (e.g. :meth:`NodeProcesses.check` when a
+        node has died).
+    """
 
-        def arrived():
-            _, x, y, _ = track.samples[-1]
-            f = track.forcing
-            return (math.hypot(x - gx, y - gy) <= goal_tolerance and f is not None
-                    and f[0] == 0.0 and f[1] == 0.0)
+    #: Wall seconds between two sends of a goal the controller has not shown yet, and sends
+    #: before giving up.
+    RESEND_PERIOD_S = 0.5
+    MAX_SENDS = 40
 
+    def __init__(self, check: Callable[[], None] = lambda: None):
+        self._check = check
+        self.samples: list[Sample] = []
+        self.forcing: tuple[float, float, float] | None = None
+        self.status: dict | None = None
+        self._context = self._node = self._executor = None
+
+    def __enter__(self) -> DemoClient:
+        self._context = rclpy.Context()
+        self._context.init()
         try:
-            spin_until(lambda: arrived() or now() > t0 + GOAL_TIMEOUT_S,
-                       GOAL_TIMEOUT_S * wall_per_sim * 5 + 20, 'the goal point')
-        except RuntimeError:
+            node = Node('bd_demo', context=self._context,
+                        parameter_overrides=[Parameter('use_sim_time', value=True)])
+            self._node = node
+            node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
+            node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
+            node.create_subscription(String, 'heading_controller_node/status', self._on_status,
+                                     10)
+            self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
+            self._goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
+            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(node)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._executor is not None:
+            self._executor.shutdown()
+        if self._node is not None:
+            self._node.destroy_node()
+        self._context.try_shutdown()
+
+    # ---- what the nodes publish
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            x, y, _ = pose_from_pose_stamped(msg)
+        except InputError:
+            return
+        self.samples.append((stamp_to_s(msg.header.stamp), x, y))
+
+    def _on_forcing(self, msg: Float64MultiArray) -> None:
+        try:
+            self.forcing = forcing_from_msg(msg)
+        except InputError:
             pass
-        _, x, y, _ = track.samples[-1]
-        dist = math.hypot(x - gx, y - gy)
-        results.append(GoalResult('goal point', f'({gx * 1e6:.0f}, {gy * 1e6:.0f}) um',
-                                  f'{dist * 1e6:.1f} um away, '
-                                  f'{"stopped" if arrived() else "not stopped"}', arrived(),
-                                  settle_s=now() - t0))
-        say(f'[demo]   {results[-1].reached} after {now() - t0:.0f} s')
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        codes = {n: _stop(started[n]) for n in ('heading_controller_node', 'dynamics_node',
-                                                 'recorder_node') if n in started}
-    bad_exit = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
-    report_dir = run_dir / 'report'
-    rep = subprocess.run(['bd-report', str(log_path), '--out', str(report_dir)],
-                         capture_output=True, text=True)
-    _print_table(results)
-    print(f'log:     {log_path}')
-    if rep.returncode == 0:
-        for png in sorted(report_dir.glob('*.png')):
-            print(f'plot:    {png}')
-    else:
-        print(f'report failed: {rep.stderr.strip().splitlines()[-1:]}')
-    missed = [r for r in results if not r.ok]
-    if bad_exit:
-        print(f'nodes exited badly: {bad_exit}')
-    if missed or bad_exit or rep.returncode != 0:
-        print(f'DEMO FAILED: {len(missed)} goal(s) missed')
-        return 1
-    print(f'demo passed: all {len(results)} goals reached')
-    return 0
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            self.status = json.loads(msg.data)
+        except ValueError:
+            pass
+
+    @property
+    def now(self) -> float:
+        """Simulated time of the latest pose, s (0 before the first)."""
+        return self.samples[-1][0] if self.samples else 0.0
+
+    @property
+    def goal(self) -> dict:
+        """The goal the controller's latest status shows (empty if none)."""
+        return (self.status or {}).get('goal') or {}
+
+    # ---- waiting
+    def spin_until(self, condition: Callable[[], bool], wall_timeout_s: float) -> bool:
+        """Process messages until ``condition()`` holds (True) or ``wall_timeout_s`` passes
+        (False); ``check`` runs between rounds."""
+        deadline = time.monotonic() + wall_timeout_s
+        while not condition():
+            self._check()
+            if time.monotonic() > deadline:
+                return False
+            self._executor.spin_once(timeout_sec=0.05)
+        return True
+
+    def wait_for(self, condition: Callable[[], bool], wall_timeout_s: float, what: str) -> None:
+        """:meth:`spin_until`, with ``RuntimeError('timed out waiting for <what>')`` on time-out."""
+        if not self.spin_until(condition, wall_timeout_s):
+            raise RuntimeError(f'timed out waiting for {what}')
+
+    def wait_for_nodes(self, wall_timeout_s: float = 30.0) -> None:
+        """Wait until poses arrive and the controller subscribes to both goal topics."""
+        self.wait_for(lambda: len(self.samples) > 2
+                      and self._course_pub.get_subscription_count() > 0
+                      and self._goal_pub.get_subscription_count() > 0,
+                      wall_timeout_s, 'the nodes to start')
+
+    # ---- goals
+    def send_course_goal(self, course_rad: float) -> None:
+        """Send a course goal (rad) until the controller's status shows it."""
+        self._send_until_taken(
+            lambda: self._course_pub.publish(Float64(data=course_rad)),
+            lambda g: g.get('kind') == 'course'
+            and abs(angle_difference(g.get('rad', math.nan), course_rad)) < 1e-9,
+            f'course goal {math.degrees(course_rad) % 360:.0f}')
+
+    def send_goal_point(self, x_m: float, y_m: float, frame_id: str) -> None:
+        """Send a goal pose at ``(x_m, y_m)`` in ``frame_id`` until the controller shows it."""
+        msg = pose_stamped((x_m, y_m, 0.0), 0, frame_id)
+        self._send_until_taken(lambda: self._goal_pub.publish(msg),
+                               lambda g: g.get('kind') == 'pose'
+                               and abs(g.get('x_m', math.nan) - x_m) < 1e-12,
+                               'goal point')
+
+    def _send_until_taken(self, publish: Callable[[], None], taken: Callable[[dict], bool],
+                          what: str) -> None:
+        # A message sent just after discovery can be lost (the subscriber may not have matched
+        # the publisher yet): send until the controller's status shows the goal.
+        deadline = time.monotonic()
+        for _ in range(self.MAX_SENDS):
+            publish()
+            deadline += self.RESEND_PERIOD_S
+            if self.spin_until(lambda: taken(self.goal), max(0.0, deadline - time.monotonic())):
+                return
+        raise RuntimeError(f'the controller did not take the {what}')
 
 
-def _course_result(track: Track, robot, values, course_deg: float, t_goal: float) -> GoalResult:
-    """Measured course, speed and settling time of one course goal, from the pose samples."""
-    samples = [s for s in track.samples if s[0] >= t_goal]
+# --------------------------------------------------------------------------- measurements
+
+def window(samples: Sequence[Sample], t_end: float, width_s: float
+           ) -> tuple[Sample | None, Sample | None]:
+    """The first sample at or after ``t_end - width_s`` and the last sample (None if none)."""
+    first = next((s for s in samples if s[0] >= t_end - width_s), None)
+    return first, (samples[-1] if samples else None)
+
+
+def predicted_speed_um_s(robot, forcing, course_rad: float) -> float:
+    """Speed (um/s) of the averaged model's stable state nearest ``course_rad`` under
+    ``forcing``; NaN if there is no forcing or no stable state."""
+    if forcing is None:
+        return math.nan
+    states = Simulator(robot, 'averaged', forcing=forcing).prediction().stable_states
+    if not states:
+        return math.nan
+    best = min(states, key=lambda s: abs(angle_difference(s.course_rad, course_rad)))
+    return best.speed_m_s * 1e6
+
+
+def measure_course(samples: Sequence[Sample], robot, forcing, course_deg: float,
+                   t_goal: float) -> GoalResult:
+    """Measured course, speed and settling time of the course goal sent at ``t_goal``.
+
+    The course at each sample is the direction travelled over the preceding :data:`WINDOW_S`
+    (at least 90 % of it); the goal settled at the first time after which it stays within
+    :data:`COURSE_TOLERANCE_DEG`.
+    """
+    since = [s for s in samples if s[0] >= t_goal]
     goal = math.radians(course_deg)
+    tolerance = math.radians(COURSE_TOLERANCE_DEG)
     courses = []
     j = 0
-    for i, (t, x, y, _) in enumerate(samples):
-        while samples[j][0] < t - WINDOW_S:
+    for t, x, y in since:
+        while since[j][0] < t - WINDOW_S:
             j += 1
-        if t - samples[j][0] >= 0.9 * WINDOW_S:
-            courses.append((t, math.atan2(y - samples[j][2], x - samples[j][1])))
+        if t - since[j][0] >= 0.9 * WINDOW_S:
+            courses.append((t, math.atan2(y - since[j][2], x - since[j][1])))
     if not courses:
         return GoalResult('course', f'{course_deg:.1f} deg', 'no motion', False)
     t_end, c_end = courses[-1]
-    err = abs(wrap_angle(c_end - goal))
     settle = next((t for k, (t, _) in enumerate(courses)
-                   if all(abs(wrap_angle(c - goal)) < math.radians(COURSE_TOLERANCE_DEG)
-                          for _, c in courses[k:])), math.nan)
-    first, last = track.window(t_end, WINDOW_S)
+                   if all(abs(angle_difference(c, goal)) < tolerance for _, c in courses[k:])),
+                  math.nan)
+    first, last = window(samples, t_end, WINDOW_S)
     speed = math.hypot(last[1] - first[1], last[2] - first[2]) / max(last[0] - first[0], 1e-9)
-    predicted = math.nan
-    if track.forcing is not None:
-        sim = Simulator(robot, 'averaged', forcing=track.forcing)
-        states = sim.prediction().stable_states
-        if states:
-            best = min(states, key=lambda s: abs(wrap_angle(s.course_rad - goal)))
-            predicted = best.speed_m_s * 1e6
-    return GoalResult('course', f'{course_deg:.1f} deg',
-                      f'{math.degrees(c_end) % 360:.2f} deg', err <= math.radians(
-                          COURSE_TOLERANCE_DEG), predicted, speed * 1e6, settle - t_goal)
+    return GoalResult('course', f'{course_deg:.1f} deg', f'{math.degrees(c_end) % 360:.2f} deg',
+                      abs(angle_difference(c_end, goal)) <= tolerance,
+                      predicted_speed_um_s(robot, forcing, goal), speed * 1e6, settle - t_goal)
 
 
-def _print_table(results: list[GoalResult]) -> None:
+# --------------------------------------------------------------------------- scenario steps
+
+def drive_course(client: DemoClient, robot, course_deg: float, wall_per_sim: float,
+                 say: Callable[..., None]) -> GoalResult:
+    """Send a course goal, let the robot travel :data:`COURSE_TIME_S`, measure the course."""
+    t_goal = client.now
+    client.send_course_goal(math.radians(course_deg))
+    say(f'[demo] t = {t_goal:7.1f} s: course goal {course_deg:.0f} deg')
+    client.wait_for(lambda: client.now >= t_goal + COURSE_TIME_S,
+                    COURSE_TIME_S * wall_per_sim * 5 + 20, f'course {course_deg}')
+    r = measure_course(client.samples, robot, client.forcing, course_deg, t_goal)
+    say(f'[demo]   reached {r.reached}, speed {r.measured_speed_um_s:.3f} um/s '
+        f'(predicted {r.predicted_speed_um_s:.3f}), settled after {r.settle_s:.0f} s')
+    return r
+
+
+def drive_to_goal_point(client: DemoClient, frame_id: str, goal_tolerance_m: float,
+                        wall_per_sim: float, say: Callable[..., None]) -> GoalResult:
+    """Send a goal point ahead of the robot; wait until it stops there or
+    :data:`GOAL_TIMEOUT_S` passes."""
+    t0, x0, y0 = client.samples[-1]
+    first, _ = window(client.samples, t0, WINDOW_S)
+    bearing = math.atan2(y0 - first[2], x0 - first[1]) + GOAL_BEARING_FROM_COURSE_RAD
+    gx = x0 + GOAL_DISTANCE_M * math.cos(bearing)
+    gy = y0 + GOAL_DISTANCE_M * math.sin(bearing)
+    client.send_goal_point(gx, gy, frame_id)
+    say(f'[demo] t = {t0:7.1f} s: goal point ({gx * 1e6:.0f}, {gy * 1e6:.0f}) um')
+
+    def distance() -> float:
+        _, x, y = client.samples[-1]
+        return math.hypot(x - gx, y - gy)
+
+    def arrived() -> bool:
+        f = client.forcing
+        return (distance() <= goal_tolerance_m and f is not None
+                and f[0] == 0.0 and f[1] == 0.0)
+
+    client.spin_until(lambda: arrived() or client.now > t0 + GOAL_TIMEOUT_S,
+                      GOAL_TIMEOUT_S * wall_per_sim * 5 + 20)
+    ok = arrived()
+    r = GoalResult('goal point', f'({gx * 1e6:.0f}, {gy * 1e6:.0f}) um',
+                   f'{distance() * 1e6:.1f} um away, {"stopped" if ok else "not stopped"}', ok,
+                   settle_s=client.now - t0)
+    say(f'[demo]   {r.reached} after {r.settle_s:.0f} s')
+    return r
+
+
+def write_report(log_path: Path, report_dir: Path) -> subprocess.CompletedProcess:
+    """``bd-report`` on the run's log: the plots in ``report_dir``."""
+    return subprocess.run(['bd-report', str(log_path), '--out', str(report_dir)],
+                          capture_output=True, text=True)
+
+
+def print_table(results: Sequence[GoalResult]) -> None:
+    """The table of goals: wanted against reached, predicted against measured speed, time."""
     head = ('goal', 'wanted', 'reached', 'speed pred. um/s', 'speed meas. um/s', 'time s', 'ok')
+
     def num(v, fmt):
         return '-' if math.isnan(v) else format(v, fmt)
 
@@ -321,14 +428,99 @@ def _print_table(results: list[GoalResult]) -> None:
     print()
 
 
+def print_summary(results: Sequence[GoalResult], log_path: Path, report_dir: Path,
+                  report: subprocess.CompletedProcess, exit_codes: Mapping[str, int]) -> int:
+    """Print the table, the log and plot paths and the verdict; return the exit status (1 if a
+    goal was missed, a node exited badly or the report failed)."""
+    bad_exit = {n: c for n, c in exit_codes.items() if c not in (0, -signal.SIGINT)}
+    print_table(results)
+    print(f'log:     {log_path}')
+    if report.returncode == 0:
+        for png in sorted(report_dir.glob('*.png')):
+            print(f'plot:    {png}')
+    else:
+        print(f'report failed: {report.stderr.strip().splitlines()[-1:]}')
+    missed = [r for r in results if not r.ok]
+    if bad_exit:
+        print(f'nodes exited badly: {bad_exit}')
+    if missed or bad_exit or report.returncode != 0:
+        print(f'DEMO FAILED: {len(missed)} goal(s) missed')
+        return 1
+    print(f'demo passed: all {len(results)} goals reached')
+    return 0
+
+
+# --------------------------------------------------------------------------- the run
+
+def node_commands(config: Path, log_path: Path, real_time_factor: float) -> dict[str, list[str]]:
+    """The command line of each node, in :data:`NODE_NAMES` order."""
+    rtf = str(real_time_factor)
+    # Rates are in simulated time: at a real-time factor of 100, 2 Hz is 200 ticks per wall
+    # second. The robot's time constants are tens of simulated seconds.
+    commands = {
+        'dynamics_node': ['dynamics_node', '--ros-args', '--params-file', str(config),
+                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}',
+                          '-p', 'update_rate_hz:=2.0', '-p', 'marker_rate_hz:=0.5',
+                          '-p', 'path_rate_hz:=0.5', '-p', 'diagnostics_rate_hz:=0.2'],
+        'heading_controller_node': ['heading_controller_node', '--ros-args', '--params-file',
+                                    str(config), '-p', 'use_sim_time:=true',
+                                    '-p', 'control_rate_hz:=2.0'],
+        'recorder_node': ['recorder_node', '--ros-args', '-p', f'output:={log_path}',
+                          '-p', 'use_sim_time:=true'],
+    }
+    return {name: commands[name] for name in NODE_NAMES}
+
+
+def ros_environment() -> dict[str, str]:
+    """The nodes' environment: a random ``ROS_DOMAIN_ID`` and localhost discovery unless set.
+    The same two values go into this process's environment, for the demo's own node."""
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 101)))
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    return env
+
+
+def run(args) -> int:
+    """The scenario: start the nodes, drive each course and the goal point, stop the nodes,
+    write the report, print the summary; return the exit status."""
+    config = Path(args.config) if args.config else find_config()
+    values = load_params_file(str(config), 'dynamics_node')
+    goal_tolerance_m = load_params_file(str(config), 'heading_controller_node')['goal_tolerance_m']
+    robot = robot_from_values(values)
+    run_dir = Path(args.out or Path('runs') / datetime.datetime.now().strftime(
+        'demo_%Y%m%d_%H%M%S')).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    log_path = run_dir / 'log'
+    wall_per_sim = 1.0 / args.real_time_factor
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    say(f'[demo] robot: spheres {robot.radius1_m * 1e6:.0f} um and {robot.radius2_m * 1e6:.0f} '
+        f'um, {robot.rest_length_m * 1e3:.2f} mm apart, forcing at '
+        f'{robot.omega_rad_s / (2 * math.pi):.0f} Hz; sim time x{args.real_time_factor}; '
+        f'run dir {run_dir}')
+
+    nodes = NodeProcesses(node_commands(config, log_path, args.real_time_factor), run_dir,
+                          ros_environment())
+    with nodes, DemoClient(nodes.check) as client:
+        client.wait_for_nodes()
+        results = [drive_course(client, robot, c, wall_per_sim, say) for c in COURSES_DEG]
+        results.append(drive_to_goal_point(client, values['odom_frame_id'], goal_tolerance_m,
+                                           wall_per_sim, say))
+    report_dir = run_dir / 'report'
+    report = write_report(log_path, report_dir)
+    return print_summary(results, log_path, report_dir, report, nodes.exit_codes)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='bd-demo', description=__doc__.splitlines()[0])
+    p = ArgumentParser(prog='bd-demo', description=__doc__.splitlines()[0])
     p.add_argument('--config', help='params file (default: the installed config/bd_ros.yaml)')
     p.add_argument('--out', help='run directory (default runs/demo_<time>)')
     p.add_argument('--real-time-factor', type=float, default=60.0,
                    help='simulated seconds per wall second (default 60)')
     p.add_argument('--quiet', action='store_true', help='only the final table')
     args = p.parse_args(argv)
+    if not (math.isfinite(args.real_time_factor) and args.real_time_factor > 0):
+        p.error(f'--real-time-factor must be a positive number, got {args.real_time_factor:g}')
     try:
         return run(args)
     except (RuntimeError, ValueError, FileNotFoundError) as exc:
