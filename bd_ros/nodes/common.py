@@ -36,7 +36,7 @@ from rclpy.parameter import Parameter
 
 from bd_ros.config import ParamSpec, robot_from_values, validate_values
 
-__all__ = ['parameter_descriptor', 'declare_from_schema', 'read_values', 'check_values',
+__all__ = ['parameter_descriptor', 'declare_from_schema', 'check_values',
            'SchemaParameters', 'ThrottledWarnings', 'schema_help', 'make_arg_parser',
            'run_node', 'EXIT_OK', 'EXIT_BAD_PARAMETERS']
 
@@ -51,6 +51,8 @@ _PARAM_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAME
 _TYPE_NAMES = {float: 'floating-point', int: 'integer', bool: 'true/false', str: 'string',
                list: 'string-array'}
 _INT64 = (-2 ** 63, 2 ** 63 - 1)
+#: Wall seconds within which rclpy's signal thread shuts the context down after a signal.
+_SIGNAL_SHUTDOWN_GRACE_S = 1.0
 
 #: A node-specific rule on a whole parameter set: returns a reason, or ``None`` if it holds.
 ValuesCheck = Callable[[Mapping[str, Any]], 'str | None']
@@ -97,11 +99,6 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
             raise ValueError(f'{spec.name}: {exc}') from None
         values[spec.name] = p.value
     return values
-
-
-def read_values(node: Node, schema: Iterable[ParamSpec]) -> dict[str, Any]:
-    """Current values of the schema's parameters on ``node``."""
-    return {spec.name: node.get_parameter(spec.name).value for spec in schema}
 
 
 def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
@@ -245,9 +242,7 @@ def make_arg_parser(prog: str, description: str,
 
 
 def run_node(make_node: Callable[[], Node], prog: str, description: str,
-             schema: Iterable[ParamSpec] = (), args: Sequence[str] | None = None,
-             parser: argparse.ArgumentParser | None = None,
-             fast_exit: bool | None = None) -> int:
+             schema: Iterable[ParamSpec] = (), args: Sequence[str] | None = None) -> int:
     """Run one node until SIGINT/SIGTERM or shutdown; return the exit status.
 
     ``--help`` (and any non-ROS argument error) is handled by argparse before ``rclpy.init``,
@@ -258,16 +253,15 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
     down, which wakes the executor; the node and the context are then destroyed and the status
     is 0.
 
-    ``fast_exit`` (default: when ``args`` is None, i.e. running as the program) ends the process
-    with ``os._exit`` once every ROS resource is released: the interpreter's own teardown of
-    numpy/scipy takes ~0.7 s (over 2 s on a loaded machine), which a supervisor sending SIGTERM
-    should not have to wait for. Pass ``fast_exit=False`` to call this in-process.
+    Run as the program (``args`` None), it ends the process with ``os._exit`` once every ROS
+    resource is released: the interpreter's own teardown of numpy and scipy is slow enough that
+    a supervisor sending SIGTERM would wait for it. With ``args`` given (in-process, e.g. a test)
+    it returns normally.
     """
     argv = list(sys.argv if args is None else args)
-    if fast_exit is None:
-        fast_exit = args is None
-    parser = parser or make_arg_parser(prog, description, schema)
-    parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    fast_exit = args is None
+    make_arg_parser(prog, description, schema).parse_args(
+        rclpy.utilities.remove_ros_args(argv)[1:])
     # The default context: rclpy's SIGINT/SIGTERM handlers shut down that one.
     rclpy.init(args=argv)
     context = rclpy.utilities.get_default_context()
@@ -288,8 +282,11 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
             pass
         except Exception:
             # A callback that was running when the signal shut the context down fails on its
-            # next publish; that is part of a clean shutdown, anything else is not.
-            if context.ok():
+            # next publish; that is part of a clean shutdown, anything else is not. rclpy shuts
+            # the context down from its own thread, and Python's SIGINT handler (which rclpy's
+            # calls too) can strike first, inside a take, as a RuntimeError: so the context is
+            # given a moment to shut down before the exception counts as a failure.
+            if not _shut_down_within(context, _SIGNAL_SHUTDOWN_GRACE_S):
                 raise
         finally:
             executor.shutdown(timeout_sec=0.5)
@@ -315,3 +312,13 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(status)
+
+
+def _shut_down_within(context, timeout_s: float) -> bool:
+    """True once ``context`` is shut down, False if it is still up after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while context.ok():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
