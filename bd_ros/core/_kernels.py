@@ -3,8 +3,9 @@
 The full model's right-hand side costs a few dozen floating-point operations, so in Python the
 interpreter, not the arithmetic, is the cost. These kernels are compiled with numba when it is
 importable; numba is optional, the extra ``bd_ros[fast]`` (``pip install ".[fast]"`` in a
-checkout), and without it the very same functions run as plain Python, slower but identical in result
-(:data:`HAVE_NUMBA` says which); ``bench/bench_full_model.py`` measures the compiled kernels.
+checkout), and without it the very same functions run as plain Python, slower but identical in
+result (:data:`HAVE_NUMBA` says which); ``bench/bench_full_model.py`` measures the compiled
+kernels.
 
 The integrator is DOP853 exactly as ``scipy.integrate.solve_ivp(method='DOP853')`` does it
 (Hairer's tableau from scipy, the same error norm and step-size control), without dense output:
