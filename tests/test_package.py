@@ -1,5 +1,5 @@
-"""The package as ROS tools see it: a colcon build, the ``ros2 run`` contract, package.xml, and a
-ROS-free core.
+"""The package as ROS tools see it: a colcon build, the ``ros2 run`` contract, package.xml, a
+ROS-free core and log tools, numba as an optional extra, and the rules its source keeps.
 
 ``ros2 run <pkg> <exe>`` (ros2cli is not installed here) finds the package prefix in the ament
 index of ``AMENT_PREFIX_PATH`` and runs ``<prefix>/lib/<pkg>/<exe>``; launch files and nodes find
@@ -10,17 +10,21 @@ against the built package (not the editable install of the repository).
 from __future__ import annotations
 
 import ast
+import io
 import json
 import os
 import shutil
 import signal
 import subprocess
+import re
 import sys
 import textwrap
+import tokenize
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -29,7 +33,7 @@ PKG = 'bd_ros'
 BUILD_TIMEOUT = 300
 HELP_TIMEOUT = 20     # --help must answer at once; a node that starts instead hangs
 
-# Issue 2 section 1: exec depends of package.xml.
+#: What the nodes import at run time: exec depends of package.xml.
 REQUIRED_EXEC_DEPENDS = {'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'visualization_msgs',
                          'diagnostic_msgs', 'rosgraph_msgs', 'std_srvs', 'python3-numpy',
                          'python3-scipy'}
@@ -230,8 +234,12 @@ def test_ros2_run_resolution_after_sourcing_setup_bash(workspace, tmp_path):
     assert lines[-1] == 'ran-bd-sim'
 
 
-# --------------------------------------------------------------------- no ROS in the core
-_CORE_IMPORT = textwrap.dedent('''\
+# --------------------------------------------------------------------- no ROS below the nodes
+#: Modules that must work where ROS is not installed: the core, and the log tools (``bd-log``,
+#: ``bd-report`` and the log library they read through). Packages are walked whole.
+ROS_FREE_ROOTS = ('bd_ros.core', 'bd_ros.logio', 'bd_ros.cli.log', 'bd_ros.cli.report')
+
+_ROS_FREE_IMPORT = textwrap.dedent('''\
     import importlib, json, pkgutil, sys
 
     def ros_modules():
@@ -246,30 +254,137 @@ _CORE_IMPORT = textwrap.dedent('''\
         return sorted(out)
 
     at_start = ros_modules()
-    import bd_ros.core
-    names = ['bd_ros.core'] + sorted(m.name for m in pkgutil.walk_packages(
-        bd_ros.core.__path__, 'bd_ros.core.'))
-    for n in names:
-        importlib.import_module(n)
-    after_core = ros_modules()
+    imported, pulled = [], {}
+    for root in sys.argv[1:]:
+        names = [root]
+        module = importlib.import_module(root)
+        if hasattr(module, '__path__'):
+            names += sorted(m.name for m in pkgutil.walk_packages(module.__path__, root + '.'))
+        for n in names:
+            before = set(ros_modules())
+            importlib.import_module(n)
+            imported.append(n)
+            new = sorted(set(ros_modules()) - before)
+            if new:
+                pulled[n] = new
+    after_all = ros_modules()
     # Control: the same check does see ROS once it is imported.
     import rclpy, std_msgs.msg  # noqa: E401
     after_ros = ros_modules()
-    print(json.dumps({'modules': names, 'at_start': at_start, 'after_core': after_core,
-                      'after_ros': after_ros}))
+    print(json.dumps({'modules': imported, 'at_start': at_start, 'pulled': pulled,
+                      'after_all': after_all, 'after_ros': after_ros}))
     ''')
 
 
-def test_core_is_ros_free():
-    r = subprocess.run([sys.executable, '-c', _CORE_IMPORT], capture_output=True, text=True,
-                       timeout=120, cwd=REPO)
+def test_core_and_log_tools_import_no_ros():
+    r = subprocess.run([sys.executable, '-c', _ROS_FREE_IMPORT, *ROS_FREE_ROOTS],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout.splitlines()[-1])
-    for m in ('params', 'forcing', 'averaged', 'full', 'simulator'):
-        assert f'bd_ros.core.{m}' in d['modules']
+    for m in ('core.params', 'core.forcing', 'core.averaged', 'core.full', 'core.simulator',
+              'cli.log', 'cli.report'):
+        assert f'bd_ros.{m}' in d['modules']
+    assert 'bd_ros.logio' in d['modules']
     assert d['at_start'] == []
-    assert d['after_core'] == [], f'the core imported ROS modules: {d["after_core"]}'
+    assert d['pulled'] == {}, f'modules that import ROS when imported: {d["pulled"]}'
+    assert d['after_all'] == []
     assert 'rclpy' in d['after_ros'] and 'std_msgs' in d['after_ros']
+
+
+# --------------------------------------------------------------------- rules of the source
+#: A tracker reference: "issue 3", "issues 3 and 4", "issue #3", "#12", "gh-12", "ticket 5".
+TRACKER_REFERENCE = re.compile(
+    r'\b(?:issues?|tickets?|pull requests?|PRs?)\s*#?\d+|(?<![\w&#/])#\d+\b|\bgh-\d+',
+    re.IGNORECASE)
+
+
+def comments_and_docstrings(path: Path) -> list[tuple[int, str]]:
+    """``(line, text)`` of every comment and every module, class and function docstring."""
+    source = path.read_text()
+    out = [(tok.start[0], tok.string.lstrip('#'))
+           for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+           if tok.type == tokenize.COMMENT]
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if (body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):
+                first = body[0].value
+                for k, text in enumerate(first.value.splitlines()):
+                    out.append((first.lineno + k, text))
+    return out
+
+
+def test_tracker_reference_search_sees_comments_and_docstrings_only(tmp_path):
+    """The pattern finds the forms a reader would take for a tracker reference, and not the
+    document sections, colours and counts the package's comments do hold; the search covers
+    every comment and docstring, and no other string."""
+    for text in ('pose and odometry out (issue 3).', 'see Issues 3 and 4', 'issue #12',
+                 'fixed in #12', '(gh-7)', 'ticket 5'):
+        assert TRACKER_REFERENCE.search(text), text
+    for text in ('physics.md section 3', "colour '#1f77b4'", '12 stages', 'item 4 of the list',
+                 'an issue with 3 robots', 'x#2'):
+        assert not TRACKER_REFERENCE.search(text), text
+    src = tmp_path / 'example.py'
+    src.write_text(textwrap.dedent('''\
+        """Module (issue 1)."""
+        X = 1  # comment (issue 2)
+        #: doc comment (issue 3)
+        class C:
+            """Class,
+            second line (issue 4)."""
+            def f(self):
+                """Method (issue 5)."""
+                return 'a string (issue 6)'
+        '''))
+    hits = {line: text for line, text in comments_and_docstrings(src)
+            if TRACKER_REFERENCE.search(text)}
+    assert sorted(hits) == [1, 2, 3, 6, 8], hits
+
+
+def test_no_tracker_issue_numbers_in_comments_or_docstrings():
+    """Comments explain the code to someone holding only the repository: no tracker numbers."""
+    found = [f'{path.relative_to(REPO)}:{line}: {text.strip()}'
+             for path in sorted((REPO / PKG).rglob('*.py'))
+             for line, text in comments_and_docstrings(path) if TRACKER_REFERENCE.search(text)]
+    assert not found, 'tracker references in comments or docstrings:\n' + '\n'.join(found)
+
+
+# --------------------------------------------------------------------- numba: an optional extra
+_FULL_MODEL_RUN = textwrap.dedent('''\
+    import json, sys
+    if sys.argv[1] == 'without':
+        sys.modules['numba'] = None          # "import numba" now raises ImportError
+    from bd_ros.core import Dimensionless, Forcing, FullModel, _kernels
+    p = Dimensionless(robot_type='spring', R1=1.3, R2=0.7, delta=0.05, eps=0.1, alpha=1.0, k=0.2)
+    fm = FullModel(p, Forcing.elliptic(1.0, 0.4))
+    state = fm.simulate(fm.initial_state(phi=0.3), [4 * 3.141592653589793])[-1]
+    print(json.dumps({'numba': _kernels.HAVE_NUMBA, 'numba_loaded': 'numba' in sys.modules
+                      and sys.modules['numba'] is not None, 'state': state.tolist()}))
+    ''')
+
+
+def test_numba_is_the_optional_extra_fast_and_the_full_model_runs_without_it():
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    kw = {k.arg: ast.literal_eval(k.value) for node in ast.walk(tree)
+          if isinstance(node, ast.Call) and getattr(node.func, 'id', None) == 'setup'
+          for k in node.keywords if k.arg in ('install_requires', 'extras_require')}
+    assert not [r for r in kw['install_requires'] if 'numba' in r.lower()]
+    assert [r for r in kw['extras_require']['fast'] if r.lower().startswith('numba')]
+    root = ET.parse(REPO / 'package.xml').getroot()
+    assert not [e.text for e in root.iter() if e.tag.endswith('depend') and
+                'numba' in (e.text or '')], 'numba is optional: no rosdep dependency on it'
+    runs = {}
+    for mode in ('with', 'without'):
+        r = subprocess.run([sys.executable, '-c', _FULL_MODEL_RUN, mode], capture_output=True,
+                           text=True, timeout=300, cwd=REPO)
+        assert r.returncode == 0, f'{mode} numba:\n{r.stderr[-3000:]}'
+        runs[mode] = json.loads(r.stdout.splitlines()[-1])
+    assert runs['without']['numba'] is False and not runs['without']['numba_loaded']
+    assert runs['with']['numba'] == runs['with']['numba_loaded']
+    # Two forcing periods at rtol 1e-10: the same steps, so the same state to rounding.
+    np.testing.assert_allclose(runs['without']['state'], runs['with']['state'], rtol=1e-9,
+                               atol=1e-12)
 
 
 # --------------------------------------------------------------------- package.xml
@@ -287,7 +402,7 @@ def test_package_xml_is_format3_ament_python_with_the_exec_depends():
     assert not missing, f'package.xml lacks exec_depend {sorted(missing)}'
     assert any('mcap' in d for d in exec_depends), 'package.xml lacks the mcap Python library'
     # The ROS packages are exec depends of package.xml only; pip must not pull the PyPI ROS
-    # wheels on a real ROS install (issue 2 section 1).
+    # wheels on a real ROS install.
     setup_text = (REPO / 'setup.py').read_text()
     tree = ast.parse(setup_text)
     requires = next(ast.literal_eval(kw.value) for node in ast.walk(tree)
