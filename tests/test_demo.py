@@ -1,5 +1,11 @@
-"""The quick start's main job, end to end: real node processes, DDS, log and report."""
+"""The quick start's main job, end to end: real node processes, DDS, log and report; and the
+verdict and the node processes' lifetime on their own."""
+import os
+import signal
 import subprocess
+import time
+
+import pytest
 
 from ros_helpers import domain_id_lease, ros_env
 
@@ -37,3 +43,38 @@ def _readme_log_commands_run_on(log, env):
                 for a in shlex.split(cmd)]
         res = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, f'{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}'
+
+
+def test_summary_fails_when_a_goal_is_missed_or_a_node_exits_badly(tmp_path, capsys):
+    from bd_ros.demo import GoalResult, print_summary
+
+    report = subprocess.CompletedProcess([], 0, '', '')
+    reached = GoalResult('course', '60.0 deg', '60.00 deg', True, 0.655, 0.655, 44.0)
+    missed = GoalResult('goal point', '(1, 2) um', '30.0 um away, not stopped', False,
+                        settle_s=1500.0)
+    clean = {'heading_controller_node': 0, 'dynamics_node': -signal.SIGINT, 'recorder_node': 0}
+    assert print_summary([reached, reached], tmp_path / 'log', tmp_path, report, clean) == 0
+    assert 'demo passed: all 2 goals reached' in capsys.readouterr().out
+    assert print_summary([reached, missed], tmp_path / 'log', tmp_path, report, clean) == 1
+    out = capsys.readouterr().out
+    assert 'DEMO FAILED: 1 goal(s) missed' in out and ' NO' in out
+    crashed = dict(clean, heading_controller_node=1)
+    assert print_summary([reached], tmp_path / 'log', tmp_path, report, crashed) == 1
+    assert "nodes exited badly: {'heading_controller_node': 1}" in capsys.readouterr().out
+
+
+def test_node_processes_stop_every_node_and_close_their_files(tmp_path):
+    from bd_ros.demo import NodeProcesses
+
+    fds_before = len(os.listdir('/proc/self/fd'))
+    nodes = NodeProcesses({'sleeper': ['sleep', '60'], 'quitter': ['sh', '-c', 'echo bye; exit 3']},
+                          tmp_path, os.environ)
+    with pytest.raises(RuntimeError, match='quitter exited with status 3; see .*quitter.out'):
+        with nodes:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                nodes.check()
+                time.sleep(0.05)
+    assert nodes.exit_codes == {'sleeper': -signal.SIGINT, 'quitter': 3}
+    assert (tmp_path / 'quitter.out').read_text() == 'bye\n'
+    assert len(os.listdir('/proc/self/fd')) == fds_before
