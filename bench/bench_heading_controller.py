@@ -2,10 +2,12 @@
 
 For 36 courses (every 10 degrees, offset by 5 degrees so that none is degenerate) from a fixed
 start, the time until the measured direction of travel stays within 1 degree of the goal, in
-units of the chosen straight-line state's time constant. Feedforward only (the inverted forcing,
+units of a time constant: the one the controller reports for the state it chose (from its own
+model), and the plant's own (:func:`test_controller.plant_time_constant`: the plant's averaged
+model at the state an exact inversion chooses, independent of the controller). Feedforward only (the inverted forcing,
 held) against the closed loop, with the controller's model equal to the plant and with its
 parameters 20% off. The plant is the core's :class:`~bd_ros.core.simulator.Simulator` (the engine
-of the dynamics node), the controller the core's :class:`~bd_ros.core.steering.HeadingController`
+of the dynamics node), the controller the core's :class:`~bd_ros.core.controller.HeadingController`
 (the logic of the heading controller node), so no DDS is involved and the numbers are exact.
 
 Run: ``python bench/bench_heading_controller.py [--model averaged|full] [--courses N]``.
@@ -24,11 +26,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'tests'))
 
-from bd_ros.core.averaged import wrap_angle  # noqa: E402
+from bd_ros.core.angles import wrap_angle  # noqa: E402
+from bd_ros.core.controller import HeadingController  # noqa: E402
 from bd_ros.core.params import RobotParams  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
-from bd_ros.core.steering import HeadingController, Steering, SteeringBounds  # noqa: E402
+from bd_ros.core.steering import Steering, SteeringBounds  # noqa: E402
 from ros_helpers import harmonic_trend  # noqa: E402
+from test_controller import plant_time_constant  # noqa: E402
 
 #: The 20% mismatches: the controller believes the plant's parameters times these. ``slow``
 #: makes the model turn ~2.7x slower than the plant, ``fast`` ~2.5x faster.
@@ -116,7 +120,9 @@ def run_goal(plant: RobotParams, model_robot: RobotParams, course: float, *,
     else:
         # Window centre: the time the measured direction refers to.
         settle = ends[outside[-1] + 1] - span / 2
+    plant_tau = plant_time_constant(plant, bounds or default_bounds(), 'course', course)
     return {'course': course, 'tau_s': tau, 'settle_s': settle, 'settle_tau': settle / tau,
+            'settle_plant_tau': settle / plant_tau,
             'final_error_deg': math.degrees(err[-1]), 'feasible': sol.feasible}
 
 
@@ -124,15 +130,14 @@ def sweep(plant, model_robot, courses, **kw):
     return [run_goal(plant, model_robot, c, **kw) for c in courses]
 
 
-def summary(rows) -> str:
-    s = np.array([r['settle_tau'] for r in rows])
+def summary(rows, key: str = 'settle_tau') -> str:
+    s = np.array([r[key] for r in rows])
     fin = s[np.isfinite(s)]
     n_fail = int(np.sum(~np.isfinite(s)))
     med = np.median(s) if s.size else math.nan
     worst = np.max(s) if s.size else math.nan
-    return (f'median {med:6.2f} tau, worst {worst:6.2f} tau, '
-            f'never settled {n_fail}/{len(s)}'
-            + (f' (of those that settle: median {np.median(fin):.2f}, worst {fin.max():.2f} tau)'
+    return (f'median {med:6.2f}, worst {worst:6.2f}, never settled {n_fail}/{len(s)}'
+            + (f' (of those that settle: median {np.median(fin):.2f}, worst {fin.max():.2f})'
                if n_fail and fin.size else ''))
 
 
@@ -151,8 +156,8 @@ def main(argv=None) -> int:
     start = math.radians(args.start_heading_deg)
     print(f'plant: default robot, {args.model} model; {len(courses)} courses from 5 deg, start '
           f'heading {args.start_heading_deg:g} deg; settle: measured travel direction stays '
-          f'within 1 deg (time in units of the chosen state\'s time constant, from the '
-          f'controller\'s model)')
+          f'within 1 deg; time in units of the time constant the controller reports '
+          f'(its model) and of the plant\'s own')
     cases = {'ff-exact': ('feedforward only, exact model', robot, False),
              'cl-exact': ('closed loop, exact model', robot, True)}
     for name, factors in MISMATCHES.items():
@@ -165,7 +170,9 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         rows = sweep(robot, model_robot, courses, model=args.model, feedback=fb,
                      start_heading=start, duration_tau=args.duration_tau)
-        print(f'{name:42s} {summary(rows)}   [{time.perf_counter() - t0:.0f} s]', flush=True)
+        print(f'{name:42s} controller tau: {summary(rows)}\n{"":42s} plant tau:      '
+              f'{summary(rows, "settle_plant_tau")}   [{time.perf_counter() - t0:.0f} s]',
+              flush=True)
     return 0
 
 

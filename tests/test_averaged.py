@@ -4,8 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from bd_ros.core import Dimensionless, Forcing, MeanRates, integrate_averaged, wrap_angle
-from bd_ros.core.averaged import (averaged_rates, rectilinear_states, regime,
+from bd_ros.core import Dimensionless, Forcing, MeanRates, integrate_averaged
+from bd_ros.core.angles import wrap_angle
+from bd_ros.core.averaged import (averaged_rates, motion_regime, rectilinear_states,
                                   rod_elliptic_sin_phi0, spring_elliptic_headings,
                                   spring_elliptic_Phi)
 
@@ -26,7 +27,7 @@ def test_spring_general_computation_agrees_with_Phi_closed_form(a, b, k):
     Phi = spring_elliptic_Phi(a, b, p.K)
     assert Phi == pytest.approx(-2 * a * b * p.K / (a * a - b * b))
     if abs(Phi) > 1:
-        assert general == [] and closed == [] and regime(p, f) == 'rotating'
+        assert general == [] and closed == [] and motion_regime(MeanRates(p, f)) == 'rotating'
         return
     assert len(general) == len(closed) == 4
     for s, (h, stable) in zip(general, closed):
@@ -169,7 +170,7 @@ def test_unidirectional_forcing_gives_no_propulsion_and_the_corrected_circle(rob
 def test_no_forcing_means_still():
     p = Dimensionless()
     f = Forcing.elliptic(0.0, 0.0)
-    assert regime(p, f) == 'still' and rectilinear_states(p, f) == []
+    assert motion_regime(MeanRates(p, f)) == 'still' and rectilinear_states(p, f) == []
 
 
 def test_long_runs_keep_a_rectilinear_heading_and_wrap_angles():

@@ -1,4 +1,4 @@
-"""The steering inversion and the ROS-free closed loop (bd_ros.core.steering).
+"""The steering inversion (bd_ros.core.steering).
 
 The inversion is checked against the core's general computation of the straight-line states
 (:class:`~bd_ros.core.averaged.MeanRates` on the forcing's harmonics), never against its own
@@ -15,14 +15,14 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from bd_ros.core.averaged import MeanRates, wrap_angle
+from bd_ros.core.angles import wrap_angle
+from bd_ros.core.averaged import MeanRates
 from bd_ros.core.forcing import Forcing
 from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.steering import HeadingController, Steering, SteeringBounds
+from bd_ros.core.steering import Steering, SteeringBounds
 
 DEG = math.pi / 180
 PROPERTY = settings(max_examples=250, deadline=None,
@@ -316,8 +316,7 @@ def test_rate_forcing_realises_the_asked_rate(rb, goal, phi, frac):
 def test_rod_rate_forcing_realises_the_asked_rate(robot, amplitude, goal, phi, frac):
     steer = Steering(robot, SteeringBounds(amplitude))
     sol = steer.for_course(goal)
-    if sol.speed_m_s == 0.0:
-        return
+    assume(sol.speed_m_s != 0.0)      # an amplitude bound that cannot tilt this rod
     p_rate = sol.authority_rad_s * frac
     forcing, rate = steer.rate_forcing(sol, phi, p_rate)
     assert steer.safe(forcing) == forcing
@@ -352,117 +351,3 @@ def test_bounds_are_validated():
         SteeringBounds(1.0, speed_mode='warp')
     with pytest.raises(ValueError, match='max_amplitude_m_s2'):
         SteeringBounds(math.nan)
-
-
-# ---------------------------------------------------------------- the closed loop, no ROS
-
-def run_loop(plant, ctl, start_heading, t_end, forcing0, dt=0.1, model='averaged', goal=None):
-    sim = Simulator(plant, model, forcing=forcing0, pose=(0.0, 0.0, start_heading))
-    log = []
-    while sim.time_s < t_end:
-        x, y, yaw = sim.pose
-        ctl.add_pose(sim.time_s, x, y, yaw)
-        out = ctl.update(sim.time_s)
-        if out.forcing is not None:
-            sim.set_forcing(*out.forcing)
-        log.append((sim.time_s, x, y, yaw, out))
-        sim.advance(dt)
-    return sim, log
-
-
-def test_rod_closed_loop_reaches_course():
-    plant = RobotParams(robot_type='rod')
-    steer = Steering(plant, SteeringBounds(300.0))
-    ctl = HeadingController(steer, 0.1)
-    c = math.radians(200)
-    ctl.set_course_goal(c)
-    tau = steer.for_course(c).time_constant_s
-    first = steer.for_course(math.radians(20))
-    sim, log = run_loop(plant, ctl, first.heading_rad, 5 * tau, first.forcing)
-    t, x, y = (np.array([r[i] for r in log]) for i in range(3))
-    sel = t > t[-1] - tau / 2
-    course = math.atan2(np.polyfit(t[sel], y[sel], 1)[0], np.polyfit(t[sel], x[sel], 1)[0])
-    assert abs(wrap_angle(course - c)) < 1 * DEG
-
-
-@pytest.mark.parametrize('mismatch', [1.0, 1.2])
-def test_closed_loop_reverses_course(mismatch):
-    """Feedforward alone cannot reverse (the old heading + pi is a stable state of the same
-    forcing); the loop does, also with the model's viscosity off by 20%."""
-    plant = RobotParams()
-    model = dataclasses.replace(plant, viscosity_pa_s=plant.viscosity_pa_s * mismatch,
-                                excess_mass_kg=plant.excess_mass_kg / mismatch)
-    steer = Steering(model, SteeringBounds(300.0, 1e-8, 1e-3))
-    first = steer.for_course(math.radians(20))
-    ctl = HeadingController(steer, 0.1)
-    ctl.set_course_goal(math.radians(200))
-    tau = steer.for_course(math.radians(200)).time_constant_s
-    sim, log = run_loop(plant, ctl, first.heading_rad, 5 * tau, first.forcing)
-    t, x, y = (np.array([r[i] for r in log]) for i in range(3))
-    sel = t > t[-1] - tau / 2
-    course = math.atan2(np.polyfit(t[sel], y[sel], 1)[0], np.polyfit(t[sel], x[sel], 1)[0])
-    assert abs(wrap_angle(course - math.radians(200))) < 1 * DEG
-
-
-def test_goal_pose_arrives_and_stops():
-    plant = RobotParams()
-    steer = Steering(plant, SteeringBounds(300.0, 1e-8, 1e-3))
-    ctl = HeadingController(steer, 0.1, goal_tolerance_m=5e-6)
-    ctl.set_goal_pose(-40e-6, 25e-6)
-    sim, log = run_loop(plant, ctl, 0.3, 400.0, steer.zero_forcing(1e-6))
-    out = log[-1][4]
-    assert out.status['arrived'] and out.status['mode'] == 'arrived'
-    assert out.forcing[:2] == (0.0, 0.0)
-    x, y, _ = sim.pose
-    assert math.hypot(x + 40e-6, y - 25e-6) <= 5e-6 * 1.05
-
-
-@pytest.mark.parametrize('goal_um, start_heading', [
-    ((-60.0, 0.0), 0.3),        # due west: a forcing axis
-    ((0.0, 50.0), 2.0),         # due north
-    ((40.0, 40.0), 0.3),        # a diagonal
-    ((100.0, -1.0), 2.0),       # 0.6 deg off an axis
-])
-def test_goal_pose_on_a_degenerate_bearing_is_reached_without_dithering(goal_um, start_heading):
-    """A goal straight along a course no forcing gives (a forcing axis or diagonal) is still
-    reached, about as fast as any other, with at most one half turn of the axis on the way:
-    aiming straight at it would flip the axis each time the robot drifts across the line (the
-    courses on either side need headings half a turn apart) and never arrive."""
-    plant = RobotParams()
-    steer = Steering(plant, SteeringBounds(300.0, 1e-8, 1e-3))
-    ctl = HeadingController(steer, 0.5, goal_tolerance_m=5e-6)
-    gx, gy = goal_um[0] * 1e-6, goal_um[1] * 1e-6
-    ctl.set_goal_pose(gx, gy)
-    sim, log = run_loop(plant, ctl, start_heading, 600.0, steer.zero_forcing(1e-6), dt=0.5)
-    arrived = [t for t, *_, out in log if out.status['arrived']]
-    assert arrived, f'not arrived in 600 s: {math.hypot(sim.pose[0] - gx, sim.pose[1] - gy)} m'
-    assert arrived[0] < 300.0
-    x, y, _ = sim.pose
-    assert math.hypot(x - gx, y - gy) <= 5e-6 * 1.05
-    phi0 = [out.status['phi0'] for *_, out in log if out.status.get('phi0') is not None]
-    flips = sum(abs(wrap_angle(b - a)) > 2.0 for a, b in zip(phi0, phi0[1:]))
-    assert flips <= 1
-    if abs(goal_um[0]) < 1e-9 or abs(goal_um[1] / goal_um[0]) in (0.0, 1.0):
-        assert any(out.status.get('tacking') for *_, out in log[:10])   # and says so
-
-
-def test_controller_rejects_non_finite_goals_and_keeps_the_current_one():
-    steer = Steering(RobotParams(), SteeringBounds(300.0, 1e-8, 1e-3))
-    ctl = HeadingController(steer, 0.1)
-    ctl.set_course_goal(0.5)
-    for bad in (math.nan, math.inf, -math.inf):
-        with pytest.raises(ValueError):
-            ctl.set_course_goal(bad)
-        with pytest.raises(ValueError):
-            ctl.set_heading_goal(bad)
-        with pytest.raises(ValueError):
-            ctl.set_goal_pose(bad, 0.0)
-    assert (ctl.goal_kind, ctl.goal_value) == ('course', 0.5)
-
-
-def test_status_before_pose_and_goal_publishes_nothing():
-    ctl = HeadingController(Steering(RobotParams(), SteeringBounds(300.0)), 0.1)
-    assert ctl.update(0.0).forcing is None
-    ctl.set_heading_goal(0.3)
-    out = ctl.update(0.1)
-    assert out.forcing is None and out.status['reason'] == 'no pose received yet'

@@ -1,19 +1,24 @@
 """ROS-free core of bd_ros: numpy/scipy only (never rclpy or message types).
 
-Modules: :mod:`params` (SI robot <-> the paper's groups), :mod:`forcing` (harmonics and
-correlations), :mod:`averaged` (averaged rates, rectilinear states), :mod:`full` (direct
-simulation), :mod:`steering` (Phi inversion), :mod:`simulator` (one robot stepped in SI time).
+Modules: :mod:`angles` (the angle convention), :mod:`params` (SI robot <-> the paper's groups),
+:mod:`forcing` (harmonics and correlations), :mod:`averaged` (averaged rates, rectilinear
+states, the regime), :mod:`full` (direct simulation), :mod:`simulator` (one robot stepped in SI
+time), :mod:`steering` (Phi inversion: goal -> forcing), :mod:`controller` (closed-loop heading
+controller).
 """
-from .averaged import (MeanRates, RectilinearState, averaged_rates, integrate_averaged,
-                       rectilinear_states, regime, wrap_angle)
+from .angles import angle_difference, wrap_angle
+from .averaged import (REGIMES, MeanRates, RectilinearState, averaged_rates, integrate_averaged,
+                       motion_regime, rectilinear_states)
+from .controller import ControlOutput, HeadingController
 from .forcing import Forcing, correlations
 from .full import FullModel
-from .params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams
-from .simulator import Prediction, Simulator
-from .steering import HeadingController, Steering, SteeringBounds, SteeringSolution
+from .params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams, finite_number
+from .simulator import MODELS, Prediction, Simulator
+from .steering import Steering, SteeringBounds, SteeringSolution
 
-__all__ = ['Dimensionless', 'RobotParams', 'G_SCALE', 'ModelValidityWarning', 'Forcing',
-           'correlations', 'averaged_rates', 'MeanRates', 'RectilinearState',
-           'rectilinear_states', 'regime', 'integrate_averaged', 'wrap_angle', 'FullModel',
-           'Simulator', 'Prediction', 'Steering', 'SteeringBounds', 'SteeringSolution',
-           'HeadingController']
+__all__ = ['wrap_angle', 'angle_difference', 'Dimensionless', 'RobotParams', 'G_SCALE',
+           'ModelValidityWarning', 'finite_number', 'Forcing', 'correlations',
+           'averaged_rates', 'MeanRates', 'RectilinearState', 'rectilinear_states', 'REGIMES',
+           'motion_regime', 'integrate_averaged', 'FullModel', 'MODELS', 'Simulator',
+           'Prediction', 'Steering', 'SteeringBounds', 'SteeringSolution', 'HeadingController',
+           'ControlOutput']

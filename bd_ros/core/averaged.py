@@ -19,27 +19,24 @@ cheap exact evaluation.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Iterable
 
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from .angles import wrap_angle
 from .forcing import Forcing, correlations
 from .params import Dimensionless
 
-__all__ = ['VARIANTS', 'averaged_rates', 'MeanRates', 'RectilinearState', 'rectilinear_states',
-           'regime', 'integrate_averaged', 'wrap_angle', 'spring_elliptic_Phi',
+__all__ = ['VARIANTS', 'REGIMES', 'averaged_rates', 'MeanRates', 'RectilinearState',
+           'rectilinear_states', 'motion_regime', 'integrate_averaged', 'spring_elliptic_Phi',
            'spring_elliptic_headings', 'rod_elliptic_sin_phi0']
 
 VARIANTS = ('averaged', 'printed')
-
-
-def wrap_angle(a):
-    """Wrap to ``(-pi, pi]``."""
-    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
-    w = np.where(w == -np.pi, np.pi, w)
-    return float(w) if np.ndim(w) == 0 else w
+#: What the averaged model predicts for a forcing (see :func:`motion_regime`).
+REGIMES = ('straight', 'rotating', 'still')
 
 
 def _check_variant(variant: str) -> str:
@@ -83,6 +80,11 @@ def averaged_rates(p: Dimensionless, f: Forcing, phi, variant: str = 'averaged')
 class RectilinearState:
     """A straight-line state: ``dphi/dt = 0`` at ``heading``.
 
+    The fields are the averaged model's dimensionless values (lengths in rest lengths ``L``,
+    time in ``1/omega``). :meth:`in_si` returns the same state carrying the robot's scales,
+    whose ``*_rad``, ``*_m_s`` and ``*_s`` properties are then SI values; on a state without
+    scales they raise ``ValueError``.
+
     Attributes
     ----------
     heading : float
@@ -93,12 +95,16 @@ class RectilinearState:
         Drift velocity ``dX/dt`` (dimensionless), perpendicular to the axis.
     slope : float
         ``d(dphi/dt)/dphi`` at ``heading`` (the linearised rate; 1/|slope| is the time constant).
+    velocity_scale_m_s, time_scale_s : float or None
+        ``L omega`` and ``1/omega`` of the robot (``None``: dimensionless only).
     """
 
     heading: float
     stable: bool
     velocity: tuple[float, float]
     slope: float
+    velocity_scale_m_s: float | None = None
+    time_scale_s: float | None = None
 
     @property
     def speed(self) -> float:
@@ -113,6 +119,40 @@ class RectilinearState:
     def time_constant(self) -> float:
         """Linear time constant ``1/|slope|`` of the approach to (or departure from) it."""
         return math.inf if self.slope == 0 else 1.0 / abs(self.slope)
+
+    def in_si(self, velocity_scale_m_s: float, time_scale_s: float) -> 'RectilinearState':
+        """The same state carrying the scales ``L omega`` [m/s] and ``1/omega`` [s]."""
+        return replace(self, velocity_scale_m_s=float(velocity_scale_m_s),
+                       time_scale_s=float(time_scale_s))
+
+    def _scales(self) -> tuple[float, float]:
+        if self.velocity_scale_m_s is None or self.time_scale_s is None:
+            raise ValueError('a dimensionless rectilinear state has no SI values: use in_si()')
+        return self.velocity_scale_m_s, self.time_scale_s
+
+    @property
+    def heading_rad(self) -> float:
+        self._scales()
+        return self.heading
+
+    @property
+    def course_rad(self) -> float:
+        self._scales()
+        return self.course
+
+    @property
+    def velocity_m_s(self) -> tuple[float, float]:
+        v = self._scales()[0]
+        return float(self.velocity[0]) * v, float(self.velocity[1]) * v
+
+    @property
+    def speed_m_s(self) -> float:
+        return self.speed * self._scales()[0]
+
+    @property
+    def time_constant_s(self) -> float:
+        """Linear time constant [s] (``inf`` where the slope is zero)."""
+        return self.time_constant * self._scales()[1]
 
 
 def _trig_projection(n: int) -> np.ndarray:
@@ -189,7 +229,8 @@ class MeanRates:
         """Advance the state by ``dt`` with classical RK4 sub-steps.
 
         Sub-steps are small enough that the heading turns, and the linearised rate changes it,
-        by at most ``max_turn`` rad per sub-step (local error ~ max_turn^5).
+        by at most ``max_turn`` rad per sub-step (local error ~ max_turn^5). The heading is
+        continued, not wrapped: wrap what is reported (:func:`~bd_ros.core.angles.wrap_angle`).
         """
         if dt == 0.0 or self.is_zero:
             return x, y, phi
@@ -204,7 +245,7 @@ class MeanRates:
             x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
             y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
             phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        return x, y, math.remainder(phi, 2 * math.pi)
+        return x, y, phi
 
     def rectilinear_states(self) -> list[RectilinearState]:
         """All headings with ``dphi/dt = 0`` in ``(-pi, pi]``, sorted by heading."""
@@ -241,17 +282,29 @@ def rectilinear_states(p: Dimensionless, f: Forcing, variant: str = 'averaged'
     """All rectilinear states of the averaged model, with stability and velocity.
 
     An empty list means no straight motion exists: the robot rotates (rotation regime), or the
-    forcing is zero. See :func:`regime`.
+    forcing is zero. See :func:`motion_regime`.
     """
     return MeanRates(p, f, variant).rectilinear_states()
 
 
-def regime(p: Dimensionless, f: Forcing, variant: str = 'averaged') -> str:
-    """``'straight'`` (a stable rectilinear state exists), ``'rotating'`` or ``'still'``."""
-    rates = MeanRates(p, f, variant)
+def motion_regime(rates: MeanRates, states: Iterable[RectilinearState] | None = None) -> str:
+    """What the averaged model predicts: one of :data:`REGIMES`.
+
+    ``'still'`` when the rates vanish (no forcing), ``'straight'`` when a stable rectilinear
+    state exists, ``'rotating'`` otherwise.
+
+    Parameters
+    ----------
+    rates : MeanRates
+        The robot and forcing (and variant).
+    states : iterable of RectilinearState, optional
+        ``rates.rectilinear_states()`` if already computed (SI or not); computed when omitted.
+    """
     if rates.is_zero:
         return 'still'
-    return 'straight' if any(s.stable for s in rates.rectilinear_states()) else 'rotating'
+    if states is None:
+        states = rates.rectilinear_states()
+    return 'straight' if any(s.stable for s in states) else 'rotating'
 
 
 def integrate_averaged(p: Dimensionless, f: Forcing, state0, t_end: float, t_eval=None,

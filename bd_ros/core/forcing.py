@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .params import Dimensionless
+from .params import Dimensionless, finite_number
 
 __all__ = ['Forcing', 'correlations', 'spring_lt_harmonics']
 
@@ -77,9 +77,8 @@ class Forcing:
     def elliptic(cls, a: float, b: float, lt: Mapping[int, complex] | None = None
                  ) -> 'Forcing':
         """The paper's example ``g = (-a sin t, b cos t)`` (eq. example)."""
-        for name, v in (('a', a), ('b', b)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f'forcing amplitude {name} must be a finite number, got {v!r}')
+        a = finite_number('forcing amplitude a', a)
+        b = finite_number('forcing amplitude b', b)
         if lt is None:      # the common case, built directly (a node does it per command)
             return cls(_ORDER_1.copy(), np.array([1j * a]), np.array([complex(b)]),
                        np.array([-1j]))

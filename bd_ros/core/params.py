@@ -29,13 +29,11 @@ class ModelValidityWarning(UserWarning):
 
 def finite_number(name: str, value: Any) -> float:
     """``value`` as a float; ``ValueError`` naming ``name`` unless it is a finite real number
-    (a bool is not a number here)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'{name} must be finite, got {value!r}')
-    return value
+    (a bool is not a number here). The one finite-number check of the core."""
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value)):
+        raise ValueError(f'{name} must be a finite number, got {value!r}')
+    return float(value)
 
 
 def _positive(name: str, value: float) -> float:

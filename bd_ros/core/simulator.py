@@ -17,44 +17,38 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .averaged import MeanRates, RectilinearState
+from .angles import wrap_angle
+from .averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
 from .forcing import Forcing
 from .full import FullModel
-from .params import Dimensionless, RobotParams
+from .params import Dimensionless, RobotParams, finite_number
 
-__all__ = ['MODELS', 'Simulator', 'Prediction', 'StateSI', 'mean_rates_si']
+__all__ = ['MODELS', 'Simulator', 'Prediction', 'mean_rates_si']
 
-MODELS = ('averaged', 'printed', 'full')
-
-
-@dataclass(frozen=True)
-class StateSI:
-    """A rectilinear state in SI units."""
-
-    heading_rad: float
-    stable: bool
-    velocity_m_s: tuple[float, float]
-    time_constant_s: float
-
-    @property
-    def speed_m_s(self) -> float:
-        return math.hypot(*self.velocity_m_s)
-
-    @property
-    def course_rad(self) -> float:
-        return math.atan2(self.velocity_m_s[1], self.velocity_m_s[0])
+#: The models a simulation can run: the averaged variants and the full equations.
+MODELS = VARIANTS + ('full',)
 
 
 @dataclass(frozen=True)
 class Prediction:
-    """What the averaged model predicts for the current forcing."""
+    """What the averaged model predicts for the current forcing.
 
-    regime: str                     # 'straight', 'rotating' or 'still'
-    states: tuple[StateSI, ...]     # all rectilinear states
+    Attributes
+    ----------
+    regime : {'straight', 'rotating', 'still'}
+        See :func:`~bd_ros.core.averaged.motion_regime`.
+    states : tuple of RectilinearState
+        All rectilinear states, carrying the robot's SI scales.
+    validity_problems : tuple of str
+        Small parameters that are not small (empty: the averaged model holds).
+    """
+
+    regime: str
+    states: tuple[RectilinearState, ...]
     validity_problems: tuple[str, ...]
 
     @property
-    def stable_states(self) -> tuple[StateSI, ...]:
+    def stable_states(self) -> tuple[RectilinearState, ...]:
         return tuple(s for s in self.states if s.stable)
 
 
@@ -105,8 +99,7 @@ class Simulator:
             return self._checked[1]
         for name, v in (('a', a), ('b', b), ('stiffness' if self.robot.robot_type == 'spring'
                                             else 'rod amplitude', third)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f'forcing {name} must be a finite number, got {v!r}')
+            finite_number(f'forcing {name}', v)
         if self.robot.robot_type == 'spring':
             if third < 0:
                 raise ValueError(f'stiffness must be >= 0 N/m, got {third!r}')
@@ -140,14 +133,13 @@ class Simulator:
     def _check_pose(pose) -> tuple[float, float, float]:
         if len(pose) != 3:
             raise ValueError('pose must be (x_m, y_m, heading_rad)')
-        for name, v in zip(('x', 'y', 'heading'), pose):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f'pose {name} must be a finite number, got {v!r}')
-        return float(pose[0]), float(pose[1]), float(pose[2])
+        x, y, heading = (finite_number(f'pose {name}', v)
+                         for name, v in zip(('x', 'y', 'heading'), pose))
+        return x, y, heading
 
     def _set_pose_dimless(self, x_m: float, y_m: float, heading: float) -> None:
         self._x, self._y = x_m / self._L, y_m / self._L
-        self._phi = math.remainder(heading, 2 * math.pi)
+        self._phi = wrap_angle(heading)
 
     def set_pose(self, x_m: float, y_m: float, heading_rad: float) -> None:
         """Place the robot (the full model restarts at rest length there)."""
@@ -171,7 +163,8 @@ class Simulator:
             r = self._integrator
             r.advance_to(self.tau + dtau)
             self._x, self._y = float(r.y[0]), float(r.y[1])
-            # Keep the integrator's heading continuous; wrap only what is reported.
+            # The heading stays continuous, as in the averaged models; only what is reported
+            # is wrapped.
             self._phi = float(r.y[2])
         else:
             self._x, self._y, self._phi = self._rates.step(self._x, self._y, self._phi, dtau)
@@ -185,7 +178,7 @@ class Simulator:
     @property
     def pose(self) -> tuple[float, float, float]:
         """``(x_m, y_m, heading_rad)``: centre of reaction and axis angle in ``(-pi, pi]``."""
-        return self._x * self._L, self._y * self._L, math.remainder(self._phi, 2 * math.pi)
+        return self._x * self._L, self._y * self._L, wrap_angle(self._phi)
 
     def _rates_dimless(self) -> tuple[float, float, float]:
         if self.model == 'full':
@@ -229,19 +222,10 @@ class Simulator:
         """Regime, rectilinear states (SI) and validity problems for the current forcing."""
         rates = self._rates
         V, om = self.robot.velocity_scale_m_s, self.robot.omega_rad_s
-        states = tuple(_state_si(s, V, om) for s in rates.rectilinear_states())
-        if rates.is_zero:
-            regime = 'still'
-        else:
-            regime = 'straight' if any(s.stable for s in states) else 'rotating'
+        states = tuple(s.in_si(V, 1.0 / om) for s in rates.rectilinear_states())
+        regime = motion_regime(rates, states)
         problems = tuple(self.params.validity_problems(self.forcing.g_max))
         return Prediction(regime, states, problems)
-
-
-def _state_si(s: RectilinearState, V: float, om: float) -> StateSI:
-    return StateSI(heading_rad=s.heading, stable=bool(s.stable),
-                   velocity_m_s=(float(s.velocity[0]) * V, float(s.velocity[1]) * V),
-                   time_constant_s=s.time_constant / om)
 
 
 def mean_rates_si(robot: RobotParams, p: Dimensionless, f: Forcing, heading: float,

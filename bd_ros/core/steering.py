@@ -1,42 +1,11 @@
-"""Steering by the forcing: invert the straight-line states, and close the loop on the pose.
+"""Steering by the forcing: invert the straight-line states of the corrected averaged model.
 
-Two parts, both ROS-free:
-
-* :class:`Steering` inverts the corrected averaged model (physics.md sections 3-4): given a wanted
-  heading or course and bounds on the forcing, it chooses the elliptic forcing ``(a, b, third)``
-  whose **stable** straight-line state gives it, and reports what that state is (heading
-  ``phi0``, ``Phi``, course, speed, time constant) and whether the goal was feasible.
-* :class:`HeadingController` uses it for feedforward and corrects from the measured pose, so that
-  it converges when the plant is not its model (full equations, parameters off by 20%).
-
-Physics used (elliptic forcing ``g = (-a sin t, b cos t)``, physics.md section 4):
-
-Spring robot. The mean rotation rate is, with ``d = a^2 - b^2``,
-``dphi/dt = C(K) (d sin 2phi + 2abK)``, ``C(K) = eps^2 gamma^2 K / (4 (1 + K^2))``, so
-``sin 2phi0 = Phi = -2abK/d``, stable where ``K d cos 2phi0 < 0``, travelling along
-``sign(mu a b) sigma(phi0)`` at ``eps^2 |mu gamma a b| / 2``. Writing ``(a, b) = r (cos th,
-sin th)``, a stable state at ``phi0`` needs ``(cos 2th, sin 2th) ~ sign(cos 2phi0) (-K, sin
-2phi0)``: only the ratio ``b/a`` and ``K`` set the heading, ``|ab|`` sets the speed, and
-``sign(ab) = sign(sin 4phi0)``. Hence the side of travel is **fixed by the heading**
-(course ``= phi0 + sign(mu) sign(sin 4 phi0) pi/2``) and a course fixes the heading uniquely;
-``phi0`` and ``phi0 + pi`` are both stable for the same forcing and travel opposite ways, so a
-course reversal is a half turn of the axis. Degenerate goals: headings on the forcing axes
-(``sin 2phi0 = 0``) need ``ab = 0`` (no propulsion); headings on the diagonals
-(``cos 2phi0 = 0``) are only marginally stable.
-
-Rod robot (``l = L + A sin wt``): ``dphi/dt = eps^2 gamma (a/2) (sin phi + gamma b)``, so
-``sin phi0 = Phi = -gamma b``, stable where ``a cos phi0 < 0`` (one stable heading per forcing:
-the rate has period 2 pi), velocity as for the spring; ``sign(ab) = sign(sin 2 phi0)``, so
-again the heading fixes the side and a course the heading. ``|b| <= max_amplitude`` limits the
-headings to ``|sin phi0| <= gamma max_amplitude``. The rod amplitude is the robot's configured
-one (the third command entry is not steered).
-
-Speed preference. ``set``: the wanted ``|ab|``, and the largest stiffness the amplitude bound
-allows (the convergence rate grows with ``K`` at fixed ``|ab|``). ``fastest``: amplitudes at the
-bound and the stiffness that maximises speed x convergence rate. The literal maximum speed
-(``K -> 0``, ``a -> b``) has an unbounded time constant, so it is never chosen: beyond this
-optimum every gain in speed costs more in convergence. A ``set`` speed above it is reported as
-infeasible and the ``fastest`` state commanded.
+:class:`Steering` takes a wanted heading or course and bounds on the forcing, chooses the
+elliptic forcing ``(a, b, third)`` whose **stable** straight-line state gives it, and reports
+that state (heading ``phi0``, ``Phi``, course, speed, time constant) and whether the goal was
+feasible; :meth:`Steering.rate_forcing` gives a forcing for a wanted rotation rate, for the
+closed loop of :mod:`bd_ros.core.controller`. The closed forms it inverts, the degenerate goals
+and the speed preference are derived in docs/model.md, sec. 6.
 """
 from __future__ import annotations
 
@@ -47,19 +16,16 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .averaged import MeanRates, wrap_angle
-from .forcing import Forcing
+from .angles import wrap_angle
 from .params import RobotParams, finite_number
 
-__all__ = ['SPEED_MODES', 'ARRIVAL_ACTIONS', 'SteeringBounds', 'SteeringSolution', 'Steering',
-           'HeadingController', 'ControlOutput']
+__all__ = ['SPEED_MODES', 'SteeringBounds', 'SteeringSolution', 'Steering']
 
 SPEED_MODES = ('fastest', 'set')
-ARRIVAL_ACTIONS = ('zero_forcing', 'hold')
 
-#: Default distance (rad) kept from degenerate headings (forcing axes and diagonals, see the
-#: module docstring); a goal closer than this is infeasible and the nearest heading this far
-#: from it is commanded.
+#: Default distance (rad) kept from degenerate headings (forcing axes and diagonals,
+#: docs/model.md, sec. 6); a goal closer than this is infeasible and the nearest heading this
+#: far from it is commanded.
 DEFAULT_MARGIN_RAD = math.radians(0.5)
 #: Relative slack when checking a computed forcing against its bounds (rounding only).
 _BOUND_SLACK = 1e-12
@@ -262,15 +228,6 @@ class Steering:
         # sign(ab) = sign(sin 4 phi0) = sign(sin 4c): phi0 = c - sign(mu sin 4c) pi/2.
         return wrap_angle(course - 0.5 * math.pi * mu * _sign(math.sin(4 * course)))
 
-    def stable_states(self, forcing) -> list:
-        """Stable straight-line states of ``forcing`` from the core's general computation
-        (:class:`~bd_ros.core.averaged.MeanRates`), dimensionless."""
-        a, b, third = forcing
-        p = (self.robot.dimensionless(rod_amplitude_m=third) if self.is_rod
-             else self.robot.dimensionless(stiffness_n_m=third))
-        return [s for s in MeanRates(p, Forcing.elliptic(float(a), float(b))).rectilinear_states()
-                if s.stable]
-
     # ------------------------------------------------------------------ bounds
     def safe(self, forcing) -> tuple[float, float, float]:
         """``forcing`` clipped into the bounds; a non-finite one becomes zero forcing.
@@ -303,7 +260,7 @@ class Steering:
         """The forcing whose stable state has heading ``heading_rad``.
 
         ``travel_side`` (+1, -1, or 0 for either) is checked, not chosen: the side is fixed by
-        the heading (module docstring); a mismatch is reported as infeasible and the heading
+        the heading (docs/model.md, sec. 6); a mismatch is reported as infeasible and the heading
         kept. ``current_heading`` breaks ties when a degenerate goal has two nearest
         achievable headings.
         """
@@ -419,7 +376,7 @@ class Steering:
                                f'{P_fast * self._speed_coef:.3g} m/s; commanding that')
                 K, r, th = K_fast, r_fast, th_fast
             else:
-                # Largest K whose ellipse with |ab| = P fits the box (module docstring).
+                # Largest K whose ellipse with |ab| = P fits the box (docs/model.md, sec. 6).
                 R = A * A / P
                 K = min(self._Kmax, abs(s) * (R * R - 1) / (2 * R))
                 K = max(K, K_fast)
@@ -448,7 +405,7 @@ class Steering:
     @staticmethod
     def _theta(s: float, c: float, K: float) -> float:
         """Ellipse angle of the stable state at ``sin 2phi0 = s``, ``cos 2phi0 = c``:
-        ``(cos 2th, sin 2th) ~ sign(c) (-K, s)`` (module docstring)."""
+        ``(cos 2th, sin 2th) ~ sign(c) (-K, s)`` (docs/model.md, sec. 6)."""
         sg = 1.0 if c >= 0 else -1.0
         return 0.5 * math.atan2(sg * s, -sg * K)
 
@@ -606,506 +563,3 @@ class Steering:
 
 def _join(*parts: str) -> str:
     return '; '.join(p for p in parts if p)
-
-
-# ====================================================================== closed loop
-
-class _PoseBuffer:
-    """Recent poses ``(t, x, y, yaw)`` (yaw unwrapped), as rows of an array, for window fits."""
-
-    def __init__(self, horizon_s: float):
-        self.horizon = horizon_s
-        self.clear()
-
-    def clear(self):
-        self.rows: list[tuple[float, float, float, float]] = []
-        self.head = 0
-
-    def __len__(self):
-        return len(self.rows) - self.head
-
-    def append(self, t, x, y, yaw):
-        self.rows.append((t, x, y, yaw))
-        while self.head < len(self.rows) and self.rows[self.head][0] < t - self.horizon:
-            self.head += 1
-        if self.head > 1024 and self.head > len(self.rows) // 2:
-            self.rows = self.rows[self.head:]
-            self.head = 0
-
-    @property
-    def last(self):
-        return self.rows[-1]
-
-    def times(self, n: int) -> list[float]:
-        return [r[0] for r in self.rows[max(self.head, len(self.rows) - n):]]
-
-    def last_rows(self, n: int) -> np.ndarray:
-        """The last ``n`` rows (fewer if there are not so many), shape ``(m, 4)``."""
-        return np.array(self.rows[max(self.head, len(self.rows) - n):], dtype=float)
-
-    def rows_since(self, t_start: float) -> np.ndarray:
-        lo, hi = self.head, len(self.rows)
-        while lo < hi:                          # bisect on time
-            mid = (lo + hi) // 2
-            if self.rows[mid][0] < t_start:
-                lo = mid + 1
-            else:
-                hi = mid
-        return np.array(self.rows[lo:], dtype=float)
-
-
-def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
-                ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Mean trend of ``values`` (shape ``(m, k)``) sampled at times ``t``: least squares on
-    ``1, t`` and the first two harmonics of the forcing frequency ``omega``, so that the full
-    model's fast wobble is fitted out whatever the sample times. Returns the trend's value at
-    ``t_eval`` and its slope (each shape ``(k,)``), or ``None`` with fewer than two samples.
-
-    When the sample phases do not spread over the forcing period (poses in step with it) the
-    wobble cannot be told from the mean and the harmonics are left out.
-    """
-    m = len(t)
-    if m < 2 or t[-1] - t[0] <= 0:
-        return None
-    tt = t - t_eval
-    cols = [np.ones(m), tt]
-    if m >= _WOBBLE_MIN_SAMPLES:
-        for j in (1, 2):
-            ph = np.exp(1j * j * omega * t)
-            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
-                cols += [ph.real, ph.imag]
-    A = np.column_stack(cols)
-    coef, *_ = np.linalg.lstsq(A, values, rcond=None)
-    return coef[0], coef[1]
-
-
-#: Samples needed before the wobble harmonics are fitted, and the largest resultant length of
-#: the sample phases (1: all in step) at which a harmonic is still fitted.
-_WOBBLE_MIN_SAMPLES = 10
-_WOBBLE_PHASE_SPREAD = 0.7
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """One control update: the forcing to publish (``None``: publish nothing) and the status."""
-
-    forcing: tuple[float, float, float] | None
-    status: dict[str, Any]
-
-
-class HeadingController:
-    """Feedforward from :class:`Steering` plus feedback on the measured pose.
-
-    Heading loop: a rate command ``dphi/dt = -k (e + z / T_i)``, with ``e`` the measured heading
-    minus the target and ``z`` its integral, realised with :meth:`Steering.rate_forcing`
-    (which gives the feedforward forcing itself at ``e = 0``). ``k`` is GAIN times the faster of
-    the chosen state's own convergence rate and its rotation authority, so the loop converges
-    faster than the open-loop state and does not rely on that state being stable (diagonal
-    headings, a mismatched model). The rate is capped at MAX_TURN_PER_PERIOD_RAD per control
-    period (a loop that sees the heading a period late cannot stop a faster turn) and ``k`` at
-    0.2 per period. The integral removes the offset a mismatched model leaves; it integrates
-    only while the loop is *stalled* (the heading closes on the target at less than
-    INTEGRAL_STALL of the rate asked for), so a transient does not wind it up.
-
-    Measurements: the heading is the trend of the yaw over a window of a few forcing periods,
-    fitted by least squares together with the first two harmonics of the forcing frequency
-    (which removes the full model's fast wobble for any sample times, and has no lag at the
-    last pose); the course is the direction of the same kind of trend of the positions over a
-    longer window. For course goals the heading
-    target is trimmed by the measured angle between travel and the mean axis (zero in the
-    averaged model; the full model travels within ~0.15 deg of perpendicular), taken only from
-    windows in which the heading stayed settled.
-
-    Works when there are ~25 or more control periods per time constant of the chosen state
-    (the default robot at the default 10 Hz has ~100); a reversal takes about
-    ``pi / min(plant turning rate, MAX_TURN_PER_PERIOD_RAD / period)``.
-
-    Parameters
-    ----------
-    steering : Steering
-    control_period_s : float
-        Time between :meth:`update` calls (limits the gain for discrete-time stability).
-    heading_tolerance_rad, course_tolerance_rad, goal_tolerance_m : float
-    travel_side : {-1, 0, 1}
-        Checked for heading goals (see :meth:`Steering.for_heading`).
-    arrival_action : {'zero_forcing', 'hold'}
-        On reaching a goal pose: zero forcing (stop), or keep the last forcing.
-    feedback : bool
-        ``False``: feedforward only (for comparison).
-    """
-
-    #: Loop gain relative to the faster of the state's rate and its rotation authority.
-    GAIN = 3.0
-    #: Integral time in units of 1/k, and the largest error (rad) at which it integrates
-    #: (also at most the loop's linear range, authority / k).
-    INTEGRAL_TIME = 2.0
-    INTEGRAL_BAND_RAD = 0.5
-    #: The loop counts as stalled when the heading closes on the target at less than this
-    #: fraction of the rate the proportional term asks for.
-    INTEGRAL_STALL = 0.5
-    #: Heading window: at least this many forcing periods and pose samples (see
-    #: heading_window_samples).
-    HEADING_WINDOW_PERIODS = 2
-    HEADING_WINDOW_SAMPLES = 3
-    #: Course window, in closed-loop time constants (clamped to [COURSE_WINDOW_MIN_PERIODS
-    #: forcing periods, COURSE_WINDOW_MAX_S]).
-    COURSE_WINDOW_TAU = 1.0
-    COURSE_WINDOW_MIN_PERIODS = 40
-    COURSE_WINDOW_MAX_S = 60.0
-    #: Beyond this heading error (rad) a turn keeps its direction (see _heading_error).
-    TURN_COMMIT_RAD = math.radians(150.0)
-    #: Largest heading change commanded per control period (rad).
-    MAX_TURN_PER_PERIOD_RAD = 0.16
-    #: Largest heading trim (rad) the measured course may ask for.
-    COURSE_TRIM_MAX_RAD = math.radians(5.0)
-    #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
-    #: tacking (see _pose_course).
-    NO_GO_RAD = math.radians(5.0)
-
-    def __init__(self, steering: Steering, control_period_s: float,
-                 heading_tolerance_rad: float = math.radians(1.0),
-                 course_tolerance_rad: float = math.radians(1.0),
-                 goal_tolerance_m: float = 20e-6, travel_side: int = 0,
-                 arrival_action: str = 'zero_forcing', feedback: bool = True):
-        if finite_number('control_period_s', control_period_s) <= 0:
-            raise ValueError(f'control_period_s must be positive, got {control_period_s!r}')
-        for name, v in (('heading_tolerance_rad', heading_tolerance_rad),
-                        ('course_tolerance_rad', course_tolerance_rad),
-                        ('goal_tolerance_m', goal_tolerance_m)):
-            if finite_number(name, v) < 0:
-                raise ValueError(f'{name} must be >= 0, got {v!r}')
-        if travel_side not in (-1, 0, 1):
-            raise ValueError(f'travel_side must be -1, 0 or 1, got {travel_side!r}')
-        if arrival_action not in ARRIVAL_ACTIONS:
-            raise ValueError(f"arrival_action must be one of {', '.join(ARRIVAL_ACTIONS)}, "
-                             f'got {arrival_action!r}')
-        self.steering = steering
-        self.dt = float(control_period_s)
-        self.heading_tol, self.course_tol = heading_tolerance_rad, course_tolerance_rad
-        self.goal_tol = goal_tolerance_m
-        self.travel_side, self.arrival_action = travel_side, arrival_action
-        self.feedback = feedback
-        self.period_s = 2 * math.pi / steering.robot.omega_rad_s
-        self.goal_kind: str | None = None
-        self.goal_value: Any = None
-        self._dt_measured = self.dt
-        self._samples = _PoseBuffer(self.COURSE_WINDOW_MAX_S)
-        self._omega = steering.robot.omega_rad_s
-        self._last_yaw: float | None = None
-        self._reset_loop()
-        self.last_forcing: tuple[float, float, float] | None = None
-
-    # ------------------------------------------------------------------ goals
-    def _reset_loop(self):
-        self._z = 0.0
-        self._turn_sign: int | None = None
-        self._settled_since: float | None = None
-        self._trim = 0.0
-        self._t_prev: float | None = None
-        self.arrived = False
-        self._solution: SteeringSolution | None = None
-        self._solution_key = None
-        self._tack: tuple[float, int] | None = None   # goal pose: (degenerate course, side)
-
-    def set_heading_goal(self, heading_rad: float) -> None:
-        """New heading goal; raises ``ValueError`` (goal unchanged) if not finite."""
-        h = finite_number('heading goal', heading_rad)
-        self.goal_kind, self.goal_value = 'heading', wrap_angle(h)
-        self._reset_loop()
-
-    def set_course_goal(self, course_rad: float) -> None:
-        c = finite_number('course goal', course_rad)
-        self.goal_kind, self.goal_value = 'course', wrap_angle(c)
-        self._reset_loop()
-
-    def set_goal_pose(self, x_m: float, y_m: float) -> None:
-        x, y = finite_number('goal x', x_m), finite_number('goal y', y_m)
-        self.goal_kind, self.goal_value = 'pose', (x, y)
-        self._reset_loop()
-
-    def carry_over(self, old: 'HeadingController') -> None:
-        """Take the goal, the measured poses and the last command of ``old`` (its parameters
-        changed at run time; the loop state restarts)."""
-        self._samples, self._last_yaw = old._samples, old._last_yaw
-        self.goal_kind, self.goal_value = old.goal_kind, old.goal_value
-        self.last_forcing = old.last_forcing
-        self._reset_loop()
-        self.arrived = old.arrived
-
-    def clear_goal(self) -> None:
-        self.goal_kind, self.goal_value = None, None
-        self._reset_loop()
-
-    # ------------------------------------------------------------------ measurements
-    def add_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
-        """A measured pose at time ``t_s`` (yaw unwrapped here); non-finite ones are dropped."""
-        if not all(math.isfinite(v) for v in (t_s, x_m, y_m, yaw_rad)):
-            return
-        if len(self._samples) and t_s < self._samples.last[0]:
-            self._samples.clear()       # time went backwards (replay, reset): start afresh
-            self._last_yaw = None
-        if self._last_yaw is not None:
-            yaw_rad = self._last_yaw + math.remainder(yaw_rad - self._last_yaw, 2 * math.pi)
-        self._last_yaw = yaw_rad
-        self._samples.append(t_s, x_m, y_m, yaw_rad)
-
-    def _sample_interval(self) -> float | None:
-        """Median interval of the recent poses (robust to a dropped one)."""
-        t = self._samples.times(17)
-        return float(np.median(np.diff(t))) if len(t) >= 2 else None
-
-    def heading_window_samples(self) -> int:
-        """Poses in the heading window: enough to span HEADING_WINDOW_PERIODS forcing periods,
-        at least HEADING_WINDOW_SAMPLES, and enough to fit the wobble out when the pose rate
-        resolves it (see :func:`_wobble_fit`)."""
-        interval = self._sample_interval()
-        if not interval or interval <= 0:
-            return self.HEADING_WINDOW_SAMPLES
-        n = max(self.HEADING_WINDOW_SAMPLES,
-                math.ceil(self.HEADING_WINDOW_PERIODS * self.period_s / interval - 1e-9))
-        # Poses at phases spread over the forcing period see the wobble, and enough of them
-        # fit it out (whether or not the pose rate resolves it: the frequency is known).
-        m = _WOBBLE_MIN_SAMPLES + 2
-        t = np.array(self._samples.times(m))
-        if len(t) == m and abs(np.exp(1j * self._omega * t).mean()) < _WOBBLE_PHASE_SPREAD:
-            n = max(n, m)
-        return n
-
-    def measured_heading(self) -> tuple[float, float | None] | None:
-        """``(heading, rate)``: the mean trend of the (unwrapped) yaw over the heading window,
-        at the last pose, and its slope (``None`` from a single pose)."""
-        buf = self._samples
-        if not len(buf):
-            return None
-        rows = buf.last_rows(self.heading_window_samples())
-        fit = _wobble_fit(rows[:, 0], rows[:, 3:4], self._omega, rows[-1, 0])
-        if fit is None:
-            return float(rows[-1, 3]), None
-        return float(fit[0][0]), float(fit[1][0])
-
-    def measured_course(self, span_s: float) -> tuple[float, float] | None:
-        """``(course, speed)``: direction and size of the mean velocity over the last
-        ``span_s`` (trend fit of the positions, wobble fitted out); ``None`` until the window
-        is (nearly) full."""
-        fit = self._course_fit(span_s)
-        if fit is None:
-            return None
-        vx, vy = fit[1][0], fit[1][1]
-        if vx == 0.0 and vy == 0.0:
-            return None
-        return math.atan2(vy, vx), math.hypot(vx, vy)
-
-    def _course_fit(self, span_s: float):
-        buf = self._samples
-        if not len(buf):
-            return None
-        rows = buf.rows_since(buf.last[0] - span_s)
-        if len(rows) < 3 or rows[-1, 0] - rows[0, 0] < 0.8 * span_s:
-            return None
-        t_mid = 0.5 * (rows[0, 0] + rows[-1, 0])
-        return _wobble_fit(rows[:, 0], rows[:, 1:4], self._omega, t_mid)
-
-    def measured_course_bias(self, span_s: float, side: int) -> float | None:
-        """Measured course minus (mean yaw + side * pi/2) over the same window."""
-        fit = self._course_fit(span_s)
-        if fit is None or (fit[1][0] == 0.0 and fit[1][1] == 0.0):
-            return None
-        course = math.atan2(fit[1][1], fit[1][0])
-        return wrap_angle(course - fit[0][2] - side * math.pi / 2)
-
-    # ------------------------------------------------------------------ the loop
-    def _solve(self, phi: float | None) -> SteeringSolution:
-        kind, value = self.goal_kind, self.goal_value
-        if kind == 'heading':
-            key = ('heading', value)
-            if key != self._solution_key:
-                self._solution = self.steering.for_heading(value, self.travel_side, phi)
-        else:
-            c = value if kind == 'course' else None
-            if kind == 'pose':
-                x, y = self._samples.last[1:3]
-                c = self._pose_course(math.atan2(value[1] - y, value[0] - x), phi)
-            key = ('course', round(c, 6))
-            if key != self._solution_key:
-                self._solution = self.steering.for_course(c, phi)
-        self._solution_key = key
-        return self._solution
-
-    def _pose_course(self, bearing: float, phi: float | None) -> float:
-        """The course to steer for a goal pose at ``bearing`` from the robot.
-
-        Straight at the goal, unless the bearing is within NO_GO_RAD of a degenerate course
-        (a multiple of pi/4, pi/2 for the rod: see :meth:`Steering.for_course`). Those
-        cannot be travelled, and the courses on either side of one need headings half a turn
-        apart, so aiming straight at such a goal makes the robot flip its axis every time it
-        drifts across the line, and never arrive. Instead it tacks: it travels the middle of
-        the feasible sector on the side whose heading is nearer its axis until the goal lies
-        in the middle of the sector on the other side (one half turn), or back out of the
-        cone on its own side; then straight at the goal again.
-        """
-        step = math.pi / 2 if self.steering.is_rod else math.pi / 4
-        if self._tack is not None:
-            line, side = self._tack
-            off = side * wrap_angle(bearing - line)
-            if -0.5 * step <= off <= self.NO_GO_RAD:
-                return wrap_angle(line + side * 0.5 * step)
-            self._tack = None
-        line = step * round(bearing / step)
-        if abs(wrap_angle(bearing - line)) >= self.NO_GO_RAD:
-            return bearing
-        options = (1, -1)
-        if phi is not None:
-            options = sorted(options, key=lambda sd: (round(abs(wrap_angle(
-                self.steering.heading_for_course(line + sd * 0.5 * step) - phi)), 9),
-                abs(wrap_angle(line + sd * 0.5 * step - bearing))))
-        self._tack = (line, options[0])
-        return wrap_angle(line + options[0] * 0.5 * step)
-
-    def course_window_s(self, sol: SteeringSolution) -> float:
-        k = self._gain(sol)
-        span = self.COURSE_WINDOW_TAU / k if k > 0 else self.COURSE_WINDOW_MAX_S
-        return min(max(span, self.COURSE_WINDOW_MIN_PERIODS * self.period_s),
-                   self.COURSE_WINDOW_MAX_S)
-
-    @property
-    def control_period_s(self) -> float:
-        """The configured period, or the measured one when updates come further apart (a
-        simulation that cannot keep up with its clock skips ticks)."""
-        return max(self.dt, self._dt_measured)
-
-    def _gain(self, sol: SteeringSolution) -> float:
-        k = self.GAIN * max(sol.slope_rad_s, sol.authority_rad_s)
-        return min(k, 0.2 / self.control_period_s)
-
-    def update(self, t_s: float) -> ControlOutput:
-        """One control step at time ``t_s``: the forcing to command and the status."""
-        status: dict[str, Any] = {'mode': self.goal_kind or 'idle', 'goal': self._goal_doc(),
-                                  'arrived': self.arrived}
-        measured = self.measured_heading()
-        phi, rate_measured = measured if measured is not None else (None, None)
-        if self.goal_kind is None or phi is None:
-            status.update({'feasible': None, 'reason': 'no goal' if self.goal_kind is None
-                           else 'no pose received yet'})
-            return ControlOutput(None, status)
-        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
-        self._t_prev = t_s
-        if dt > 0:
-            self._dt_measured += (dt - self._dt_measured) * 0.1
-        x, y = self._samples.last[1:3]
-        status['heading_rad'] = wrap_angle(phi)
-        if self.goal_kind == 'pose':
-            dist = math.hypot(self.goal_value[0] - x, self.goal_value[1] - y)
-            status['distance_to_goal_m'] = dist
-            status['tacking'] = False
-            if self.arrived or dist <= self.goal_tol:
-                if not self.arrived:
-                    self.arrived = True
-                    if self.arrival_action == 'zero_forcing' or self.last_forcing is None:
-                        third = self.last_forcing[2] if self.last_forcing else None
-                        self.last_forcing = self.steering.zero_forcing(third)
-                if self._solution is not None:      # the last state, for plots and logs
-                    status.update(self._solution.as_dict())
-                status.update({'arrived': True, 'mode': 'arrived', 'feasible': True,
-                               'reason': '', 'forcing': list(self.last_forcing),
-                               'predicted_speed_m_s': 0.0 if self.arrival_action ==
-                               'zero_forcing' else status.get('predicted_speed_m_s'),
-                               'heading_error_rad': None, 'course_error_rad': None,
-                               'settled': True})
-                return ControlOutput(self.last_forcing, status)
-        sol = self._solve(phi)
-        status.update(sol.as_dict())
-        if self.goal_kind == 'pose':
-            status['tacking'] = self._tack is not None
-        if sol.speed_m_s == 0.0 and sol.forcing[0] == 0.0 and sol.forcing[1] == 0.0:
-            self.last_forcing = sol.forcing
-            return ControlOutput(sol.forcing, status)
-        target = wrap_angle(sol.heading_rad + self._trim)
-        e = self._heading_error(phi, target)
-        course_span = self.course_window_s(sol)
-        meas = self.measured_course(course_span)
-        course_goal = (self.goal_value if self.goal_kind == 'course'
-                       else sol.goal_rad if self.goal_kind == 'pose' else sol.course_rad)
-        if self.feedback:
-            k = self._gain(sol)
-            t_i = self.INTEGRAL_TIME / k if k > 0 else math.inf
-            # Integrate only while the loop is stalled: the heading moves towards the target
-            # much slower than the proportional loop asks (an offset left by a mismatched
-            # model). A transient converging at the designed rate never winds it up. The band
-            # is the loop's linear range, where such an offset can sit.
-            band = min(self.INTEGRAL_BAND_RAD, sol.authority_rad_s / k) if k > 0 else 0.0
-            stalled = (rate_measured is not None
-                       and -rate_measured * math.copysign(1.0, e)
-                       < self.INTEGRAL_STALL * k * abs(e))
-            if abs(e) < band and stalled and dt > 0:
-                self._z += e * dt
-                z_max = 0.5 * sol.authority_rad_s * t_i / k if k > 0 else 0.0
-                self._z = min(max(self._z, -z_max), z_max)
-            rate = -k * (e + self._z / t_i)
-            # A turn faster than MAX_TURN_PER_PERIOD per control period cannot be stopped in
-            # time by a loop that sees the heading a period or two late.
-            rate_max = self.MAX_TURN_PER_PERIOD_RAD / self.control_period_s
-            rate = min(max(rate, -rate_max), rate_max)
-            forcing, _ = self.steering.rate_forcing(sol, phi, rate)
-            # Course goals: trim the heading target by the measured angle between the travel
-            # direction and the mean axis over the same window (zero in the averaged model,
-            # ~0.1 deg in the full one); the window's lag cancels in the difference.
-            # Only from a window in which the heading stayed settled and the robot travelled
-            # at about the predicted speed: in a transient the direction of travel says little.
-            if abs(e) <= self.heading_tol:
-                if self._settled_since is None:
-                    self._settled_since = t_s
-            else:
-                self._settled_since = None
-            if (self.goal_kind in ('course', 'pose') and dt > 0 and sol.travel_side
-                    and meas is not None and self._settled_since is not None
-                    and t_s - self._settled_since >= course_span
-                    and 0.5 * sol.speed_m_s <= meas[1] <= 2.0 * sol.speed_m_s):
-                bias = self.measured_course_bias(course_span, sol.travel_side)
-                if bias is not None and abs(bias) < self.COURSE_TRIM_MAX_RAD:
-                    self._trim += (-bias - self._trim) * min(1.0, dt / course_span)
-                    self._trim = min(max(self._trim, -self.COURSE_TRIM_MAX_RAD),
-                                     self.COURSE_TRIM_MAX_RAD)
-        else:
-            forcing = sol.forcing
-        forcing = self.steering.safe(forcing)
-        self.last_forcing = forcing
-        status.update({
-            'forcing': list(forcing), 'phi0': target, 'heading_error_rad': e,
-            'heading_trim_rad': self._trim,
-            'course_measured_rad': None if meas is None else meas[0],
-            'speed_measured_m_s': None if meas is None else meas[1],
-            'course_error_rad': None if meas is None or course_goal is None
-            or not math.isfinite(course_goal) else wrap_angle(meas[0] - course_goal),
-        })
-        if self.goal_kind == 'heading':
-            status['heading_error_rad'] = wrap_angle(phi - self.goal_value)
-        status['settled'] = self._settled(status)
-        return ControlOutput(forcing, status)
-
-    def _heading_error(self, phi: float, target: float) -> float:
-        """``phi - target`` wrapped, except near half a turn: there the turn keeps the
-        direction it started in (the wrapped error would flip sign as it crosses pi and the
-        robot would dither at the antipode)."""
-        e = wrap_angle(phi - target)
-        if abs(e) > self.TURN_COMMIT_RAD:
-            turn = -1 if e > 0 else 1               # direction the rate command turns
-            if self._turn_sign is None:
-                self._turn_sign = turn
-            elif turn != self._turn_sign:
-                e -= math.copysign(2 * math.pi, e)  # the same error, the other way round
-        elif abs(e) < 0.5 * math.pi:
-            self._turn_sign = None
-        return e
-
-    def _settled(self, status: dict) -> bool:
-        if self.goal_kind == 'heading':
-            return abs(status['heading_error_rad']) <= self.heading_tol
-        ce = status.get('course_error_rad')
-        return ce is not None and abs(ce) <= self.course_tol
-
-    def _goal_doc(self) -> dict[str, Any] | None:
-        if self.goal_kind is None:
-            return None
-        if self.goal_kind == 'pose':
-            return {'kind': 'pose', 'x_m': self.goal_value[0], 'y_m': self.goal_value[1]}
-        return {'kind': self.goal_kind, 'rad': self.goal_value}

@@ -1,9 +1,9 @@
-"""The heading controller node: steer the robot by tuning Phi (issue 4).
+"""The heading controller node: steer the robot by tuning Phi.
 
 Given a wanted heading, course or point, it chooses the forcing ``(a, b, stiffness)`` whose
 stable straight-line state gives it (:class:`~bd_ros.core.steering.Steering`), commands it to the
 dynamics node and corrects from the measured pose
-(:class:`~bd_ros.core.steering.HeadingController`). Topic names are relative, like the dynamics
+(:class:`~bd_ros.core.controller.HeadingController`). Topic names are relative, like the dynamics
 node's, so a namespace steers one robot of several:
 
 ========================  ==============================================  ==================
@@ -41,7 +41,9 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from bd_ros import conversions as conv
 from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
-from bd_ros.core.steering import HeadingController, Steering, SteeringBounds
+from bd_ros.cli.common import json_safe
+from bd_ros.core.controller import HeadingController
+from bd_ros.core.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
 
 from rclpy.node import Node
@@ -84,21 +86,8 @@ def _check_values(values: Mapping[str, Any]) -> str | None:
     return None
 
 
-def _json_safe(v):
-    """JSON has no NaN or infinity: they become ``null``."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if hasattr(v, 'item'):          # numpy scalars
-        return _json_safe(v.item())
-    return v
-
-
 class HeadingControllerNode(Node):
-    """The ROS side of :class:`~bd_ros.core.steering.HeadingController`."""
+    """The ROS side of :class:`~bd_ros.core.controller.HeadingController`."""
 
     def __init__(self, node_name: str = 'heading_controller_node', **kwargs):
         super().__init__(node_name, **kwargs)
@@ -192,7 +181,7 @@ class HeadingControllerNode(Node):
         out = self.controller.update(now_ns * 1e-9)
         if out.forcing is not None:
             self._forcing_pub.publish(conv.forcing_to_msg(*out.forcing))
-        status = _json_safe(out.status)
+        status = json_safe(out.status)
         status['stamp_s'] = now_ns * 1e-9
         self._status_pub.publish(String(data=json.dumps(status, allow_nan=False)))
         self._log_changes(status)
