@@ -35,7 +35,7 @@ from ros_helpers import harmonic_trend  # noqa: E402
 from test_controller import plant_time_constant  # noqa: E402
 
 #: The 20% mismatches: the controller believes the plant's parameters times these. ``slow``
-#: makes the model turn ~2.7x slower than the plant, ``fast`` ~2.5x faster.
+#: makes the model turn slower than the plant, ``fast`` faster.
 MISMATCH = {'viscosity_pa_s': 1.2, 'excess_mass_kg': 0.8, 'radius1_m': 1.2}
 MISMATCHES = {'slow': MISMATCH,
               'fast': {'viscosity_pa_s': 0.8, 'excess_mass_kg': 1.2, 'radius2_m': 1.2}}

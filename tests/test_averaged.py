@@ -3,8 +3,9 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
-from bd_ros.core import Dimensionless, Forcing, MeanRates, integrate_averaged
+from bd_ros.core import Dimensionless, Forcing, MeanRates, correlations, integrate_averaged
 from bd_ros.core.angles import wrap_angle
 from bd_ros.core.averaged import (averaged_rates, motion_regime, rectilinear_states,
                                   rod_elliptic_sin_phi0, spring_elliptic_headings,
@@ -47,6 +48,18 @@ def test_spring_general_computation_agrees_with_Phi_closed_form(a, b, k):
                                    np.sign(p.mu * a * b) * s.speed * sigma, rtol=1e-9)
 
 
+def test_rectilinear_state_gives_si_values_only_with_the_robots_scales():
+    s = [s for s in rectilinear_states(Dimensionless(k=0.2), Forcing.elliptic(1.0, 0.4))
+         if s.stable][0]
+    with pytest.raises(ValueError, match='in_si'):
+        s.speed_m_s
+    si = s.in_si(velocity_scale_m_s=2e-3, time_scale_s=0.05)
+    assert (si.heading_rad, si.course_rad, si.stable) == (s.heading, s.course, s.stable)
+    assert si.speed_m_s == pytest.approx(2e-3 * s.speed, rel=1e-15)
+    np.testing.assert_allclose(si.velocity_m_s, 2e-3 * np.array(s.velocity), rtol=1e-15)
+    assert si.time_constant_s == pytest.approx(0.05 / abs(s.slope), rel=1e-15)
+
+
 def test_speed_does_not_depend_on_stiffness():
     f = Forcing.elliptic(1.0, 0.4)
     speeds = [[s.speed for s in rectilinear_states(Dimensionless(k=k), f) if s.stable][0]
@@ -83,20 +96,63 @@ def test_rod_closed_form(variant):
     assert rectilinear_states(p, Forcing.elliptic(a, 2.0, lt={1: -1j * l0}), variant) == []
 
 
-def test_rates_are_the_formulas_of_physics_md_section_3():
-    from bd_ros.core import correlations
-    p = Dimensionless(R1=0.8, R2=1.2, k=0.4, eps=0.03, delta=0.02, alpha=1.3)
-    phi = np.linspace(-3, 3, 11)
-    c = correlations(p, MULTI, phi)
-    e2, g, mu = p.eps ** 2, p.gamma, p.mu
-    sigma = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
-    w, v = averaged_rates(p, MULTI, phi, 'averaged')
-    np.testing.assert_allclose(w, e2 * g * (c['U'] + g * c['G']), rtol=1e-13)
-    np.testing.assert_allclose(v, (-(e2 * mu / 2) * (3 * c['U'] + g * c['G']))[:, None] * sigma,
-                               rtol=1e-13)
-    w, v = averaged_rates(p, MULTI, phi, 'printed')
-    np.testing.assert_allclose(w, e2 * g * (c['U'] - g * c['G']), rtol=1e-13)
-    np.testing.assert_allclose(v, (-e2 * mu * c['U'])[:, None] * sigma, rtol=1e-13)
+def _series(coefs, orders, t):
+    """``Re sum_j c_j e^{i j t}``: a harmonic column of a Forcing sampled at ``t``."""
+    return np.real(np.exp(1j * np.outer(t, orders)) @ np.asarray(coefs))
+
+
+def _periodic_response(K, rhs, period=2 * np.pi):
+    """The periodic solution of ``y' + K y = rhs(t)``, integrated with scipy (not per
+    harmonic): one period from 0 gives ``y(T) = e^{-KT} y(0) + P``, hence ``y(0)``."""
+    def f(t, y):
+        return -K * y + rhs(t)
+    kw = dict(method='DOP853', rtol=1e-12, atol=1e-14)
+    P = solve_ivp(f, (0.0, period), [0.0], **kw).y[0, -1]
+    y0 = P / (1.0 - math.exp(-K * period))
+    return solve_ivp(f, (0.0, period), [y0], dense_output=True, **kw).sol
+
+
+@pytest.mark.parametrize('robot', ['spring', 'rod'])
+def test_correlations_and_rates_against_quadrature_over_one_period(robot):
+    """``G = <g1^tau g2>``, ``G1 = <lt g1>``, ``G2 = <lt g2>``, ``U = <lt g.sigma>`` by
+    quadrature over one period of the sampled forcing, with the antiderivative ``g1^tau`` and
+    the spring's response ``lt' + K lt = -gamma g.n`` integrated numerically; the rates are
+    then physics.md section 3's from these numbers."""
+    p = Dimensionless(robot_type=robot, R1=0.8, R2=1.2, k=0.4, eps=0.03, delta=0.02, alpha=1.3)
+    f = MULTI
+    n = 512                                     # periodic trapezoid: spectrally accurate
+    t = 2 * np.pi * np.arange(n) / n
+    mean = np.mean
+    g1, g2 = _series(f.gx, f.orders, t), _series(f.gy, f.orders, t)
+    g1_tau = solve_ivp(lambda s, y: _series(f.gx, f.orders, np.array([s])), (0, 2 * np.pi),
+                       [0.0], t_eval=t, method='DOP853', rtol=1e-12, atol=1e-14).y[0]
+    g1_tau -= mean(g1_tau)
+    G = mean(g1_tau * g2)
+    e2, gam, mu = p.eps ** 2, p.gamma, p.mu
+    for phi in (-2.6, -0.4, 0.9, 2.2):
+        n_hat = np.array([math.cos(phi), math.sin(phi)])
+        sigma = np.array([-math.sin(phi), math.cos(phi)])
+        if robot == 'spring':
+            def gn(s, n_hat=n_hat):
+                s = np.atleast_1d(s)
+                return -gam * (n_hat[0] * _series(f.gx, f.orders, s)
+                               + n_hat[1] * _series(f.gy, f.orders, s))[0]
+            lt = _periodic_response(p.K, gn)(t)[0]
+        else:
+            lt = _series(f.lt, f.orders, t)
+        G1, G2 = mean(lt * g1), mean(lt * g2)
+        U = mean(lt * (sigma[0] * g1 + sigma[1] * g2))
+        c = correlations(p, f, phi)
+        scale = mean(g1 ** 2 + g2 ** 2)
+        for name, q in (('G', G), ('G1', G1), ('G2', G2), ('U', U)):
+            assert float(c[name]) == pytest.approx(q, abs=1e-9 * scale), name
+        w, v = averaged_rates(p, f, phi, 'averaged')
+        assert float(w) == pytest.approx(e2 * gam * (U + gam * G), abs=1e-9 * e2 * scale)
+        np.testing.assert_allclose(v, -(e2 * mu / 2) * (3 * U + gam * G) * sigma,
+                                   atol=1e-9 * e2 * scale)
+        w, v = averaged_rates(p, f, phi, 'printed')
+        assert float(w) == pytest.approx(e2 * gam * (U - gam * G), abs=1e-9 * e2 * scale)
+        np.testing.assert_allclose(v, -e2 * mu * U * sigma, atol=1e-9 * e2 * scale)
 
 
 @pytest.mark.parametrize('robot', ['spring', 'rod'])
@@ -149,7 +205,6 @@ def test_unidirectional_forcing_gives_no_propulsion_and_the_corrected_circle(rob
     length oscillates in phase with g (the paper's case), but perpendicular for the spring
     (whose response lags; the full model agrees, test_full.py).
     """
-    from bd_ros.core import correlations
     p = Dimensionless(robot_type=robot, k=0.3, eps=0.05, delta=0.01)
     beta = math.atan2(0.8, 0.6)
     f = Forcing.from_harmonics({1: 0.6}, {1: 0.8}, lt={1: 0.7})   # g and lt in phase

@@ -1,13 +1,14 @@
-"""The heading controller node (issue 4) in closed loop with the real dynamics node.
+"""The heading controller node in closed loop with the real dynamics node.
 
 Both nodes run as their own processes through the installed console scripts (what ``ros2 run
 bd_ros <node>`` starts), on a ``ROS_DOMAIN_ID`` leased for the run, with loopback discovery. The
 dynamics node owns ``/clock`` (``publish_clock``) and runs faster than real time; the controller
 runs with ``use_sim_time``. A client node in the pytest process publishes goals and records
 the poses the dynamics node publishes: every judgement (direction of travel, settling time, yaw,
-arrival) is made from those poses, never from what the controller says about itself. Only the
-time constant is the controller's (the linear time constant of the state it chose, as the
-issue asks).
+arrival) is made from those poses, never from what the controller says about itself. Settling
+times are counted in the plant's own time constant (``test_controller.plant_time_constant``,
+from the dynamics node's robot parameters), not in the one the controller reports from its
+model, which is wrong on purpose in the mismatch test.
 """
 from __future__ import annotations
 
@@ -35,8 +36,11 @@ from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
-from bd_ros.core.averaged import wrap_angle  # noqa: E402
+from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
+from bd_ros.core.angles import wrap_angle  # noqa: E402
+from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, harmonic_trend, ros_env, wait_for  # noqa: E402
+from test_controller import plant_time_constant  # noqa: E402
 
 DEG = math.pi / 180
 STARTUP = 30.0         # s wall: imports and discovery on a loaded 2-core machine
@@ -190,6 +194,13 @@ class System:
         dyn.update(dynamics or {})
         ctl = {'use_sim_time': True, 'control_rate_hz': CONTROL_HZ}
         ctl.update(controller or {})
+        # The plant (the dynamics node's robot) and the bounds the controller steers within.
+        robot_names = {p.name for p in ROBOT_PARAMS}
+        self.plant = robot_from_values({**defaults(ROBOT_PARAMS),
+                                        **{k: v for k, v in dyn.items() if k in robot_names}})
+        ctl_names = {p.name for p in CONTROLLER_PARAMS}
+        self.bounds = make_steering({**defaults(CONTROLLER_PARAMS),
+                                     **{k: v for k, v in ctl.items() if k in ctl_names}}).bounds
         self.params_file = write_params(tmp / f'params_{model}.yaml', dyn, ctl)
         self._lease = domain_id_lease()
         self.domain = self._lease.__enter__()
@@ -205,6 +216,10 @@ class System:
             self.close()
             raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
                                  + '\ncontroller:\n' + self.controller.describe()) from None
+
+    def plant_tau(self, goal_kind: str, goal_rad: float) -> float:
+        """The plant's own time constant [s] for a goal (independent of the controller)."""
+        return plant_time_constant(self.plant, self.bounds, goal_kind, goal_rad)
 
     @property
     def procs(self):
@@ -331,19 +346,22 @@ def hold_until_settled(system: System, t0: float, tau: float, errors, tol: float
 
 def drive_courses(system: System, courses_deg, tol: float, settle_tau_max: float = 5.0
                   ) -> list[dict]:
-    """Command each course in turn; return per goal its time constant, settle time and final
-    error, measured from the poses."""
+    """Command each course in turn; return per goal the plant's time constant, the settle
+    time and the final error, measured from the poses (and the controller's time constant,
+    for the record)."""
     out = []
     for c_deg in courses_deg:
         c = wrap_angle(math.radians(c_deg))
         st = system.goal('course_goal', Float64(data=c),
                          lambda g: g.get('kind') == 'course' and abs(g['rad'] - c) < 1e-9)
         assert st['feasible'], st
-        tau, t0 = st['time_constant_s'], st['stamp_s']
+        tau, t0 = system.plant_tau('course', c), st['stamp_s']
         w = course_window(tau)
         settle, final, _ = hold_until_settled(
             system, t0, tau, lambda poses: travel_errors(poses, c, w, w / 5), tol, w)
-        out.append({'course_deg': c_deg, 'tau_s': round(tau, 2), 'settle_s': round(settle, 1),
+        out.append({'course_deg': c_deg, 'tau_s': round(tau, 2),
+                    'controller_tau_s': round(st['time_constant_s'], 2),
+                    'settle_s': round(settle, 1),
                     'settle_tau': round(settle / tau, 2),
                     'final_error_deg': round(math.degrees(final), 3)})
     for r in out:
@@ -369,7 +387,7 @@ def test_heading_goals_settle(averaged_system):
         h = math.radians(h_deg)
         st = sysm.goal('heading_goal', Float64(data=h),
                        lambda g: g.get('kind') == 'heading' and abs(g['rad'] - h) < 1e-9)
-        tau, t0 = st['time_constant_s'], st['stamp_s']
+        tau, t0 = sysm.plant_tau('heading', h), st['stamp_s']
         if h_deg == 60.0:
             # At 60 deg the robot can only travel along -sigma: travel_side 1 is reported as
             # infeasible, and the heading is held all the same.
@@ -466,18 +484,29 @@ def test_goal_pose_arrives_and_stops(averaged_system):
 
 
 def test_status_and_diagnostics_carry_the_state(averaged_system):
-    s = averaged_system.client.status[-1]
+    """With a goal of its own (whatever ran before), the status and the diagnostics carry the
+    chosen state."""
+    sysm = averaged_system
+    h = math.radians(-60.0)
+    n_diag = len(sysm.client.diagnostics)
+    s = sysm.goal('heading_goal', Float64(data=h),
+                  lambda g: g.get('kind') == 'heading' and abs(g['rad'] - h) < 1e-9)
     for key in ('mode', 'goal', 'phi0', 'Phi', 'predicted_speed_m_s', 'time_constant_s',
                 'heading_rad', 'feasible', 'reason', 'forcing', 'stamp_s'):
         assert key in s, key
+    assert s['mode'] == 'heading' and s['phi0'] == pytest.approx(h, abs=1e-9)
+
     def controller_diag():
-        for arr in reversed(list(averaged_system.client.diagnostics)):
+        for arr in reversed(list(sysm.client.diagnostics)[n_diag:]):
             for st in arr.status:
                 if st.name.endswith(': heading controller'):
-                    return {kv.key: kv.value for kv in st.values}
+                    kv = {kv.key: kv.value for kv in st.values}
+                    if kv.get('mode') == 'heading':
+                        return kv
         return None
-    kv = wait_for(controller_diag, WAIT, what='controller diagnostics')
+    kv = wait_for(controller_diag, WAIT, what='controller diagnostics of the heading goal')
     assert {'phi0', 'feasible', 'reason', 'mode'} <= set(kv)
+    assert float(kv['phi0']) == pytest.approx(h, abs=1e-6)
 
 
 def test_full_model_plant(tmp_path):
@@ -491,8 +520,8 @@ def test_full_model_plant(tmp_path):
 
 def test_twenty_percent_mismatch(tmp_path):
     """The controller believes a viscosity 20% higher, an excess mass 20% lower and a sphere 1
-    20% larger than the plant's (its model turns ~2.7x slower and predicts headings a few
-    degrees off)."""
+    20% larger than the plant's (its model turns slower and predicts headings a few degrees
+    off): the courses still settle within five of the plant's own time constants."""
     mismatch = {'viscosity_pa_s': 1.2e-3, 'excess_mass_kg': 6.4e-12, 'radius1_m': 31.2e-6}
     sysm = System(tmp_path, controller=mismatch)
     try:
@@ -516,7 +545,7 @@ def test_rod_robot(tmp_path):
         st = sysm.goal('heading_goal', Float64(data=h),
                        lambda g: g.get('kind') == 'heading' and abs(g['rad'] - h) < 1e-9)
         assert not st['feasible'] and 'max_amplitude_m_s2' in st['reason'], st
-        nearest, tau, t0 = st['phi0'], st['time_constant_s'], st['stamp_s']
+        nearest, tau, t0 = st['phi0'], sysm.plant_tau('heading', h), st['stamp_s']
         assert math.sin(nearest) < math.sin(h)
         n_forcing = len(sysm.client.forcing)
         settle, final, _ = hold_until_settled(

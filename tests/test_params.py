@@ -37,7 +37,7 @@ def test_rod_splits_m_into_eps_and_alpha():
 
 @pytest.mark.parametrize('split', [(0.05, 1.0), (0.01, 5.0), (0.25, 0.2)])
 def test_spring_results_depend_only_on_eps_times_alpha(split):
-    """Issue 2 sec. 2: for the spring only m = eps*alpha enters, in every model."""
+    """For the spring only m = eps*alpha enters, in every model."""
     f = Forcing.elliptic(1.0, 0.4)
     ref = Dimensionless(eps=0.05, alpha=1.0, delta=0.01, k=0.2)
     p = Dimensionless(eps=split[0], alpha=split[1], delta=0.01, k=0.2)

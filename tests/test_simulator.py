@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from bd_ros.core import RobotParams, integrate_averaged
+from bd_ros.core.angles import angle_difference
 from bd_ros.core.forcing import Forcing
 from bd_ros.core.simulator import Simulator, mean_rates_si
 
@@ -25,7 +26,7 @@ def test_averaged_ticks_follow_the_high_accuracy_solution():
     dist = math.hypot(ref[0, -1] * L - 1e-4, ref[1, -1] * L + 2e-4)
     assert dist > 10e-6
     assert math.hypot(x - ref[0, -1] * L, y - ref[1, -1] * L) < 1e-6 * dist
-    assert abs(math.remainder(h - ref[2, -1], 2 * math.pi)) < 1e-9
+    assert abs(angle_difference(h, ref[2, -1])) < 1e-9
     assert sim.time_s == pytest.approx(200.0)
 
 

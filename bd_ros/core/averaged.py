@@ -180,7 +180,7 @@ class MeanRates:
         v_sigma = -v[:, 0] * np.sin(phi) + v[:, 1] * np.cos(phi)
         self._w = self._coefficients(dphi)
         self._v = self._coefficients(v_sigma)
-        # Plain floats for the per-step arithmetic (numpy scalars cost ~10x more each).
+        # Plain floats for the per-step arithmetic (numpy scalars cost several times more).
         self._wt = tuple(float(c) for c in self._w)
         self._vt = tuple(float(c) for c in self._v)
         self.is_zero = not (np.any(self._w) or np.any(self._v))
