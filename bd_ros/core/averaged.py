@@ -334,8 +334,8 @@ def integrate_averaged(p: Dimensionless, f: Forcing, state0, t_end: float, t_eva
     return sol.t, y
 
 
-# Closed forms for the paper's elliptic example (physics.md section 4), used to check the
-# general harmonic computation and by the steering inversion.
+# Closed forms for the paper's elliptic example (physics.md section 4), against which the tests
+# check the general harmonic computation (the steering inverts its own, docs/model.md sec. 6).
 
 def spring_elliptic_Phi(a: float, b: float, K: float, variant: str = 'averaged') -> float:
     """``Phi`` with ``sin 2 phi0 = Phi``: corrected ``-2abK/(a^2-b^2)``; printed

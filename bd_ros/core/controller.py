@@ -207,11 +207,15 @@ class HeadingController:
         self._reset_loop()
 
     def set_course_goal(self, course_rad: float) -> None:
+        """New course goal (direction of travel); raises ``ValueError`` (goal unchanged) if
+        not finite."""
         c = finite_number('course goal', course_rad)
         self.goal_kind, self.goal_value = 'course', wrap_angle(c)
         self._reset_loop()
 
     def set_goal_pose(self, x_m: float, y_m: float) -> None:
+        """New goal point [m]: travel there and stop (``arrival_action``); raises
+        ``ValueError`` (goal unchanged) if not finite."""
         x, y = finite_number('goal x', x_m), finite_number('goal y', y_m)
         self.goal_kind, self.goal_value = 'pose', (x, y)
         self._reset_loop()
@@ -224,10 +228,6 @@ class HeadingController:
         self.last_forcing = old.last_forcing
         self._reset_loop()
         self.arrived = old.arrived
-
-    def clear_goal(self) -> None:
-        self.goal_kind, self.goal_value = None, None
-        self._reset_loop()
 
     # ------------------------------------------------------------------ measurements
     def add_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:

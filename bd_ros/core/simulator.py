@@ -230,7 +230,7 @@ class Simulator:
 
 def mean_rates_si(robot: RobotParams, p: Dimensionless, f: Forcing, heading: float,
                   variant: str = 'averaged') -> tuple[float, float, float]:
-    """Averaged ``(vx, vy, yaw_rate)`` in SI at ``heading`` (used by tests and the controller)."""
+    """Averaged ``(vx, vy, yaw_rate)`` in SI at ``heading``."""
     r = MeanRates(p, f, variant).rhs(heading)
     V, om = robot.velocity_scale_m_s, robot.omega_rad_s
     return float(r[0]) * V, float(r[1]) * V, float(r[2]) * om
