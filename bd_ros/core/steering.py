@@ -496,7 +496,8 @@ class Steering:
         At ``phi = sol.heading_rad`` and zero rate this is ``sol.forcing``. Near it only the
         ellipse changes (same size and stiffness, stable branch); when that cannot give the
         rate, the strongest turning forcing within the bounds is used (spring: any ellipse, up
-        to the stiffness bound; rod: any ``a``, ``b``). Returns the forcing and its model rate.
+        to the stiffness bound; rod: any ``a``, ``b``); docs/model.md, sec. 6. Returns the
+        forcing and its model rate.
         """
         if sol.r == 0.0 and sol.authority_rad_s == 0.0:   # nothing to steer with
             return sol.forcing, 0.0
