@@ -199,9 +199,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
 )
 
 #: What the recorder subscribes to by default: everything the dynamics node and the heading
-#: controller publish and subscribe (issue 5), and /clock when a node owns time.
-RECORDER_DEFAULT_TOPICS = ('forcing', 'pose', 'twist', 'odom', 'heading_goal', 'course_goal',
-                           'goal_pose', '/diagnostics', 'heading_controller_node/status', '/clock')
+#: controller publish and subscribe, and /clock when a node owns time.
+RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_applied', 'pose', 'twist', 'odom',
+                           'heading_goal', 'course_goal', 'goal_pose', '/diagnostics',
+                           'heading_controller_node/status', '/clock')
 #: The nodes whose parameters the recorder asks for and stores in the log by default.
 RECORDER_DEFAULT_QUERY_NODES = ('dynamics_node', 'heading_controller_node')
 
@@ -310,19 +311,10 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
 
 
 def robot_from_values(values: Mapping[str, Any]):
-    """Build the core's :class:`~bd_ros.core.params.RobotParams` from parameter values."""
-    from bd_ros.core.params import RobotParams  # core never imports config; config uses core
-    return RobotParams(
-        robot_type=values['robot_type'],
-        radius1_m=values['radius1_m'],
-        radius2_m=values['radius2_m'],
-        rest_length_m=values['rest_length_m'],
-        viscosity_pa_s=values['viscosity_pa_s'],
-        omega_rad_s=values['omega_rad_s'],
-        excess_mass_kg=values['excess_mass_kg'],
-        stiffness_n_m=values['stiffness_n_m'],
-        rod_amplitude_m=values['rod_amplitude_m'],
-    )
+    """The core's :class:`~bd_ros.core.params.RobotParams` from parameter values (see
+    :func:`bd_ros.core.ticker.robot_from_values`)."""
+    from bd_ros.core.ticker import robot_from_values as build   # the core loads on first use
+    return build(values)
 
 
 def markdown_table(schema: Iterable[ParamSpec]) -> str:

@@ -102,7 +102,7 @@ def run(args) -> int:
     from rclpy.parameter import Parameter
     from std_msgs.msg import Float64, Float64MultiArray, String
 
-    from bd_ros.conversions import quaternion_to_yaw
+    from bd_ros.conversions import yaw_from_msg
 
     config = Path(args.config) if args.config else find_config()
     values = load_params_file(str(config), 'dynamics_node')
@@ -148,7 +148,7 @@ def run(args) -> int:
         def on_pose(msg):
             t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             track.samples.append((t, msg.pose.position.x, msg.pose.position.y,
-                                  quaternion_to_yaw(msg.pose.orientation)))
+                                  yaw_from_msg(msg.pose.orientation)))
 
         def on_forcing(msg):
             track.forcing = tuple(msg.data)

@@ -108,7 +108,7 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
 
     # The probe reads poses raw (as `ros2 topic hz` does): stamp and position straight from
     # the CDR bytes, so that its own decoding cost stays out of the figures it measures.
-    from bd_ros.conversions import CdrPatcher
+    from bd_ros.nodes.cdr_patch import CdrPatcher
     template = PoseStamped()
     template.header.frame_id = 'odom'
     size = len(rclpy.serialization.serialize_message(template))

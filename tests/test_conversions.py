@@ -9,12 +9,14 @@ from hypothesis import strategies as st
 
 pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion  # noqa: E402
+from geometry_msgs.msg import Quaternion  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
+from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
+from bd_ros.core.ticker import DynamicsTicker, ForcingLimits  # noqa: E402
 from bd_ros.core.params import RobotParams  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
 
@@ -23,22 +25,22 @@ ANGLES = [0.0, 0.3, -0.3, 1.5, -1.5, 3.0, -3.0, math.pi, -math.pi + 1e-12, 2.5, 
 
 @pytest.mark.parametrize('yaw', ANGLES)
 def test_yaw_quaternion_round_trip(yaw):
-    q = conv.yaw_to_quaternion(yaw)
+    q = conv.yaw_to_msg(yaw)
     assert q.x == q.y == 0.0
     assert math.isclose(q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-15)
-    back = conv.quaternion_to_yaw(q)
+    back = conv.yaw_from_msg(q)
     assert -math.pi < back <= math.pi
     assert abs(math.remainder(back - yaw, 2 * math.pi)) < 1e-14
 
 
 def test_quaternion_to_yaw_accepts_unnormalised_and_rejects_bad():
-    q = conv.yaw_to_quaternion(0.7)
+    q = conv.yaw_to_msg(0.7)
     big = Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w)
-    assert conv.quaternion_to_yaw(big) == pytest.approx(0.7, abs=1e-14)
+    assert conv.yaw_from_msg(big) == pytest.approx(0.7, abs=1e-14)
     with pytest.raises(conv.InputError, match='zero quaternion'):
-        conv.quaternion_to_yaw(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0))
+        conv.yaw_from_msg(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0))
     with pytest.raises(conv.InputError, match='non-finite'):
-        conv.quaternion_to_yaw(Quaternion(x=0.0, y=0.0, z=math.nan, w=1.0))
+        conv.yaw_from_msg(Quaternion(x=0.0, y=0.0, z=math.nan, w=1.0))
 
 
 def test_yaw_of_a_tilted_orientation_is_its_heading():
@@ -52,90 +54,57 @@ def test_yaw_of_a_tilted_orientation_is_its_heading():
         x=yaw.w * roll.x + yaw.x * roll.w + yaw.y * roll.z - yaw.z * roll.y,
         y=yaw.w * roll.y - yaw.x * roll.z + yaw.y * roll.w + yaw.z * roll.x,
         z=yaw.w * roll.z + yaw.x * roll.y - yaw.y * roll.x + yaw.z * roll.w)
-    assert conv.quaternion_to_yaw(q) == pytest.approx(math.pi / 2, abs=1e-12)
+    assert conv.yaw_from_msg(q) == pytest.approx(math.pi / 2, abs=1e-12)
 
 
 def test_stamps_round_trip_exactly():
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1_797_169_326_442_989_477):
-        st = conv.ns_to_stamp(ns)
-        assert conv.stamp_to_ns(st) == ns
+        st = conv.stamp_to_msg(ns)
+        assert conv.stamp_from_msg(st) == ns
         assert 0 <= st.nanosec < 1_000_000_000
 
 
 def test_pose_twist_odometry_builders():
     pose, twist = (1e-5, -2e-5, 2.0), (3e-7, -4e-7, 0.01)
-    ps = conv.pose_stamped(pose, 12_500_000_000, 'odom')
+    ps = conv.pose_stamped_to_msg(pose, 12_500_000_000, 'odom')
     assert ps.header.frame_id == 'odom'
     assert (ps.header.stamp.sec, ps.header.stamp.nanosec) == (12, 500_000_000)
-    assert conv.pose_from_pose_stamped(ps, 'odom') == pytest.approx(pose, abs=1e-15)
-    ts = conv.twist_stamped(twist, ps.header.stamp, 'base_link')
+    assert conv.pose_stamped_from_msg(ps, 'odom') == pytest.approx(pose, abs=1e-15)
+    ts = conv.twist_stamped_to_msg(twist, ps.header.stamp, 'base_link')
     assert ts.header.frame_id == 'base_link'
-    assert conv.body_twist_from_twist_stamped(ts) == twist
-    od = conv.odometry(pose, twist, ps.header.stamp, 'odom', 'base_link')
+    assert conv.twist_stamped_from_msg(ts) == twist
+    od = conv.odometry_to_msg(pose, twist, ps.header.stamp, 'odom', 'base_link')
     assert (od.header.frame_id, od.child_frame_id) == ('odom', 'base_link')
-    assert conv.pose_from_odometry(od) == pytest.approx(pose, abs=1e-15)
-    assert (od.twist.twist.linear.x, od.twist.twist.linear.y, od.twist.twist.angular.z) == twist
+    od_pose, od_twist = conv.odometry_from_msg(od, 'odom')
+    assert od_pose == pytest.approx(pose, abs=1e-15) and od_twist == twist
     assert od.pose.pose == ps.pose
 
 
-finite = st.floats(-1e3, 1e3, allow_nan=False)
-
-
-@settings(max_examples=60, deadline=None)
-@given(pose=st.tuples(finite, finite, st.floats(-10.0, 10.0)),
-       twist=st.tuples(finite, finite, finite),
-       stamp_ns=st.integers(0, 2**31 * 10**9 - 1),
-       frames=st.sampled_from([('odom', 'base_link'), ('map', 'b'), ('o', 'robot_7/base'),
-                               ('world_frame_long', 'x')]))
-def test_serialized_state_messages_are_the_builders_messages(pose, twist, stamp_ns, frames):
-    """What the dynamics node publishes each tick (bytes patched in place) deserializes to
-    the messages the builders make, whatever the frame lengths (which move every later field)
-    and values."""
-    sm = conv.StateMessages('odom', 'base_link')
-    sm.serialized((1.0, 2.0, 0.5), (0.1, 0.2, 0.3), 5)        # patchers built for other frames
-    got = sm.serialized(pose, twist, stamp_ns, *frames)
-    stamp = conv.ns_to_stamp(stamp_ns)
-    want = (conv.pose_stamped(pose, stamp_ns, frames[0]),
-            conv.twist_stamped(twist, stamp, frames[1]),
-            conv.odometry(pose, twist, stamp, *frames))
-    for raw, msg in zip(got, want):
-        # Equal as messages and in length (CDR alignment padding is whatever was in rclpy's
-        # buffer, so bytes are not compared).
-        assert len(raw) == len(serialize_message(msg))
-        assert deserialize_message(raw, type(msg)) == msg
-    # The refilled message objects say the same.
-    for obj, msg in zip(sm.fill(pose, twist, stamp_ns, *frames), want):
-        assert obj == msg
-
-
-def test_cdr_patcher_refuses_a_field_it_cannot_locate():
-    with pytest.raises(ValueError, match='cannot locate header.stamp.sec'):
-        # The same field twice: two sentinels, the first overwritten, so it is not found.
-        conv.CdrPatcher(PoseStamped(), [('header.stamp.sec', 'i'), ('header.stamp.sec', 'i')])
+def test_forcing_applied_round_trip():
+    msg = conv.forcing_applied_to_msg(7_000_000_123, (100.0, -40.0, 9.5e-6), 'odom')
+    assert msg.header.frame_id == 'odom'
+    assert (msg.vector.x, msg.vector.y, msg.vector.z) == (100.0, -40.0, 9.5e-6)
+    assert conv.forcing_applied_from_msg(msg) == (7_000_000_123, (100.0, -40.0, 9.5e-6))
 
 
 def _initialpose(x, y, yaw, frame='odom'):
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = frame
-    msg.pose.pose = conv.pose_msg((x, y, 0.0))
-    msg.pose.pose.orientation = conv.yaw_to_quaternion(yaw)
-    return msg
+    return conv.initialpose_to_msg((x, y, yaw), 0, frame)
 
 
 def test_initialpose_checks_frame_and_finiteness():
-    assert conv.pose_from_initialpose(_initialpose(1.0, 2.0, 0.5), 'odom') == \
+    assert conv.initialpose_from_msg(_initialpose(1.0, 2.0, 0.5), 'odom') == \
         pytest.approx((1.0, 2.0, 0.5))
     with pytest.raises(conv.InputError, match="frame 'map', expected 'odom'"):
-        conv.pose_from_initialpose(_initialpose(1.0, 2.0, 0.5, 'map'), 'odom')
+        conv.initialpose_from_msg(_initialpose(1.0, 2.0, 0.5, 'map'), 'odom')
     with pytest.raises(conv.InputError, match='position must be finite'):
-        conv.pose_from_initialpose(_initialpose(math.inf, 2.0, 0.5), 'odom')
+        conv.initialpose_from_msg(_initialpose(math.inf, 2.0, 0.5), 'odom')
     bad = _initialpose(0.0, 0.0, 0.0)
     bad.pose.pose.orientation.w = math.nan
     with pytest.raises(conv.InputError, match='orientation'):
-        conv.pose_from_initialpose(bad, 'odom')
+        conv.initialpose_from_msg(bad, 'odom')
 
 
-LIMITS = conv.ForcingLimits(max_amplitude_m_s2=500.0, max_third=1e-3)
+LIMITS = ForcingLimits(max_amplitude_m_s2=500.0, max_third=1e-3)
 
 
 @pytest.mark.parametrize('data, match', [
@@ -158,7 +127,7 @@ def test_forcing_rejections_say_what_was_wrong(data, match):
 def test_forcing_round_trip_and_rod_limits():
     msg = conv.forcing_to_msg(100.0, -40.0, 2e-6)
     assert conv.forcing_from_msg(msg, LIMITS) == (100.0, -40.0, 2e-6)
-    rod = conv.ForcingLimits.from_values({'robot_type': 'rod', 'max_amplitude_m_s2': 10.0,
+    rod = ForcingLimits.from_values({'robot_type': 'rod', 'max_amplitude_m_s2': 10.0,
                                           'max_rod_amplitude_m': 1e-4,
                                           'max_stiffness_n_m': 1.0})
     with pytest.raises(conv.InputError, match='rod amplitude = 0.0002 m exceeds'):
@@ -168,7 +137,7 @@ def test_forcing_round_trip_and_rod_limits():
 def test_markers_show_the_simulators_spheres():
     robot = RobotParams()
     sim = Simulator(robot, forcing=(100.0, 40.0, None), pose=(1e-4, -2e-4, 0.8))
-    arr = conv.dumbbell_markers(sim.sphere_centres(), (robot.radius1_m, robot.radius2_m),
+    arr = conv.dumbbell_to_msg(sim.sphere_centres(), (robot.radius1_m, robot.radius2_m),
                                 5_000_000_000, 'odom')
     spheres = [m for m in arr.markers if m.type == Marker.SPHERE]
     links = [m for m in arr.markers if m.type == Marker.LINE_LIST]
@@ -190,23 +159,24 @@ def test_markers_show_the_simulators_spheres():
 
 
 def test_diagnostic_values_carry_the_prediction_exactly():
-    sim = Simulator(RobotParams(), forcing=(200.0, 80.0, None))
-    pred = sim.prediction()
-    values = conv.dynamics_diagnostic_values(pred, sim.forcing_command, 'averaged', 1.5, 3,
-                                             'forcing: bad')
-    status = conv.diagnostic_status('dyn', 'ok', 'fine', values)
+    """The dynamics node's status values parse back to the core's prediction exactly."""
+    values = validate_values(DYNAMICS_PARAMS, {'forcing_a_m_s2': 200.0, 'forcing_b_m_s2': 80.0})
+    ticker = DynamicsTicker(values)
+    for _ in range(3):
+        ticker.reject('forcing: bad')
+    status = conv.diagnostic_status_to_msg('dyn', 'ok', 'fine', ticker.diagnostic_values())
     kv = {k.key: k.value for k in status.values}
-    stable = pred.stable_states[0]
+    stable = Simulator(RobotParams(), forcing=(200.0, 80.0, None)).prediction().stable_states[0]
     assert kv['regime'] == 'straight'
     assert float(kv['stable_heading_rad']) == stable.heading_rad
     assert float(kv['predicted_speed_m_s']) == stable.speed_m_s
     assert kv['rejected_commands'] == '3' and kv['valid'] == 'true'
-    rotating = Simulator(RobotParams(), forcing=(100.0, 100.0, None)).prediction()
-    kv = conv.dynamics_diagnostic_values(rotating, (100.0, 100.0, 1e-5), 'averaged', 0.0, 0)
+    rotating = DynamicsTicker(dict(values, forcing_a_m_s2=100.0, forcing_b_m_s2=100.0))
+    kv = rotating.diagnostic_values()
     assert kv['regime'] == 'rotating' and math.isnan(kv['stable_heading_rad'])
 
 
 def test_path_is_in_the_given_frame():
-    poses = [conv.pose_stamped((i * 1e-6, 0.0, 0.0), i, 'odom') for i in range(5)]
-    path = conv.path_msg(poses, 10, 'odom')
+    poses = [conv.pose_stamped_to_msg((i * 1e-6, 0.0, 0.0), i, 'odom') for i in range(5)]
+    path = conv.path_to_msg(poses, 10, 'odom')
     assert path.header.frame_id == 'odom' and len(path.poses) == 5

@@ -8,7 +8,7 @@ motion is computed with the core (``mean_rates_si``, ``integrate_averaged``, ``S
 never copied from the node's output.
 
 The long-run accuracy check (10,000 ticks) runs the node's own tick logic,
-:class:`bd_ros.nodes.dynamics_node.DynamicsTicker`, in-process with jittered tick times: that is
+:class:`bd_ros.core.ticker.DynamicsTicker`, in-process with jittered tick times: that is
 exactly what the node's timer callback executes between DDS input and output.
 """
 from __future__ import annotations
@@ -47,7 +47,8 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
-from bd_ros.nodes.dynamics_node import DynamicsTicker, _Waker  # noqa: E402
+from bd_ros.core.ticker import DynamicsTicker  # noqa: E402
+from bd_ros.nodes.tick_scheduler import Waker  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -171,7 +172,7 @@ def diag_of(client: Client, node_fqn: str, t0: float = 0.0, pred=None, timeout=W
                 if st.name == name:
                     kv = {k.key: k.value for k in st.values}
                     kv['_message'], kv['_level'] = st.message, st.level
-                    kv['_stamp_ns'] = conv.stamp_to_ns(arr.header.stamp)
+                    kv['_stamp_ns'] = conv.stamp_from_msg(arr.header.stamp)
                     if pred is None or pred(kv):
                         return kv
         return None
@@ -184,11 +185,11 @@ def rejected(client: Client, ns: str = '/t') -> int:
 
 
 def yaw(msg) -> float:
-    return conv.quaternion_to_yaw(msg.pose.orientation)
+    return conv.yaw_from_msg(msg.pose.orientation)
 
 
 def state(msg: PoseStamped):
-    return (conv.stamp_to_ns(msg.header.stamp), msg.pose.position.x, msg.pose.position.y,
+    return (conv.stamp_from_msg(msg.header.stamp), msg.pose.position.x, msg.pose.position.y,
             yaw(msg))
 
 
@@ -286,7 +287,7 @@ BAD_FORCING = [
 def _initialpose_msg(x, y, h, frame='odom') -> PoseWithCovarianceStamped:
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = frame
-    msg.pose.pose = conv.pose_msg((x, y, h))
+    msg.pose.pose = conv.pose_to_msg((x, y, h))
     return msg
 
 
@@ -334,8 +335,8 @@ class TestOneRobot:
         client.wait_msgs('/t/odom', 1, t_cmd, pred=lambda m: m.twist.twist.angular.z != 0.0)
         t1 = time.monotonic()
         poses = {state(m)[0]: state(m) for m in client.wait_msgs('/t/pose', 20, t1)}
-        twists = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/twist', t1)}
-        odoms = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/odom', t1)}
+        twists = {conv.stamp_from_msg(m.header.stamp): m for m in client.since('/t/twist', t1)}
+        odoms = {conv.stamp_from_msg(m.header.stamp): m for m in client.since('/t/odom', t1)}
         stamps = sorted(poses)
         checked = 0
         for a, b in zip(stamps, stamps[1:]):
@@ -484,7 +485,7 @@ class TestOneRobot:
         assert res.successful, res.reason
         client.wait_msgs('/t/pose', 5, time.monotonic())
         t = time.monotonic()
-        stamps = [conv.stamp_to_ns(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
+        stamps = [conv.stamp_from_msg(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
         # The mean tick period (late ticks are caught up, so single intervals vary under load).
         assert (stamps[-1] - stamps[0]) / (len(stamps) - 1) == pytest.approx(5e6, rel=0.2)
         # Accepted: a tighter limit makes a previously valid command a rejected one.
@@ -509,12 +510,12 @@ class TestOneRobot:
         t = send_forcing(client, '/t', FORCING)
         (moving,) = client.wait_msgs('/t/odom', 1, t,
                                      pred=lambda m: m.twist.twist.angular.z != 0.0)[:1]
-        t_moving = conv.stamp_to_ns(moving.header.stamp)
+        t_moving = conv.stamp_from_msg(moving.header.stamp)
         (stopped,) = client.wait_msgs('/t/odom', 1, t, pred=lambda m: (
             m.twist.twist.angular.z == 0.0
-            and conv.stamp_to_ns(m.header.stamp) > t_moving))[:1]
+            and conv.stamp_from_msg(m.header.stamp) > t_moving))[:1]
         # It stopped about forcing_timeout_s after it started (the command's arrival).
-        assert 0.3 < (conv.stamp_to_ns(stopped.header.stamp) - t_moving) * 1e-9 < 0.6
+        assert 0.3 < (conv.stamp_from_msg(stopped.header.stamp) - t_moving) * 1e-9 < 0.6
         wait_for(lambda: 'forcing set to zero' in main_node.stderr, WAIT, what='timeout warning')
         kv = diag_of(client, node, t, pred=lambda kv: kv['forcing_timed_out'] == 'true')
         assert kv['regime'] == 'still' and float(kv['forcing_a_m_s2']) == 0.0
@@ -557,7 +558,7 @@ def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, clien
                          pred=lambda kv: float(kv['forcing_a_m_s2']) == f[0])
             # Odometry stamped after that report reflects the new forcing (messages of
             # different topics may be taken in any order).
-            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: conv.stamp_to_ns(
+            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: conv.stamp_from_msg(
                 m.header.stamp) > kv['_stamp_ns'])
             for m in msgs:
                 _, _, w = mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))
@@ -590,8 +591,8 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         # Ten simulated seconds take about a hundredth of that on the wall clock.
         first = client.wait_msgs('/clock', 1, time.monotonic())[0]
         t0 = time.monotonic()
-        c0 = conv.stamp_to_ns(first.clock)
-        wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) - c0 >= 10 * 10**9,
+        c0 = conv.stamp_from_msg(first.clock)
+        wait_for(lambda: conv.stamp_from_msg(client.latest('/clock').clock) - c0 >= 10 * 10**9,
                  WAIT, what='10 simulated seconds')
         wall_10 = time.monotonic() - t0
         assert wall_10 < 1.0, wall_10      # 0.1 s nominal; generous for a loaded machine
@@ -600,7 +601,7 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         # slope 1 - R / 100 (the least delayed messages at the start and at the end).
         t1 = time.monotonic()
         wait_for(lambda: time.monotonic() - t1 > 2.0, 5.0)
-        samples = [(t, conv.stamp_to_ns(m.clock) * 1e-9) for t, m in list(client.msgs['/clock'])
+        samples = [(t, conv.stamp_from_msg(m.clock) * 1e-9) for t, m in list(client.msgs['/clock'])
                    if t >= t1]
         quarter = len(samples) // 4
         head = min(samples[:quarter], key=lambda s: s[0] - s[1] / 100)
@@ -608,11 +609,11 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         slope = ((tail[0] - tail[1] / 100) - (head[0] - head[1] / 100)) / (tail[0] - head[0])
         assert 100 * (1 - slope) == pytest.approx(100.0, rel=0.1)
         # Stamps follow /clock: poses are stamped with /clock times, monotonic, and in step.
-        poses = [conv.stamp_to_ns(m.header.stamp) for m in client.since('/s/pose', t0)]
+        poses = [conv.stamp_from_msg(m.header.stamp) for m in client.since('/s/pose', t0)]
         # (/clock and pose are separate topics: wait until the clock taken covers the poses.)
-        wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) >= max(poses), WAIT,
+        wait_for(lambda: conv.stamp_from_msg(client.latest('/clock').clock) >= max(poses), WAIT,
                  what='/clock up to the last pose')
-        clocks = {conv.stamp_to_ns(m.clock) for m in client.since('/clock', t0)}
+        clocks = {conv.stamp_from_msg(m.clock) for m in client.since('/clock', t0)}
         assert len(poses) >= 20
         assert all(b > a for a, b in zip(poses, poses[1:]))
         on_clock = sum(p in clocks for p in poses) / len(poses)
@@ -644,10 +645,10 @@ def test_use_sim_time_follows_an_external_clock(domain, client):
 
             def seen(now=now):
                 # (Re)publish until the node ticks at it: /clock is best effort.
-                client.pub('/clock', ClockMsg(clock=conv.ns_to_stamp(now)),
+                client.pub('/clock', ClockMsg(clock=conv.stamp_to_msg(now)),
                            wait_subscriber=False)
                 got = [m for m in client.since('/e/pose', 0.0)
-                       if conv.stamp_to_ns(m.header.stamp) == now]
+                       if conv.stamp_from_msg(m.header.stamp) == now]
                 return got[-1] if got else None
             if k % 2 == 0:
                 stamps.append(state(wait_for(seen, WAIT, what=f'a pose at {now} ns')))
@@ -835,10 +836,10 @@ def test_full_model_lags_instead_of_stalling():
 
 
 def test_the_tick_loops_waker_behaves_like_an_event():
-    """The tick loop sleeps on _Waker (threading.Event's contract for one waiter): a set()
+    """The tick loop sleeps on Waker (threading.Event's contract for one waiter): a set()
     wakes a wait at once, one made while nobody waits is kept for the next wait, several
     count as one, and a wait without one lasts its timeout."""
-    w = _Waker()
+    w = Waker()
     t = time.monotonic()
     w.wait(0.05)
     assert time.monotonic() - t >= 0.045                 # nothing set: the timeout

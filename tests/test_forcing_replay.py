@@ -158,7 +158,7 @@ def write_ticker_log(path, arrivals, n_ticks=300, tick_ns=20_000_000, seed=3, of
         x, y, h = ticker.sim.pose
         if i >= offset_from:
             x += offset_m
-        msg = conv.pose_stamped((x, y, h), conv.ns_to_stamp(ticker.state_ns), 'odom')
+        msg = conv.pose_stamped_to_msg((x, y, h), conv.stamp_to_msg(ticker.state_ns), 'odom')
         w.write(pose_ch, serialize_message(msg), now + 400_000, ticker.state_ns)
         prev = now
     w.close()
@@ -231,8 +231,8 @@ def _log_without(tmp_path, name, *, config=True, topics=('/pose', '/forcing'), p
         if topic == '/pose':
             for i in range(poses):
                 t = (i + 1) * 10**8
-                w.write(ch, serialize_message(conv.pose_stamped((0.0, 0.0, 0.0),
-                                                                conv.ns_to_stamp(t), 'odom')), t)
+                w.write(ch, serialize_message(conv.pose_stamped_to_msg((0.0, 0.0, 0.0),
+                                                                conv.stamp_to_msg(t), 'odom')), t)
     w.close()
     return tmp_path / name
 

@@ -111,9 +111,9 @@ class Client:
             pass
 
     def _on_pose(self, msg):
-        x, y, yaw = conv.pose_from_pose_stamped(msg)
+        x, y, yaw = conv.pose_stamped_from_msg(msg)
         with self._lock:
-            self.poses.append((conv.stamp_to_s(msg.header.stamp), x, y, yaw))
+            self.poses.append((conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw))
 
     def _on_status(self, msg):
         with self._lock:

@@ -150,7 +150,7 @@ class HeadingControllerNode(Node):
             if frame and self._pose_frame and frame.lstrip('/') != self._pose_frame.lstrip('/'):
                 raise ValueError(f"goal_pose is in frame '{frame}', the poses in "
                                  f"'{self._pose_frame}' (no transform is done)")
-            x, y, _ = conv.planar_pose(msg.pose)
+            x, y, _ = conv.pose_from_msg(msg.pose)
             self.controller.set_goal_pose(x, y)
         except ValueError as exc:
             self._reject('goal_pose', str(exc))
@@ -165,12 +165,12 @@ class HeadingControllerNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            x, y, yaw = conv.pose_from_pose_stamped(msg)
+            x, y, yaw = conv.pose_stamped_from_msg(msg)
         except conv.InputError as exc:
             self._warnings.warn('pose', f'ignored pose: {exc}')
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
-        self.controller.add_pose(conv.stamp_to_s(msg.header.stamp), x, y, yaw)
+        self.controller.add_pose(conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw)
 
     # ------------------------------------------------------------------ the loop
     def _apply_parameters(self) -> None:
@@ -233,9 +233,10 @@ class HeadingControllerNode(Node):
             if isinstance(v, (dict, list)):
                 v = json.dumps(v)
             values[k] = '' if v is None else v
-        st = conv.diagnostic_status(f'{self.get_fully_qualified_name()}: heading controller',
-                                    level, message, values, hardware_id='bd_ros controller')
-        self._diag_pub.publish(conv.diagnostic_array([st], now_ns))
+        st = conv.diagnostic_status_to_msg(
+            f'{self.get_fully_qualified_name()}: heading controller', level, message, values,
+            hardware_id='bd_ros controller')
+        self._diag_pub.publish(conv.diagnostic_array_to_msg([st], now_ns))
 
 
 def main(args=None) -> int:

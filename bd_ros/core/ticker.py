@@ -1,0 +1,360 @@
+"""The dynamics node's tick: one robot advanced to clock times, with its commands and watchdog.
+
+:class:`DynamicsTicker` holds the rules both the dynamics node and the log replay
+(``bd-sim --forcing-from``) run, so that a replay reproduces a run exactly:
+
+1. A command takes effect at the clock time it arrived, inside the next :meth:`~DynamicsTicker.
+   tick`: the state is advanced to that time with the old forcing and from it with the new
+   one (clamped to the interval being integrated), so the motion does not depend on where
+   the command fell between ticks.
+2. The watchdog (``forcing_timeout_s > 0``) zeroes ``a`` and ``b`` exactly at the last command
+   plus the timeout.
+3. The first tick sets the time origin; a clock that jumps back (a replayed or restarted
+   ``/clock``) restarts it without integrating.
+4. The full model integrates at most four tick periods per tick: a model slower than the clock
+   lags (:attr:`~DynamicsTicker.lag_s`) instead of making every tick longer than the last.
+
+Every forcing that takes effect (the one in force at a time origin, each command, a reset, the
+watchdog's zeroing) is recorded with the clock time it took effect
+(:meth:`~DynamicsTicker.take_applied`): what the node publishes on ``forcing_applied``.
+
+A parameter set here is a mapping with the dynamics node's parameter names
+(``bd_ros.config.DYNAMICS_PARAMS``); the robot's names are those of
+:class:`~bd_ros.core.params.RobotParams`. Times are integer nanoseconds of the node clock.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from .params import RobotParams
+from .simulator import Simulator
+
+__all__ = ['InputError', 'ForcingLimits', 'AppliedForcing', 'DynamicsTicker', 'ROBOT_FIELDS',
+           'third_name', 'initial_forcing', 'initial_pose', 'robot_from_values',
+           'make_simulator']
+
+#: Parameters that describe the physical robot or the model: changing one rebuilds the
+#: simulator (keeping the pose and the forcing command).
+ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
+                          'omega_rad_s', 'excess_mass_kg', 'model'})
+_NS = 1_000_000_000
+#: Tick periods of simulated time that one full-model tick integrates at most, and that an
+#: owned clock may run ahead of the state.
+_LEAD_TICKS = 4
+
+
+class InputError(ValueError):
+    """An input (a command, a message) that cannot be used; the message says why."""
+
+
+@dataclass(frozen=True)
+class ForcingLimits:
+    """Bounds on a forcing command: ``|a|, |b| <= max_amplitude_m_s2``, ``0 <= third <=
+    max_third`` (``third_name`` and ``third_units`` name it in messages)."""
+
+    max_amplitude_m_s2: float
+    max_third: float
+    third_name: str = 'stiffness'
+    third_units: str = 'N/m'
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> 'ForcingLimits':
+        """The limits a parameter set configures (``max_amplitude_m_s2`` and, by
+        ``robot_type``, ``max_stiffness_n_m`` or ``max_rod_amplitude_m``)."""
+        if values.get('robot_type', 'spring') == 'rod':
+            return cls(values['max_amplitude_m_s2'], values['max_rod_amplitude_m'],
+                       'rod amplitude', 'm')
+        return cls(values['max_amplitude_m_s2'], values['max_stiffness_n_m'])
+
+    def check(self, a: float, b: float, third: float) -> None:
+        """Raise :class:`InputError` naming the first value outside the limits."""
+        for name, v in (('a', a), ('b', b)):
+            if abs(v) > self.max_amplitude_m_s2:
+                raise InputError(f'forcing {name} = {v:g} m/s^2 exceeds max_amplitude_m_s2 = '
+                                 f'{self.max_amplitude_m_s2:g} m/s^2')
+        if third < 0:
+            raise InputError(f'{self.third_name} = {third:g} {self.third_units} is negative')
+        if third > self.max_third:
+            raise InputError(f'{self.third_name} = {third:g} {self.third_units} exceeds the '
+                             f'maximum {self.max_third:g} {self.third_units}')
+
+
+def third_name(values: Mapping[str, Any]) -> str:
+    """The parameter holding the forcing's third value: ``stiffness_n_m`` or, for the rod
+    robot, ``rod_amplitude_m``."""
+    return 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
+
+
+def initial_forcing(values: Mapping[str, Any]) -> tuple[float, float, float]:
+    """The forcing ``(a, b, third)`` the parameters start (and reset) with."""
+    return (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[third_name(values)])
+
+
+def initial_pose(values: Mapping[str, Any]) -> tuple[float, float, float]:
+    """The pose ``(x_m, y_m, heading_rad)`` the parameters start (and reset) with."""
+    return values['initial_x_m'], values['initial_y_m'], values['initial_heading_rad']
+
+
+#: The parameters that make up the physical robot, named as :class:`RobotParams`' fields.
+_ROBOT_NAMES = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
+                'omega_rad_s', 'excess_mass_kg', 'stiffness_n_m', 'rod_amplitude_m')
+
+
+def robot_from_values(values: Mapping[str, Any]) -> RobotParams:
+    """The core's robot from a parameter set (``ValueError`` naming a broken rule)."""
+    return RobotParams(**{name: values[name] for name in _ROBOT_NAMES})
+
+
+def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator:
+    """The core's simulator for a parameter set, at its initial forcing and pose unless given
+    (``ValueError`` naming a broken rule)."""
+    return Simulator(robot_from_values(values), values['model'],
+                     forcing=initial_forcing(values) if forcing is None else forcing,
+                     pose=initial_pose(values) if pose is None else pose)
+
+
+@dataclass(frozen=True)
+class AppliedForcing:
+    """A forcing that took effect at node-clock time ``t_ns``.
+
+    ``cause``: ``'start'`` (in force at a time origin: the first tick, or a clock that went
+    back), ``'command'``, ``'reset'`` or ``'timeout'`` (the watchdog's zeroing).
+    """
+
+    t_ns: int
+    forcing: tuple[float, float, float]
+    cause: str
+
+
+@dataclass
+class _Event:
+    """A command waiting for the next tick, applied at the node-clock time it arrived."""
+
+    t_ns: int
+    kind: str           # 'forcing', 'pose', 'reset'
+    payload: Any = None
+
+
+class DynamicsTicker:
+    """One robot, its pending commands, watchdog and rejected count, advanced by :meth:`tick`.
+
+    Parameters
+    ----------
+    values : mapping
+        A complete, validated parameter set of the dynamics node.
+
+    Commands (:meth:`command_forcing`, :meth:`command_pose`, :meth:`request_reset`) are checked
+    at once (a bad one raises :class:`InputError` and changes nothing) and take effect inside
+    the next :meth:`tick`, at the time they arrived (rule 1 of the module).
+    """
+
+    def __init__(self, values: Mapping[str, Any]):
+        self._set_values(values)
+        self.sim = make_simulator(self.values)
+        self.limits.check(*initial_forcing(self.values))
+        self.rejected_commands = 0
+        self.last_rejection = ''
+        self.state_ns: int | None = None        # node-clock time of the state
+        self.last_tick_ns: int | None = None    # node-clock time of the last tick
+        self.sim_time_s = 0.0           # simulated seconds integrated so far
+        self.timed_out = False          # the watchdog zeroed the forcing
+        self._events: list[_Event] = []
+        self._applied: list[AppliedForcing] = []
+        self._last_command_ns: int | None = None   # watchdog reference (None: node start)
+        self._prediction = None
+
+    # ------------------------------------------------------------------ commands
+    def check_forcing(self, a: float, b: float, third: float, values=None) -> None:
+        """Raise :class:`InputError` unless the command is acceptable under ``values`` (a
+        parameter set accepted but not yet applied) or the current parameters."""
+        limits = self.limits if values is None else ForcingLimits.from_values(values)
+        limits.check(a, b, third)
+        sim = self.sim if values is None else make_simulator(values, (a, b, third),
+                                                              self.sim.pose)
+        try:
+            sim.check_forcing(a, b, third)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+
+    def command_forcing(self, forcing: tuple[float, float, float], t_ns: int,
+                        values: Mapping[str, Any] | None = None) -> None:
+        """Queue a forcing command that arrived at ``t_ns``; check it first against ``values``
+        (parameters accepted but not yet applied) or the current ones."""
+        self.check_forcing(*forcing, values=values)
+        self._events.append(_Event(t_ns, 'forcing', tuple(forcing)))
+
+    def command_pose(self, pose: tuple[float, float, float], t_ns: int) -> None:
+        """Queue a pose ``(x_m, y_m, heading_rad)`` to place the robot at, arrived at
+        ``t_ns``."""
+        if not all(math.isfinite(v) for v in pose):
+            raise InputError(f'pose must be finite, got {tuple(pose)}')
+        self._events.append(_Event(t_ns, 'pose', tuple(pose)))
+
+    def request_reset(self, t_ns: int) -> None:
+        """Queue a return to the initial pose and forcing of the parameters."""
+        self._events.append(_Event(t_ns, 'reset'))
+
+    def reject(self, reason: str) -> None:
+        """Count a command refused before it reached the ticker (shown in the diagnostics)."""
+        self.rejected_commands += 1
+        self.last_rejection = reason
+
+    def commands_in_force(self) -> list[tuple[float, float, float]]:
+        """The current forcing and every pending one (a parameter change must keep them
+        valid)."""
+        return [self.sim.forcing_command] + [e.payload for e in self._events
+                                             if e.kind == 'forcing']
+
+    # ------------------------------------------------------------------ parameters
+    def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        """Make a validated parameter set current (at a tick boundary)."""
+        self._set_values(values)
+        if changed & ROBOT_FIELDS:
+            self.sim = make_simulator(self.values, self.sim.forcing_command, self.sim.pose)
+            self._prediction = None
+
+    def _set_values(self, values: Mapping[str, Any]) -> None:
+        """The parameter set and what the tick derives from it."""
+        self.values = dict(values)
+        self.limits = ForcingLimits.from_values(self.values)
+        self._timeout_ns = int(round(self.values['forcing_timeout_s'] * _NS))
+        self._lead_ns = int(_LEAD_TICKS * _NS / self.values['update_rate_hz'])
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def max_step_ns(self) -> int | None:
+        """Most simulated time one tick integrates: unlimited for the averaged models (their
+        steps are cheap and exact however long); four tick periods for the full model (rule 4
+        of the module)."""
+        return self._lead_ns if self.sim.model == 'full' else None
+
+    @property
+    def lead_ns(self) -> int:
+        """How far an owned clock (``publish_clock``) may run ahead of the state: four tick
+        periods. A model that cannot integrate ``real_time_factor`` simulated seconds per
+        second then slows simulated time down instead of falling ever further behind it."""
+        return self._lead_ns
+
+    @property
+    def lag_s(self) -> float:
+        """How far the state is behind the last tick's clock time (0 unless the full model
+        cannot keep up)."""
+        if self.state_ns is None or self.last_tick_ns is None:
+            return 0.0
+        return (self.last_tick_ns - self.state_ns) / _NS
+
+    def tick(self, now_ns: int) -> bool:
+        """Advance the state to node-clock time ``now_ns``, applying what arrived meanwhile.
+
+        Returns False, doing nothing, before the clock has started (``now_ns <= 0``, e.g. no
+        ``/clock`` received yet). See the module's rules for the rest.
+        """
+        if now_ns <= 0:
+            return False
+        if self.state_ns is None or now_ns < self.state_ns:
+            self._restart(now_ns)
+        self.last_tick_ns = now_ns
+        target = now_ns
+        if self.sim.model == 'full':
+            target = min(target, self.state_ns + self._lead_ns)
+        events = self._events
+        if len(events) > 1:
+            events.sort(key=lambda e: e.t_ns)
+        while events and events[0].t_ns <= target:
+            ev = events.pop(0)
+            ev.t_ns = max(ev.t_ns, self.state_ns)
+            self._watchdog(ev.t_ns)
+            self._advance_to(ev.t_ns)
+            self._apply(ev)
+        self._watchdog(target)
+        self._advance_to(target)
+        return True
+
+    def take_applied(self) -> list[AppliedForcing]:
+        """The forcings that took effect since the last call, in order (and forget them)."""
+        out, self._applied = self._applied, []
+        return out
+
+    def _restart(self, now_ns: int) -> None:
+        """A time origin at ``now_ns``: the first tick, or a clock that went back."""
+        self.state_ns = now_ns
+        for ev in self._events:
+            ev.t_ns = min(ev.t_ns, now_ns)
+        if self._last_command_ns is None or self._last_command_ns > now_ns:
+            self._last_command_ns = now_ns
+        self._applied.append(AppliedForcing(now_ns, self.sim.forcing_command, 'start'))
+
+    def _advance_to(self, t_ns: int) -> None:
+        dt_ns = t_ns - self.state_ns
+        if dt_ns > 0:
+            self.sim.advance(dt_ns / _NS)
+            self.sim_time_s += dt_ns / _NS
+            self.state_ns = t_ns
+
+    def _set_forcing(self, forcing, t_ns: int, cause: str) -> None:
+        forcing = tuple(forcing)
+        if forcing != self.sim.forcing_command:
+            self.sim.set_forcing(*forcing)
+            self._prediction = None
+        self._applied.append(AppliedForcing(t_ns, self.sim.forcing_command, cause))
+
+    def _apply(self, ev: _Event) -> None:
+        if ev.kind == 'forcing':
+            self._set_forcing(ev.payload, ev.t_ns, 'command')
+        elif ev.kind == 'pose':
+            self.sim.set_pose(*ev.payload)
+        elif ev.kind == 'reset':
+            self._set_forcing(initial_forcing(self.values), ev.t_ns, 'reset')
+            self.sim.set_pose(*initial_pose(self.values))
+        if ev.kind in ('forcing', 'reset'):
+            self._last_command_ns = ev.t_ns
+            self.timed_out = False
+
+    def _watchdog(self, until_ns: int) -> None:
+        """Zero the forcing at ``last command + timeout`` if that falls before ``until_ns``."""
+        if self._timeout_ns <= 0 or self.timed_out or self._last_command_ns is None:
+            return
+        expiry = self._last_command_ns + self._timeout_ns
+        if expiry <= until_ns:
+            expiry = max(expiry, self.state_ns)
+            self._advance_to(expiry)
+            self._set_forcing((0.0, 0.0, self.sim.forcing_command[2]), expiry, 'timeout')
+            self.timed_out = True
+
+    # ------------------------------------------------------------------ outputs
+    def prediction(self):
+        """The core's :class:`~bd_ros.core.simulator.Prediction` for the current forcing
+        (cached until the forcing changes)."""
+        if self._prediction is None:
+            self._prediction = self.sim.prediction()
+        return self._prediction
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        """Key/values of the node's status: validity, regime, predicted stable state, forcing,
+        simulated time and rejected commands. NaN means "does not exist" (no stable straight
+        state in the rotating regime)."""
+        prediction = self.prediction()
+        stable = prediction.stable_states
+        first = stable[0] if stable else None
+        a, b, third = self.sim.forcing_command
+        return {
+            'model': self.sim.model,
+            'valid': not prediction.validity_problems,
+            'validity_problems': '; '.join(prediction.validity_problems),
+            'regime': prediction.regime,
+            'stable_heading_rad': first.heading_rad if first else math.nan,
+            'stable_headings_rad': ' '.join(repr(s.heading_rad) for s in stable),
+            'predicted_speed_m_s': first.speed_m_s if first else math.nan,
+            'predicted_course_rad': first.course_rad if first else math.nan,
+            'time_constant_s': first.time_constant_s if first else math.nan,
+            'forcing_a_m_s2': a,
+            'forcing_b_m_s2': b,
+            'forcing_third': third,
+            'sim_time_s': self.sim_time_s,
+            'rejected_commands': self.rejected_commands,
+            'last_rejection': self.last_rejection,
+            'forcing_third_is': third_name(self.values),
+            'forcing_timed_out': self.timed_out,
+        }
