@@ -31,12 +31,13 @@ import yaml
 rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped  # noqa: E402
+from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TwistStamped,  # noqa: E402
+                               Vector3Stamped)
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -450,6 +451,33 @@ class TestOneRobot:
         kv = diag_of(client, '/t/dynamics_node', t)
         assert kv['regime'] == 'still' and float(kv['forcing_a_m_s2']) == 0.0
 
+    def test_forcing_applied_says_which_forcing_acts_from_when(self, client, main_node):
+        """A subscriber joining late gets the forcing in force; each command and a reset then
+        arrive with the node-clock time they took effect, which is a tick's time or between
+        two ticks (the pose stops moving along the old course from there)."""
+        reset(client)
+        send_forcing(client, '/t', FORCING)
+        client.wait_msgs('/t/odom', 1, time.monotonic(), pred=lambda m: m.twist.twist.angular.z)
+        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        client.sub('/t/forcing_applied', Vector3Stamped, latched)        # late: after both
+        first = client.wait_msgs('/t/forcing_applied', 1)
+        assert (first[-1].vector.x, first[-1].vector.y, first[-1].vector.z) == FORCING
+        t = send_forcing(client, '/t', (-60.0, 80.0, 2e-5))
+        (applied,) = client.wait_msgs('/t/forcing_applied', 1, t)
+        assert (applied.vector.x, applied.vector.y, applied.vector.z) == (-60.0, 80.0, 2e-5)
+        assert applied.header.frame_id == 'odom'
+        t_applied = conv.stamp_from_msg(applied.header.stamp)
+        poses = [state(m) for m in client.since('/t/pose', t - 1.0)]
+        before = [p for p in poses if p[0] < t_applied]
+        after = [p for p in poses if p[0] >= t_applied]
+        assert before and after and after[0][0] - before[-1][0] <= 2 * 10**7   # ticks: 10 ms
+        t = time.monotonic()
+        reset(client)
+        got = client.wait_msgs('/t/forcing_applied', 1, t,
+                               pred=lambda m: (m.vector.x, m.vector.y) == (0.0, 0.0))
+        assert got[-1].vector.z == 9.5e-6          # the initial stiffness
+
     # ----------------------------------------------------------------------- parameters
 
     def test_parameter_changes_are_validated_as_a_whole(self, client, main_node):
@@ -809,6 +837,28 @@ def test_a_clock_jumping_back_restarts_the_origin_without_integrating():
     t.tick(5 * 10**11 + 10**8)
     assert t.sim_time_s == pytest.approx(time_s + 0.1)
     assert not t.tick(0)                # no clock yet: nothing
+
+
+def test_the_ticker_records_each_forcing_when_it_takes_effect():
+    """What forcing_applied publishes: the forcing in force at the first tick, a command at
+    its arrival, the watchdog's zeroing at its expiry, a reset at its request; a clock that
+    goes back starts again with the forcing in force."""
+    ms = 1_000_000
+    t0 = 10**12
+    t = _ticker(forcing_timeout_s=0.5)
+    t.tick(t0)
+    t.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
+    t.tick(t0 + 20 * ms)
+    t.tick(t0 + 600 * ms)
+    t.request_reset(t0 + 650 * ms)
+    t.tick(t0 + 700 * ms)
+    t.tick(t0 - 10**9)
+    initial = (100.0, 40.0, 9.5e-6)
+    assert [(a.t_ns - t0, a.forcing, a.cause) for a in t.take_applied()] == [
+        (0, initial, 'start'), (13 * ms, (30.0, -90.0, 4e-5), 'command'),
+        (513 * ms, (0.0, 0.0, 4e-5), 'timeout'), (650 * ms, initial, 'reset'),
+        (-10**9, initial, 'start')]
+    assert t.take_applied() == []
 
 
 def test_rejected_commands_change_nothing_in_the_ticker():

@@ -11,11 +11,10 @@ The run itself uses the core's long-run integrators: :func:`~bd_ros.core.average
 integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.full.
 FullModel.simulate` for ``full`` (which starts at rest length, as the node's does).
 
-``--forcing-from LOG`` instead replays a run recorded by ``recorder_node``: from the first
-logged pose, the logged ``dynamics_node`` configuration and the logged ticks (pose stamps), the
-node's tick logic re-simulates the logged forcing commands, each applied when the node applied
-it, and the largest position and heading differences from the logged poses are reported (see
-:class:`ForcingReplay`; with the averaged model they are at rounding level).
+``--forcing-from LOG`` instead replays a run recorded by ``recorder_node``: the logged
+``dynamics_node`` configuration, its logged ``forcing_applied`` and ``pose`` re-simulated by the
+node's own tick (:mod:`bd_ros.forcing_replay`), with the largest position and heading
+differences from the logged poses (rounding level, on any clock).
 
 Exit status: 0; 2 for bad input (one line on stderr naming the problem); 1 if an integration
 fails.
@@ -23,8 +22,6 @@ fails.
 from __future__ import annotations
 
 import argparse
-import bisect
-import copy
 import json
 import math
 import os
@@ -33,8 +30,11 @@ import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
-PROG = 'bd-sim'
-MODELS = ('averaged', 'printed', 'full')
+from bd_ros.cli.common import ArgumentParser, json_safe, one_line, progress_bar
+from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
+from bd_ros.core.angles import wrap_angle
+from bd_ros.core.params import finite_number
+from bd_ros.core.simulator import MODELS
 
 # Defaults of --dimensionless: physics.md section 5's measured case (the paper's robot).
 DIMLESS_A, DIMLESS_B = 1.0, 0.4
@@ -64,11 +64,10 @@ g_x(t) = sum Re((re + i im) exp(i j omega t)) and likewise g_y (m/s^2, or a* wit
 heading is the axis angle phi (from sphere 2 to sphere 1, the pose's yaw); the robot travels
 perpendicular to it, in the direction called course.
 
-replay (--forcing-from LOG): the log needs /pose, /forcing and the dynamics node's parameters
-(recorder_node stores them: query_nodes or run_config_file); /clock, when the node owned it,
-gives the exact times the node applied the commands. Otherwise a command's time within its tick
-is fitted to the poses that follow, and bd-sim says so. Not in a log, so not replayed: reset
-service calls, initialpose and parameter changes made during the run.
+replay (--forcing-from LOG): the log needs /pose, /forcing_applied (the forcings the dynamics
+node applied, each stamped with the time it took effect) and the dynamics node's parameters
+(recorder_node records all three by default: query_nodes or run_config_file). Not in a log, so
+not replayed: initialpose, the pose part of a reset, and parameter changes made during the run.
 """
 
 
@@ -76,25 +75,17 @@ class UsageError(ValueError):
     """Bad command-line input (reported in one line, exit status 2)."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage block)."""
-
-    def error(self, message: str):
-        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
-
-
 def _finite(text: str) -> float:
+    """A flag's value: a finite number."""
     try:
-        v = float(text)
+        return finite_number(text, float(text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f'must be finite, got {text!r}')
-    return v
+        raise argparse.ArgumentTypeError(
+            f'expected a finite number, got {text!r}') from None
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog=PROG, description=__doc__.splitlines()[0].split(': ', 1)[1],
+    ap = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0].split(': ', 1)[1],
                  epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--config', metavar='F',
                     help='parameter YAML in --params-file form (section dynamics_node); '
@@ -183,13 +174,19 @@ class Case:
         return self.tau_end / (2 * math.pi)
 
 
-def _load_forcing_file(path: str):
+def _load_forcing_file(path: str, robot_type: str):
+    """The harmonics of a forcing file for the ``robot_type`` robot; :class:`UsageError` for
+    a bad file, or one with a section that robot does not use."""
     from bd_ros.config import read_yaml
     from bd_ros.core.forcing import Forcing
     try:
         doc = read_yaml(path)
     except ValueError as exc:
         raise UsageError(f'forcing file: {exc}') from None
+    if robot_type != 'rod' and isinstance(doc, dict) and doc.get('rod') is not None:
+        raise UsageError(f'{path}: section rod: is the rod robot\'s length oscillation, which '
+                         f'the {robot_type} robot does not have: pass --robot rod to simulate '
+                         f'the rod robot, or remove the section')
     try:
         return Forcing.from_dict(doc)
     except ValueError as exc:
@@ -205,6 +202,7 @@ def _reject(args, names: Sequence[str], why: str) -> None:
 def _si_case(args) -> Case:
     from bd_ros import config
     from bd_ros.core.simulator import Simulator
+    from bd_ros.core.ticker import initial_forcing, initial_pose, third_name
 
     _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
             'is a dimensionless group: use it with --dimensionless')
@@ -234,13 +232,11 @@ def _si_case(args) -> Case:
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
-    harmonics = _load_forcing_file(args.forcing_file) if args.forcing_file else None
+    harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
+                 if args.forcing_file else None)
     # The dynamics node's construction: same robot, forcing command and initial pose.
-    third = 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
-    sim = Simulator(robot, values['model'],
-                    (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[third]),
-                    (values['initial_x_m'], values['initial_y_m'],
-                     values['initial_heading_rad']),
+    third = third_name(values)
+    sim = Simulator(robot, values['model'], initial_forcing(values), initial_pose(values),
                     harmonics=harmonics)
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
     if not duration > 0:
@@ -284,7 +280,7 @@ def _dimensionless_case(args) -> Case:
         kw['robot_type'] = args.robot
     p = Dimensionless(**kw)
     if args.forcing_file:
-        f, elliptic = _load_forcing_file(args.forcing_file), None
+        f, elliptic = _load_forcing_file(args.forcing_file, p.robot_type), None
     else:
         a = DIMLESS_A if args.a is None else args.a
         b = DIMLESS_B if args.b is None else args.b
@@ -292,7 +288,7 @@ def _dimensionless_case(args) -> Case:
     duration = DEFAULT_DURATION_DIMLESS if args.duration is None else args.duration
     if not duration > 0:
         raise UsageError(f'--duration must be > 0 (units of 1/omega), got {duration!r}')
-    state0 = (args.x or 0.0, args.y or 0.0, math.remainder(args.heading or 0.0, 2 * math.pi))
+    state0 = (args.x or 0.0, args.y or 0.0, wrap_angle(args.heading or 0.0))
     return Case(mode='dimensionless', model=args.model or 'averaged', p=p, forcing=f,
                 state0=state0, tau_end=duration, elliptic=elliptic)
 
@@ -305,28 +301,20 @@ def build_case(args) -> Case:
 
 
 # --------------------------------------------------------------------------- running
-class Progress:
-    """A tiny progress indicator on a stream: a bar on a terminal, else lines every 10%."""
+class _FractionBar:
+    """The full model's ``progress(fraction)`` callback on a :func:`~bd_ros.cli.common.
+    progress_bar` of 100 percent."""
 
-    def __init__(self, stream, label: str):
-        self.stream, self.label = stream, label
-        self.tty = bool(getattr(stream, 'isatty', lambda: False)())
-        self._shown = -1
+    def __init__(self, label: str):
+        self._bar = progress_bar(100, label, unit='%')
 
     def __call__(self, fraction: float) -> None:
-        pct = int(100 * min(max(fraction, 0.0), 1.0))
-        if self.tty:
-            n = pct // 4
-            self.stream.write(f'\r{self.label} [{"#" * n}{"." * (25 - n)}] {pct:3d}%')
-        elif pct // 10 > self._shown:
-            self._shown = pct // 10
-            self.stream.write(f'{self.label}: {pct}%\n')
-        self.stream.flush()
+        n = int(100 * min(max(fraction, 0.0), 1.0))
+        if n > self._bar.n:
+            self._bar.update(n - self._bar.n)
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write('\n')
-            self.stream.flush()
+        self._bar.close()
 
 
 @dataclass
@@ -338,7 +326,7 @@ class RunResult:
     mean_heading: float | None = None   # full model: heading averaged over the last period
 
 
-def run_model(case: Case, model: str, progress: Progress | None = None) -> RunResult:
+def run_model(case: Case, model: str, progress: _FractionBar | None = None) -> RunResult:
     """Integrate ``model`` over the case with the core's long-run integrators."""
     import numpy as np
 
@@ -382,10 +370,6 @@ def run_model(case: Case, model: str, progress: Progress | None = None) -> RunRe
     return RunResult(model, float(Y[0, -1]), float(Y[1, -1]), phi_end, phi_end)
 
 
-def _wrap(a: float) -> float:
-    return math.remainder(a, 2 * math.pi)
-
-
 def _num(v: float | None) -> float | None:
     """JSON-safe float (infinite -> null)."""
     if v is None:
@@ -417,9 +401,9 @@ def summarise(case: Case, r: RunResult) -> dict[str, Any]:
     L, V, T = case.length_scale, case.velocity_scale, case.tau_end
     x0, y0, phi0 = case.state0
     out = {'model': r.model, 'end_time': case.end_time,
-           'final': {'x': r.x * L, 'y': r.y * L, 'heading': _wrap(r.phi_unwrapped),
+           'final': {'x': r.x * L, 'y': r.y * L, 'heading': wrap_angle(r.phi_unwrapped),
                      'mean_heading': (None if r.mean_heading is None
-                                      else _wrap(r.mean_heading))},
+                                      else wrap_angle(r.mean_heading))},
            'mean_velocity': [(r.x - x0) / T * V, (r.y - y0) / T * V],
            'mean_rotation_rate': (r.phi_unwrapped - phi0) / T * case.omega}
     out['mean_speed'] = math.hypot(*out['mean_velocity'])
@@ -464,7 +448,7 @@ def compare(summaries: dict[str, dict[str, Any]], reference: str = 'full') -> di
         dv = math.hypot(s['mean_velocity'][0] - vr[0], s['mean_velocity'][1] - vr[1])
         dw = abs(s['mean_rotation_rate'] - wr)
         out[name] = {
-            'final_heading_difference': _wrap(s['final'][key] - ref['final'][key]),
+            'final_heading_difference': wrap_angle(s['final'][key] - ref['final'][key]),
             'mean_velocity_difference': dv,
             'mean_velocity_relative': dv / speed_ref if speed_ref > 0 else None,
             'mean_rotation_rate_difference': dw,
@@ -473,589 +457,7 @@ def compare(summaries: dict[str, dict[str, Any]], reference: str = 'full') -> di
     return out
 
 
-# --------------------------------------------------------------------------- text output
-def _deg(a: float) -> str:
-    return f'{math.degrees(a):8.2f} deg'
-
-
-class _Fmt:
-    """Number formatting in the case's units: um and um/s in SI mode, L and L*omega otherwise."""
-
-    def __init__(self, case: Case):
-        self.si = case.mode == 'si'
-
-    def length(self, v: float) -> str:
-        return f'{v * 1e6:.4g} um' if self.si else f'{v:.4g} L'
-
-    def speed(self, v: float) -> str:
-        return f'{v * 1e6:.4g} um/s' if self.si else f'{v:.4g} L*omega'
-
-    def velocity(self, v) -> str:
-        if self.si:
-            return f'({v[0] * 1e6:.4g}, {v[1] * 1e6:.4g}) um/s'
-        return f'({v[0]:.4g}, {v[1]:.4g}) L*omega'
-
-    def time(self, v: float | None) -> str:
-        if v is None:
-            return 'inf'
-        return f'{v:.4g} s' if self.si else f'{v:.4g} /omega'
-
-    def rate(self, v: float) -> str:
-        return f'{v:.4g} rad/s' if self.si else f'{v:.4g} omega'
-
-
-_REGIME_TEXT = {
-    'straight': 'straight motion: the heading settles on a stable rectilinear state',
-    'rotating': 'rotation: no stable rectilinear state, the robot keeps turning',
-    'still': 'still: zero forcing, no mean motion',
-}
-_MODEL_TEXT = {'averaged': 'averaged model (corrected, physics.md sec. 3)',
-               'printed': "printed model (the paper's eq. X-phi-final as printed)",
-               'full': 'full model (every forcing period resolved)'}
-
-
-def _describe_text(case: Case, desc: dict[str, Any], title: str) -> list[str]:
-    fm, p = _Fmt(case), case.p
-    lines = [title]
-    g = desc['robot']['groups']
-    if case.robot is not None:
-        r = case.robot
-        third = (f'stiffness {r.stiffness_n_m:.4g} N/m' if r.robot_type == 'spring'
-                 else f'rod amplitude {fm.length(r.rod_amplitude_m)}')
-        lines.append(f'robot     {r.robot_type}: R1 = {fm.length(r.radius1_m)}, '
-                     f'R2 = {fm.length(r.radius2_m)}, L = {r.rest_length_m * 1e3:.4g} mm, '
-                     f'eta = {r.viscosity_pa_s:.4g} Pa s, omega = {r.omega_rad_s:.4g} rad/s '
-                     f'({r.omega_rad_s / (2 * math.pi):.4g} Hz), M = {r.excess_mass_kg:.4g} kg, '
-                     f'{third}')
-        lines.append(f'          paper\'s groups: R1* = {g["R1"]:.4g}, R2* = {g["R2"]:.4g}, '
-                     f'delta = {g["delta"]:.4g}, m = eps*alpha = {g["m"]:.4g}'
-                     + (f', k* = {g["k"]:.4g}' if p.robot_type == 'spring'
-                        else f', eps = {g["eps"]:.4g}'))
-    else:
-        lines.append(f'robot     {p.robot_type} (dimensionless): R1 = {g["R1"]:.4g}, '
-                     f'R2 = {g["R2"]:.4g}, delta = {g["delta"]:.4g}, eps = {g["eps"]:.4g}, '
-                     f'alpha = {g["alpha"]:.4g}'
-                     + (f', k* = {g["k"]:.4g}' if p.robot_type == 'spring' else ''))
-    acc = 'm/s^2' if case.mode == 'si' else '(dimensionless)'
-    if case.elliptic is not None:
-        lines.append(f'forcing   g = (-a sin wt, b cos wt), a = {case.elliptic[0]:.4g}, '
-                     f'b = {case.elliptic[1]:.4g} {acc}')
-    else:
-        h = desc['forcing']['harmonics']
-        lines.append(f'forcing   {len(h)} harmonic(s) of orders '
-                     f'{", ".join(str(e["order"]) for e in h)}, |g| <= '
-                     f'{case.forcing.g_max:.4g} {acc}')
-    x0, y0, phi0 = desc['initial'].values()
-    lines.append(f'run       {fm.time(case.end_time)} ({case.periods:.6g} forcing periods) '
-                 f'from x = {fm.length(x0)}, y = {fm.length(y0)}, heading {_deg(phi0).strip()}')
-    return lines
-
-
-def _states_text(case: Case, s: dict[str, Any]) -> list[str]:
-    fm = _Fmt(case)
-    lines = [f'regime    {_REGIME_TEXT[s["regime"]]} ({s["prediction_model"]} prediction)']
-    if s['rectilinear_states']:
-        lines.append(f'states    {"heading":>12} {"course":>12} {"speed":>16} {"stable":>7}'
-                     f'  time constant')
-        for st in s['rectilinear_states']:
-            lines.append(f'          {_deg(st["heading"]):>12} {_deg(st["course"]):>12} '
-                         f'{fm.speed(st["speed"]):>16} {"yes" if st["stable"] else "no":>7}'
-                         f'  {fm.time(st["time_constant"])}')
-    elif s['regime'] == 'still' and case.elliptic == (0.0, 0.0):
-        lines.append('          (no forcing: give --a and --b, or a --config that sets '
-                     'forcing_a_m_s2 / forcing_b_m_s2)')
-    return lines
-
-
-def _result_text(case: Case, s: dict[str, Any]) -> list[str]:
-    fm = _Fmt(case)
-    f = s['final']
-    mean = ''
-    if s['model'] == 'full' and f['mean_heading'] is not None:
-        mean = f' (mean over the last period {_deg(f["mean_heading"]).strip()})'
-    return [f'result    x = {fm.length(f["x"])}, y = {fm.length(f["y"])}, '
-            f'heading {_deg(f["heading"]).strip()}{mean} after {fm.time(s["end_time"])}',
-            f'          mean velocity {fm.velocity(s["mean_velocity"])}, speed '
-            f'{fm.speed(s["mean_speed"])}, course '
-            f'{_deg(math.atan2(s["mean_velocity"][1], s["mean_velocity"][0])).strip()}; '
-            f'mean rotation rate {fm.rate(s["mean_rotation_rate"])}']
-
-
-def text_single(case: Case, desc: dict[str, Any], s: dict[str, Any]) -> str:
-    title = f'{PROG}: {_MODEL_TEXT[s["model"]]}, ' + (
-        f'SI units{f" ({case.config})" if case.config else " (parameter defaults)"}'
-        if case.mode == 'si' else "the paper's units (length L, time 1/omega)")
-    lines = _describe_text(case, desc, title) + _states_text(case, s) + _result_text(case, s)
-    return '\n'.join(lines)
-
-
-def text_compare(case: Case, desc: dict[str, Any], runs: dict[str, dict[str, Any]],
-                 diff: dict[str, dict[str, Any]]) -> str:
-    fm = _Fmt(case)
-    title = f'{PROG}: averaged, printed and full models on the same case ' + (
-        '(SI units)' if case.mode == 'si' else "(the paper's units)")
-    lines = _describe_text(case, desc, title)
-    for name in MODELS:
-        s = runs[name]
-        lines.append('')
-        lines.append(f'[{name}] {_MODEL_TEXT[name]}')
-        if name != 'full':
-            lines += _states_text(case, s)
-        lines += _result_text(case, s)
-    lines.append('')
-    lines.append('differences from the full model:')
-    lines.append('  model      final heading   mean velocity (relative)       '
-                 'mean rotation rate (relative)')
-    for name, d in diff.items():
-        rel_v = ('-' if d['mean_velocity_relative'] is None
-                 else f'{100 * d["mean_velocity_relative"]:.3g}%')
-        rel_w = ('-' if d['mean_rotation_rate_relative'] is None
-                 else f'{100 * d["mean_rotation_rate_relative"]:.3g}%')
-        lines.append(f'  {name:<9}{_deg(d["final_heading_difference"])}   '
-                     f'{fm.speed(d["mean_velocity_difference"]):>14} ({rel_v:>7})   '
-                     f'{fm.rate(d["mean_rotation_rate_difference"]):>16} ({rel_w:>7})')
-    return '\n'.join(lines)
-
-
-# --------------------------------------------------------------------------- forcing replay
-# ``--forcing-from LOG``: the dynamics node's run again, offline. The node (dynamics_node.py,
-# DynamicsTicker) starts its state at its first tick, advances it on every tick to the tick's
-# node-clock time (the pose stamp), and applies a forcing command at the node-clock time it
-# arrived, splitting that tick's integration there; forcing_timeout_s zeroes the forcing at
-# last command + timeout. The log holds the pose stamps (so every tick's dt) and each command,
-# but not the time the node applied it: the recorder's log time of the command only says near
-# which tick it arrived. The replay therefore identifies it: among the node-clock times near
-# that tick where the node can have applied it (the logged pose stamps and /clock values), the
-# one whose re-simulation reproduces the poses that follow. With publish_clock the node's clock
-# only takes /clock values, so that is the exact time; otherwise the time is fitted between
-# ticks (to the nanosecond) and the result says so.
-
-REPLAY_POSE_TOPIC, REPLAY_FORCING_TOPIC, REPLAY_CLOCK_TOPIC = '/pose', '/forcing', '/clock'
-_NS = 1_000_000_000
-# Ticks either side of the one a command was logged after where the node may have applied it
-# (recorder and node receive a command at slightly different times); widened while the best
-# match lies on the edge.
-_WINDOW_TICKS, _MAX_WINDOW_TICKS = 8, 256
-# Ticks after the window over which a candidate time is judged.
-_JUDGE_TICKS = 10
-# Position error [m] below which a candidate is an exact match (rounding of um-scale positions
-# is ~1e-21 m; what the start from a logged pose adds stays far below this).
-_EXACT_M = 1e-13
-# Candidates whose errors differ by less than this [m] match equally well.
-_TIE_M = 1e-15
-# Position error [m] above which the re-simulation no longer explains the log (far above what
-# fitted times leave, far below the claim of 1e-9 m): later command times are not identified.
-_MATCH_M = 1e-10
-
-
-@dataclass
-class LoggedPose:
-    t_ns: int               # header stamp: the node-clock time of the state
-    log_time_ns: int        # the recorder's receive time
-    x: float
-    y: float
-    heading: float
-
-
-@dataclass
-class LoggedCommand:
-    log_time_ns: int
-    data: tuple
-    forcing: tuple[float, float, float] | None = None   # None: the node rejects it
-    rejected: str = ''
-    applied_ns: int | None = None
-    how: str = ''           # 'clock', 'tick', 'fitted', 'before the first pose', 'rejected'
-
-
-@dataclass
-class ReplayLog:
-    path: str
-    values: dict[str, Any]          # the dynamics node's parameters (validated)
-    config_source: str
-    poses: list[LoggedPose]
-    commands: list[LoggedCommand]
-    clock_ns: list[int]             # logged /clock values (sorted, unique)
-
-
-def _yaw(q: dict) -> float:
-    """Yaw of a decoded quaternion (as conversions.quaternion_to_yaw)."""
-    comps = (q['x'], q['y'], q['z'], q['w'])
-    n = math.sqrt(math.fsum(c * c for c in comps))
-    if not all(math.isfinite(c) for c in comps) or n == 0.0:
-        raise ValueError(f'orientation {comps} is not a rotation')
-    x, y, z, w = (c / n for c in comps)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _stamp_ns(t: dict) -> int:
-    return int(t['sec']) * _NS + int(t['nanosec'])
-
-
-def load_replay_log(path: str) -> ReplayLog:
-    """The dynamics node's configuration, poses, forcing commands and clock from a log.
-
-    Raises :class:`UsageError` (one line) for a missing or damaged log, or one without the
-    pose and forcing topics or the dynamics node's configuration.
-    """
-    from bd_ros import config, logio
-    try:
-        reader = logio.LogReader(path)
-    except logio.LogError as exc:
-        raise UsageError(str(exc)) from None
-    name = logio.RUN_CONFIG_PREFIX + 'dynamics_node'
-    meta = reader.metadata.get(name)
-    if meta is None:
-        raise UsageError(f'{path}: the log has no configuration of the dynamics node (metadata '
-                         f'{name}): record with recorder_node, query_nodes including '
-                         f'dynamics_node or run_config_file set')
-    known = {s.name for s in config.DYNAMICS_PARAMS}
-    try:
-        values = config.validate_values(config.DYNAMICS_PARAMS,
-                                        {k: v for k, v in meta.items() if k in known})
-        config.robot_from_values(values).dimensionless()
-    except ValueError as exc:
-        raise UsageError(f'{path}: logged dynamics_node configuration: {exc}') from None
-    wanted = {REPLAY_POSE_TOPIC: 'geometry_msgs/msg/PoseStamped',
-              REPLAY_FORCING_TOPIC: 'std_msgs/msg/Float64MultiArray'}
-    for topic, type_name in wanted.items():
-        info = reader.topics.get(topic)
-        if info is None:
-            raise UsageError(f'{path}: the log has no {topic} topic (it has: '
-                             f'{", ".join(sorted(reader.topics)) or "none"})')
-        if info.type_name != type_name:
-            raise UsageError(f'{path}: {topic} is {info.type_name}, expected {type_name}')
-    try:
-        poses = []
-        for m, d in reader.decoded(REPLAY_POSE_TOPIC):
-            p = d['pose']
-            poses.append(LoggedPose(_stamp_ns(d['header']['stamp']), m.log_time_ns,
-                                    float(p['position']['x']), float(p['position']['y']),
-                                    _yaw(p['orientation'])))
-        commands = [LoggedCommand(m.log_time_ns, tuple(float(v) for v in d['data']))
-                    for m, d in reader.decoded(REPLAY_FORCING_TOPIC)]
-        clock: list[int] = []
-        info = reader.topics.get(REPLAY_CLOCK_TOPIC)
-        if info is not None and info.type_name == 'rosgraph_msgs/msg/Clock':
-            clock = sorted({_stamp_ns(d['clock']) for _, d in reader.decoded(REPLAY_CLOCK_TOPIC)})
-    except logio.LogError as exc:
-        raise UsageError(str(exc)) from None
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UsageError(f'{path}: unexpected message content: {_one_line(exc)}') from None
-    if len(poses) < 2:
-        raise UsageError(f'{path}: {REPLAY_POSE_TOPIC} has {len(poses)} message(s): '
-                         f'nothing to compare')
-    return ReplayLog(str(path), values, str(meta.get('source', '')), poses, commands, clock)
-
-
-class _Resim:
-    """The dynamics node's tick logic on the core's Simulator (see the section comment)."""
-
-    def __init__(self, values: dict[str, Any], pose, t_ns: int):
-        from bd_ros import config
-        from bd_ros.core.simulator import Simulator
-        self.values = values
-        third = 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
-        self.sim = Simulator(config.robot_from_values(values), values['model'],
-                             (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[third]),
-                             pose)
-        self.t_ns = t_ns
-        self.timeout_ns = int(round(values['forcing_timeout_s'] * _NS))
-        # The node counts the timeout from its first tick; the log starts at most there.
-        self.last_command_ns = t_ns
-        self.timed_out = False
-
-    def _set_forcing(self, forcing) -> None:
-        if tuple(forcing) != self.sim.forcing_command:
-            self.sim.set_forcing(*forcing)
-
-    def _advance(self, t_ns: int) -> None:
-        if t_ns > self.t_ns:
-            self.sim.advance((t_ns - self.t_ns) / _NS)
-            self.t_ns = t_ns
-
-    def advance_to(self, t_ns: int) -> None:
-        if self.timeout_ns > 0 and not self.timed_out:
-            expiry = self.last_command_ns + self.timeout_ns
-            if expiry <= t_ns:
-                self._advance(expiry)
-                self._set_forcing((0.0, 0.0, self.sim.forcing_command[2]))
-                self.timed_out = True
-        self._advance(t_ns)
-
-    def apply(self, forcing, t_ns: int) -> None:
-        self.advance_to(t_ns)
-        self._set_forcing(forcing)
-        self.last_command_ns, self.timed_out = t_ns, False
-
-    def error_m(self, p: LoggedPose) -> float:
-        x, y, _ = self.sim.pose
-        return math.hypot(x - p.x, y - p.y)
-
-
-def _check_command(values: dict[str, Any], sim, data: tuple) -> str:
-    """Why the node rejects a forcing command, or '' (conversions.forcing_from_msg with the
-    configured limits, then the core's rules)."""
-    from bd_ros.conversions import ForcingLimits, InputError
-    if len(data) != 3:
-        return f'forcing must have 3 values [a_m_s2, b_m_s2, third], got {len(data)}'
-    if not all(math.isfinite(v) for v in data):
-        return f'forcing {data} is not finite'
-    try:
-        ForcingLimits.from_values(values).check(*data)
-        sim.check_forcing(*data)
-    except (InputError, ValueError) as exc:
-        return str(exc)
-    return ''
-
-
-class ForcingReplay:
-    """Re-simulate a logged run; see the section comment.
-
-    Parameters
-    ----------
-    log : ReplayLog
-    """
-
-    def __init__(self, log: ReplayLog):
-        self.log = log
-        # A clock that goes back (a restarted node or /clock) starts another run: replay the
-        # first one.
-        back = next((i for i in range(1, len(log.poses))
-                     if log.poses[i].t_ns < log.poses[i - 1].t_ns), None)
-        self.poses = log.poses if back is None else log.poses[:back]
-        self.truncated = back is not None
-        self._stamps = [p.t_ns for p in self.poses]
-        self._log_times = [p.log_time_ns for p in self.poses]
-        self._identify()
-
-    def _start(self) -> _Resim:
-        p0 = self.poses[0]
-        return _Resim(self.log.values, (p0.x, p0.y, p0.heading), p0.t_ns)
-
-    # ------------------------------------------------------------------ application times
-    def _candidates(self, k: int, w: int, after_ns: int) -> list[int]:
-        """Node-clock times the node may have applied a command logged after pose ``k`` at:
-        pose stamps and /clock values within ``w`` ticks, not before ``after_ns``."""
-        lo = self._stamps[max(0, k - w)]
-        hi = self._stamps[min(len(self._stamps) - 1, k + w)]
-        clock = self.log.clock_ns[bisect.bisect_left(self.log.clock_ns, lo):
-                                  bisect.bisect_right(self.log.clock_ns, hi)]
-        return sorted({t for t in self._stamps[max(0, k - w):k + w + 1] + clock
-                       if t >= after_ns})
-
-    def _prefixes(self, base: _Resim, base_i: int, cands: list[int], end_i: int) -> dict:
-        """For each candidate ``t`` (ascending): the state with the old forcing at the last
-        pose before ``t``, the first pose from ``base_i`` on that it does not match (index and
-        error, or None) and the index of the next pose (one pass for all candidates)."""
-        r, i, miss = copy.deepcopy(base), base_i, None
-        out = {}
-        for t in cands:
-            while i <= end_i and self.poses[i].t_ns < t:
-                r.advance_to(self.poses[i].t_ns)
-                if miss is None and r.error_m(self.poses[i]) > _EXACT_M:
-                    miss = (i, r.error_m(self.poses[i]))
-                i += 1
-            out[t] = (copy.deepcopy(r), miss, i)
-        return out
-
-    def _judge(self, prefix, forcing, t_ns: int, end_i: int) -> tuple[int, float, float]:
-        """How well applying the command at ``t_ns`` reproduces the poses up to ``end_i``:
-        ``(n, e, e1)``: the index of the first pose it does not match (``end_i + 1`` if none),
-        that pose's error, and the error at the first pose after ``t_ns`` (the first it moves;
-        0 if none). ``prefix``: from :meth:`_prefixes`."""
-        engine, miss, i = prefix
-        if miss is not None:
-            return miss[0], miss[1], math.inf
-        r = copy.deepcopy(engine)
-        r.apply(forcing, t_ns)
-        first = None
-        for i in range(i, end_i + 1):
-            p = self.poses[i]
-            r.advance_to(p.t_ns)
-            e = r.error_m(p)
-            if first is None and p.t_ns > t_ns:
-                first = e
-            if e > _EXACT_M:
-                return i, e, e if first is None else first
-        return end_i + 1, 0.0, first or 0.0
-
-    def _fit_between(self, prefix, forcing, lo: int, hi: int, end_i: int):
-        """Golden-section search (integer ns) in ``(lo, hi]`` (consecutive candidates: no pose
-        between them; ``prefix`` is ``hi``'s) for the time whose first moved pose matches best;
-        returns it and that error."""
-        g = (math.sqrt(5) - 1) / 2
-        f = {}
-
-        def err(u):                     # u: ns after lo (stamps ~1e18 ns exceed a float's
-            if u not in f:              # integer precision)
-                f[u] = self._judge(prefix, forcing, lo + u, end_i)[2]
-            return f[u]
-        a, b = 1, hi - lo
-        while b - a > 2:
-            c, d = b - int(round(g * (b - a))), a + int(round(g * (b - a)))
-            if c >= d:
-                d = c + 1
-            if err(c) <= err(d):
-                b = d
-            else:
-                a = c
-        best = min(range(a, b + 1), key=err)
-        return lo + best, err(best)
-
-    def _identify(self) -> None:
-        """Decide, command by command, when the node applied it: the candidate time whose
-        re-simulation matches the logged poses longest (the right one matches until the next
-        command takes effect, a wrong one parts from them at the first pose it moves)."""
-        base = self._start()
-        base_i = 1                      # the next pose the base state has not reached
-        after_ns = self.poses[0].t_ns   # commands apply in order
-        self.departs_ns = None          # where the log departs from the re-simulation
-        last = len(self.poses) - 1
-        cmds = self.log.commands
-        ks = [bisect.bisect_right(self._log_times, c.log_time_ns) - 1 for c in cmds]
-        for cmd, k in zip(cmds, ks):
-            reason = _check_command(self.log.values, base.sim, cmd.data)
-            if reason:
-                cmd.rejected, cmd.how = reason, 'rejected'
-                continue
-            cmd.forcing = cmd.data
-            if k < 0:                   # logged before the first pose: in force from there
-                cmd.applied_ns, cmd.how = after_ns, 'before the first pose'
-                base.apply(cmd.forcing, after_ns)
-                continue
-            k = min(k, last)
-            t_est = self.poses[k].t_ns
-            while self.departs_ns is None and base_i <= last and \
-                    self.poses[base_i].t_ns <= min(t_est, self.poses[max(k - _WINDOW_TICKS,
-                                                                         0)].t_ns):
-                p = self.poses[base_i]
-                if p.t_ns >= base.t_ns:     # (not one before the last command's time)
-                    base.advance_to(p.t_ns)
-                    if base.error_m(p) > _MATCH_M:
-                        self.departs_ns = p.t_ns
-                base_i += 1
-            if self.departs_ns is not None:
-                # The poses before it are not explained already (a reset, a parameter change
-                # or another run): nothing to identify its time by; the tick it was logged
-                # after.
-                cmd.applied_ns, cmd.how = max(t_est, after_ns), 'unmatched'
-                base.apply(cmd.forcing, cmd.applied_ns)
-                after_ns = cmd.applied_ns
-                continue
-            w = _WINDOW_TICKS
-            while True:
-                cands = self._candidates(k, w, after_ns)
-                if not cands:           # logged after the last pose: no effect to see
-                    cands = [max(after_ns, self.poses[k].t_ns)]
-                # The base state goes to the last pose at or before every candidate.
-                while base_i <= last and self.poses[base_i].t_ns <= cands[0]:
-                    base.advance_to(self.poses[base_i].t_ns)
-                    base_i += 1
-                end_i = min(last, k + w + _JUDGE_TICKS)
-                prefixes = self._prefixes(base, base_i, cands, end_i)
-                # Nearest to the tick it was logged after first, so that among equal matches
-                # (e.g. a command that changes nothing) that one wins.
-                best, score = cands[0], None
-                for t in sorted(cands, key=lambda t: (abs(t - t_est), t)):
-                    n, e, e1 = self._judge(prefixes[t], cmd.forcing, t, end_i)
-                    if score is None or n > score[0] or (n == score[0]
-                                                         and e < score[1] - _TIE_M):
-                        best, score = t, (n, e, e1)
-                exact = score[2] <= _EXACT_M
-                j = cands.index(best)
-                on_edge = ((j == 0 and k - w > 0 and cands[0] > after_ns)
-                           or (j == len(cands) - 1 and k + w < last))
-                if exact or not on_edge or w >= _MAX_WINDOW_TICKS:
-                    break
-                w *= 2
-            how = 'clock' if best in set(self.log.clock_ns) else 'tick'
-            if not exact:
-                # Not at a logged time: between ticks (a node on a continuous clock).
-                e_best = score[2]
-                for jj in (j, j + 1):
-                    if 0 < jj < len(cands) and cands[jj] - cands[jj - 1] > 1:
-                        t, e = self._fit_between(prefixes[cands[jj]], cmd.forcing,
-                                                 cands[jj - 1], cands[jj], end_i)
-                        if e < e_best:
-                            best, e_best, how = t, e, 'fitted'
-            cmd.applied_ns, cmd.how = best, how
-            base.apply(cmd.forcing, best)
-            after_ns = best
-
-    # ------------------------------------------------------------------ the result
-    def run(self) -> dict[str, Any]:
-        """Re-simulate with the identified times; the differences from the logged poses."""
-        r = self._start()
-        events = sorted((c.applied_ns, i) for i, c in enumerate(self.log.commands)
-                        if c.forcing is not None)
-        e = 0
-        dpos = dhead = 0.0
-        at_pos = at_head = self.poses[0].t_ns
-        for p in self.poses:
-            while e < len(events) and events[e][0] <= p.t_ns:
-                r.apply(self.log.commands[events[e][1]].forcing, events[e][0])
-                e += 1
-            r.advance_to(p.t_ns)
-            d = r.error_m(p)
-            h = abs(_wrap(r.sim.pose[2] - p.heading))
-            if d > dpos:
-                dpos, at_pos = d, p.t_ns
-            if h > dhead:
-                dhead, at_head = h, p.t_ns
-        v = self.log.values
-        hows = [c.how for c in self.log.commands]
-        return {
-            'log': self.log.path, 'model': v['model'], 'robot_type': v['robot_type'],
-            'config_source': self.log.config_source,
-            'units': {'length': 'm', 'time': 's', 'angle': 'rad'},
-            'poses': len(self.poses), 'clock_went_back': self.truncated,
-            'start_time': self.poses[0].t_ns / _NS, 'end_time': self.poses[-1].t_ns / _NS,
-            'start_time_ns': self.poses[0].t_ns, 'end_time_ns': self.poses[-1].t_ns,
-            'commands': {'logged': len(hows), 'applied': sum(c.forcing is not None
-                                                             for c in self.log.commands),
-                         'rejected': hows.count('rejected'),
-                         'at_logged_time': hows.count('clock') + hows.count('tick'),
-                         'fitted_between_ticks': hows.count('fitted'),
-                         'not_identified': hows.count('unmatched')},
-            'log_departs_at': None if self.departs_ns is None else self.departs_ns / _NS,
-            'applications': [{'log_time_ns': c.log_time_ns, 'forcing': list(c.data),
-                              'applied_at': None if c.applied_ns is None else c.applied_ns / _NS,
-                              'applied_at_ns': c.applied_ns, 'how': c.how,
-                              'rejected': c.rejected or None} for c in self.log.commands],
-            'max_position_difference': dpos, 'max_position_difference_at': at_pos / _NS,
-            'max_heading_difference': dhead, 'max_heading_difference_at': at_head / _NS,
-        }
-
-
-_HOW_TEXT = {'clock': 'at a logged /clock time', 'tick': 'at a logged tick',
-             'fitted': 'fitted between ticks', 'before the first pose': 'before the first pose',
-             'unmatched': 'not identified: the tick it was logged after'}
-
-
-def text_replay(doc: dict[str, Any]) -> str:
-    c, t0 = doc['commands'], doc['start_time_ns']
-    span = (doc['end_time_ns'] - t0) / _NS
-    lines = [f'{PROG}: forcing replay of {doc["log"]} ({_MODEL_TEXT[doc["model"]]}, '
-             f'{doc["robot_type"]} robot, configuration {doc["config_source"] or "logged"})',
-             f'run       {doc["poses"]} poses over {span:.6g} s of node clock from t0 = '
-             f'{t0 // _NS}.{t0 % _NS:09d} s',
-             f'commands  {c["logged"]} logged: {c["applied"]} applied ({c["at_logged_time"]} '
-             f'at a logged tick or /clock time, {c["fitted_between_ticks"]} fitted between '
-             f'ticks), {c["rejected"]} rejected as the node does']
-    for a in doc['applications']:
-        f = ', '.join(f'{v:.6g}' for v in a['forcing'])
-        when = (f'rejected: {a["rejected"]}' if a['rejected']
-                else f'applied at t0 + {(a["applied_at_ns"] - t0) / _NS:.9f} s '
-                     f'({_HOW_TEXT[a["how"]]})')
-        lines.append(f'          [{f}] {when}')
-    lines.append(f'largest difference from the logged poses: position '
-                 f'{doc["max_position_difference"]:.3g} m (at t0 + '
-                 f'{doc["max_position_difference_at"] - doc["start_time"]:.6g} s), heading '
-                 f'{doc["max_heading_difference"]:.3g} rad (at t0 + '
-                 f'{doc["max_heading_difference_at"] - doc["start_time"]:.6g} s)')
-    return '\n'.join(lines)
-
-
+# --------------------------------------------------------------------------- replay
 _REPLAY_EXCLUSIVE = ('config', 'model', 'robot', 'a', 'b', 'forcing_file', 'stiffness',
                      'rod_amplitude', 'heading', 'x', 'y', 'duration', 'eps', 'delta', 'alpha',
                      'R1', 'R2', 'k')
@@ -1067,41 +469,30 @@ def _run_replay(args) -> int:
     if given:
         raise UsageError(f'{given[0]} cannot be combined with --forcing-from (the log gives '
                          f'the robot, model, forcing and start)')
-    log = load_replay_log(args.forcing_from)
-    doc = ForcingReplay(log).run()
+    from bd_ros.forcing_replay import load_log, replay
+    doc = replay(load_log(args.forcing_from))
     if doc['model'] == 'full':
         print(f'{PROG}: warning: the full model\'s state beyond the pose (spring length, forcing '
               f'phase) is not in the log: the replay starts it at rest length and phase 0, as '
               f'the node does at its first tick, so it is exact only from that tick',
               file=sys.stderr)
-    if doc['log_departs_at'] is not None:
-        print(f'{PROG}: warning: the logged poses depart from the re-simulation at t0 + '
-              f'{doc["log_departs_at"] - doc["start_time"]:.6g} s (a reset, a parameter change '
-              f'or another configuration?): the times of '
-              f'{doc["commands"]["not_identified"]} later command(s) are not identified',
-              file=sys.stderr)
     if doc['clock_went_back']:
         print(f'{PROG}: warning: the node clock goes back after t = {doc["end_time"]:.6g} s '
               f'(a restart): only the run before it is replayed', file=sys.stderr)
-    fitted = doc['commands']['fitted_between_ticks']
-    if fitted:
-        print(f'{PROG}: warning: {fitted} command(s) applied between logged ticks: their '
-              f'application times are fitted to the poses (the log does not hold them)',
-              file=sys.stderr)
     if args.json:
-        print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
+        print(json.dumps(json_safe(doc), indent=2, allow_nan=False))
     else:
         print(text_replay(doc))
     return 0
 
 
 # --------------------------------------------------------------------------- main
-def _progress_for(case: Case, args, model: str) -> Progress | None:
+def _progress_for(case: Case, args, model: str) -> _FractionBar | None:
     if model != 'full' or args.progress == 'never':
         return None
     if args.progress == 'auto' and case.periods < PROGRESS_MIN_PERIODS:
         return None
-    return Progress(sys.stderr, f'{PROG}: full model')
+    return _FractionBar(f'{PROG}: full model')
 
 
 def _run(argv: Sequence[str] | None) -> int:
@@ -1128,27 +519,10 @@ def _run(argv: Sequence[str] | None) -> int:
         doc = {**desc, **s}
         text = None if args.json else text_single(case, desc, s)
     if args.json:
-        print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
+        print(json.dumps(json_safe(doc), indent=2, allow_nan=False))
     else:
         print(text)
     return 0
-
-
-def _json_safe(v):
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, float) or type(v).__module__ == 'numpy':
-        if isinstance(v, bool) or type(v).__name__ == 'bool_':
-            return bool(v)
-        f = float(v)
-        return f if math.isfinite(f) else None
-    return v
-
-
-def _one_line(exc: BaseException) -> str:
-    return ' '.join(str(exc).split()) or type(exc).__name__
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1162,10 +536,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
         return 0
     except (ValueError, OSError) as exc:      # bad input: config, flags, forcing, parameters
-        print(f'{PROG}: error: {_one_line(exc)}', file=sys.stderr)
+        print(f'{PROG}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     except RuntimeError as exc:               # an integration failed
-        print(f'{PROG}: error: {_one_line(exc)}', file=sys.stderr)
+        print(f'{PROG}: error: {one_line(exc)}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f'{PROG}: interrupted', file=sys.stderr)

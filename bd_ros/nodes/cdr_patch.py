@@ -92,8 +92,8 @@ class StateMessages:
 
     Building three messages from scratch is the costliest part of a fast tick; refilling the
     fields of the same objects costs a fraction of that, and :meth:`serialized` (the same
-    messages already serialized, for ``Publisher.publish``) a fraction again. ``publish`` serializes a message at once, so reusing the objects after
-    publishing is safe; keep a copy (:func:`bd_ros.conversions.pose_stamped_to_msg`) of
+    messages already serialized, for ``Publisher.publish``) a fraction again. ``publish``
+    serializes a message at once, so reusing the objects after publishing is safe; keep a copy (:func:`bd_ros.conversions.pose_stamped_to_msg`) of
     anything stored for later, e.g. the path.
     """
 

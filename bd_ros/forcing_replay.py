@@ -1,0 +1,216 @@
+"""Re-simulating a recorded run from the forcings the dynamics node applied.
+
+The dynamics node publishes every forcing as it takes effect on ``forcing_applied``, stamped
+with the node-clock time it did, and its state every tick on ``pose``, stamped with the state's
+time. A log of both (``recorder_node`` records them by default) and of the node's parameters
+(its run configuration) holds all the tick needs, on any clock: from the first logged pose at or
+after the first logged ``forcing_applied``, the core's :class:`~bd_ros.core.ticker.
+DynamicsTicker` applies each logged forcing at its stamp and ticks at each logged pose stamp,
+which is what the node did; the differences from the logged poses are then rounding.
+
+Not in these topics, so not replayed: ``initialpose`` and the pose part of a reset, and
+parameter changes made during the run; the differences show where they happened.
+
+ROS-free: reads through :class:`bd_ros.logio.LogReader`, never imports rclpy or messages.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from bd_ros import config, logio
+from bd_ros.core.angles import angle_difference, yaw_from_quaternion
+from bd_ros.core.ticker import DynamicsTicker, InputError, third_name
+
+__all__ = ['POSE_TOPIC', 'APPLIED_TOPIC', 'ReplayError', 'LoggedPose', 'ReplayLog',
+           'load_log', 'replay']
+
+POSE_TOPIC, APPLIED_TOPIC = '/pose', '/forcing_applied'
+_TYPES = {POSE_TOPIC: 'geometry_msgs/msg/PoseStamped',
+          APPLIED_TOPIC: 'geometry_msgs/msg/Vector3Stamped'}
+_NS = 1_000_000_000
+
+
+class ReplayError(ValueError):
+    """A log that cannot be replayed; the message (one line) says why."""
+
+
+@dataclass(frozen=True)
+class LoggedPose:
+    """A logged ``pose``: the node-clock time of the state (its stamp) and the planar pose."""
+
+    t_ns: int
+    x: float
+    y: float
+    heading: float
+
+
+@dataclass
+class ReplayLog:
+    """What a replay needs from a log, in log order (each list ends where the clock first
+    went back: a restarted node or ``/clock`` starts another run)."""
+
+    path: str
+    values: dict[str, Any]                  # the dynamics node's parameters (validated)
+    config_source: str
+    poses: list[LoggedPose]
+    applied: list[tuple[int, tuple[float, float, float]]]   # (t_ns, forcing)
+    clock_went_back: bool = False
+
+
+def _stamp_ns(t: dict) -> int:
+    return int(t['sec']) * _NS + int(t['nanosec'])
+
+
+def _until_clock_goes_back(items: list, t_of) -> tuple[list, bool]:
+    for i in range(1, len(items)):
+        if t_of(items[i]) < t_of(items[i - 1]):
+            return items[:i], True
+    return items, False
+
+
+def _logged_values(path: str, reader) -> tuple[dict[str, Any], str]:
+    name = logio.RUN_CONFIG_PREFIX + 'dynamics_node'
+    meta = reader.metadata.get(name)
+    if meta is None:
+        raise ReplayError(f'{path}: the log has no configuration of the dynamics node (metadata '
+                          f'{name}): record with recorder_node, query_nodes including '
+                          f'dynamics_node or run_config_file set')
+    known = {s.name for s in config.DYNAMICS_PARAMS}
+    try:
+        values = config.validate_values(config.DYNAMICS_PARAMS,
+                                        {k: v for k, v in meta.items() if k in known})
+        config.robot_from_values(values).dimensionless()
+    except ValueError as exc:
+        raise ReplayError(f'{path}: logged dynamics_node configuration: {exc}') from None
+    return values, str(meta.get('source', ''))
+
+
+def _check_topics(path: str, reader) -> None:
+    for topic, type_name in _TYPES.items():
+        info = reader.topics.get(topic)
+        if info is None and topic == APPLIED_TOPIC:
+            raise ReplayError(f'{path}: the log has no {APPLIED_TOPIC} topic: it predates the '
+                              f'dynamics node publishing the forcings it applies, so its run '
+                              f'cannot be replayed exactly')
+        if info is None:
+            raise ReplayError(f'{path}: the log has no {topic} topic (it has: '
+                              f'{", ".join(sorted(reader.topics)) or "none"})')
+        if info.type_name != type_name:
+            raise ReplayError(f'{path}: {topic} is {info.type_name}, expected {type_name}')
+
+
+def load_log(path) -> ReplayLog:
+    """The dynamics node's configuration, poses and applied forcings from a log (a bag
+    directory or ``.mcap`` file).
+
+    Raises :class:`ReplayError` (one line) for a missing or damaged log, or one without the
+    ``pose`` and ``forcing_applied`` topics or the dynamics node's configuration.
+    """
+    path = str(path)
+    try:
+        reader = logio.LogReader(path)
+    except logio.LogError as exc:
+        raise ReplayError(str(exc)) from None
+    values, source = _logged_values(path, reader)
+    _check_topics(path, reader)
+    try:
+        poses = []
+        for _, d in reader.decoded(POSE_TOPIC):
+            p, q = d['pose']['position'], d['pose']['orientation']
+            poses.append(LoggedPose(_stamp_ns(d['header']['stamp']), float(p['x']),
+                                    float(p['y']),
+                                    yaw_from_quaternion(q['x'], q['y'], q['z'], q['w'])))
+        applied = []
+        for _, d in reader.decoded(APPLIED_TOPIC):
+            v = d['vector']
+            applied.append((_stamp_ns(d['header']['stamp']),
+                            (float(v['x']), float(v['y']), float(v['z']))))
+    except logio.LogError as exc:
+        raise ReplayError(str(exc)) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ReplayError(f'{path}: unexpected message content: '
+                          f'{" ".join(str(exc).split())}') from None
+    poses, back = _until_clock_goes_back(poses, lambda p: p.t_ns)
+    applied, back_applied = _until_clock_goes_back(applied, lambda a: a[0])
+    return ReplayLog(path, values, source, poses, applied, back or back_applied)
+
+
+def _start(log: ReplayLog) -> tuple[int, int]:
+    """Index of the first pose at or after the first applied forcing, and of the forcing in
+    force there (before it the log does not say which forcing acted)."""
+    if not log.applied:
+        raise ReplayError(f'{log.path}: {APPLIED_TOPIC} has no message: nothing says which '
+                          f'forcing acted')
+    t_first = log.applied[0][0]
+    i = next((i for i, p in enumerate(log.poses) if p.t_ns >= t_first), None)
+    if i is None or i == len(log.poses) - 1:
+        raise ReplayError(f'{log.path}: {POSE_TOPIC} has {len(log.poses) - (i or 0)} '
+                          f'message(s) from the first {APPLIED_TOPIC} on: nothing to compare')
+    t0 = log.poses[i].t_ns
+    k = max(j for j, (t, _) in enumerate(log.applied) if t <= t0)
+    return i, k
+
+
+def _replay_values(log: ReplayLog, pose: LoggedPose, forcing) -> dict[str, Any]:
+    """The logged parameters starting at ``pose`` with ``forcing``; no watchdog, since its
+    zeroing is among the logged forcings."""
+    a, b, third = forcing
+    return dict(log.values, initial_x_m=pose.x, initial_y_m=pose.y,
+                initial_heading_rad=pose.heading, forcing_a_m_s2=a, forcing_b_m_s2=b,
+                **{third_name(log.values): third}, forcing_timeout_s=0.0)
+
+
+def replay(log: ReplayLog) -> dict[str, Any]:
+    """Re-simulate the log; what was replayed and the largest differences from the logged
+    poses (SI units, times in s and ns of the node clock).
+
+    Raises :class:`ReplayError` if a logged forcing breaks the logged configuration's rules
+    (the parameters were changed during the run).
+    """
+    i0, k0 = _start(log)
+    poses = log.poses[i0:]
+    t_end = poses[-1].t_ns
+    applied = [a for a in log.applied[k0:] if a[0] <= t_end]
+    try:
+        ticker = DynamicsTicker(_replay_values(log, poses[0], applied[0][1]))
+    except ValueError as exc:
+        raise ReplayError(f'{log.path}: the forcing in force at the start {applied[0][1]} '
+                          f'breaks the logged configuration: {exc}') from None
+    ticker.tick(poses[0].t_ns)
+    k = 1
+    dpos = dhead = 0.0
+    at_pos = at_head = poses[0].t_ns
+    for p in poses[1:]:
+        while k < len(applied) and applied[k][0] <= p.t_ns:
+            t, forcing = applied[k]
+            try:
+                ticker.command_forcing(forcing, t)
+            except InputError as exc:
+                raise ReplayError(f'{log.path}: the forcing applied at {t / _NS:.9f} s '
+                                  f'{forcing} breaks the logged configuration ({exc}): were '
+                                  f'parameters changed during the run?') from None
+            k += 1
+        ticker.tick(p.t_ns)
+        x, y, heading = ticker.sim.pose
+        d = math.hypot(x - p.x, y - p.y)
+        h = abs(angle_difference(heading, p.heading))
+        if d > dpos:
+            dpos, at_pos = d, p.t_ns
+        if h > dhead:
+            dhead, at_head = h, p.t_ns
+    v = log.values
+    return {
+        'log': log.path, 'model': v['model'], 'robot_type': v['robot_type'],
+        'config_source': log.config_source,
+        'units': {'length': 'm', 'time': 's', 'angle': 'rad'},
+        'poses': len(poses), 'poses_before_first_forcing': i0,
+        'clock_went_back': log.clock_went_back,
+        'start_time': poses[0].t_ns / _NS, 'end_time': t_end / _NS,
+        'start_time_ns': poses[0].t_ns, 'end_time_ns': t_end,
+        'applications': [{'applied_at_ns': t, 'applied_at': t / _NS, 'forcing': list(f)}
+                         for t, f in applied],
+        'max_position_difference': dpos, 'max_position_difference_at': at_pos / _NS,
+        'max_heading_difference': dhead, 'max_heading_difference_at': at_head / _NS,
+    }
