@@ -1,14 +1,16 @@
-"""``bd-sim --forcing-from <log>``: deterministic replay of a recorded run (issue 5, "Replay").
+"""``bd-sim --forcing-from <log>``: exact replay of a recorded run from ``forcing_applied``.
 
-The acceptance test records a live run (the ``dynamics_node`` process owning ``/clock`` at a high
-``real_time_factor``, ``recorder_node``, and this process publishing forcing commands on real DDS)
-and re-simulates it with the installed ``bd-sim``: the averaged model, the logged configuration
-and the logged ticks reproduce every logged pose to under 1e-9 m.
+The live tests record real runs (``dynamics_node``, ``recorder_node``, real DDS) and re-simulate
+them with the installed ``bd-sim``: on the wall clock with the heading controller commanding
+(commands arrive between ticks, at times no pose stamp holds) and on the node's own simulated
+time. Every logged pose is reproduced to under 1e-9 m and 1e-9 rad, and the same log replayed
+with its forcings one tick late is not (the check can fail).
 
-Logs written here in-process with the node's own tick logic
-(:class:`~bd_ros.nodes.dynamics_node.DynamicsTicker`) check what a live run cannot control: a
-command arriving between ticks (its time is not in the log and is fitted), rejected commands,
-a log that does not match its configuration, and every kind of bad input.
+Logs written here in-process with the core's tick (:class:`~bd_ros.core.ticker.DynamicsTicker`)
+check what a live run cannot control: the watchdog, a recorder that started late, a clock that
+goes back, a log that does not match its configuration, a log from before ``forcing_applied``,
+and bad input of every kind, including ``bd-sim --forcing-from`` with rclpy and every message
+package unimportable.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -28,18 +31,20 @@ rclpy = pytest.importorskip('rclpy')
 
 import ros_helpers as rh  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402
-from bd_ros import logio  # noqa: E402
+from bd_ros import forcing_replay, logio  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
+from bd_ros.core.ticker import DynamicsTicker  # noqa: E402
 
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
-#: A fast robot (10x the default excess mass): at (100, 40) m/s^2 a few um/s, so a command
+#: A fast robot (10x the default excess mass): at (100, 40) m/s^2 a few um/s, so a forcing
 #: applied one tick late moves the poses by ~1e-8 m, far above the 1e-9 m of the claim.
 FAST = {'excess_mass_kg': 8e-11}
 #: What the test publisher commands: [a, b, stiffness]; the third is above max_amplitude_m_s2
-#: (500) and is rejected by the node, and so by the replay.
+#: (500) and is rejected by the node: it is never applied.
 COMMANDS = [(100.0, 40.0, 9.5e-6), (-80.0, 60.0, 9.5e-6), (900.0, 0.0, 9.5e-6),
             (50.0, -100.0, 2e-5), (120.0, 0.0, 4e-6)]
 REJECTED = {2}
+EXACT = 1e-9        # m and rad: what the replay reproduces
 
 
 def bd_sim(*args) -> subprocess.CompletedProcess:
@@ -57,182 +62,230 @@ def replay_json(log, run=call) -> dict:
     return json.loads(r.stdout)
 
 
-# --------------------------------------------------------------------------- the live run
+def one_tick_late(log: forcing_replay.ReplayLog, tick_ns: int) -> dict:
+    """The log replayed with every forcing after the first applied a tick later than it was."""
+    late = [log.applied[0]] + [(t + tick_ns, f) for t, f in log.applied[1:]]
+    return forcing_replay.replay(replace(log, applied=late))
 
-def _publisher(domain_id: int):
+
+# --------------------------------------------------------------------------- live runs
+
+def _context(domain_id: int):
     from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import Float64MultiArray
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node('test_forcing_publisher', context=context)
-    return context, node, node.create_publisher(Float64MultiArray, 'forcing', 10)
+    return context, rclpy.create_node('test_forcing_publisher', context=context)
 
 
-def test_replay_of_a_live_run_matches_the_logged_poses(tmp_path):
-    params = tmp_path / 'robot.yaml'
-    params.write_text(yaml.safe_dump({'dynamics_node': {'ros__parameters': dict(
-        FAST, model='averaged', update_rate_hz=20.0, publish_clock=True,
-        real_time_factor=50.0, diagnostics_rate_hz=1.0)}}))
+def _record(tmp_path, params: dict, publish, topics='[forcing, forcing_applied, pose]',
+            controller: bool = False) -> Path:
+    """Run the dynamics node (and the heading controller) with ``params`` while a recorder
+    records ``topics``; ``publish(node, recorder)`` drives the run. Returns the log."""
+    params_file = tmp_path / 'robot.yaml'
+    doc = {'dynamics_node': {'ros__parameters': params}}
+    if controller:
+        doc['heading_controller_node'] = {'ros__parameters': dict(FAST)}
+    params_file.write_text(yaml.safe_dump(doc))
     out = tmp_path / 'run'
     exe = shutil.which('dynamics_node') or str(Path(sys.executable).parent / 'dynamics_node')
     with rh.domain_id_lease() as domain:
         env = rh.ros_env(domain)
         rec_args = rh.python_module('bd_ros.nodes.recorder_node', '--ros-args', '-p',
-                                    f'output:={out}', '-p', 'topics:=[forcing, pose, /clock]')
-        with rh.Proc(rec_args, env=env) as rec, \
-                rh.Proc([exe, '--ros-args', '--params-file', str(params)], env=env) as dyn:
-            context, node, pub = _publisher(domain)
+                                    f'output:={out}', '-p', f'topics:={topics}')
+        procs = [rh.Proc(rec_args, env=env),
+                 rh.Proc([exe, '--ros-args', '--params-file', str(params_file)], env=env)]
+        if controller:
+            procs.append(rh.Proc(rh.python_module('bd_ros.nodes.heading_controller_node',
+                                                  '--ros-args', '--params-file',
+                                                  str(params_file)), env=env))
+        rec = procs[0]
+        try:
+            context, node = _context(domain)
             try:
-                for what in ('recording /pose', 'recording /clock', 'recording /forcing',
+                for what in ('recording /pose', 'recording /forcing_applied',
                              'stored the parameters of /dynamics_node'):
                     rh.wait_for_output(rec, what, timeout=20)
-                rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
-                            what='the node and the recorder subscribed to forcing')
-                from std_msgs.msg import Float64MultiArray
-                for forcing in COMMANDS:
-                    time.sleep(0.25)     # ~12 s of simulated motion between commands
-                    pub.publish(Float64MultiArray(data=list(forcing)))
-                time.sleep(0.25)
+                publish(node, rec)
             finally:
                 node.destroy_node()
                 context.try_shutdown()
             rec.send_signal(signal.SIGINT)
             assert rec.wait(timeout=15) == 0, rec.describe()
-            dyn.send_signal(signal.SIGINT)
-            assert dyn.wait(timeout=10) == 0, dyn.describe()
-    assert 'rejected forcing command' in dyn.stderr
+            for p in procs[1:]:
+                p.send_signal(signal.SIGINT)
+                assert p.wait(timeout=10) == 0, p.describe()
+        finally:
+            for p in procs:
+                p.__exit__(None, None, None)
+    return out
 
+
+def test_replay_of_a_wall_clock_run_with_the_heading_controller_is_exact(tmp_path):
+    """Commands of the closed loop arrive at any time between the 50 Hz ticks."""
+    def publish(node, rec):
+        from std_msgs.msg import Float64
+        rh.wait_for_output(rec, 'recording /forcing', timeout=20)     # the controller's
+        pub = node.create_publisher(Float64, 'heading_goal', 10)
+        rh.wait_for(lambda: pub.get_subscription_count() >= 1, timeout=10,
+                    what='the controller subscribed to heading_goal')
+        pub.publish(Float64(data=2.0))
+        time.sleep(2.0)
+        pub.publish(Float64(data=-1.0))
+        time.sleep(2.0)
+
+    out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=50.0), publish,
+                  controller=True)
     doc = replay_json(out, run=bd_sim)       # the installed console script
     counts = logio.LogReader(out).counts()
-    assert counts['/forcing'] == len(COMMANDS)
-    assert doc['model'] == 'averaged' and doc['poses'] == counts['/pose'] > 100
+    assert counts['/forcing'] >= 20                    # the controller at 10 Hz for 4 s
+    assert len(doc['applications']) >= counts['/forcing'] - 2 > 0
+    assert doc['model'] == 'averaged' and doc['poses'] > 150
+    assert doc['max_position_difference'] < EXACT, doc
+    assert doc['max_heading_difference'] < EXACT, doc
+    late = one_tick_late(forcing_replay.load_log(out), 20_000_000)
+    assert late['max_position_difference'] > 10 * EXACT, late
+
+
+def test_replay_of_a_run_on_its_own_simulated_time_is_exact(tmp_path):
+    """publish_clock at 50x real time; one command is rejected by the node and not applied."""
+    def publish(node, rec):
+        from std_msgs.msg import Float64MultiArray
+        pub = node.create_publisher(Float64MultiArray, 'forcing', 10)
+        rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
+                    what='the node and the recorder subscribed to forcing')
+        for forcing in COMMANDS:
+            time.sleep(0.25)     # ~12 s of simulated motion between commands
+            pub.publish(Float64MultiArray(data=list(forcing)))
+        time.sleep(0.25)
+
+    out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=20.0,
+                                 publish_clock=True, real_time_factor=50.0), publish)
+    doc = replay_json(out)
+    assert logio.LogReader(out).counts()['/forcing'] == len(COMMANDS)
     assert doc['config_source'] == 'query:/dynamics_node'
-    assert doc['commands']['rejected'] == len(REJECTED)
-    assert doc['commands']['applied'] == len(COMMANDS) - len(REJECTED)
-    # The node owns /clock: it applied the commands at clock times the log holds (unless the
-    # recorder missed that /clock message: then the time is fitted, and exact all the same).
-    assert doc['commands']['at_logged_time'] + doc['commands']['fitted_between_ticks'] == \
-        len(COMMANDS) - len(REJECTED)
-    hows = [a['how'] for a in doc['applications']]
-    assert all((h == 'rejected') == (i in REJECTED) for i, h in enumerate(hows)), hows
+    applied = [tuple(a['forcing']) for a in doc['applications']]
+    assert applied == [(0.0, 0.0, 9.5e-6)] + [c for i, c in enumerate(COMMANDS)
+                                              if i not in REJECTED]
     assert doc['end_time'] - doc['start_time'] > 40.0          # simulated seconds
-    assert doc['max_position_difference'] < 1e-9, doc
-    assert doc['max_heading_difference'] < 1e-9, doc
+    assert doc['max_position_difference'] < EXACT, doc
+    assert doc['max_heading_difference'] < EXACT, doc
+    late = one_tick_late(forcing_replay.load_log(out), 50_000_000)
+    assert late['max_position_difference'] > 10 * EXACT, late
 
 
 # --------------------------------------------------------------------------- logs made here
 
 def write_ticker_log(path, arrivals, n_ticks=300, tick_ns=20_000_000, seed=3, offset_m=0.0,
-                     offset_from=150, **params) -> dict:
+                     offset_from=150, first_pose=0, first_applied=0, restart_at=None,
+                     **params) -> dict:
     """A log like the recorder's of a dynamics node on a continuous clock, written with the
-    node's tick logic: ``arrivals`` maps a tick index to ``(forcing, fraction)``, the command
-    arriving ``fraction`` of the way through that tick's interval (0: at the previous tick).
-    ``offset_m`` shifts the logged x of the poses from tick ``offset_from`` on (a log that the
-    configuration does not explain)."""
+    core's tick: ``arrivals`` maps a tick index to ``(forcing, fraction)``, the command
+    arriving ``fraction`` of the way through that tick's interval. ``offset_m`` shifts the
+    logged x of the poses from tick ``offset_from`` on (a log that the configuration does not
+    explain); the recorder receives poses from tick ``first_pose`` and forcing_applied from
+    tick ``first_applied`` on (only the one in force at that tick, then all: transient local);
+    ``restart_at``: the clock goes back by 10 s at that tick."""
     from rclpy.serialization import serialize_message
-    from std_msgs.msg import Float64MultiArray
-
-    from bd_ros.nodes.dynamics_node import DynamicsTicker
     rng = random.Random(seed)
     values = validate_values(DYNAMICS_PARAMS, dict(FAST, **params))
     ticker = DynamicsTicker(values)
     w = logio.LogWriter(path)
     w.add_metadata(logio.RUN_CONFIG_PREFIX + 'dynamics_node', {'source': 'test', **values})
     pose_ch = w.add_topic('/pose', 'geometry_msgs/msg/PoseStamped')
-    forcing_ch = w.add_topic('/forcing', 'std_msgs/msg/Float64MultiArray')
-    prev = now = 7 * 10**9
-    ticker.tick(now)
-    for i in range(1, n_ticks):
-        now = prev + tick_ns + rng.randint(-tick_ns // 4, tick_ns // 4)
+    applied_ch = w.add_topic('/forcing_applied', 'geometry_msgs/msg/Vector3Stamped')
+    prev = 7 * 10**9
+    in_force = None
+    for i in range(n_ticks):
+        now = prev + tick_ns + rng.randint(-tick_ns // 4, tick_ns // 4) if i else prev
+        if i == restart_at:
+            now -= 10 * 10**9
         if i in arrivals:
             forcing, fraction = arrivals[i]
-            t = prev + int(fraction * (now - prev))
             try:
-                ticker.command_forcing(forcing, t)
+                ticker.command_forcing(forcing, prev + int(fraction * (now - prev)))
             except ValueError:
                 pass                    # rejected, as the node does
-            w.write(forcing_ch, serialize_message(Float64MultiArray(data=list(forcing))),
-                    t + 150_000)        # the recorder receives it a little later
         ticker.tick(now)
+        received = 10**12 + i * tick_ns     # the recorder's clock, which never goes back
+        applied = ticker.take_applied()
+        if i == first_applied and in_force is not None:
+            applied.insert(0, in_force)     # what a late subscriber gets first: the latched
+        if i >= first_applied:
+            for a in applied:
+                w.write(applied_ch, serialize_message(conv.forcing_applied_to_msg(
+                    a.t_ns, a.forcing, 'odom')), received + 300_000)
+        in_force = applied[-1] if applied else in_force
         x, y, h = ticker.sim.pose
         if i >= offset_from:
             x += offset_m
-        msg = conv.pose_stamped_to_msg((x, y, h), conv.stamp_to_msg(ticker.state_ns), 'odom')
-        w.write(pose_ch, serialize_message(msg), now + 400_000, ticker.state_ns)
+        if i >= first_pose:
+            msg = conv.pose_stamped_to_msg((x, y, h), ticker.state_ns, 'odom')
+            w.write(pose_ch, serialize_message(msg), received + 400_000, ticker.state_ns)
         prev = now
     w.close()
     return values
 
 
-ARRIVALS_AT_TICKS = {20: (COMMANDS[0], 0.0), 90: (COMMANDS[1], 0.0), 150: (COMMANDS[2], 0.0),
-                     200: (COMMANDS[3], 0.0)}
+ARRIVALS = {20: (COMMANDS[0], 0.37), 90: (COMMANDS[1], 0.81), 150: (COMMANDS[2], 0.5),
+            200: (COMMANDS[3], 0.05), 201: (COMMANDS[4], 0.6)}
 
 
-def test_commands_between_ticks_are_fitted_and_said_so(tmp_path):
-    arrivals = {20: (COMMANDS[0], 0.37), 90: (COMMANDS[1], 0.81), 150: (COMMANDS[2], 0.5),
-                200: (COMMANDS[3], 0.05)}
-    write_ticker_log(tmp_path / 'between', arrivals)
-    r = call('--forcing-from', tmp_path / 'between', '--json')
-    assert r.returncode == 0, r.stderr
-    doc = json.loads(r.stdout)
-    assert [a['how'] for a in doc['applications']] == ['fitted', 'fitted', 'rejected', 'fitted']
-    assert 'fitted' in r.stderr and '\n' not in r.stderr.strip()
-    assert doc['max_position_difference'] < 1e-9, doc
-    # Commands in consecutive ticks: each one's effect is soon mixed with the next one's.
-    arrivals = {40 + i: (COMMANDS[j], f) for i, (j, f) in enumerate(
-        [(0, 0.3), (1, 0.6), (3, 0.9), (4, 0.1)])}
-    write_ticker_log(tmp_path / 'consecutive', arrivals)
-    doc = replay_json(tmp_path / 'consecutive')
-    assert doc['commands']['fitted_between_ticks'] == 4
-    assert doc['max_position_difference'] < 1e-9, doc
-
-
-def test_commands_at_ticks_replay_exactly_and_a_wrong_log_shows(tmp_path):
-    write_ticker_log(tmp_path / 'ticks', ARRIVALS_AT_TICKS)
-    doc = replay_json(tmp_path / 'ticks')
-    assert [a['how'] for a in doc['applications']] == ['tick', 'tick', 'rejected', 'tick']
-    assert doc['commands'] == {'logged': 4, 'applied': 3, 'rejected': 1, 'at_logged_time': 3,
-                               'fitted_between_ticks': 0, 'not_identified': 0}
+def test_commands_between_ticks_and_the_watchdog_replay_exactly(tmp_path):
+    write_ticker_log(tmp_path / 'between', ARRIVALS, forcing_timeout_s=1.0)
+    doc = replay_json(tmp_path / 'between')
+    # The start, four commands (one rejected), each followed by the watchdog's zeroing 1 s
+    # later unless the next command comes first.
+    zero, zero_soft = (0.0, 0.0, 9.5e-6), (0.0, 0.0, 4e-6)
+    assert [tuple(a['forcing']) for a in doc['applications']] == [
+        zero, COMMANDS[0], zero, COMMANDS[1], zero, COMMANDS[3], COMMANDS[4], zero_soft]
     assert doc['max_position_difference'] < 1e-12 and doc['max_heading_difference'] < 1e-12
-    assert doc['log_departs_at'] is None
-    # Poses the configuration does not produce: the difference says by how much ...
-    write_ticker_log(tmp_path / 'shifted', ARRIVALS_AT_TICKS, offset_m=2e-7, offset_from=250)
+    # The text form gives the same numbers.
+    r = call('--forcing-from', tmp_path / 'between')
+    assert r.returncode == 0 and 'largest difference from the logged poses' in r.stdout
+    assert f'{doc["max_position_difference"]:.3g} m' in r.stdout
+
+
+def test_a_late_recorder_replays_from_the_forcing_in_force(tmp_path):
+    write_ticker_log(tmp_path / 'late', ARRIVALS, first_pose=30, first_applied=100)
+    doc = replay_json(tmp_path / 'late')
+    # The forcing in force at tick 100 took effect during tick 90: known from there on.
+    assert doc['poses_before_first_forcing'] == 90 - 30
+    assert doc['applications'][0]['forcing'] == list(COMMANDS[1])
+    assert doc['max_position_difference'] < 1e-12
+
+
+def test_a_log_the_configuration_does_not_explain_shows_by_how_much(tmp_path):
+    write_ticker_log(tmp_path / 'shifted', ARRIVALS, offset_m=2e-7, offset_from=250)
     doc = replay_json(tmp_path / 'shifted')
     assert doc['max_position_difference'] == pytest.approx(2e-7, rel=1e-6)
-    # ... and the time of a command after they part is not made up, but said to be unknown.
-    write_ticker_log(tmp_path / 'parted', ARRIVALS_AT_TICKS, offset_m=2e-7, offset_from=150)
-    r = call('--forcing-from', tmp_path / 'parted', '--json')
+    assert doc['max_position_difference_at'] > doc['start_time'] + 249 * 0.015
+
+
+def test_a_clock_going_back_replays_the_first_run(tmp_path):
+    write_ticker_log(tmp_path / 'restart', ARRIVALS, restart_at=180)
+    r = call('--forcing-from', tmp_path / 'restart', '--json')
+    assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
-    assert [a['how'] for a in doc['applications']] == ['tick', 'tick', 'rejected', 'unmatched']
-    assert doc['log_departs_at'] is not None and 'depart' in r.stderr
-    assert doc['max_position_difference'] >= 2e-7 * (1 - 1e-6)
-    # The text form gives the same numbers.
-    r = call('--forcing-from', tmp_path / 'ticks')
-    assert r.returncode == 0 and 'largest difference from the logged poses' in r.stdout
-    assert 'rejected: forcing a = 900' in r.stdout
+    assert doc['poses'] == 180 and doc['clock_went_back'] and 'goes back' in r.stderr
+    assert doc['max_position_difference'] < 1e-12
 
 
-def test_the_forcing_timeout_is_replayed(tmp_path):
-    write_ticker_log(tmp_path / 'timeout', ARRIVALS_AT_TICKS, forcing_timeout_s=0.5)
-    doc = replay_json(tmp_path / 'timeout')
-    assert doc['max_position_difference'] < 1e-12, doc
-
-
-def _log_without(tmp_path, name, *, config=True, topics=('/pose', '/forcing'), poses=5):
+def _log(tmp_path, name, *, config=True, topics=('/pose', '/forcing_applied'), poses=5):
     from rclpy.serialization import serialize_message
     w = logio.LogWriter(tmp_path / name)
     if config:
         w.add_metadata(logio.RUN_CONFIG_PREFIX + 'dynamics_node', {'source': 'test'})
     for topic in topics:
-        type_name = ('geometry_msgs/msg/PoseStamped' if topic == '/pose'
-                     else 'std_msgs/msg/Float64MultiArray')
+        type_name = {'/pose': 'geometry_msgs/msg/PoseStamped',
+                     '/forcing': 'std_msgs/msg/Float64MultiArray',
+                     '/forcing_applied': 'geometry_msgs/msg/Vector3Stamped'}[topic]
         ch = w.add_topic(topic, type_name)
-        if topic == '/pose':
-            for i in range(poses):
-                t = (i + 1) * 10**8
-                w.write(ch, serialize_message(conv.pose_stamped_to_msg((0.0, 0.0, 0.0),
-                                                                conv.stamp_to_msg(t), 'odom')), t)
+        for i in range(poses if topic == '/pose' else 1 if topic == '/forcing_applied' else 0):
+            t = (i + 1) * 10**8
+            msg = (conv.pose_stamped_to_msg((0.0, 0.0, 0.0), t, 'odom') if topic == '/pose'
+                   else conv.forcing_applied_to_msg(t, (0.0, 0.0, 9.5e-6), 'odom'))
+            w.write(ch, serialize_message(msg), t)
     w.close()
     return tmp_path / name
 
@@ -250,12 +303,12 @@ def test_bad_logs_and_flags_give_one_line_and_status_2(tmp_path):
         ([tmp_path / 'missing'], 'no such file'),
         ([empty], 'empty'),
         ([garbage], 'log'),
-        ([_log_without(tmp_path, 'no_config', config=False)], 'no configuration'),
-        ([_log_without(tmp_path, 'no_pose', topics=('/forcing',))], 'no /pose'),
-        ([_log_without(tmp_path, 'no_forcing', topics=('/pose',))], 'no /forcing'),
-        ([_log_without(tmp_path, 'one_pose', poses=1)], 'nothing to compare'),
+        ([_log(tmp_path, 'no_config', config=False)], 'no configuration'),
+        ([_log(tmp_path, 'no_pose', topics=('/forcing_applied',))], 'no /pose'),
+        ([_log(tmp_path, 'old', topics=('/pose', '/forcing'))], 'predates'),
+        ([_log(tmp_path, 'one_pose', poses=1)], 'nothing to compare'),
         ([bad_config], 'radius1_m'),
-        ([_log_without(tmp_path, 'ok'), '--a', '3'], '--a cannot be combined'),
+        ([_log(tmp_path, 'ok'), '--a', '3'], '--a cannot be combined'),
     ]
     for args, words in cases:
         r = call('--forcing-from', *args)
@@ -263,3 +316,29 @@ def test_bad_logs_and_flags_give_one_line_and_status_2(tmp_path):
         assert r.returncode == 2, (args, r.stdout, err)
         assert words in err and '\n' not in err and 'Traceback' not in err, (args, err)
         assert err.startswith('bd-sim: error:'), err
+
+
+#: Run as ``python -c``: every ROS Python package unimportable, then bd-sim's main.
+_WITHOUT_ROS = r'''
+import importlib.abc, sys
+ROS = ('rclpy', 'rosidl', 'rpyutils', 'builtin_interfaces', 'rcl_interfaces',
+       'type_description_interfaces')
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ROS or name.split('.')[0].endswith(('_msgs', '_srvs')):
+            raise ImportError(f'{name} blocked')
+sys.meta_path.insert(0, Block())
+from bd_ros.cli.sim import main
+code = main(sys.argv[1:])
+assert not [m for m in sys.modules if m.split('.')[0] in ROS], 'ROS imported'
+sys.exit(code)
+'''
+
+
+def test_the_replay_runs_without_ros(tmp_path):
+    write_ticker_log(tmp_path / 'log', ARRIVALS)
+    r = subprocess.run([sys.executable, '-c', _WITHOUT_ROS, '--forcing-from',
+                        str(tmp_path / 'log'), '--json'], capture_output=True, text=True,
+                       timeout=120, cwd=str(rh.REPO_ROOT), env=rh.ros_env(0))
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)['max_position_difference'] < 1e-12

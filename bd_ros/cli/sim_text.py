@@ -176,7 +176,8 @@ def text_replay(doc: dict[str, Any]) -> str:
              f'each at the node-clock time the node applied it']
     for a in doc['applications']:
         f = ', '.join(f'{v:.6g}' for v in a['forcing'])
-        lines.append(f'          [{f}] from t0 + {(a["applied_at_ns"] - t0) / _NS:.9f} s')
+        dt = (a['applied_at_ns'] - t0) / _NS
+        lines.append(f'          [{f}] from t0 {"-" if dt < 0 else "+"} {abs(dt):.9f} s')
     lines.append(f'largest difference from the logged poses: position '
                  f'{doc["max_position_difference"]:.3g} m (at t0 + '
                  f'{doc["max_position_difference_at"] - doc["start_time"]:.6g} s), heading '
