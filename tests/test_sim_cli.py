@@ -355,6 +355,24 @@ def test_forcing_file_in_si_mode_uses_m_s2(tmp_path, config_values):
     assert 'a' not in a['forcing'] and a['forcing']['harmonics'][0]['x'] == [0.0, 200.0]
 
 
+def test_forcing_file_rod_section_is_refused_for_the_spring_robot(tmp_path):
+    """The rod's length oscillation means nothing to the spring robot: an error naming the
+    section and the flag that simulates the rod robot, not a silently ignored section."""
+    f = write(tmp_path, 'rod.yaml', '''\
+        harmonics:
+          - {order: 1, x: [0, 1.0], y: [0.4, 0]}
+        rod:
+          - {order: 2, value: [0, -1.0]}
+        ''')
+    for args in (('--dimensionless',), ('--config', CONFIG)):
+        r = call(*args, '--duration', 10, '--forcing-file', f)
+        err = r.stderr.strip()
+        assert r.returncode == 2 and '\n' not in err and 'Traceback' not in err, err
+        assert 'rod:' in err and '--robot rod' in err and r.stdout == ''
+    rod = call_json('--dimensionless', '--robot', 'rod', '--duration', 10, '--forcing-file', f)
+    assert rod['forcing']['rod'] == [{'order': 2, 'value': [0.0, -1.0]}]
+
+
 # --------------------------------------------------------------------- node equivalence
 _NODE_PARAMS = textwrap.dedent('''\
     import json, sys
@@ -458,14 +476,11 @@ def test_progress_only_on_stderr_for_long_full_runs():
         assert r.returncode == 0, r.stderr
     d = json.loads(r_long.stdout)                      # stdout is pure JSON
     assert d['end_time'] == pytest.approx(TWO_PI * 12000)
-    lines = r_long.stderr.splitlines()
-    assert len(lines) >= 5 and all(line.startswith('bd-sim: full model') for line in lines)
-    assert lines[-1].endswith('100%')
-    pcts = [int(line.rsplit(' ', 1)[1].rstrip('%')) for line in lines]
-    assert pcts == sorted(pcts)
+    # A tqdm bar (bd_ros.cli.common.progress_bar) on stderr only.
+    assert 'bd-sim: full model' in r_long.stderr and '%|' in r_long.stderr
     assert r_short.stderr == ''
     json.loads(r_short.stdout)
-    assert '100%' in r_forced.stderr and '%' not in r_forced.stdout
+    assert 'bd-sim: full model' in r_forced.stderr and '%' not in r_forced.stdout
 
 
 # --------------------------------------------------------------------- bad input
