@@ -31,6 +31,7 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bd_ros.core.angles import quaternion_from_yaw, yaw_from_quaternion
+from bd_ros.core.params import finite_number
 from bd_ros.core.ticker import ForcingLimits, InputError
 
 __all__ = [
@@ -77,8 +78,11 @@ def stamp_from_msg(stamp: TimeMsg) -> int:
 
 
 def _finite(what: str, *values: float) -> None:
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
-        raise InputError(f'{what} must be finite, got {values}')
+    try:
+        for v in values:
+            finite_number(what, v)
+    except ValueError:
+        raise InputError(f'{what} must be finite, got {values}') from None
 
 
 def _check_frame(what: str, frame_id: str, expected_frame: str | None) -> None:
@@ -202,8 +206,10 @@ def forcing_from_msg(msg: Float64MultiArray, limits: ForcingLimits | None = None
         raise InputError(f'forcing must have 3 values [a_m_s2, b_m_s2, third], '
                          f'got {len(data)}')
     for name, v in zip(('a', 'b', limits.third_name if limits else 'third'), data):
-        if not math.isfinite(v):
-            raise InputError(f'forcing {name} is {v!r}: not a finite number')
+        try:
+            finite_number(name, v)
+        except ValueError:
+            raise InputError(f'forcing {name} is {v!r}: not a finite number') from None
     a, b, third = (float(v) for v in data)
     if limits is not None:
         limits.check(a, b, third)

@@ -461,8 +461,13 @@ class TestOneRobot:
         latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         client.sub('/t/forcing_applied', Vector3Stamped, latched)        # late: after both
-        first = client.wait_msgs('/t/forcing_applied', 1)
-        assert (first[-1].vector.x, first[-1].vector.y, first[-1].vector.z) == FORCING
+
+        def last_received():
+            m = client.latest('/t/forcing_applied')
+            return None if m is None else (m.vector.x, m.vector.y, m.vector.z)
+        wait_for(lambda: last_received() == FORCING, WAIT, what='the forcing in force')
+        time.sleep(0.5)                 # the whole history has arrived: still the last
+        assert last_received() == FORCING
         t = send_forcing(client, '/t', (-60.0, 80.0, 2e-5))
         (applied,) = client.wait_msgs('/t/forcing_applied', 1, t)
         assert (applied.vector.x, applied.vector.y, applied.vector.z) == (-60.0, 80.0, 2e-5)

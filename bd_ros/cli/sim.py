@@ -78,7 +78,7 @@ class UsageError(ValueError):
 def _finite(text: str) -> float:
     """A flag's value: a finite number."""
     try:
-        return finite_number(text, float(text))
+        return finite_number('value', float(text))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f'expected a finite number, got {text!r}') from None
@@ -370,14 +370,6 @@ def run_model(case: Case, model: str, progress: _FractionBar | None = None) -> R
     return RunResult(model, float(Y[0, -1]), float(Y[1, -1]), phi_end, phi_end)
 
 
-def _num(v: float | None) -> float | None:
-    """JSON-safe float (infinite -> null)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 def prediction(case: Case, model: str) -> dict[str, Any]:
     """Regime and rectilinear states the averaged model in use predicts, in the case's units."""
     from bd_ros.core.averaged import MeanRates
@@ -389,7 +381,7 @@ def prediction(case: Case, model: str) -> dict[str, Any]:
         states.append({'heading': float(s.heading), 'stable': bool(s.stable),
                        'velocity': [vx, vy], 'course': math.atan2(vy, vx),
                        'speed': math.hypot(vx, vy),
-                       'time_constant': _num(s.time_constant / case.omega)})
+                       'time_constant': float(s.time_constant / case.omega)})
     if rates.is_zero:
         regime = 'still'
     else:

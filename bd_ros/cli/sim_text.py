@@ -43,7 +43,7 @@ class _Fmt:
         return f'({v[0]:.4g}, {v[1]:.4g}) L*omega'
 
     def time(self, v: float | None) -> str:
-        if v is None:
+        if v is None or not math.isfinite(v):
             return 'inf'
         return f'{v:.4g} s' if self.si else f'{v:.4g} /omega'
 

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from .params import RobotParams
+from .params import RobotParams, finite_number
 from .simulator import Simulator
 
 __all__ = ['InputError', 'ForcingLimits', 'AppliedForcing', 'DynamicsTicker', 'ROBOT_FIELDS',
@@ -188,8 +188,11 @@ class DynamicsTicker:
     def command_pose(self, pose: tuple[float, float, float], t_ns: int) -> None:
         """Queue a pose ``(x_m, y_m, heading_rad)`` to place the robot at, arrived at
         ``t_ns``."""
-        if not all(math.isfinite(v) for v in pose):
-            raise InputError(f'pose must be finite, got {tuple(pose)}')
+        try:
+            for v in pose:
+                finite_number('pose', v)
+        except ValueError:
+            raise InputError(f'pose must be finite, got {tuple(pose)}') from None
         self._events.append(_Event(t_ns, 'pose', tuple(pose)))
 
     def request_reset(self, t_ns: int) -> None:
