@@ -20,7 +20,7 @@ and publishes ``forcing``:
    equal consecutive positions), commands a non-zero forcing and times the first pose received
    that moved (the first that reflects the command): median and p99 of forcing -> pose.
 
-Targets (issue 3): 1000/s received with no loss, CPU under 25% of one core, latency p99 < 5 ms.
+Targets: 1000/s received with no loss, CPU under 25% of one core, latency p99 < 5 ms.
 Run from the repository root with the ROS environment of the README (``AMENT_PREFIX_PATH``).
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The dynamics node (issue 3) as users run it: real processes, real DDS on loopback.
+"""The dynamics node as users run it: real processes, real DDS on loopback.
 
 Every node runs as its own process started through the installed console script
 (``dynamics_node``, what ``ros2 run bd_ros dynamics_node`` starts), on a ``ROS_DOMAIN_ID``

@@ -328,6 +328,11 @@ class Block(importlib.abc.MetaPathFinder):
         if name.split('.')[0] in ROS or name.split('.')[0].endswith(('_msgs', '_srvs')):
             raise ImportError(f'{name} blocked')
 sys.meta_path.insert(0, Block())
+try:
+    import rclpy
+    sys.exit('rclpy was not blocked')
+except ImportError:
+    pass
 from bd_ros.cli.sim import main
 code = main(sys.argv[1:])
 assert not [m for m in sys.modules if m.split('.')[0] in ROS], 'ROS imported'

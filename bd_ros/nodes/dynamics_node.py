@@ -12,7 +12,7 @@ first:
 ``pose``               ``geometry_msgs/PoseStamped`` (odom)              out, every tick
 ``twist``              ``geometry_msgs/TwistStamped`` (base_link)        out, every tick
 ``odom``               ``nav_msgs/Odometry`` (odom -> base_link)         out, every tick
-``forcing_applied``    ``geometry_msgs/Vector3Stamped`` ``(a, b, third)``  out, each forcing
+``forcing_applied``    ``geometry_msgs/Vector3Stamped`` (a, b, third)    out, each forcing
                                                                          taking effect
 ``markers``            ``visualization_msgs/MarkerArray``                out, marker_rate_hz
 ``path``               ``nav_msgs/Path`` (bounded)                       out, path_rate_hz
