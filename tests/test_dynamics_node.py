@@ -7,16 +7,15 @@ thread) publishes commands, calls services and records what the node publishes. 
 motion is computed with the core (``mean_rates_si``, ``integrate_averaged``, ``Simulator``),
 never copied from the node's output.
 
-The long-run accuracy check (10,000 ticks) runs the node's own tick logic,
-:class:`bd_ros.core.ticker.DynamicsTicker`, in-process with jittered tick times: that is
-exactly what the node's timer callback executes between DDS input and output.
+The tick's rules themselves (:class:`bd_ros.core.ticker.DynamicsTicker`, long-run accuracy,
+commands between ticks, watchdog, clock jumps) are checked in-process in ``test_ticker.py``;
+the tick thread's pacing in ``test_tick_scheduler.py``.
 """
 from __future__ import annotations
 
 import collections
 import math
 import os
-import random
 import shutil
 import signal
 import sys
@@ -48,8 +47,6 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
-from bd_ros.core.ticker import DynamicsTicker  # noqa: E402
-from bd_ros.nodes.tick_scheduler import Waker  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -750,163 +747,3 @@ def test_full_model_shows_the_fast_oscillation(domain, client):
         avg.advance(float(dt))
         avg_xy.append(avg.pose[:2])
     assert harmonic_amplitude(ts, np.array(avg_xy))[0] < 0.05 * amp_core
-
-
-# --------------------------------------------------------------------------- accuracy
-
-def test_ten_thousand_ticks_match_the_cores_high_accuracy_solution():
-    """The node's tick logic over 10,000 jittered ticks, with a forcing command arriving
-    between two ticks half-way, against DOP853 on the averaged equations (rtol 1e-11)."""
-    values = core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
-                                update_rate_hz=50.0, initial_heading_rad=0.4))
-    ticker = DynamicsTicker(values)
-    rng = random.Random(3)
-    t0 = now = 1_797_000_000 * 10**9
-    ticker.tick(now)
-    second = (30.0, -90.0, 4e-5)
-    t_cmd = None
-    for i in range(10_000):
-        now += int(20e6 * (1 + 0.5 * (rng.random() - 0.5)))
-        if i == 5000:
-            t_cmd = now - 7_345_678      # arrived 7.3 ms before this tick
-            ticker.command_forcing(second, t_cmd)
-        ticker.tick(now)
-    sim1, sim2 = core_sim(values, FORCING[:2] + (9.5e-6,)), core_sim(values, second)
-    L, om = sim1.robot.rest_length_m, sim1.robot.omega_rad_s
-    T1, T2 = (t_cmd - t0) * 1e-9 * om, (now - t_cmd) * 1e-9 * om
-    ta, ya = integrate_averaged(sim1.params, sim1.forcing, (0.0, 0.0, 0.4), T1,
-                                t_eval=np.linspace(0, T1, 5001))
-    tb, yb = integrate_averaged(sim2.params, sim2.forcing, ya[:, -1], T2,
-                                t_eval=np.linspace(0, T2, 5001))
-    path = np.hstack([ya, yb]) * np.array([[L], [L], [1.0]])
-    travelled = np.sum(np.hypot(np.diff(path[0]), np.diff(path[1])))
-    x, y, h = ticker.sim.pose
-    err = math.hypot(x - path[0, -1], y - path[1, -1])
-    assert travelled > 1e-4
-    assert err < 1e-6 * travelled, err / travelled
-    assert abs(math.remainder(h - path[2, -1], 2 * math.pi)) < 1e-8
-    assert ticker.sim_time_s == pytest.approx((now - t0) * 1e-9, abs=1e-9)
-
-
-def _ticker(**params) -> DynamicsTicker:
-    return DynamicsTicker(core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
-                                             **params)))
-
-
-def test_a_command_between_ticks_acts_from_its_arrival():
-    """Ticks at 0, 20, 40 ms with a command arriving at 13 ms give the state of ticks at 0,
-    13, 40 ms with the command at 13 ms: where a command falls between ticks does not
-    matter."""
-    ms = 1_000_000
-    t0 = 10**12
-    a, b = _ticker(), _ticker()
-    a.tick(t0)
-    b.tick(t0)
-    a.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
-    a.tick(t0 + 20 * ms)
-    a.tick(t0 + 40 * ms)
-    b.tick(t0 + 13 * ms)
-    b.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
-    b.tick(t0 + 13 * ms)
-    b.tick(t0 + 40 * ms)
-    assert a.sim.forcing_command == b.sim.forcing_command == (30.0, -90.0, 4e-5)
-    assert a.sim.pose == pytest.approx(b.sim.pose, rel=1e-12, abs=1e-18)
-
-
-def test_watchdog_zeroes_the_forcing_exactly_at_the_timeout():
-    ms = 1_000_000
-    t0 = 10**12
-    w = _ticker(forcing_timeout_s=0.5)
-    ref = _ticker()
-    w.tick(t0)
-    ref.tick(t0)
-    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 100 * ms)
-    for k in range(1, 6):
-        w.tick(t0 + k * 200 * ms)
-    assert w.timed_out and w.sim.forcing_command[:2] == (0.0, 0.0)
-    ref.tick(t0 + 600 * ms)         # where the command ran out (100 ms + 500 ms)
-    assert w.sim.pose == pytest.approx(ref.sim.pose, rel=1e-12, abs=1e-18)
-    assert w.prediction().regime == 'still'
-    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 1100 * ms)   # a new command: moving again
-    w.tick(t0 + 1200 * ms)
-    assert not w.timed_out and w.sim.body_twist[2] != 0.0
-
-
-def test_a_clock_jumping_back_restarts_the_origin_without_integrating():
-    t = _ticker()
-    t.tick(10**12)
-    t.tick(10**12 + 10**8)
-    pose, time_s = t.sim.pose, t.sim_time_s
-    assert t.tick(5 * 10**11)           # e.g. a replay looping
-    assert t.sim.pose == pose and t.sim_time_s == time_s
-    t.tick(5 * 10**11 + 10**8)
-    assert t.sim_time_s == pytest.approx(time_s + 0.1)
-    assert not t.tick(0)                # no clock yet: nothing
-
-
-def test_the_ticker_records_each_forcing_when_it_takes_effect():
-    """What forcing_applied publishes: the forcing in force at the first tick, a command at
-    its arrival, the watchdog's zeroing at its expiry, a reset at its request; a clock that
-    goes back starts again with the forcing in force."""
-    ms = 1_000_000
-    t0 = 10**12
-    t = _ticker(forcing_timeout_s=0.5)
-    t.tick(t0)
-    t.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
-    t.tick(t0 + 20 * ms)
-    t.tick(t0 + 600 * ms)
-    t.request_reset(t0 + 650 * ms)
-    t.tick(t0 + 700 * ms)
-    t.tick(t0 - 10**9)
-    initial = (100.0, 40.0, 9.5e-6)
-    assert [(a.t_ns - t0, a.forcing, a.cause) for a in t.take_applied()] == [
-        (0, initial, 'start'), (13 * ms, (30.0, -90.0, 4e-5), 'command'),
-        (513 * ms, (0.0, 0.0, 4e-5), 'timeout'), (650 * ms, initial, 'reset'),
-        (-10**9, initial, 'start')]
-    assert t.take_applied() == []
-
-
-def test_rejected_commands_change_nothing_in_the_ticker():
-    t = _ticker(max_amplitude_m_s2=200.0)
-    t.tick(10**12)
-    before = (t.sim.forcing_command, t.sim.pose)
-    for bad in [(300.0, 0.0, 1e-6), (0.0, 0.0, -1e-6), (0.0, 0.0, 2e-3)]:
-        with pytest.raises(conv.InputError):
-            t.command_forcing(bad, 10**12 + 1)
-    with pytest.raises(conv.InputError):
-        t.command_pose((math.nan, 0.0, 0.0), 10**12 + 1)
-    t.tick(10**12 + 10**6)
-    assert t.sim.forcing_command == before[0]
-
-
-def test_full_model_lags_instead_of_stalling():
-    """A full-model tick integrates at most four tick periods: a clock far ahead makes the
-    state lag (reported), and the stamps (state time) stay truthful."""
-    t = _ticker(model='full', update_rate_hz=100.0)
-    t.tick(10**12)
-    t.tick(10**12 + 10**9)              # one second later: only 40 ms integrated
-    assert t.state_ns == 10**12 + 40_000_000
-    assert t.lag_s == pytest.approx(0.96)
-    assert t.sim.time_s == pytest.approx(0.04)
-
-
-def test_the_tick_loops_waker_behaves_like_an_event():
-    """The tick loop sleeps on Waker (threading.Event's contract for one waiter): a set()
-    wakes a wait at once, one made while nobody waits is kept for the next wait, several
-    count as one, and a wait without one lasts its timeout."""
-    w = Waker()
-    t = time.monotonic()
-    w.wait(0.05)
-    assert time.monotonic() - t >= 0.045                 # nothing set: the timeout
-    w.set()
-    w.set()                                              # twice: still one wake-up
-    t = time.monotonic()
-    w.wait(5.0)
-    assert time.monotonic() - t < 1.0                    # kept from before the wait
-    t = time.monotonic()
-    w.wait(0.05)
-    assert time.monotonic() - t >= 0.045                 # ... and consumed by it
-    threading.Timer(0.1, w.set).start()
-    t = time.monotonic()
-    w.wait(5.0)
-    assert 0.05 < time.monotonic() - t < 2.0             # woken from another thread
