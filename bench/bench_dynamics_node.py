@@ -20,7 +20,7 @@ and publishes ``forcing``:
    equal consecutive positions), commands a non-zero forcing and times the first pose received
    that moved (the first that reflects the command): median and p99 of forcing -> pose.
 
-Targets (issue 3): 1000/s received with no loss, CPU under 25% of one core, latency p99 < 5 ms.
+Targets: 1000/s received with no loss, CPU under 25% of one core, latency p99 < 5 ms.
 Run from the repository root with the ROS environment of the README (``AMENT_PREFIX_PATH``).
 """
 from __future__ import annotations
@@ -108,7 +108,7 @@ def run_probe(target_pid: int, duration: float, cycles: int, out: str) -> int:
 
     # The probe reads poses raw (as `ros2 topic hz` does): stamp and position straight from
     # the CDR bytes, so that its own decoding cost stays out of the figures it measures.
-    from bd_ros.conversions import CdrPatcher
+    from bd_ros.nodes.cdr_patch import CdrPatcher
     template = PoseStamped()
     template.header.frame_id = 'odom'
     size = len(rclpy.serialization.serialize_message(template))

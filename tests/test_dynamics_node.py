@@ -1,4 +1,4 @@
-"""The dynamics node (issue 3) as users run it: real processes, real DDS on loopback.
+"""The dynamics node as users run it: real processes, real DDS on loopback.
 
 Every node runs as its own process started through the installed console script
 (``dynamics_node``, what ``ros2 run bd_ros dynamics_node`` starts), on a ``ROS_DOMAIN_ID``
@@ -7,16 +7,15 @@ thread) publishes commands, calls services and records what the node publishes. 
 motion is computed with the core (``mean_rates_si``, ``integrate_averaged``, ``Simulator``),
 never copied from the node's output.
 
-The long-run accuracy check (10,000 ticks) runs the node's own tick logic,
-:class:`bd_ros.nodes.dynamics_node.DynamicsTicker`, in-process with jittered tick times: that is
-exactly what the node's timer callback executes between DDS input and output.
+The tick's rules themselves (:class:`bd_ros.core.ticker.DynamicsTicker`, long-run accuracy,
+commands between ticks, watchdog, clock jumps) are checked in-process in ``test_ticker.py``;
+the tick thread's pacing in ``test_tick_scheduler.py``.
 """
 from __future__ import annotations
 
 import collections
 import math
 import os
-import random
 import shutil
 import signal
 import sys
@@ -31,12 +30,13 @@ import yaml
 rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped  # noqa: E402
+from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TwistStamped,  # noqa: E402
+                               Vector3Stamped)
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -47,7 +47,6 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
-from bd_ros.nodes.dynamics_node import DynamicsTicker, _Waker  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -171,7 +170,7 @@ def diag_of(client: Client, node_fqn: str, t0: float = 0.0, pred=None, timeout=W
                 if st.name == name:
                     kv = {k.key: k.value for k in st.values}
                     kv['_message'], kv['_level'] = st.message, st.level
-                    kv['_stamp_ns'] = conv.stamp_to_ns(arr.header.stamp)
+                    kv['_stamp_ns'] = conv.stamp_from_msg(arr.header.stamp)
                     if pred is None or pred(kv):
                         return kv
         return None
@@ -184,11 +183,11 @@ def rejected(client: Client, ns: str = '/t') -> int:
 
 
 def yaw(msg) -> float:
-    return conv.quaternion_to_yaw(msg.pose.orientation)
+    return conv.yaw_from_msg(msg.pose.orientation)
 
 
 def state(msg: PoseStamped):
-    return (conv.stamp_to_ns(msg.header.stamp), msg.pose.position.x, msg.pose.position.y,
+    return (conv.stamp_from_msg(msg.header.stamp), msg.pose.position.x, msg.pose.position.y,
             yaw(msg))
 
 
@@ -286,7 +285,7 @@ BAD_FORCING = [
 def _initialpose_msg(x, y, h, frame='odom') -> PoseWithCovarianceStamped:
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = frame
-    msg.pose.pose = conv.pose_msg((x, y, h))
+    msg.pose.pose = conv.pose_to_msg((x, y, h))
     return msg
 
 
@@ -334,8 +333,8 @@ class TestOneRobot:
         client.wait_msgs('/t/odom', 1, t_cmd, pred=lambda m: m.twist.twist.angular.z != 0.0)
         t1 = time.monotonic()
         poses = {state(m)[0]: state(m) for m in client.wait_msgs('/t/pose', 20, t1)}
-        twists = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/twist', t1)}
-        odoms = {conv.stamp_to_ns(m.header.stamp): m for m in client.since('/t/odom', t1)}
+        twists = {conv.stamp_from_msg(m.header.stamp): m for m in client.since('/t/twist', t1)}
+        odoms = {conv.stamp_from_msg(m.header.stamp): m for m in client.since('/t/odom', t1)}
         stamps = sorted(poses)
         checked = 0
         for a, b in zip(stamps, stamps[1:]):
@@ -449,6 +448,38 @@ class TestOneRobot:
         kv = diag_of(client, '/t/dynamics_node', t)
         assert kv['regime'] == 'still' and float(kv['forcing_a_m_s2']) == 0.0
 
+    def test_forcing_applied_says_which_forcing_acts_from_when(self, client, main_node):
+        """A subscriber joining late gets the forcing in force; each command and a reset then
+        arrive with the node-clock time they took effect, which is a tick's time or between
+        two ticks (the pose stops moving along the old course from there)."""
+        reset(client)
+        send_forcing(client, '/t', FORCING)
+        client.wait_msgs('/t/odom', 1, time.monotonic(), pred=lambda m: m.twist.twist.angular.z)
+        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        client.sub('/t/forcing_applied', Vector3Stamped, latched)        # late: after both
+
+        def last_received():
+            m = client.latest('/t/forcing_applied')
+            return None if m is None else (m.vector.x, m.vector.y, m.vector.z)
+        wait_for(lambda: last_received() == FORCING, WAIT, what='the forcing in force')
+        time.sleep(0.5)                 # the whole history has arrived: still the last
+        assert last_received() == FORCING
+        t = send_forcing(client, '/t', (-60.0, 80.0, 2e-5))
+        (applied,) = client.wait_msgs('/t/forcing_applied', 1, t)
+        assert (applied.vector.x, applied.vector.y, applied.vector.z) == (-60.0, 80.0, 2e-5)
+        assert applied.header.frame_id == 'odom'
+        t_applied = conv.stamp_from_msg(applied.header.stamp)
+        poses = [state(m) for m in client.since('/t/pose', t - 1.0)]
+        before = [p for p in poses if p[0] < t_applied]
+        after = [p for p in poses if p[0] >= t_applied]
+        assert before and after and after[0][0] - before[-1][0] <= 2 * 10**7   # ticks: 10 ms
+        t = time.monotonic()
+        reset(client)
+        got = client.wait_msgs('/t/forcing_applied', 1, t,
+                               pred=lambda m: (m.vector.x, m.vector.y) == (0.0, 0.0))
+        assert got[-1].vector.z == 9.5e-6          # the initial stiffness
+
     # ----------------------------------------------------------------------- parameters
 
     def test_parameter_changes_are_validated_as_a_whole(self, client, main_node):
@@ -484,7 +515,7 @@ class TestOneRobot:
         assert res.successful, res.reason
         client.wait_msgs('/t/pose', 5, time.monotonic())
         t = time.monotonic()
-        stamps = [conv.stamp_to_ns(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
+        stamps = [conv.stamp_from_msg(m.header.stamp) for m in client.wait_msgs('/t/pose', 60, t)]
         # The mean tick period (late ticks are caught up, so single intervals vary under load).
         assert (stamps[-1] - stamps[0]) / (len(stamps) - 1) == pytest.approx(5e6, rel=0.2)
         # Accepted: a tighter limit makes a previously valid command a rejected one.
@@ -509,12 +540,12 @@ class TestOneRobot:
         t = send_forcing(client, '/t', FORCING)
         (moving,) = client.wait_msgs('/t/odom', 1, t,
                                      pred=lambda m: m.twist.twist.angular.z != 0.0)[:1]
-        t_moving = conv.stamp_to_ns(moving.header.stamp)
+        t_moving = conv.stamp_from_msg(moving.header.stamp)
         (stopped,) = client.wait_msgs('/t/odom', 1, t, pred=lambda m: (
             m.twist.twist.angular.z == 0.0
-            and conv.stamp_to_ns(m.header.stamp) > t_moving))[:1]
+            and conv.stamp_from_msg(m.header.stamp) > t_moving))[:1]
         # It stopped about forcing_timeout_s after it started (the command's arrival).
-        assert 0.3 < (conv.stamp_to_ns(stopped.header.stamp) - t_moving) * 1e-9 < 0.6
+        assert 0.3 < (conv.stamp_from_msg(stopped.header.stamp) - t_moving) * 1e-9 < 0.6
         wait_for(lambda: 'forcing set to zero' in main_node.stderr, WAIT, what='timeout warning')
         kv = diag_of(client, node, t, pred=lambda kv: kv['forcing_timed_out'] == 'true')
         assert kv['regime'] == 'still' and float(kv['forcing_a_m_s2']) == 0.0
@@ -557,7 +588,7 @@ def test_three_robots_in_three_namespaces_follow_their_own_forcing(domain, clien
                          pred=lambda kv: float(kv['forcing_a_m_s2']) == f[0])
             # Odometry stamped after that report reflects the new forcing (messages of
             # different topics may be taken in any order).
-            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: conv.stamp_to_ns(
+            msgs = client.wait_msgs(f'{ns}/odom', 3, t, pred=lambda m: conv.stamp_from_msg(
                 m.header.stamp) > kv['_stamp_ns'])
             for m in msgs:
                 _, _, w = mean_rates_si(sim.robot, sim.params, sim.forcing, yaw(m.pose))
@@ -590,8 +621,8 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         # Ten simulated seconds take about a hundredth of that on the wall clock.
         first = client.wait_msgs('/clock', 1, time.monotonic())[0]
         t0 = time.monotonic()
-        c0 = conv.stamp_to_ns(first.clock)
-        wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) - c0 >= 10 * 10**9,
+        c0 = conv.stamp_from_msg(first.clock)
+        wait_for(lambda: conv.stamp_from_msg(client.latest('/clock').clock) - c0 >= 10 * 10**9,
                  WAIT, what='10 simulated seconds')
         wall_10 = time.monotonic() - t0
         assert wall_10 < 1.0, wall_10      # 0.1 s nominal; generous for a loaded machine
@@ -600,7 +631,7 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         # slope 1 - R / 100 (the least delayed messages at the start and at the end).
         t1 = time.monotonic()
         wait_for(lambda: time.monotonic() - t1 > 2.0, 5.0)
-        samples = [(t, conv.stamp_to_ns(m.clock) * 1e-9) for t, m in list(client.msgs['/clock'])
+        samples = [(t, conv.stamp_from_msg(m.clock) * 1e-9) for t, m in list(client.msgs['/clock'])
                    if t >= t1]
         quarter = len(samples) // 4
         head = min(samples[:quarter], key=lambda s: s[0] - s[1] / 100)
@@ -608,11 +639,11 @@ def test_publish_clock_runs_sim_time_at_the_real_time_factor(domain, client):
         slope = ((tail[0] - tail[1] / 100) - (head[0] - head[1] / 100)) / (tail[0] - head[0])
         assert 100 * (1 - slope) == pytest.approx(100.0, rel=0.1)
         # Stamps follow /clock: poses are stamped with /clock times, monotonic, and in step.
-        poses = [conv.stamp_to_ns(m.header.stamp) for m in client.since('/s/pose', t0)]
+        poses = [conv.stamp_from_msg(m.header.stamp) for m in client.since('/s/pose', t0)]
         # (/clock and pose are separate topics: wait until the clock taken covers the poses.)
-        wait_for(lambda: conv.stamp_to_ns(client.latest('/clock').clock) >= max(poses), WAIT,
+        wait_for(lambda: conv.stamp_from_msg(client.latest('/clock').clock) >= max(poses), WAIT,
                  what='/clock up to the last pose')
-        clocks = {conv.stamp_to_ns(m.clock) for m in client.since('/clock', t0)}
+        clocks = {conv.stamp_from_msg(m.clock) for m in client.since('/clock', t0)}
         assert len(poses) >= 20
         assert all(b > a for a, b in zip(poses, poses[1:]))
         on_clock = sum(p in clocks for p in poses) / len(poses)
@@ -644,10 +675,10 @@ def test_use_sim_time_follows_an_external_clock(domain, client):
 
             def seen(now=now):
                 # (Re)publish until the node ticks at it: /clock is best effort.
-                client.pub('/clock', ClockMsg(clock=conv.ns_to_stamp(now)),
+                client.pub('/clock', ClockMsg(clock=conv.stamp_to_msg(now)),
                            wait_subscriber=False)
                 got = [m for m in client.since('/e/pose', 0.0)
-                       if conv.stamp_to_ns(m.header.stamp) == now]
+                       if conv.stamp_from_msg(m.header.stamp) == now]
                 return got[-1] if got else None
             if k % 2 == 0:
                 stamps.append(state(wait_for(seen, WAIT, what=f'a pose at {now} ns')))
@@ -716,141 +747,3 @@ def test_full_model_shows_the_fast_oscillation(domain, client):
         avg.advance(float(dt))
         avg_xy.append(avg.pose[:2])
     assert harmonic_amplitude(ts, np.array(avg_xy))[0] < 0.05 * amp_core
-
-
-# --------------------------------------------------------------------------- accuracy
-
-def test_ten_thousand_ticks_match_the_cores_high_accuracy_solution():
-    """The node's tick logic over 10,000 jittered ticks, with a forcing command arriving
-    between two ticks half-way, against DOP853 on the averaged equations (rtol 1e-11)."""
-    values = core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
-                                update_rate_hz=50.0, initial_heading_rad=0.4))
-    ticker = DynamicsTicker(values)
-    rng = random.Random(3)
-    t0 = now = 1_797_000_000 * 10**9
-    ticker.tick(now)
-    second = (30.0, -90.0, 4e-5)
-    t_cmd = None
-    for i in range(10_000):
-        now += int(20e6 * (1 + 0.5 * (rng.random() - 0.5)))
-        if i == 5000:
-            t_cmd = now - 7_345_678      # arrived 7.3 ms before this tick
-            ticker.command_forcing(second, t_cmd)
-        ticker.tick(now)
-    sim1, sim2 = core_sim(values, FORCING[:2] + (9.5e-6,)), core_sim(values, second)
-    L, om = sim1.robot.rest_length_m, sim1.robot.omega_rad_s
-    T1, T2 = (t_cmd - t0) * 1e-9 * om, (now - t_cmd) * 1e-9 * om
-    ta, ya = integrate_averaged(sim1.params, sim1.forcing, (0.0, 0.0, 0.4), T1,
-                                t_eval=np.linspace(0, T1, 5001))
-    tb, yb = integrate_averaged(sim2.params, sim2.forcing, ya[:, -1], T2,
-                                t_eval=np.linspace(0, T2, 5001))
-    path = np.hstack([ya, yb]) * np.array([[L], [L], [1.0]])
-    travelled = np.sum(np.hypot(np.diff(path[0]), np.diff(path[1])))
-    x, y, h = ticker.sim.pose
-    err = math.hypot(x - path[0, -1], y - path[1, -1])
-    assert travelled > 1e-4
-    assert err < 1e-6 * travelled, err / travelled
-    assert abs(math.remainder(h - path[2, -1], 2 * math.pi)) < 1e-8
-    assert ticker.sim_time_s == pytest.approx((now - t0) * 1e-9, abs=1e-9)
-
-
-def _ticker(**params) -> DynamicsTicker:
-    return DynamicsTicker(core_values(**dict(FAST, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
-                                             **params)))
-
-
-def test_a_command_between_ticks_acts_from_its_arrival():
-    """Ticks at 0, 20, 40 ms with a command arriving at 13 ms give the state of ticks at 0,
-    13, 40 ms with the command at 13 ms: where a command falls between ticks does not
-    matter."""
-    ms = 1_000_000
-    t0 = 10**12
-    a, b = _ticker(), _ticker()
-    a.tick(t0)
-    b.tick(t0)
-    a.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
-    a.tick(t0 + 20 * ms)
-    a.tick(t0 + 40 * ms)
-    b.tick(t0 + 13 * ms)
-    b.command_forcing((30.0, -90.0, 4e-5), t0 + 13 * ms)
-    b.tick(t0 + 13 * ms)
-    b.tick(t0 + 40 * ms)
-    assert a.sim.forcing_command == b.sim.forcing_command == (30.0, -90.0, 4e-5)
-    assert a.sim.pose == pytest.approx(b.sim.pose, rel=1e-12, abs=1e-18)
-
-
-def test_watchdog_zeroes_the_forcing_exactly_at_the_timeout():
-    ms = 1_000_000
-    t0 = 10**12
-    w = _ticker(forcing_timeout_s=0.5)
-    ref = _ticker()
-    w.tick(t0)
-    ref.tick(t0)
-    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 100 * ms)
-    for k in range(1, 6):
-        w.tick(t0 + k * 200 * ms)
-    assert w.timed_out and w.sim.forcing_command[:2] == (0.0, 0.0)
-    ref.tick(t0 + 600 * ms)         # where the command ran out (100 ms + 500 ms)
-    assert w.sim.pose == pytest.approx(ref.sim.pose, rel=1e-12, abs=1e-18)
-    assert w.prediction().regime == 'still'
-    w.command_forcing((100.0, 40.0, 9.5e-6), t0 + 1100 * ms)   # a new command: moving again
-    w.tick(t0 + 1200 * ms)
-    assert not w.timed_out and w.sim.body_twist[2] != 0.0
-
-
-def test_a_clock_jumping_back_restarts_the_origin_without_integrating():
-    t = _ticker()
-    t.tick(10**12)
-    t.tick(10**12 + 10**8)
-    pose, time_s = t.sim.pose, t.sim_time_s
-    assert t.tick(5 * 10**11)           # e.g. a replay looping
-    assert t.sim.pose == pose and t.sim_time_s == time_s
-    t.tick(5 * 10**11 + 10**8)
-    assert t.sim_time_s == pytest.approx(time_s + 0.1)
-    assert not t.tick(0)                # no clock yet: nothing
-
-
-def test_rejected_commands_change_nothing_in_the_ticker():
-    t = _ticker(max_amplitude_m_s2=200.0)
-    t.tick(10**12)
-    before = (t.sim.forcing_command, t.sim.pose)
-    for bad in [(300.0, 0.0, 1e-6), (0.0, 0.0, -1e-6), (0.0, 0.0, 2e-3)]:
-        with pytest.raises(conv.InputError):
-            t.command_forcing(bad, 10**12 + 1)
-    with pytest.raises(conv.InputError):
-        t.command_pose((math.nan, 0.0, 0.0), 10**12 + 1)
-    t.tick(10**12 + 10**6)
-    assert t.sim.forcing_command == before[0]
-
-
-def test_full_model_lags_instead_of_stalling():
-    """A full-model tick integrates at most four tick periods: a clock far ahead makes the
-    state lag (reported), and the stamps (state time) stay truthful."""
-    t = _ticker(model='full', update_rate_hz=100.0)
-    t.tick(10**12)
-    t.tick(10**12 + 10**9)              # one second later: only 40 ms integrated
-    assert t.state_ns == 10**12 + 40_000_000
-    assert t.lag_s == pytest.approx(0.96)
-    assert t.sim.time_s == pytest.approx(0.04)
-
-
-def test_the_tick_loops_waker_behaves_like_an_event():
-    """The tick loop sleeps on _Waker (threading.Event's contract for one waiter): a set()
-    wakes a wait at once, one made while nobody waits is kept for the next wait, several
-    count as one, and a wait without one lasts its timeout."""
-    w = _Waker()
-    t = time.monotonic()
-    w.wait(0.05)
-    assert time.monotonic() - t >= 0.045                 # nothing set: the timeout
-    w.set()
-    w.set()                                              # twice: still one wake-up
-    t = time.monotonic()
-    w.wait(5.0)
-    assert time.monotonic() - t < 1.0                    # kept from before the wait
-    t = time.monotonic()
-    w.wait(0.05)
-    assert time.monotonic() - t >= 0.045                 # ... and consumed by it
-    threading.Timer(0.1, w.set).start()
-    t = time.monotonic()
-    w.wait(5.0)
-    assert 0.05 < time.monotonic() - t < 2.0             # woken from another thread
