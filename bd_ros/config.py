@@ -152,7 +152,9 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('initial_heading_rad', 0.0,
        'initial heading phi (yaw: axis from sphere 2 to sphere 1), counter-clockwise from +x',
        'rad', -100.0, 100.0),
-    _f('update_rate_hz', 50.0, 'integration ticks and pose/twist/odom publications per second',
+    _f('update_rate_hz', 50.0, 'integration ticks and pose/twist/odom publications per second '
+       'of the node clock (with publish_clock, at most max_tick_rate_hz per wall-clock second); '
+       'a machine too slow for it skips ticks (achieved_tick_rate_hz in /diagnostics)',
        'Hz', 0.1, 10000.0),
     ParamSpec('odom_frame_id', str, 'odom', 'frame of the published poses'),
     ParamSpec('base_frame_id', str, 'base_link',
@@ -160,13 +162,24 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     ParamSpec('publish_clock', bool, False,
               'own time: publish /clock advancing real_time_factor times the wall clock',
               read_only=True),
-    _f('real_time_factor', 1.0, 'simulated seconds per wall-clock second when publish_clock',
-       '', 1e-3, 1e6),
-    _f('marker_rate_hz', 5.0, 'rate of the markers topic (0 disables)', 'Hz', 0.0, 1000.0),
-    _f('path_rate_hz', 2.0, 'rate of appending to and publishing the path topic (0 disables)',
-       'Hz', 0.0, 1000.0),
+    _f('real_time_factor', 1.0,
+       'simulated seconds per wall-clock second when publish_clock; when update_rate_hz times '
+       'this exceeds max_tick_rate_hz, each tick integrates real_time_factor / '
+       'max_tick_rate_hz simulated seconds, so pose/twist/odom stamps come that far apart '
+       '(more than 1 / update_rate_hz; the state is exact at each); a model too slow for the '
+       'factor (the full one) slows simulated time down and says so once in the log '
+       '(achieved_real_time_factor in /diagnostics)', '', 1e-3, 1e6),
+    _f('max_tick_rate_hz', 500.0,
+       'with publish_clock: most ticks (and /clock steps) per wall-clock second, what the node '
+       'and its subscribers (controller, recorder) sustain without loss', 'Hz', 1.0, 10000.0),
+    _f('marker_rate_hz', 5.0, 'rate of the markers topic (0 disables); per second of the node '
+       'clock and at most as many per wall-clock second', 'Hz', 0.0, 1000.0),
+    _f('path_rate_hz', 2.0, 'rate of appending to and publishing the path topic (0 disables); '
+       'per second of the node clock and at most as many per wall-clock second', 'Hz', 0.0,
+       1000.0),
     ParamSpec('path_max_length', int, 2000, 'poses kept in the published path', '', 1, 1000000),
-    _f('diagnostics_rate_hz', 1.0, 'rate of /diagnostics (0 disables)', 'Hz', 0.0, 100.0),
+    _f('diagnostics_rate_hz', 1.0, 'rate of /diagnostics (0 disables); per second of the node '
+       'clock and at most as many per wall-clock second', 'Hz', 0.0, 100.0),
     _f('forcing_timeout_s', 0.0,
        '0 = a command holds forever; otherwise zero forcing after this long without one', 's',
        0.0, 1e9),

@@ -41,7 +41,7 @@ ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_
                           'omega_rad_s', 'excess_mass_kg', 'model'})
 _NS = 1_000_000_000
 #: Tick periods of simulated time that one full-model tick integrates at most, and that an
-#: owned clock may run ahead of the state.
+#: owned clock may run ahead of its state.
 _LEAD_TICKS = 4
 
 
@@ -234,11 +234,13 @@ class DynamicsTicker:
         return self._lead_ns if self.sim.model == 'full' else None
 
     @property
-    def lead_ns(self) -> int:
-        """How far an owned clock (``publish_clock``) may run ahead of the state: four tick
-        periods. A model that cannot integrate ``real_time_factor`` simulated seconds per
-        second then slows simulated time down instead of falling ever further behind it."""
-        return self._lead_ns
+    def lead_ns(self) -> int | None:
+        """How far an owned clock (``publish_clock``) may run ahead of the state: the step
+        cap (:attr:`max_step_ns`), so that a model that cannot integrate
+        ``real_time_factor`` simulated seconds per second slows simulated time down instead
+        of falling ever further behind it; unlimited (None) for the averaged models, whose
+        ticks integrate any step exactly."""
+        return self.max_step_ns
 
     @property
     def lag_s(self) -> float:

@@ -29,7 +29,12 @@ re-simulates exactly.
 
 Markers, path and diagnostics show the state, which changes only at ticks: each is published
 after the first tick at which it is due (at most once a tick). All rates are per second of the
-node clock (simulated seconds under ``use_sim_time`` or ``publish_clock``).
+node clock (simulated seconds under ``use_sim_time`` or ``publish_clock``); the low-rate ones
+also at most as many per wall-clock second, so that fast simulated time does not publish them
+at every tick. With ``publish_clock`` at most ``max_tick_rate_hz`` ticks run per wall-clock
+second, each integrating as much simulated time as the factor asks; ``/diagnostics`` reports
+the achieved ``achieved_real_time_factor``, ``achieved_tick_rate_hz`` and ``stamp_interval_s``
+(and ``published_ticks``, the count of pose/twist/odom triples sent).
 
 The tick's rules (command timing, watchdog, clock jumps, step cap) are the core's
 :class:`~bd_ros.core.ticker.DynamicsTicker`; the tick thread's pacing is
@@ -39,9 +44,10 @@ stores the latest input and publishes what each tick gives.
 from __future__ import annotations
 
 import collections
+import math
 import re
 import threading
-from time import time_ns
+from time import monotonic_ns, time_ns
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TwistStamped,
@@ -66,7 +72,7 @@ from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initi
                                 initial_pose, make_simulator)
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
-from bd_ros.nodes.tick_scheduler import OutputSchedule, OwnedClock, TickScheduler
+from bd_ros.nodes.tick_scheduler import OutputSchedule, OwnedClock, RateMeter, TickScheduler
 
 __all__ = ['DynamicsNode', 'main', 'FORCING_APPLIED_QOS']
 
@@ -79,6 +85,10 @@ FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABL
 #: The outputs published "when due" after a tick, with the parameter giving their rate.
 _OUTPUT_RATES = {'markers': 'marker_rate_hz', 'path': 'path_rate_hz',
                  'diagnostics': 'diagnostics_rate_hz'}
+#: A real-time factor (own clock) or tick rate (wall clock) achieved below this fraction of
+#: the one asked for is logged, once per value asked for.
+_SHORTFALL_FRACTION = 0.9
+_NS = 1_000_000_000
 
 
 def _rejection_key(topic: str, reason: str) -> str:
@@ -145,6 +155,9 @@ class DynamicsNode(Node):
         self._path = collections.deque(maxlen=v['path_max_length'])
         self._state_msgs = StateMessages(v['odom_frame_id'], v['base_frame_id'])
         self._published_ticks = 0       # pose/twist/odom triples published (for loss checks)
+        self._tick_rates = RateMeter()  # achieved tick rate and real-time factor
+        self._next_rate_check_ns = 0
+        self._shortfalls_logged: set[tuple[str, float]] = set()
         self._outputs = OutputSchedule(_OUTPUT_RATES)
         x, y, h = self.ticker.sim.pose
         self.get_logger().info(
@@ -192,9 +205,9 @@ class DynamicsNode(Node):
         self._clock_pub.publish(msg)
 
     def _clock_limit_ns(self) -> int | None:
-        """An owned clock runs at most the ticker's lead ahead of the state."""
-        state_ns = self.ticker.state_ns
-        return None if state_ns is None else state_ns + self.ticker.lead_ns
+        """An owned clock runs at most the ticker's lead ahead of the state (None: no limit)."""
+        state_ns, lead_ns = self.ticker.state_ns, self.ticker.lead_ns
+        return None if state_ns is None or lead_ns is None else state_ns + lead_ns
 
     def _refuse_use_sim_time(self, params) -> SetParametersResult:
         if any(p.name == 'use_sim_time' for p in params):
@@ -243,8 +256,13 @@ class DynamicsNode(Node):
             self._twist_pub.publish(twist_msg)
             self._odom_pub.publish(odom_msg)
             self._published_ticks += 1
-            for name in self._outputs.due(now, v):
+            steady_ns = monotonic_ns()
+            self._tick_rates.record(steady_ns, ticker.state_ns)
+            for name in self._outputs.due(now, v, steady_ns):
                 getattr(self, f'_publish_{name}')()
+        if steady_ns >= self._next_rate_check_ns:
+            self._next_rate_check_ns = steady_ns + _NS
+            self._log_shortfall()
         if self.ticker.timed_out and not was_timed_out:
             self.get_logger().warning(
                 f'no forcing command for {self.params.values["forcing_timeout_s"]:g} s: '
@@ -254,6 +272,26 @@ class DynamicsNode(Node):
             self._warnings.warn('lag', f'the {self.ticker.sim.model} model is slower than the '
                                        f'clock: the state lags it by {lag:.3g} s (stamps show '
                                        f'the state\'s time)')
+
+    def _log_shortfall(self) -> None:
+        """Log once (per value asked for) a real-time factor (own clock) or tick rate (wall
+        clock) achieved below the one asked for; under an external clock its pace is not this
+        node's to keep."""
+        meter, v = self._tick_rates, self.params.values
+        if not meter.full or (self._ros_time_active and not self._publish_clock):
+            return
+        if self._publish_clock:
+            key, achieved = ('real_time_factor', v['real_time_factor']), meter.node_rate()
+            text = (f'simulated time runs at {achieved:.3g}x the wall clock (the '
+                    f'{self.ticker.sim.model} model on this machine integrates no faster); '
+                    f'/diagnostics reports achieved_real_time_factor')
+        else:
+            key, achieved = ('update_rate_hz', v['update_rate_hz']), meter.event_rate_hz()
+            text = (f'{achieved:.4g} ticks per second (each integrates the time since the '
+                    f'last); /diagnostics reports achieved_tick_rate_hz')
+        if achieved < _SHORTFALL_FRACTION * key[1] and key not in self._shortfalls_logged:
+            self._shortfalls_logged.add(key)
+            self.get_logger().warning(f'{key[0]} {key[1]:g} is not achieved: {text}')
 
     def _apply(self, changed: set[str]) -> None:
         """Make accepted parameter changes current (at a tick, under the lock)."""
@@ -346,6 +384,11 @@ class DynamicsNode(Node):
     def _publish_diagnostics(self) -> None:
         values = self.ticker.diagnostic_values()
         values['published_ticks'] = self._published_ticks
+        meter = self._tick_rates
+        values['achieved_real_time_factor'] = factor = meter.node_rate()
+        values['achieved_tick_rate_hz'] = rate = meter.event_rate_hz()
+        # Simulated seconds between successive stamps, on average.
+        values['stamp_interval_s'] = factor / rate if rate > 0 else math.nan
         pred = self.ticker.prediction()
         if pred.validity_problems:
             level, message = 'warn', 'outside the model\'s validity: ' + '; '.join(

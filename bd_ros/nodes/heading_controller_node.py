@@ -13,7 +13,8 @@ node's, so a namespace steers one robot of several:
 ``pose``                  ``geometry_msgs/PoseStamped``                   in (dynamics node)
 ``forcing``               ``std_msgs/Float64MultiArray`` ``[a, b, third]``  out, control_rate_hz
 ``~/status``              ``std_msgs/String`` (JSON)                      out, control_rate_hz
-``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz node clock
+``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz (node clock
+                                                                          and wall clock)
 ========================  ==============================================  ==================
 
 The status JSON holds ``mode`` (idle, heading, course, pose, arrived), ``goal``, the chosen
@@ -21,8 +22,15 @@ straight-line state (``phi0``, ``Phi``, ``course_rad``, ``predicted_speed_m_s``,
 ``time_constant_s``, ``travel_side``), the measured ``heading_rad``, ``heading_error_rad``,
 ``course_measured_rad``, ``course_error_rad``, ``distance_to_goal_m``, ``tacking`` (a goal pose
 along a course the forcing cannot give, reached round it), ``feasible`` with ``reason``,
-``settled``, ``arrived`` and the commanded ``forcing``. Before the first goal
-nothing is commanded (the dynamics node keeps its own forcing).
+``settled``, ``arrived`` and the commanded ``forcing``, and ``achieved_control_rate_hz``: the
+control updates per second of the node clock over the last two wall-clock seconds. Before the
+first goal nothing is commanded (the dynamics node keeps its own forcing).
+
+On simulated time faster than the wall clock the timer fires at most once per ``/clock``
+message, so a simulator stepping its clock fewer than ``real_time_factor * control_rate_hz``
+times a wall second gives fewer updates per simulated second than ``control_rate_hz``: the
+controller then uses the period it measures (a smaller gain: see
+``HeadingController.control_period_s``), reports the rate it achieves, and logs it once.
 
 A goal replaces the previous one; a non-finite goal (or a goal pose in another frame than the
 poses) is rejected with a warning and the current goal kept. Every timer runs on the node
@@ -33,6 +41,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from typing import Any, Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -45,13 +54,17 @@ from bd_ros.cli.common import json_safe
 from bd_ros.core.controller import HeadingController
 from bd_ros.core.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+from bd_ros.nodes.tick_scheduler import RateMeter
 
 from rclpy.node import Node
 
 __all__ = ['HeadingControllerNode', 'make_steering', 'make_controller', 'main']
 
-#: Period of /diagnostics on the node clock [s] (the status topic carries every update).
+#: Period of /diagnostics [s], on the node clock and at least as long on the wall clock (the
+#: status topic carries every update).
 DIAGNOSTICS_PERIOD_S = 1.0
+#: An achieved control rate below this fraction of control_rate_hz is logged (once per value).
+SHORTFALL_FRACTION = 0.9
 #: Distance kept from degenerate headings, as a fraction of the heading tolerance, so that the
 #: nearest achievable heading of a degenerate goal is still within the tolerance of it.
 MARGIN_FRACTION = 0.5
@@ -96,6 +109,9 @@ class HeadingControllerNode(Node):
         self.controller = make_controller(self.params.values)
         self._pose_frame: str | None = None
         self._last_diag_ns: int | None = None
+        self._last_diag_steady_ns = 0
+        self._update_rates = RateMeter()
+        self._shortfalls_logged: set[float] = set()
         self._last_feasible: bool | None = None
         self._arrived_logged = False
 
@@ -178,17 +194,24 @@ class HeadingControllerNode(Node):
     def _on_timer(self) -> None:
         self._apply_parameters()
         now_ns = self.get_clock().now().nanoseconds
+        steady_ns = time.monotonic_ns()
+        self._update_rates.record(steady_ns, now_ns)
         out = self.controller.update(now_ns * 1e-9)
         if out.forcing is not None:
             self._forcing_pub.publish(conv.forcing_to_msg(*out.forcing))
         status = json_safe(out.status)
         status['stamp_s'] = now_ns * 1e-9
+        status['achieved_control_rate_hz'] = json_safe(
+            self._update_rates.events_per_node_second())
         self._status_pub.publish(String(data=json.dumps(status, allow_nan=False)))
         self._log_changes(status)
-        if (self._last_diag_ns is None or now_ns - self._last_diag_ns
-                >= DIAGNOSTICS_PERIOD_S * 1e9 or now_ns < self._last_diag_ns):
-            self._last_diag_ns = now_ns
+        period_ns = DIAGNOSTICS_PERIOD_S * 1e9
+        if (self._last_diag_ns is None or now_ns < self._last_diag_ns
+                or (now_ns - self._last_diag_ns >= period_ns
+                    and steady_ns - self._last_diag_steady_ns >= period_ns)):
+            self._last_diag_ns, self._last_diag_steady_ns = now_ns, steady_ns
             self._publish_diagnostics(status, now_ns)
+            self._log_shortfall()
 
     def _log_changes(self, status: dict) -> None:
         feasible = status.get('feasible')
@@ -203,6 +226,19 @@ class HeadingControllerNode(Node):
             where = f' ({d:.3g} m from it)' if d is not None else ''
             self.get_logger().info(f'arrived at goal_pose{where}; '
                                    f'{self.params.values["arrival_action"]}')
+
+    def _log_shortfall(self) -> None:
+        """Log once (per control_rate_hz) an achieved rate below the one configured."""
+        wanted = self.params.values['control_rate_hz']
+        achieved = self._update_rates.events_per_node_second()
+        if (self._update_rates.full and achieved < SHORTFALL_FRACTION * wanted
+                and wanted not in self._shortfalls_logged):
+            self._shortfalls_logged.add(wanted)
+            self.get_logger().warning(
+                f'control_rate_hz {wanted:g} is not achieved: {achieved:.3g} updates per '
+                f'second of the node clock (its clock steps less often); the loop uses the '
+                f'period it measures, and ~/status and /diagnostics report '
+                f'achieved_control_rate_hz')
 
     def _publish_diagnostics(self, status: dict, now_ns: int) -> None:
         mode = status.get('mode', 'idle')

@@ -7,20 +7,25 @@ Plain Python (threads and the steady clock, no rclpy), so the node hands it call
   would do, without the executor's per-wake-up cost, which at 1 kHz is larger than the tick
   itself.
 - :class:`OwnedClock` is the simulated time a node defines with ``publish_clock``: stepped
-  ``real_time_factor`` times the steady time elapsed, never further ahead of the state than
-  the ticker allows.
+  ``real_time_factor`` times the steady time elapsed, at most ``max_tick_rate_hz`` steps a
+  steady second (beyond that each tick integrates a longer step), never further ahead of the
+  state than the model's step cap allows.
+- :class:`RateMeter` measures what a loop on a node clock achieves (events per steady second,
+  node-clock seconds per steady second), for the diagnostics.
 - :class:`OutputSchedule` says which low-rate outputs (markers, path, diagnostics) are due
   after a tick; :func:`next_due` is the rule all of them share.
 """
 from __future__ import annotations
 
+import collections
+import math
 import threading
 import time
 import traceback
 from typing import Any, Callable, Mapping
 
-__all__ = ['Waker', 'next_due', 'CATCH_UP_PERIODS', 'OwnedClock', 'OutputSchedule',
-           'TickScheduler']
+__all__ = ['Waker', 'next_due', 'CATCH_UP_PERIODS', 'OwnedClock', 'RateMeter',
+           'OutputSchedule', 'TickScheduler']
 
 _NS = 1_000_000_000
 #: Ticks late by up to this many periods are caught up (run back to back), so that a loaded
@@ -73,6 +78,12 @@ class Waker:
 class OwnedClock:
     """Simulated time owned by the node (``publish_clock``), starting at zero.
 
+    Each step advances it by ``real_time_factor`` times the steady time elapsed since the last
+    step, so the factor holds on average whatever the steps' timing. Steps come
+    :meth:`step_rate_hz` times a steady second: one per tick period of simulated time while
+    that is at most ``max_tick_rate_hz``; above it, each step (and the tick at it) covers
+    ``real_time_factor / max_tick_rate_hz`` simulated seconds.
+
     Parameters
     ----------
     publish : callable(int)
@@ -83,6 +94,9 @@ class OwnedClock:
     #: Longest steady-time gap (ns) one step turns into simulated time: a stalled process
     #: (suspended, overloaded) resumes without a huge jump of time.
     MAX_GAP_NS = _NS // 4
+    #: Fewest steps per steady second: at a low factor other nodes still see time move
+    #: between ticks.
+    MIN_STEP_RATE_HZ = 10.0
 
     def __init__(self, publish: Callable[[int], None]):
         self._publish = publish
@@ -90,21 +104,21 @@ class OwnedClock:
         self._last_steady_ns: int | None = None
         self._next_step_ns: int | None = None      # steady time of the next step
 
-    @staticmethod
-    def step_rate_hz(update_rate_hz: float, real_time_factor: float) -> float:
-        """Clock steps per steady second: what the ticks need, but at least 10 (other nodes
-        see time move) and at most 200 unless the tick rate is higher (at real_time_factor
-        100 a 50 Hz tick would need 5000 steps a second: ticks then integrate longer
-        steps)."""
-        rate = update_rate_hz * real_time_factor
-        return min(max(rate, 10.0), max(200.0, update_rate_hz))
+    @classmethod
+    def step_rate_hz(cls, update_rate_hz: float, real_time_factor: float,
+                     max_tick_rate_hz: float) -> float:
+        """Clock steps per steady second: ``update_rate_hz * real_time_factor`` (one per
+        tick period), at least :data:`MIN_STEP_RATE_HZ` and at most ``max_tick_rate_hz``."""
+        return min(max(update_rate_hz * real_time_factor, cls.MIN_STEP_RATE_HZ),
+                   max_tick_rate_hz)
 
     def run_due(self, now_steady_ns: int, update_rate_hz: float, real_time_factor: float,
-                limit_ns: int | None) -> float:
+                max_tick_rate_hz: float, limit_ns: int | None) -> float:
         """Step if a step is due at steady time ``now_steady_ns``; return the seconds until
         the next one. ``limit_ns``: the latest simulated time allowed (a model slower than
         ``real_time_factor`` slows time down rather than lagging behind it), or None."""
-        period = int(_NS / self.step_rate_hz(update_rate_hz, real_time_factor))
+        rate = self.step_rate_hz(update_rate_hz, real_time_factor, max_tick_rate_hz)
+        period = int(_NS / rate)
         if self._next_step_ns is None or now_steady_ns >= self._next_step_ns:
             self._step(now_steady_ns, real_time_factor, limit_ns)
             self._next_step_ns = next_due(self._next_step_ns, now_steady_ns, period)
@@ -125,26 +139,81 @@ class OwnedClock:
         self._publish(target)
 
 
+class RateMeter:
+    """How fast a loop on a node clock runs: its events per steady second and node-clock
+    seconds per steady second, over the last ``window_s`` steady seconds.
+
+    :meth:`record` is called at each event (a tick, a control update) with the steady time
+    and the node-clock time it was at. A node clock that goes back restarts the measurement.
+    """
+
+    def __init__(self, window_s: float = 2.0):
+        if not window_s > 0:
+            raise ValueError(f'window_s must be positive, got {window_s!r}')
+        self._window_ns = int(window_s * _NS)
+        self._samples: collections.deque[tuple[int, int]] = collections.deque()
+        self.count = 0          # events recorded in all
+
+    def record(self, steady_ns: int, node_ns: int) -> None:
+        s = self._samples
+        if s and node_ns < s[-1][1]:
+            s.clear()
+        s.append((steady_ns, node_ns))
+        self.count += 1
+        while len(s) > 2 and s[1][0] <= steady_ns - self._window_ns:
+            s.popleft()
+
+    def span_s(self) -> float:
+        """Steady seconds the current measurement covers (at most about ``window_s``)."""
+        s = self._samples
+        return (s[-1][0] - s[0][0]) / _NS if len(s) >= 2 else 0.0
+
+    @property
+    def full(self) -> bool:
+        """True once the measurement covers the whole window (a rate worth acting on)."""
+        return self.span_s() >= 0.95 * self._window_ns / _NS
+
+    def event_rate_hz(self) -> float:
+        """Events per steady second (NaN before two events)."""
+        span = self.span_s()
+        return (len(self._samples) - 1) / span if span > 0 else math.nan
+
+    def node_rate(self) -> float:
+        """Node-clock seconds per steady second: the real-time factor achieved (NaN before
+        two events)."""
+        s, span = self._samples, self.span_s()
+        return (s[-1][1] - s[0][1]) / _NS / span if span > 0 else math.nan
+
+    def events_per_node_second(self) -> float:
+        """Events per node-clock second (NaN until the node clock has moved)."""
+        s = self._samples
+        node_s = (s[-1][1] - s[0][1]) / _NS if len(s) >= 2 else 0.0
+        return (len(s) - 1) / node_s if node_s > 0 else math.nan
+
+
 class OutputSchedule:
-    """Which of several outputs, each at its own rate on the node clock, are due.
+    """Which of several outputs, each at its own rate, are due.
 
     Parameters
     ----------
     rate_params : mapping
         Output name -> the parameter giving its rate (Hz; 0 disables it).
 
-    :meth:`due` is called after every tick and answers in a comparison while no output can be
-    due (the node-clock window ``[prev, next)`` in which none is).
+    An output is due at ``rate`` per second of the node clock, and at most ``rate`` per steady
+    second: in simulated time faster than the wall clock it would otherwise be due at every
+    tick. :meth:`due` is called after every tick and answers in a comparison while no output
+    can be due (the node-clock window ``[prev, next)`` in which none is).
     """
 
     def __init__(self, rate_params: Mapping[str, str]):
         self._rate_params = dict(rate_params)
         self._due_ns: dict[str, int | None] = {name: None for name in self._rate_params}
+        self._steady_due_ns: dict[str, int] = {name: 0 for name in self._rate_params}
         self._prev_ns, self._next_ns = float('inf'), -float('inf')
 
-    def due(self, now: int, values: Mapping[str, Any]) -> tuple[str, ...]:
-        """The outputs due at node-clock time ``now`` (each at most once a call); a clock
-        that went back makes them due again."""
+    def due(self, now: int, values: Mapping[str, Any], steady_ns: int) -> tuple[str, ...]:
+        """The outputs due at node-clock time ``now`` and steady time ``steady_ns`` (each at
+        most once a call); a node clock that went back makes them due again."""
         prev, self._prev_ns = self._prev_ns, now
         if prev <= now < self._next_ns:
             return ()
@@ -155,9 +224,13 @@ class OutputSchedule:
             if rate <= 0:
                 continue
             due = self._due_ns[name]
-            if due is None or now >= due or now < due - 2 * _NS / rate:
+            period = int(_NS / rate)
+            went_back = due is not None and now < due - 2 * period
+            if due is None or went_back or (now >= due
+                                            and steady_ns >= self._steady_due_ns[name]):
                 out.append(name)
-                self._due_ns[name] = due = next_due(due, now, int(_NS / rate))
+                self._due_ns[name] = due = next_due(None if went_back else due, now, period)
+                self._steady_due_ns[name] = steady_ns + period
             soonest = min(soonest, due)
         self._next_ns = soonest
         return tuple(out)
@@ -165,6 +238,7 @@ class OutputSchedule:
     def restart(self, name: str) -> None:
         """Make ``name`` due at the next call, then at its (new) rate."""
         self._due_ns[name] = None
+        self._steady_due_ns[name] = 0
         self._next_ns = -float('inf')
 
 
@@ -178,7 +252,8 @@ class TickScheduler:
     now_ns : callable() -> int
         The node clock (0 or less: no time yet, e.g. no ``/clock`` received).
     settings : callable() -> mapping
-        The current parameters (``update_rate_hz``, ``real_time_factor``).
+        The current parameters (``update_rate_hz``, ``real_time_factor``,
+        ``max_tick_rate_hz``).
     clock : OwnedClock, optional
         Simulated time this node owns; the thread steps it.
     limit_ns : callable() -> int or None
@@ -239,7 +314,8 @@ class TickScheduler:
         wait = _MAX_WAIT_S
         if self._clock is not None:
             wait = min(wait, self._clock.run_due(time.monotonic_ns(), v['update_rate_hz'],
-                                                 v['real_time_factor'], self._limit_ns()))
+                                                 v['real_time_factor'], v['max_tick_rate_hz'],
+                                                 self._limit_ns()))
         now = self._now_ns()
         if now <= 0:
             return wait             # no time yet (use_sim_time before the first /clock)
