@@ -1,0 +1,105 @@
+"""The closed loop in simulated time at high real-time factors: what holds, at what cost.
+
+For each real-time factor (default 10, 100, 1000, 10000, then higher ones until one fails) the
+dynamics node (``config/bd_ros.yaml``: the averaged model, ``update_rate_hz`` 50, owning
+``/clock``), the heading controller (``use_sim_time``) and the recorder run as separate
+processes, with a course goal of 60 degrees (:func:`closed_loop.run_closed_loop`). After
+``--settle`` simulated seconds it measures, over at least ``--wall`` wall seconds:
+
+* the achieved factor: ``/clock`` against the wall clock, as received by another process;
+* the course error: the direction of travel over 40 simulated seconds, from the logged poses,
+  against the goal (the largest over the window);
+* the controller's updates per simulated second (its status messages in the log) and the rate it
+  reports (``achieved_control_rate_hz``);
+* the poses recorded against the node's own count of those published (``published_ticks``);
+* the mean simulated time between stamps, and the CPU of each process (% of one core).
+
+A factor "holds" when the achieved factor is within 10 % of the one asked, the course error
+is within 1 degree and nothing is lost. Target: 1000x or more holds. The load average is
+printed with each row (the benchmark's three nodes and its probe add about 1 to it at 1000x).
+
+Run from the repository root with the ROS environment of the README (``AMENT_PREFIX_PATH``):
+``.venv/bin/python bench/bench_real_time.py [--factors 10 100 1000] [--max-tick-rate 500]``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / 'tests'))
+
+from closed_loop import run_closed_loop  # noqa: E402
+from ros_helpers import domain_id_lease  # noqa: E402
+
+#: The factors tried after the given ones, in order, until one does not hold.
+HIGHER = (20000.0, 50000.0, 100000.0, 200000.0)
+COURSE_TOLERANCE_DEG = 1.0
+FACTOR_TOLERANCE = 0.1
+
+
+def holds(run) -> bool:
+    return (abs(run.achieved_factor / run.factor - 1.0) <= FACTOR_TOLERANCE
+            and math.degrees(run.max_course_error_rad) <= COURSE_TOLERANCE_DEG
+            and run.published > 0 and run.recorded == run.published)
+
+
+HEADER = ('factor', 'achieved', 'course err deg', 'updates/sim s', 'reported Hz',
+          'stamp dt s', 'recorded/published', 'CPU % dyn/ctrl/rec', 'load', 'holds')
+
+
+def row(run) -> tuple[str, ...]:
+    cpu = run.cpu_percent
+    return (f'{run.factor:g}', f'{run.achieved_factor:.4g}',
+            f'{math.degrees(run.max_course_error_rad):.3f}',
+            f'{run.control_updates_per_sim_s:.3g}', f'{run.reported_control_rate_hz:.3g}',
+            f'{run.stamp_interval_s:.3g}', f'{run.recorded}/{run.published}',
+            f'{cpu["dynamics_node"]:.0f}/{cpu["heading_controller_node"]:.0f}/'
+            f'{cpu["recorder_node"]:.0f}',
+            '/'.join(f'{x:.1f}' for x in run.load_average), 'yes' if holds(run) else 'NO')
+
+
+def print_row(cells) -> None:
+    widths = (8, 10, 14, 13, 11, 10, 18, 18, 14, 5)
+    print('  '.join(str(c).ljust(w) for c, w in zip(cells, widths)), flush=True)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--factors', type=float, nargs='+', default=[10.0, 100.0, 1000.0, 10000.0])
+    p.add_argument('--no-higher', action='store_true',
+                   help='do not try factors beyond the given ones')
+    p.add_argument('--wall', type=float, default=5.0, help='wall seconds measured per factor')
+    p.add_argument('--settle', type=float, default=200.0,
+                   help='simulated seconds from the goal to the measurement')
+    p.add_argument('--max-tick-rate', type=float, default=None,
+                   help="the dynamics node's max_tick_rate_hz (default: its default)")
+    args = p.parse_args(argv)
+    dyn = {} if args.max_tick_rate is None else {'max_tick_rate_hz': args.max_tick_rate}
+    print(f'closed loop (dynamics node + heading controller + recorder), course goal 60 deg; '
+          f'max_tick_rate_hz {args.max_tick_rate or "default"}')
+    print_row(HEADER)
+    factors = list(args.factors) + ([] if args.no_higher else
+                                    [f for f in HIGHER if f > max(args.factors)])
+    highest = None
+    with tempfile.TemporaryDirectory(prefix='bench_real_time_') as tmp:
+        for k, factor in enumerate(factors):
+            with domain_id_lease() as dom:
+                run = run_closed_loop(dom, Path(tmp) / f'run{k}', factor,
+                                      settle_sim_s=args.settle, measure_wall_s=args.wall,
+                                      dynamics_params=dyn)
+            print_row(row(run))
+            if holds(run):
+                highest = factor if highest is None else max(highest, factor)
+            elif k >= len(args.factors):
+                break
+    print(f'highest factor that holds: {highest:g}' if highest else 'no factor holds')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
