@@ -121,8 +121,10 @@ class HeadingControllerNode(Node):
         self.create_subscription(Float64, 'heading_goal', self._on_heading_goal, 10)
         self.create_subscription(Float64, 'course_goal', self._on_course_goal, 10)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, 10)
-        # Poses can arrive in bursts when the simulation runs faster than real time.
-        self.create_subscription(PoseStamped, 'pose', self._on_pose, 100)
+        # Depth 10: a controller that falls behind a fast simulation steers on the latest
+        # poses, not on a backlog of old ones (a delay of many control periods would make the
+        # loop unstable); the trend fits need recent poses, not every one.
+        self.create_subscription(PoseStamped, 'pose', self._on_pose, 10)
         self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
                                         self._on_timer)
         v = self.params.values
