@@ -2,7 +2,7 @@
 
 The same declarations serve three readers:
 
-* the ROS nodes (:func:`bd_ros.nodes.common.declare_parameters` turns each entry into a
+* the ROS nodes (:func:`bd_ros.nodes.common.declare_from_schema` turns each entry into a
   ``declare_parameter`` call with a ``ParameterDescriptor`` carrying description, units and range);
 * ``config/*.yaml`` in ``--ros-args --params-file`` form (``<node>: ros__parameters: {...}``), read
   by :func:`load_params_file` for ``bd-sim`` and the demo, so that a node and ``bd-sim`` given the

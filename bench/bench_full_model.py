@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Speed of the full model: bd_ros's compiled DOP853 against a straightforward baseline.
 
-Issue 2 section 3: simulating 1000 forcing periods of the spring robot must be at least 20x
+Target: simulating 1000 forcing periods of the spring robot must be at least 20x
 faster than ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-10, atol 1e-13) on a right-hand side
 that solves the rate equations with ``numpy.linalg.solve`` at every call
 (:func:`bd_ros.core.full.rates_linear_system`), at the same accuracy. Measured here side by side,
@@ -42,7 +42,7 @@ from bd_ros.core.forcing import Forcing  # noqa: E402
 from bd_ros.core.full import FullModel, rates_linear_system  # noqa: E402
 from bd_ros.core.params import Dimensionless  # noqa: E402
 
-RTOL, ATOL = 1e-10, 1e-13           # the issue's tolerances, for every contender
+RTOL, ATOL = 1e-10, 1e-13           # the target's tolerances, for every contender
 REF_RTOL, REF_ATOL = 1e-13, 1e-16   # the reference run
 
 _COMPILE_PROBE = textwrap.dedent('''\
