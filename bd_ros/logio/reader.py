@@ -1,0 +1,386 @@
+"""Reading a log: the ``mcap`` library's readers behind a strict layer of one-line errors.
+
+Opening a log streams through it once with the library's :class:`~mcap.stream_reader.
+StreamReader` (chunks are not decompressed when the summary indexes them): the data section's
+CRC, the summary's CRC, the footer and every record's framing are checked, so a missing, empty,
+truncated, corrupted or foreign file raises :class:`LogError` (one line) before anything is
+used. Messages are then read through the summary's chunk indexes with the library's
+:class:`~mcap.reader.SeekingReader` (chunk by chunk, memory bounded by the chunks that overlap in
+time), or, for a file without indexes, in one streaming pass. Damage found while reading
+messages (possible where a writer stored no CRCs) is a :class:`LogError` too.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import zlib
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping
+
+from bd_ros.logio.bag import resolve_log_path
+from bd_ros.logio.decoding import message_decoder
+from bd_ros.logio.errors import LogError
+from bd_ros.logio.metadata import decode_metadata
+from bd_ros.logio.qos import parse_qos_profiles
+
+__all__ = ['LogReader', 'LogMessage', 'TopicInfo', 'ChunkInfo']
+
+_MAGIC = b'\x89MCAP0\r\n'
+# Chunks claiming more than this are refused as corrupt: bounds memory whatever a damaged
+# length says.
+_MAX_CHUNK_BYTES = 1 << 30
+# opcode, record length, summary start, summary offset start: the footer bytes its CRC covers.
+_FOOTER_CRC_PREFIX = 1 + 8 + 8 + 8
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicInfo:
+    """One channel of a log."""
+
+    channel_id: int
+    name: str
+    type_name: str            # schema name, pkg/msg/Type
+    schema_encoding: str
+    definition: str
+    message_encoding: str
+    qos_profiles: tuple       # of dicts (rosbag2 v9 form)
+    type_hash: str
+    count: int
+    metadata: Mapping[str, str]
+
+
+@dataclasses.dataclass(frozen=True)
+class LogMessage:
+    """One message: ``data`` is the serialized (CDR) payload."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+    channel_id: int
+    sequence: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkInfo:
+    """One chunk: message log times, where its record lies in the file, its compression."""
+
+    start_ns: int
+    end_ns: int
+    offset: int               # of the chunk record in the file
+    length: int               # of the chunk record, bytes
+    compression: str
+
+
+class _Corrupt(Exception):
+    """Internal: the file does not parse (``truncated`` when it ends early)."""
+
+    def __init__(self, message: str, truncated: bool = False):
+        super().__init__(message)
+        self.truncated = truncated
+
+
+@dataclasses.dataclass
+class _Scan:
+    """What one pass over a file found."""
+
+    profile: str = ''
+    library: str = ''
+    schemas: dict = dataclasses.field(default_factory=dict)        # data section, by id
+    channels: dict = dataclasses.field(default_factory=dict)
+    summary_schemas: dict = dataclasses.field(default_factory=dict)
+    summary_channels: dict = dataclasses.field(default_factory=dict)
+    statistics: Any = None
+    chunk_indexes: list = dataclasses.field(default_factory=list)
+    chunks: list = dataclasses.field(default_factory=list)         # ChunkInfo
+    metadata: list = dataclasses.field(default_factory=list)       # (name, dict)
+    counts: dict = dataclasses.field(default_factory=dict)         # counted messages by channel
+    loose: int = 0             # messages outside chunks
+    start_ns: int | None = None
+    end_ns: int | None = None
+    in_order: bool = True      # messages in file order are in log-time order
+    last_ns: int = -1
+
+    def message(self, channel_id: int, log_time: int) -> None:
+        if channel_id not in self.channels:
+            raise _Corrupt(f'message on unknown channel {channel_id}')
+        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
+        self.start_ns = log_time if self.start_ns is None else min(self.start_ns, log_time)
+        self.end_ns = log_time if self.end_ns is None else max(self.end_ns, log_time)
+        self.in_order = self.in_order and log_time >= self.last_ns
+        self.last_ns = log_time
+
+
+def _scan(f, size: int, decompress: bool) -> _Scan:
+    """One pass over an open file with the library's stream reader; ``_Corrupt`` if damaged.
+
+    ``decompress``: also read the records inside the chunks (for files without indexes).
+    """
+    from mcap import records as rec
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    scan = _Scan()
+    reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
+    pos, in_summary, footer, footer_pos, first = 8, False, None, 0, True
+    for r in reader.records:
+        if first and not isinstance(r, rec.Header):
+            raise _Corrupt('file does not start with a header record')
+        first = False
+        if isinstance(r, rec.Header):
+            scan.profile, scan.library = r.profile, r.library
+        elif isinstance(r, (rec.Schema, rec.Channel)):
+            table = {(rec.Schema, False): scan.schemas, (rec.Channel, False): scan.channels,
+                     (rec.Schema, True): scan.summary_schemas,
+                     (rec.Channel, True): scan.summary_channels}[type(r), in_summary]
+            if isinstance(r, rec.Channel) and r.schema_id and not in_summary and \
+                    r.schema_id not in scan.schemas:
+                raise _Corrupt(f'channel {r.topic!r} refers to unknown schema {r.schema_id}')
+            table[r.id] = r
+        elif isinstance(r, rec.Message):
+            scan.loose += 1
+            scan.message(r.channel_id, r.log_time)
+        elif isinstance(r, rec.Chunk):
+            if r.uncompressed_size > _MAX_CHUNK_BYTES:
+                raise _Corrupt(f'implausible chunk size {r.uncompressed_size}')
+            if r.compression not in ('', 'zstd', 'lz4'):
+                raise _Corrupt(f'unsupported chunk compression {r.compression!r}')
+            scan.chunks.append(ChunkInfo(r.message_start_time, r.message_end_time, pos,
+                                         f.tell() - pos, r.compression))
+            if decompress:
+                for inner in breakup_chunk(r, validate_crc=True):
+                    if isinstance(inner, rec.Schema):
+                        scan.schemas[inner.id] = inner
+                    elif isinstance(inner, rec.Channel):
+                        scan.channels[inner.id] = inner
+                    elif isinstance(inner, rec.Message):
+                        scan.message(inner.channel_id, inner.log_time)
+        elif isinstance(r, rec.Metadata) and not in_summary:
+            scan.metadata.append((r.name, dict(r.metadata)))
+        elif isinstance(r, rec.DataEnd):
+            in_summary = True
+        elif isinstance(r, rec.Statistics):
+            scan.statistics = r
+        elif isinstance(r, rec.ChunkIndex):
+            scan.chunk_indexes.append(r)
+        elif isinstance(r, rec.Footer):
+            footer, footer_pos = r, pos
+        pos = f.tell()
+    if footer is None or not in_summary:
+        raise _Corrupt('no data end record')
+    _check_summary(f, footer, footer_pos, scan)
+    return scan
+
+
+def _check_summary(f, footer, footer_pos: int, scan: _Scan) -> None:
+    """The summary's CRC, and its chunk indexes against the chunks the data section holds."""
+    if footer.summary_start:
+        if not 8 <= footer.summary_start <= footer_pos:
+            raise _Corrupt('footer points outside the file')
+        if footer.summary_crc:
+            f.seek(footer.summary_start)
+            covered = f.read(footer_pos + _FOOTER_CRC_PREFIX - footer.summary_start)
+            if zlib.crc32(covered) != footer.summary_crc:
+                raise _Corrupt('summary CRC mismatch')
+    chunks = {c.offset: c for c in scan.chunks}
+    for index in scan.chunk_indexes:
+        chunk = chunks.get(index.chunk_start_offset)
+        if chunk is None or chunk.length != index.chunk_length:
+            raise _Corrupt('the summary indexes a chunk the file does not hold')
+
+
+def _open_scan(path: Path) -> tuple[_Scan, bool]:
+    """The scan of a file and whether its summary indexes every message; ``LogError``."""
+    try:
+        size = path.stat().st_size
+        with open(path, 'rb') as f:
+            if size == 0:
+                raise LogError(f'{path}: empty file')
+            if f.read(8) != _MAGIC:
+                raise LogError(f'{path}: not an MCAP file (bad magic)')
+            f.seek(0)
+            try:
+                scan = _scan(f, size, decompress=False)
+                indexed = _indexed(scan)
+                if not indexed and scan.chunks:
+                    f.seek(0)
+                    scan = _scan(f, size, decompress=True)
+            except _Corrupt as exc:
+                raise _classified(path, exc, f.tell() >= size) from None
+            except Exception as exc:  # the library's errors: McapError, struct, EOF, zstd, ...
+                raise _classified(path, _Corrupt(_describe(exc)), f.tell() >= size) from None
+    except IsADirectoryError:
+        raise LogError(f'{path}: is a directory') from None
+    except OSError as exc:
+        raise LogError(f'{path}: cannot read: {exc.strerror}') from None
+    return scan, indexed
+
+
+def _indexed(scan: _Scan) -> bool:
+    """Whether the summary indexes every message (then no chunk need be read to open)."""
+    return (scan.statistics is not None and scan.loose == 0
+            and len(scan.chunk_indexes) == len(scan.chunks)
+            and (bool(scan.summary_channels) or scan.statistics.message_count == 0))
+
+
+def _describe(exc: Exception) -> str:
+    text = ' '.join(str(exc).split())
+    if type(exc).__name__ == 'EndOfFile' or not text:
+        return 'file ends early' if type(exc).__name__ == 'EndOfFile' else type(exc).__name__
+    return text
+
+
+def _classified(path: Path, exc: _Corrupt, at_end: bool) -> LogError:
+    if exc.truncated or at_end:
+        return LogError(f'{path}: truncated log: {exc} (try \'bd-log repair {path}\')')
+    return LogError(f'{path}: corrupted log: {exc}')
+
+
+class LogReader:
+    """A validated, complete MCAP log (strict: see the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        A bag directory or an ``.mcap`` file.
+
+    Attributes
+    ----------
+    path : Path
+        The ``.mcap`` file. ``bag_dir`` is its bag directory, or ``None``.
+    profile, library : str
+        The header's profile (``ros2`` for rosbag2 logs) and writing library.
+    channels : dict of int to TopicInfo
+        By channel id.
+    topics : dict of str to TopicInfo
+        By topic name (the first channel of a name when several share it).
+    metadata : dict of str to dict
+        Metadata records by name, values decoded by :func:`decode_metadata`.
+    message_count : int
+        Messages in the log.
+    start_ns, end_ns, duration_ns : int
+        Log time of the first and last message and their difference (0 when empty).
+    chunks : list of ChunkInfo
+        The chunks in file order.
+
+    Raises
+    ------
+    LogError
+        For a missing, empty, truncated, corrupted or foreign file (one line; a truncated log
+        names ``bd-log repair``).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path, self.bag_dir = resolve_log_path(path)
+        scan, self._indexed = _open_scan(self.path)
+        self.profile, self.library = scan.profile, scan.library
+        self._size = self.path.stat().st_size
+        self._in_order = scan.in_order
+        if self._indexed:
+            schemas = {**scan.schemas, **scan.summary_schemas}
+            channels = {**scan.channels, **scan.summary_channels}
+            counts = dict(scan.statistics.channel_message_counts)
+            self.message_count = scan.statistics.message_count
+            times = (scan.statistics.message_start_time, scan.statistics.message_end_time)
+        else:
+            schemas, channels, counts = scan.schemas, scan.channels, scan.counts
+            self.message_count = sum(counts.values())
+            times = (scan.start_ns or 0, scan.end_ns or 0)
+        self.start_ns, self.end_ns = times if self.message_count else (0, 0)
+        self.chunks: list[ChunkInfo] = list(scan.chunks)
+        self.channels: dict[int, TopicInfo] = {
+            cid: self._topic_info(c, schemas, counts.get(cid, 0)) for cid, c in channels.items()}
+        self.topics: dict[str, TopicInfo] = {}
+        for info in self.channels.values():
+            self.topics.setdefault(info.name, info)
+        self.metadata: dict[str, dict[str, Any]] = {}
+        for name, values in scan.metadata:
+            self.metadata.setdefault(name, {}).update(decode_metadata(values))
+        self._decoders: dict[int, Callable[[bytes], dict]] = {}
+
+    def _topic_info(self, channel, schemas: dict, count: int) -> TopicInfo:
+        schema = schemas.get(channel.schema_id)
+        if channel.schema_id and schema is None:
+            raise LogError(f'{self.path}: corrupted log: channel {channel.topic!r} refers to '
+                           f'unknown schema {channel.schema_id}')
+        try:
+            definition = schema.data.decode('utf-8') if schema else ''
+        except UnicodeDecodeError:
+            raise LogError(f'{self.path}: corrupted log: schema {schema.name!r} is not text') \
+                from None
+        meta = dict(channel.metadata)
+        try:
+            qos = tuple(parse_qos_profiles(meta.get('offered_qos_profiles', '')))
+        except LogError as exc:
+            raise LogError(f'{self.path}: topic {channel.topic}: {exc}') from None
+        return TopicInfo(channel.id, channel.topic, schema.name if schema else '',
+                         schema.encoding if schema else '', definition,
+                         channel.message_encoding, qos, meta.get('topic_type_hash', ''), count,
+                         meta)
+
+    @property
+    def duration_ns(self) -> int:
+        return self.end_ns - self.start_ns
+
+    def counts(self) -> dict[str, int]:
+        """Messages per topic name."""
+        out: dict[str, int] = {}
+        for info in self.channels.values():
+            out[info.name] = out.get(info.name, 0) + info.count
+        return out
+
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[LogMessage]:
+        """Messages in log-time order (file order among equal times), ``start_ns`` to
+        ``end_ns`` inclusive.
+
+        Read as the iteration goes: through the chunk indexes, one chunk at a time, or in one
+        streaming pass for a file without indexes (messages out of log-time order in such a file
+        are sorted in memory). Raises :class:`LogError` when the file turns out damaged.
+        """
+        from mcap.reader import NonSeekingReader, SeekingReader
+
+        names = None if topics is None else set(topics)
+        if start_ns is not None and end_ns is not None and start_ns > end_ns:
+            return
+        try:
+            with open(self.path, 'rb') as f:
+                if self._indexed:
+                    reader = SeekingReader(f, validate_crcs=True, record_size_limit=self._size)
+                    ordered = True
+                else:
+                    reader = NonSeekingReader(f, validate_crcs=True,
+                                              record_size_limit=self._size)
+                    ordered = not self._in_order
+                for _, channel, m in reader.iter_messages(names, log_time_order=ordered,
+                                                          starting_at=start_ns,
+                                                          ending_at=end_ns):
+                    yield LogMessage(channel.topic, m.log_time, m.publish_time, m.data,
+                                     m.channel_id, m.sequence)
+        except OSError as exc:
+            raise LogError(f'{self.path}: cannot read: {exc.strerror}') from None
+        except Exception as exc:  # the library's errors on a damaged chunk
+            raise LogError(f'{self.path}: corrupted log: {_describe(exc)}') from None
+
+    def decoded(self, topic: str) -> Iterator[tuple[LogMessage, dict]]:
+        """``(message, decoded dict)`` of every message of ``topic`` in log-time order.
+
+        The dict holds the message's fields by their ``.msg`` names: nested dicts, lists,
+        numbers, ``str`` and ``bytes`` (``uint8``/``byte`` arrays).
+        """
+        info = self.topics.get(topic)
+        if info is None:
+            raise LogError(f'{self.path}: no topic {topic}')
+        decode = self._decoders.get(info.channel_id)
+        if decode is None:
+            try:
+                decode = message_decoder(info.type_name, info.schema_encoding,
+                                         info.definition.encode('utf-8'), info.message_encoding)
+            except LogError as exc:
+                raise LogError(f'{self.path}: topic {topic}: {exc}') from None
+            self._decoders[info.channel_id] = decode
+        for m in self.messages([topic]):
+            try:
+                yield m, decode(m.data)
+            except LogError as exc:
+                raise LogError(f'{self.path}: {topic} at log time {m.log_time_ns}: {exc}') \
+                    from None
