@@ -6,6 +6,8 @@ lists, numbers, ``str`` and, for ``uint8``/``byte`` arrays, ``bytes``.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 from types import SimpleNamespace
 from typing import Any, Callable
 
@@ -41,7 +43,10 @@ def message_decoder(schema_name: str, schema_encoding: str, schema_data: bytes,
                        f'messages')
     schema = Schema(id=1, name=schema_name, encoding=schema_encoding, data=schema_data)
     try:
-        decode = DecoderFactory().decoder_for(message_encoding, schema)
+        # The schema parser prints the offending line to stderr before raising: the error
+        # below is the one line the user sees.
+        with contextlib.redirect_stderr(io.StringIO()):
+            decode = DecoderFactory().decoder_for(message_encoding, schema)
     except Exception as exc:  # the schema parser's errors have no common base
         raise LogError(f'bad schema {schema_name!r}: {type(exc).__name__}') from None
     if decode is None:
