@@ -17,13 +17,12 @@ import subprocess
 
 import pytest
 
+import cdr_messages as cdr
 import ros_helpers as rh
 from bd_ros import logio
 from bd_ros.cli import log as log_cli
 from bd_ros.cli import report
 from bd_ros.nodes import replay_node
-
-serialization = pytest.importorskip('rclpy.serialization')
 
 SEED = 20130717
 CASE_TIMEOUT_S = 5
@@ -32,27 +31,24 @@ CASE_TIMEOUT_S = 5
 @pytest.fixture(scope='module')
 def base(tmp_path_factory):
     """A small valid bag: five chunks, metadata, every topic the report decodes."""
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64, Float64MultiArray, String
     path = tmp_path_factory.mktemp('fuzz') / 'base'
     w = logio.LogWriter(path, chunk_duration_s=0.2)
-    ch = {t: w.add_topic(t, ty, qos_profiles=[logio.default_qos_profile()]) for t, ty in (
+    ch = {t: cdr.add_topic(w, t, ty, qos_profiles=[logio.default_qos_profile()]) for t, ty in (
         ('/pose', 'geometry_msgs/msg/PoseStamped'), ('/heading_goal', 'std_msgs/msg/Float64'),
         ('/forcing', 'std_msgs/msg/Float64MultiArray'),
         ('/heading_controller_node/status', 'std_msgs/msg/String'))}
     w.add_metadata(logio.RUN_CONFIG_PREFIX + 'dynamics_node', {'radius1_m': 1e-6})
     for i in range(50):
         t = 10**9 + i * 20_000_000
-        p = PoseStamped()
-        p.pose.position.x = i * 1e-7
-        w.write(ch['/pose'], serialization.serialize_message(p), t)
+        w.write(ch['/pose'], cdr.serialize('geometry_msgs/msg/PoseStamped', {'pose': {
+            'position': {'x': i * 1e-7}, 'orientation': {'w': 1.0}}}), t)
         if i % 5 == 0:
-            w.write(ch['/heading_goal'], serialization.serialize_message(Float64(data=0.1 * i)),
-                    t)
-            w.write(ch['/forcing'], serialization.serialize_message(
-                Float64MultiArray(data=[1.0, 2.0, 3e-6])), t)
-            w.write(ch['/heading_controller_node/status'], serialization.serialize_message(
-                String(data=json.dumps({'phi0': 0.1 * i}))), t)
+            w.write(ch['/heading_goal'], cdr.serialize('std_msgs/msg/Float64',
+                                                       {'data': 0.1 * i}), t)
+            w.write(ch['/forcing'], cdr.serialize('std_msgs/msg/Float64MultiArray',
+                                                  {'data': [1.0, 2.0, 3e-6]}), t)
+            w.write(ch['/heading_controller_node/status'], cdr.serialize(
+                'std_msgs/msg/String', {'data': json.dumps({'phi0': 0.1 * i})}), t)
     w.close()
     return path
 
@@ -110,12 +106,11 @@ def _mutants(data: bytes, rng: random.Random, scale: float = 1.0):
 
 def _garbage_payload_logs(tmp_path, rng: random.Random, count: int):
     """Valid containers (CRCs right) holding messages whose bytes do not fit their schema."""
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64MultiArray, String
-    good = {'/pose': serialization.serialize_message(PoseStamped()),
-            '/forcing': serialization.serialize_message(Float64MultiArray(data=[1.0, 2.0])),
-            '/heading_controller_node/status': serialization.serialize_message(
-                String(data='{"phi0": 1}'))}
+    good = {'/pose': cdr.serialize('geometry_msgs/msg/PoseStamped',
+                                   {'pose': {'orientation': {'w': 1.0}}}),
+            '/forcing': cdr.serialize('std_msgs/msg/Float64MultiArray', {'data': [1.0, 2.0]}),
+            '/heading_controller_node/status': cdr.serialize('std_msgs/msg/String',
+                                                             {'data': '{"phi0": 1}'})}
     types = {'/pose': 'geometry_msgs/msg/PoseStamped',
              '/forcing': 'std_msgs/msg/Float64MultiArray',
              '/heading_controller_node/status': 'std_msgs/msg/String'}
@@ -123,7 +118,7 @@ def _garbage_payload_logs(tmp_path, rng: random.Random, count: int):
         path = tmp_path / f'garbage{k}.mcap'
         w = logio.LogWriter(path, bag=False)
         topic = rng.choice(sorted(types))
-        cid = w.add_topic(topic, types[topic])
+        cid = cdr.add_topic(w, topic, types[topic])
         for i in range(5):
             b = bytearray(good[topic])
             if i == 4:

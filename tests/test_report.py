@@ -9,11 +9,10 @@ import sys
 import numpy as np
 import pytest
 
+import cdr_messages as cdr
 import ros_helpers as rh
 from bd_ros import logio
 from bd_ros.cli import report
-
-serialization = pytest.importorskip('rclpy.serialization')
 
 SPEED = 3e-6          # m/s
 COURSE = 0.7          # rad
@@ -33,11 +32,9 @@ def heading_at(t: float) -> float:
 @pytest.fixture(scope='module')
 def known_log(tmp_path_factory):
     """Straight line at SPEED along COURSE; heading goals GOALS; logged robot configuration."""
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64, Float64MultiArray, String
     path = tmp_path_factory.mktemp('report') / 'known'
     w = logio.LogWriter(path)
-    ch = {t: w.add_topic(t, ty) for t, ty in (
+    ch = {t: cdr.add_topic(w, t, ty) for t, ty in (
         ('/pose', 'geometry_msgs/msg/PoseStamped'), ('/heading_goal', 'std_msgs/msg/Float64'),
         ('/course_goal', 'std_msgs/msg/Float64'), ('/forcing', 'std_msgs/msg/Float64MultiArray'),
         ('/heading_controller_node/status', 'std_msgs/msg/String'))}
@@ -51,21 +48,21 @@ def known_log(tmp_path_factory):
     for i in range(n):
         t = i / RATE
         tn = t0 + round(t * 1e9)
-        p = PoseStamped()
-        p.pose.position.x = SPEED * t * math.cos(COURSE)
-        p.pose.position.y = SPEED * t * math.sin(COURSE)
         h = heading_at(t)
-        p.pose.orientation.z, p.pose.orientation.w = math.sin(h / 2), math.cos(h / 2)
-        w.write(ch['/pose'], serialization.serialize_message(p), tn)
+        w.write(ch['/pose'], cdr.serialize('geometry_msgs/msg/PoseStamped', {'pose': {
+            'position': {'x': SPEED * t * math.cos(COURSE), 'y': SPEED * t * math.sin(COURSE)},
+            'orientation': {'z': math.sin(h / 2), 'w': math.cos(h / 2)}}}), tn)
         if i % 10 == 0:
             goal = GOALS[0] if t < DURATION / 2 else GOALS[1]
-            w.write(ch['/heading_goal'], serialization.serialize_message(Float64(data=goal)), tn)
-            w.write(ch['/course_goal'], serialization.serialize_message(Float64(data=COURSE)),
+            w.write(ch['/heading_goal'], cdr.serialize('std_msgs/msg/Float64', {'data': goal}),
                     tn)
-            w.write(ch['/forcing'], serialization.serialize_message(
-                Float64MultiArray(data=[20.0 + t, 8.0 - t, 1e-6])), tn)
-            w.write(ch['/heading_controller_node/status'], serialization.serialize_message(
-                String(data=json.dumps({'phi0': h + 0.05, 'mode': 'heading'}))), tn)
+            w.write(ch['/course_goal'], cdr.serialize('std_msgs/msg/Float64', {'data': COURSE}),
+                    tn)
+            w.write(ch['/forcing'], cdr.serialize('std_msgs/msg/Float64MultiArray',
+                                                  {'data': [20.0 + t, 8.0 - t, 1e-6]}), tn)
+            w.write(ch['/heading_controller_node/status'], cdr.serialize(
+                'std_msgs/msg/String',
+                {'data': json.dumps({'phi0': h + 0.05, 'mode': 'heading'})}), tn)
     w.close()
     return path
 
@@ -98,16 +95,13 @@ def test_numbers_of_a_known_run(known_log):
 
 
 def test_a_heading_not_reached_is_flagged(tmp_path):
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64
     w = logio.LogWriter(tmp_path / 'miss')
-    cp = w.add_topic('/pose', 'geometry_msgs/msg/PoseStamped')
-    cg = w.add_topic('/heading_goal', 'std_msgs/msg/Float64')
-    w.write(cg, serialization.serialize_message(Float64(data=3.0)), 10**9)
+    cp = cdr.add_topic(w, '/pose', 'geometry_msgs/msg/PoseStamped')
+    cg = cdr.add_topic(w, '/heading_goal', 'std_msgs/msg/Float64')
+    w.write(cg, cdr.serialize('std_msgs/msg/Float64', {'data': 3.0}), 10**9)
     for i in range(10):
-        p = PoseStamped()  # heading 0 throughout
-        p.pose.position.x = i * 1e-6
-        w.write(cp, serialization.serialize_message(p), 10**9 + i * 10**8)
+        w.write(cp, cdr.serialize('geometry_msgs/msg/PoseStamped', {'pose': {  # heading 0
+            'position': {'x': i * 1e-6}, 'orientation': {'w': 1.0}}}), 10**9 + i * 10**8)
     w.close()
     a = report.analyse(logio.LogReader(tmp_path / 'miss'))
     (g,) = a.heading_goals
