@@ -6,34 +6,40 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import cdr_messages as cdr
 from bd_ros import logio
-
-rclpy_serialization = pytest.importorskip('rclpy.serialization')
-serialize_message = rclpy_serialization.serialize_message
+from bd_ros.logio.decoding import message_decoder
 
 
-def to_plain(msg):
-    """A rosidl message as nested dicts/lists, like :class:`logio.CdrDecoder` returns."""
-    if hasattr(msg, 'get_fields_and_field_types'):
-        return {name: to_plain(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
-    if isinstance(msg, (list, tuple)) or type(msg).__name__ in ('array', 'ndarray'):
-        items = [to_plain(v) for v in msg]
-        return items
-    if isinstance(msg, bytes):
-        return msg
+def _store():
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def rosbags_plain(msg):
+    """A ``rosbags`` message as nested dicts/lists, the form :meth:`LogReader.decoded` gives."""
+    import dataclasses
+    if dataclasses.is_dataclass(msg):
+        return {f.name: rosbags_plain(getattr(msg, f.name)) for f in dataclasses.fields(msg)
+                if f.name != '__msgtype__' and not f.name.isupper()}   # type and constants
+    if isinstance(msg, np.ndarray):
+        return msg.tobytes() if msg.dtype == np.uint8 else msg.tolist()
+    if isinstance(msg, (list, tuple)):
+        return [rosbags_plain(v) for v in msg]
+    if isinstance(msg, np.generic):
+        return msg.item()
     return msg
 
 
 def plain_equal(decoded, expected):
-    if isinstance(expected, bytes) and isinstance(decoded, int):  # a scalar ``byte`` field
-        return len(expected) == 1 and expected[0] == decoded
-    if isinstance(decoded, bytes):
-        return list(decoded) == [v if isinstance(v, int) else ord(v) for v in expected]
+    if isinstance(decoded, bytes) or isinstance(expected, bytes):
+        return bytes(decoded) == bytes(expected)
     if isinstance(expected, dict):
         return decoded.keys() == expected.keys() and all(plain_equal(decoded[k], expected[k])
                                                          for k in expected)
@@ -43,6 +49,10 @@ def plain_equal(decoded, expected):
     if isinstance(expected, float):
         return decoded == expected or (math.isnan(decoded) and math.isnan(expected))
     return decoded == expected
+
+
+def decoder(type_name):
+    return message_decoder(type_name, 'ros2msg', cdr.definition(type_name).encode(), 'cdr')
 
 
 # --- schemas -----------------------------------------------------------------------------------
@@ -78,87 +88,79 @@ def test_has_header():
 
 
 def test_header_stamp_is_read_from_cdr_bytes():
-    from geometry_msgs.msg import PoseStamped
-    m = PoseStamped()
-    m.header.stamp.sec, m.header.stamp.nanosec = 1234, 567890
-    assert logio.header_stamp_ns(serialize_message(m)) == 1234 * 10**9 + 567890
+    data = cdr.serialize('geometry_msgs/msg/PoseStamped',
+                         {'header': {'stamp': {'sec': 1234, 'nanosec': 567890}}})
+    assert logio.header_stamp_ns(data) == 1234 * 10**9 + 567890
     assert logio.header_stamp_ns(b'\x00\x01\x00') is None
 
 
 # --- CDR decoding ------------------------------------------------------------------------------
 
 def _sample_messages():
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from geometry_msgs.msg import PoseStamped
-    from nav_msgs.msg import Odometry, Path as PathMsg
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
-    from visualization_msgs.msg import Marker, MarkerArray
-    odom = Odometry()
-    odom.header.frame_id = 'odom'
-    odom.child_frame_id = 'base_link'
-    odom.pose.covariance = [float(i) for i in range(36)]
-    odom.twist.twist.angular.z = -0.5
-    path = PathMsg()
-    for i in range(3):
-        p = PoseStamped()
-        p.header.frame_id = 'f' * i
-        p.pose.position.x = i * 1e-6
-        path.poses.append(p)
-    marker = Marker(ns='dumbbell', id=3, type=Marker.SPHERE, text='ünïcode')
-    marker.points = [marker.pose.position] * 2
-    marker.colors = [marker.color]
-    diag = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name='a',
-                                                    values=[KeyValue(key='k', value='v')])])
-    arr = Float64MultiArray(data=[1.5, -2.0, 3e-9])
-    arr.layout.dim = [MultiArrayDimension(label='x', size=3, stride=3)]
-    return {'nav_msgs/msg/Odometry': odom, 'nav_msgs/msg/Path': path,
-            'visualization_msgs/msg/MarkerArray': MarkerArray(markers=[marker, Marker()]),
-            'diagnostic_msgs/msg/DiagnosticArray': diag,
-            'std_msgs/msg/Float64MultiArray': arr, 'std_msgs/msg/String': String(data='{"a": 1}')}
+    """Messages as dicts, each type's awkward parts: nested arrays, strings, covariances."""
+    pose = {'position': {'x': 1e-6, 'y': -2.5}, 'orientation': {'z': 0.6, 'w': 0.8}}
+    return {
+        'nav_msgs/msg/Odometry': {'header': {'frame_id': 'odom', 'stamp': {'sec': 3}},
+                                  'child_frame_id': 'base_link',
+                                  'pose': {'pose': pose, 'covariance': [float(i)
+                                                                        for i in range(36)]},
+                                  'twist': {'twist': {'angular': {'z': -0.5}}}},
+        'nav_msgs/msg/Path': {'poses': [{'header': {'frame_id': 'f' * i},
+                                         'pose': {'position': {'x': i * 1e-6}}}
+                                        for i in range(3)]},
+        'visualization_msgs/msg/MarkerArray': {'markers': [
+            {'ns': 'dumbbell', 'id': 3, 'type': 2, 'text': 'ünïcode',
+             'points': [{'x': 1.0}, {'y': 2.0}], 'colors': [{'r': 0.5, 'a': 1.0}]}, {}]},
+        'diagnostic_msgs/msg/DiagnosticArray': {'status': [
+            {'level': 1, 'name': 'a', 'values': [{'key': 'k', 'value': 'v'}]}]},
+        'std_msgs/msg/Float64MultiArray': {'layout': {'dim': [{'label': 'x', 'size': 3,
+                                                               'stride': 3}]},
+                                           'data': [1.5, -2.0, 3e-9]},
+        'std_msgs/msg/String': {'data': '{"a": 1}'},
+    }
+
+
+def _rosbags_bytes(type_name, values):
+    """The bytes ``rosbags`` serializes for ``values``, and its message object."""
+    store = _store()
+    msg = store.deserialize_cdr(cdr.serialize(type_name, values), type_name)
+    return bytes(store.serialize_cdr(msg, type_name)), msg
 
 
 @pytest.mark.parametrize('type_name', list(_sample_messages()))
-def test_decoder_reads_what_rclpy_serialises(type_name):
-    msg = _sample_messages()[type_name]
-    dec = logio.CdrDecoder(type_name, logio.message_definition(type_name))
-    assert plain_equal(dec.decode(serialize_message(msg)), to_plain(msg))
+def test_decoder_reads_what_rosbags_serialises(type_name):
+    data, msg = _rosbags_bytes(type_name, _sample_messages()[type_name])
+    assert plain_equal(decoder(type_name)(data), rosbags_plain(msg))
 
 
 @settings(max_examples=60, deadline=None)
 @given(x=st.floats(allow_nan=False), heading=st.floats(-10, 10),
        frame=st.text(max_size=12), data=st.lists(st.floats(allow_nan=False), max_size=8))
 def test_decoder_round_trips_arbitrary_values(x, heading, frame, data):
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64MultiArray
     frame = frame.replace('\x00', '')
-    p = PoseStamped()
-    p.header.frame_id = frame
-    p.pose.position.x = x
-    p.pose.orientation.z = math.sin(heading / 2)
-    dec = logio.CdrDecoder('geometry_msgs/msg/PoseStamped',
-                           logio.message_definition('geometry_msgs/msg/PoseStamped'))
-    d = dec.decode(serialize_message(p))
+    raw, _ = _rosbags_bytes('geometry_msgs/msg/PoseStamped', {
+        'header': {'frame_id': frame},
+        'pose': {'position': {'x': x}, 'orientation': {'z': math.sin(heading / 2)}}})
+    d = decoder('geometry_msgs/msg/PoseStamped')(raw)
     assert d['pose']['position']['x'] == x
+    assert d['pose']['orientation']['z'] == math.sin(heading / 2)
     assert d['header']['frame_id'] == frame
-    dec = logio.CdrDecoder('std_msgs/msg/Float64MultiArray',
-                           logio.message_definition('std_msgs/msg/Float64MultiArray'))
-    assert dec.decode(serialize_message(Float64MultiArray(data=data)))['data'] == data
+    raw, _ = _rosbags_bytes('std_msgs/msg/Float64MultiArray', {'data': data})
+    assert decoder('std_msgs/msg/Float64MultiArray')(raw)['data'] == data
 
 
 def test_decoder_rejects_bytes_that_do_not_fit():
-    from std_msgs.msg import String
-    dec = logio.CdrDecoder('std_msgs/msg/String', logio.message_definition('std_msgs/msg/String'))
-    good = serialize_message(String(data='hello'))
-    for bad in (b'', good[:6], b'\x00\x01\x00\x00\xff\xff\xff\x7f', b'\x07\x07' + good[2:]):
+    dec = decoder('std_msgs/msg/String')
+    good = cdr.serialize('std_msgs/msg/String', {'data': 'hello'})
+    for bad in (b'', good[:6], b'\x00\x01\x00\x00\xff\xff\xff\x7f', b'\x07\x07' + good[2:],
+                good[:4] + b'\x04\x00\x00\x00\xff\xfe\xfd\x00'):
         with pytest.raises(logio.LogError):
-            dec.decode(bad)
+            dec(bad)
 
 
 # --- writing and reading -----------------------------------------------------------------------
 
 def _write_log(path, bag=True, n=120, dt_ns=20_000_000, chunk_duration_s=0.5):
-    from geometry_msgs.msg import PoseStamped
-    from std_msgs.msg import Float64MultiArray
     w = logio.LogWriter(path, bag=bag, chunk_duration_s=chunk_duration_s)
     reliable = logio.default_qos_profile()
     latched = logio.default_qos_profile(durability='transient_local', depth=1)
@@ -170,14 +172,13 @@ def _write_log(path, bag=True, n=120, dt_ns=20_000_000, chunk_duration_s=0.5):
     sent = {'/pose': [], '/forcing': []}
     for i in range(n):
         t = 10**9 + i * dt_ns
-        p = PoseStamped()
-        p.header.stamp.sec, p.header.stamp.nanosec = 50, i
-        p.pose.position.x = i * 1e-7
-        data = serialize_message(p)
+        data = cdr.serialize('geometry_msgs/msg/PoseStamped', {
+            'header': {'stamp': {'sec': 50, 'nanosec': i}},
+            'pose': {'position': {'x': i * 1e-7}, 'orientation': {'w': 1.0}}})
         w.write(cp, data, t, logio.header_stamp_ns(data))
         sent['/pose'].append((t, data))
         if i % 3 == 0:
-            data = serialize_message(Float64MultiArray(data=[1.0 * i, 2.0, 3e-6]))
+            data = cdr.serialize('std_msgs/msg/Float64MultiArray', {'data': [1.0 * i, 2.0, 3e-6]})
             w.write(cf, data, t + 1000)
             sent['/forcing'].append((t + 1000, data))
     w.close()
@@ -372,3 +373,73 @@ def test_logio_does_not_import_rclpy():
     code = ('import sys; import bd_ros.logio, bd_ros.cli.report, bd_ros.cli.log; '
             'assert "rclpy" not in sys.modules, "rclpy imported"')
     subprocess.run([sys.executable, '-c', code], check=True, cwd=Path(__file__).parent.parent)
+
+
+# --- logs from other writers -------------------------------------------------------------------
+
+POSE = 'geometry_msgs/msg/PoseStamped'
+
+
+def _pose_bytes(i):
+    return cdr.serialize(POSE, {'pose': {'position': {'x': i * 1e-6}, 'orientation': {'w': 1.0}}})
+
+
+def _check_poses(path, times):
+    """The log at ``path`` holds /pose messages with x = i * 1e-6 at log times ``times[i]``."""
+    r = logio.LogReader(path)
+    assert r.counts() == {'/pose': len(times)} and r.topics['/pose'].type_name == POSE
+    order = sorted(range(len(times)), key=lambda i: times[i])
+    got = [(m.log_time_ns, d['pose']['position']['x']) for m, d in r.decoded('/pose')]
+    assert got == [(times[i], i * 1e-6) for i in order]
+    assert (r.start_ns, r.end_ns) == (min(times), max(times))
+    middle = sorted(times)[len(times) // 2]
+    assert [m.log_time_ns for m in r.messages(start_ns=middle)] == \
+        [t for t in sorted(times) if t >= middle]
+
+
+@pytest.mark.parametrize('chunked, compression, indexed', [
+    (True, 'ZSTD', True), (True, 'LZ4', True), (True, 'NONE', True), (False, 'NONE', True),
+    (True, 'ZSTD', False), (False, 'NONE', False)])
+def test_mcap_library_files_of_every_layout_read(tmp_path, chunked, compression, indexed):
+    """Chunked or not, any compression, with or without summary statistics and indexes (then
+    read in one streaming pass); messages out of log-time order come out sorted."""
+    from mcap.writer import CompressionType, IndexType, Writer
+    path = tmp_path / 'x.mcap'
+    times = [10**9 + ((7 * i) % 40) * 10**6 for i in range(40)]      # a permutation
+    with open(path, 'wb') as f:
+        w = Writer(f, chunk_size=600, compression=CompressionType[compression],
+                   use_chunking=chunked, use_statistics=indexed,
+                   index_types=IndexType.ALL if indexed else IndexType.NONE)
+        w.start(profile='ros2', library='test')
+        sid = w.register_schema(POSE, 'ros2msg', cdr.definition(POSE).encode())
+        cid = w.register_channel('/pose', 'cdr', sid)
+        for i, t in enumerate(times):
+            w.add_message(cid, t, _pose_bytes(i), t)
+        w.finish()
+    _check_poses(path, times)
+
+
+def test_mcap_ros2_writer_files_read(tmp_path):
+    from mcap_ros2.writer import Writer
+    path = tmp_path / 'x.mcap'
+    times = [10**9 + i * 10**7 for i in range(30)]
+    with open(path, 'wb') as f:
+        w = Writer(f)
+        schema = w.register_msgdef(POSE, cdr.definition(POSE))
+        for i, t in enumerate(times):
+            w.write_message('/pose', schema, {'pose': {'position': {'x': i * 1e-6},
+                                                       'orientation': {'w': 1.0}}}, t)
+        w.finish()
+    _check_poses(path, times)
+
+
+def test_rosbags_writer_bags_read(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    store = _store()
+    times = [10**9 + i * 10**7 for i in range(30)]
+    with Writer(tmp_path / 'bag', version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection('/pose', POSE, typestore=store)
+        for i, t in enumerate(times):
+            w.write(conn, t, store.serialize_cdr(store.deserialize_cdr(_pose_bytes(i), POSE),
+                                                 POSE))
+    _check_poses(tmp_path / 'bag', times)

@@ -25,6 +25,26 @@ def to_plain(value: Any) -> Any:
     return value
 
 
+class _Bounded(bytes):
+    """Message bytes whose slices past the end raise ``IndexError``.
+
+    The decoder reads strings and byte arrays as slices of the message; a length damaged to
+    point past the end would otherwise give a shorter value silently.
+    """
+
+    __slots__ = ()
+
+    def __getitem__(self, key):
+        if isinstance(key, slice) and key.stop is not None and key.stop > len(self):
+            raise IndexError('field runs past the message')
+        return bytes.__getitem__(self, key)
+
+
+# The first two bytes of a CDR message: 0 and the encapsulation kind (plain CDR or parameter
+# list, big or little endian).
+_ENCAPSULATIONS = (0, 1, 2, 3)
+
+
 def message_decoder(schema_name: str, schema_encoding: str, schema_data: bytes,
                     message_encoding: str) -> Callable[[bytes], dict]:
     """A function decoding one message's bytes into a dict.
@@ -53,8 +73,10 @@ def message_decoder(schema_name: str, schema_encoding: str, schema_data: bytes,
         raise LogError(f'bad schema {schema_name!r}')
 
     def decoded(data: bytes) -> dict:
+        if len(data) < 4 or data[0] != 0 or data[1] not in _ENCAPSULATIONS:
+            raise LogError('not a CDR message (bad encapsulation header)')
         try:
-            return to_plain(decode(data))
+            return to_plain(decode(_Bounded(data)))
         except Exception:  # struct, unicode, index and value errors of a bad payload
             raise LogError('message does not match its schema') from None
     return decoded
