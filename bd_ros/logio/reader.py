@@ -1,17 +1,24 @@
 """Reading a log: the ``mcap`` library's readers behind a strict layer of one-line errors.
 
-Opening a log streams through it once with the library's :class:`~mcap.stream_reader.
-StreamReader` (chunks are not decompressed when the summary indexes them): the data section's
-CRC, the summary's CRC, the footer and every record's framing are checked, so a missing, empty,
-truncated, corrupted or foreign file raises :class:`LogError` (one line) before anything is
-used. Messages are then read through the summary's chunk indexes with the library's
-:class:`~mcap.reader.SeekingReader` (chunk by chunk, memory bounded by the chunks that overlap in
-time), or, for a file without indexes, in one streaming pass. Damage found while reading
-messages (possible where a writer stored no CRCs) is a :class:`LogError` too.
+Opening a log checks it before anything is used, so that a missing, empty, truncated,
+corrupted or foreign file raises :class:`LogError` (one line, never a traceback):
+
+1. a file whose summary indexes every message (what rosbag2, this package and the ``mcap``
+   writers write): the footer, the summary and its CRC, the data section's CRC (over the raw
+   bytes, when the writer stored it) and the indexed metadata records; the records of the
+   data section are not parsed;
+2. any other file: one pass over every record with the library's
+   :class:`~mcap.stream_reader.StreamReader`, chunks decompressed and their CRCs checked.
+
+Messages are then read as the iteration goes, through the chunk indexes with the library's
+:class:`~mcap.reader.SeekingReader` (one chunk at a time: memory bounded by the chunks that
+overlap in time), or for a file of the second kind in one streaming pass. Damage found only
+while reading messages (where a writer stored no CRCs) is a :class:`LogError` too.
 """
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
 import zlib
 from pathlib import Path
@@ -29,6 +36,9 @@ _MAGIC = b'\x89MCAP0\r\n'
 # Chunks claiming more than this are refused as corrupt: bounds memory whatever a damaged
 # length says.
 _MAX_CHUNK_BYTES = 1 << 30
+# Sizes of the footer and data end records with their framing (opcode, length), MCAP v0.
+_FOOTER_OPCODE, _FOOTER_LENGTH = 0x02, 1 + 8 + 20
+_DATA_END_OPCODE, _DATA_END_LENGTH = 0x0F, 1 + 8 + 4
 # opcode, record length, summary start, summary offset start: the footer bytes its CRC covers.
 _FOOTER_CRC_PREFIX = 1 + 8 + 8 + 8
 
@@ -111,11 +121,9 @@ class _Scan:
         self.last_ns = log_time
 
 
-def _scan(f, size: int, decompress: bool) -> _Scan:
-    """One pass over an open file with the library's stream reader; ``_Corrupt`` if damaged.
-
-    ``decompress``: also read the records inside the chunks (for files without indexes).
-    """
+def _scan(f, size: int) -> _Scan:
+    """One pass over every record of an open file (chunks decompressed) with the library's
+    stream reader, for a file without a summary that indexes it; ``_Corrupt`` if damaged."""
     from mcap import records as rec
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -146,14 +154,13 @@ def _scan(f, size: int, decompress: bool) -> _Scan:
                 raise _Corrupt(f'unsupported chunk compression {r.compression!r}')
             scan.chunks.append(ChunkInfo(r.message_start_time, r.message_end_time, pos,
                                          f.tell() - pos, r.compression))
-            if decompress:
-                for inner in breakup_chunk(r, validate_crc=True):
-                    if isinstance(inner, rec.Schema):
-                        scan.schemas[inner.id] = inner
-                    elif isinstance(inner, rec.Channel):
-                        scan.channels[inner.id] = inner
-                    elif isinstance(inner, rec.Message):
-                        scan.message(inner.channel_id, inner.log_time)
+            for inner in breakup_chunk(r, validate_crc=True):
+                if isinstance(inner, rec.Schema):
+                    scan.schemas[inner.id] = inner
+                elif isinstance(inner, rec.Channel):
+                    scan.channels[inner.id] = inner
+                elif isinstance(inner, rec.Message):
+                    scan.message(inner.channel_id, inner.log_time)
         elif isinstance(r, rec.Metadata) and not in_summary:
             scan.metadata.append((r.name, dict(r.metadata)))
         elif isinstance(r, rec.DataEnd):
@@ -188,6 +195,94 @@ def _check_summary(f, footer, footer_pos: int, scan: _Scan) -> None:
             raise _Corrupt('the summary indexes a chunk the file does not hold')
 
 
+def _summary_scan(f, size: int) -> _Scan | None:
+    """What the summary says of a file, checked against its CRCs; ``None`` without a summary
+    that indexes every message (the file is then read with :func:`_scan`).
+
+    Reads only the footer, the summary, the metadata records and, when the writer stored its
+    CRC, the data section as raw bytes (for the CRC): no record of the data section is parsed.
+    """
+    from mcap import records as rec
+    from mcap.stream_reader import StreamReader
+
+    def record_at(offset: int, stream=None):
+        stream = stream or f
+        stream.seek(offset)
+        return next(iter(StreamReader(stream, skip_magic=True, record_size_limit=size).records))
+
+    footer_pos = size - len(_MAGIC) - _FOOTER_LENGTH
+    if footer_pos < 8:
+        raise _Corrupt('no footer (file ends early)', truncated=True)
+    f.seek(footer_pos)
+    tail = f.read(_FOOTER_LENGTH + len(_MAGIC))
+    if tail[-len(_MAGIC):] != _MAGIC or tail[0] != _FOOTER_OPCODE:
+        raise _Corrupt('no footer (file ends early)', truncated=True)
+    footer = record_at(0, io.BytesIO(tail))
+    if not footer.summary_start:
+        return None
+    data_end_pos = footer.summary_start - _DATA_END_LENGTH
+    if not 8 < data_end_pos < footer_pos:
+        raise _Corrupt('footer points outside the file')
+    if footer.summary_crc:
+        f.seek(footer.summary_start)
+        covered = f.read(footer_pos + _FOOTER_CRC_PREFIX - footer.summary_start)
+        if zlib.crc32(covered) != footer.summary_crc:
+            raise _Corrupt('summary CRC mismatch')
+    f.seek(data_end_pos)
+    data_end = f.read(_DATA_END_LENGTH)
+    if data_end[0] != _DATA_END_OPCODE:
+        return None     # a data end record of another length: read the whole file
+    data_crc = record_at(0, io.BytesIO(data_end)).data_section_crc
+    if data_crc:
+        f.seek(0)
+        crc, left = 0, data_end_pos
+        while left:
+            block = f.read(min(left, 1 << 22))
+            crc, left = zlib.crc32(block, crc), left - len(block)
+        if crc != data_crc:
+            raise _Corrupt('data section CRC mismatch')
+    scan = _Scan()
+    metadata_offsets = []
+    f.seek(footer.summary_start)
+    for r in StreamReader(f, skip_magic=True, record_size_limit=size).records:
+        if isinstance(r, rec.Schema):
+            scan.summary_schemas[r.id] = r
+        elif isinstance(r, rec.Channel):
+            scan.summary_channels[r.id] = r
+        elif isinstance(r, rec.Statistics):
+            scan.statistics = r
+        elif isinstance(r, rec.ChunkIndex):
+            scan.chunk_indexes.append(r)
+        elif isinstance(r, rec.MetadataIndex):
+            metadata_offsets.append(r.offset)
+    stats = scan.statistics
+    if stats is None or stats.chunk_count != len(scan.chunk_indexes) or (
+            stats.message_count and not (scan.chunk_indexes and scan.summary_channels)):
+        return None
+    for index in scan.chunk_indexes:
+        end = index.chunk_start_offset + index.chunk_length
+        if not 8 < index.chunk_start_offset < end <= data_end_pos \
+                or index.uncompressed_size > _MAX_CHUNK_BYTES:
+            raise _Corrupt('the summary indexes a chunk outside the data section')
+        if index.compression not in ('', 'zstd', 'lz4'):
+            raise _Corrupt(f'unsupported chunk compression {index.compression!r}')
+        scan.chunks.append(ChunkInfo(index.message_start_time, index.message_end_time,
+                                     index.chunk_start_offset, index.chunk_length,
+                                     index.compression))
+    scan.chunks.sort(key=lambda c: c.offset)
+    for offset in metadata_offsets:
+        r = record_at(offset) if 8 < offset < data_end_pos else None
+        if not isinstance(r, rec.Metadata):
+            raise _Corrupt('the summary indexes metadata that is not there')
+        scan.metadata.append((r.name, dict(r.metadata)))
+    f.seek(0)
+    header = next(iter(StreamReader(f, record_size_limit=size).records))
+    if not isinstance(header, rec.Header):
+        raise _Corrupt('file does not start with a header record')
+    scan.profile, scan.library = header.profile, header.library
+    return scan
+
+
 def _open_scan(path: Path) -> tuple[_Scan, bool]:
     """The scan of a file and whether its summary indexes every message; ``LogError``."""
     try:
@@ -197,15 +292,14 @@ def _open_scan(path: Path) -> tuple[_Scan, bool]:
                 raise LogError(f'{path}: empty file')
             if f.read(8) != _MAGIC:
                 raise LogError(f'{path}: not an MCAP file (bad magic)')
-            f.seek(0)
             try:
-                scan = _scan(f, size, decompress=False)
-                indexed = _indexed(scan)
-                if not indexed and scan.chunks:
+                scan = _summary_scan(f, size)
+                indexed = scan is not None
+                if scan is None:
                     f.seek(0)
-                    scan = _scan(f, size, decompress=True)
+                    scan = _scan(f, size)
             except _Corrupt as exc:
-                raise _classified(path, exc, f.tell() >= size) from None
+                raise _classified(path, exc, False) from None
             except Exception as exc:  # the library's errors: McapError, struct, EOF, zstd, ...
                 raise _classified(path, _Corrupt(_describe(exc)), f.tell() >= size) from None
     except IsADirectoryError:
@@ -213,13 +307,6 @@ def _open_scan(path: Path) -> tuple[_Scan, bool]:
     except OSError as exc:
         raise LogError(f'{path}: cannot read: {exc.strerror}') from None
     return scan, indexed
-
-
-def _indexed(scan: _Scan) -> bool:
-    """Whether the summary indexes every message (then no chunk need be read to open)."""
-    return (scan.statistics is not None and scan.loose == 0
-            and len(scan.chunk_indexes) == len(scan.chunks)
-            and (bool(scan.summary_channels) or scan.statistics.message_count == 0))
 
 
 def _describe(exc: Exception) -> str:
