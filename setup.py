@@ -16,8 +16,8 @@ setup(
     ],
     # ROS packages (rclpy, message packages) come from the system on a real ROS install and
     # from requirements-ros-wheels.txt in the quick start; they are deliberately not listed here.
-    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.10', 'PyYAML>=6', 'mcap>=1.1',
-                      'matplotlib>=3.6', 'tqdm>=4.60'],
+    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.10', 'PyYAML>=6', 'mcap>=1.2',
+                      'mcap-ros2-support>=0.5', 'matplotlib>=3.6', 'tqdm>=4.60'],
     # numba compiles the full model's kernels; without it the same code runs as plain Python.
     extras_require={'fast': ['numba>=0.57']},
     zip_safe=True,

@@ -8,12 +8,12 @@ Exit status 0, or 2 with a one-line error for a bad log.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from typing import Sequence
 
 from bd_ros import logio
+from bd_ros.cli.common import ArgumentParser
 
 
 def info_text(reader: logio.LogReader) -> str:
@@ -45,7 +45,7 @@ def info_text(reader: logio.LogReader) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``bd-log``."""
-    p = argparse.ArgumentParser(prog='bd-log', description='Look at and repair bd_ros MCAP logs.')
+    p = ArgumentParser(prog='bd-log', description='Look at and repair bd_ros MCAP logs.')
     sub = p.add_subparsers(dest='command', required=True)
     s = sub.add_parser('info', help='what a log holds')
     s.add_argument('log', help='bag directory or .mcap file')

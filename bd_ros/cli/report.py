@@ -13,7 +13,6 @@ from :func:`plot`. A bad log gives a one-line error and exit status 2.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -24,20 +23,15 @@ from typing import Any, Sequence
 import numpy as np
 
 from bd_ros import logio
+from bd_ros.cli.common import ArgumentParser
+from bd_ros.core.angles import wrap_angle, yaw_from_quaternion
 
 #: Heading tolerance used when the log holds no controller configuration, rad (1 degree).
 DEFAULT_HEADING_TOLERANCE_RAD = math.radians(1.0)
 
 
-def wrap_angle(a):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + math.pi) % (2 * math.pi) - math.pi
-
-
-def yaw_of(q: dict) -> float:
-    """Yaw (rad, counter-clockwise about z) of a quaternion dict with x, y, z, w."""
-    x, y, z, w = q['x'], q['y'], q['z'], q['w']
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+def _yaw(q: dict) -> float:
+    return yaw_from_quaternion(q['x'], q['y'], q['z'], q['w'])
 
 
 @dataclasses.dataclass
@@ -155,7 +149,7 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
         for m, d in reader.decoded(pose_topic):
             p = d['pose']['pose'] if 'child_frame_id' in d else d['pose']
             rows.append(((m.log_time_ns - t0) / 1e9, p['position']['x'], p['position']['y'],
-                         yaw_of(p['orientation'])))
+                         _yaw(p['orientation'])))
         if rows:
             a = np.array(rows, dtype=float)
             pose = Series(a[:, 0], {'x_m': a[:, 1], 'y_m': a[:, 2],
@@ -449,7 +443,7 @@ def default_out_dir(log: str) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``bd-report``; exit status 0, or 2 with a one-line error."""
-    p = argparse.ArgumentParser(prog='bd-report', description=__doc__.splitlines()[0])
+    p = ArgumentParser(prog='bd-report', description=__doc__.splitlines()[0])
     p.add_argument('log', help='bag directory or .mcap file')
     p.add_argument('--out', help='directory for the plots (default <log>_report)')
     p.add_argument('--json', help='also write the numbers to this JSON file')

@@ -20,7 +20,6 @@ unwritable output or bad parameter: one-line error at start, exit 2, nothing rec
 from __future__ import annotations
 
 import datetime
-import importlib
 import os
 import signal
 import socket
@@ -32,62 +31,18 @@ from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from bd_ros import config, logio
 from bd_ros.nodes.common import declare_from_schema, schema_help
+from bd_ros.nodes.messages import message_class
+from bd_ros.nodes.qos import matching_qos, qos_profile_to_dict
 
 DEFAULT_TOPICS = list(config.RECORDER_DEFAULT_TOPICS)
 DEFAULT_QUERY_NODES = list(config.RECORDER_DEFAULT_QUERY_NODES)
 
-_INFINITE_NS = 9223372036854775807
 #: s without an answer to a parameter query before it is sent again (see _query_parameters).
 QUERY_RESEND_S = 3.0
-
-
-def _duration_dict(duration) -> dict[str, int]:
-    ns = int(duration.nanoseconds)
-    if ns >= _INFINITE_NS or ns < 0:
-        return dict(logio.DURATION_INFINITE)
-    return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
-
-
-def qos_profile_to_dict(qos: QoSProfile) -> dict:
-    """An rclpy ``QoSProfile`` in rosbag2's version-9 form (see logio.default_qos_profile)."""
-    return {
-        'history': qos.history.name.lower(),
-        'depth': int(qos.depth),
-        'reliability': qos.reliability.name.lower(),
-        'durability': qos.durability.name.lower(),
-        'deadline': _duration_dict(qos.deadline),
-        'lifespan': _duration_dict(qos.lifespan),
-        'liveliness': qos.liveliness.name.lower(),
-        'liveliness_lease_duration': _duration_dict(qos.liveliness_lease_duration),
-        'avoid_ros_namespace_conventions': bool(qos.avoid_ros_namespace_conventions),
-    }
-
-
-def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
-    """A QoS that matches every offered profile: reliable/transient-local only if all are."""
-    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE
-                                     for q in offered)
-    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                    for q in offered)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=(ReliabilityPolicy.RELIABLE if reliable
-                                   else ReliabilityPolicy.BEST_EFFORT),
-                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                  else DurabilityPolicy.VOLATILE))
-
-
-def message_class(type_name: str):
-    """The Python class of ``pkg/msg/Type`` (``ImportError`` if it is not installed)."""
-    pkg, sub, name = type_name.split('/')
-    try:
-        return getattr(importlib.import_module(f'{pkg}.{sub}'), name)
-    except AttributeError:
-        raise ImportError(f'{pkg}.{sub} has no {name}') from None
 
 
 def type_hash_text(endpoint) -> str:
@@ -217,11 +172,11 @@ class RecorderNode(Node):
         except (LookupError, ImportError, ValueError) as exc:
             self._report(topic, f'cannot resolve type {type_name}: {exc}')
             return
-        offered = [e.qos_profile for e in publishers]
+        offered = [qos_profile_to_dict(e.qos_profile) for e in publishers]
         cid = self._writer.add_topic(topic, type_name, definition=definition,
-                                     qos_profiles=[qos_profile_to_dict(q) for q in offered],
+                                     qos_profiles=offered,
                                      type_hash=type_hash_text(publishers[0]))
-        qos = subscription_qos(offered, self._params['queue_depth'])
+        qos = matching_qos(offered, self._params['queue_depth'])
         self._recorded_types[topic] = type_name
         self._recording[topic] = self.create_subscription(
             cls, topic, self._make_callback(cid, logio.has_header(definition)), qos, raw=True)

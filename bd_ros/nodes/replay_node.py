@@ -22,6 +22,7 @@ import time
 from typing import Sequence
 
 from bd_ros import logio
+from bd_ros.cli.common import ArgumentParser
 
 #: Replayed publishers keep at least this many messages, so fast replays lose none.
 MIN_REPLAY_DEPTH = 100
@@ -41,14 +42,9 @@ class ReplaySource:
     message_count: int      # per pass
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, like every other bad input
-        raise SystemExit(f'{self.prog}: error: {message}')
-
-
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     """Parse the non-ROS arguments (``argv`` without the program name)."""
-    p = _Parser(prog='replay_node', description='Republish a bd_ros / rosbag2 MCAP log.')
+    p = ArgumentParser(prog='replay_node', description='Republish a bd_ros / rosbag2 MCAP log.')
     p.add_argument('log', help='bag directory or .mcap file')
     p.add_argument('--rate', type=float, default=1.0, help='playback speed factor (> 0)')
     p.add_argument('--loop', action='store_true', help='start over at the end, until stopped')
@@ -77,7 +73,7 @@ def _normalise(topic: str) -> str:
 
 def load(args: argparse.Namespace) -> ReplaySource:
     """Open and check the log and resolve the topics to replay; ``LogError`` if impossible."""
-    from bd_ros.nodes.recorder_node import message_class
+    from bd_ros.nodes.messages import message_class
     reader = logio.LogReader(args.log)
     if args.topics:
         wanted = [_normalise(t) for t in args.topics]
@@ -111,17 +107,11 @@ def load(args: argparse.Namespace) -> ReplaySource:
 
 
 def replay_qos(profiles: Sequence[dict]):
-    """Publisher QoS from the recorded offered profiles: reliable / transient-local if all were."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    reliable = all(p.get('reliability') in ('reliable', 1) for p in profiles)
-    latched = bool(profiles) and all(p.get('durability') in ('transient_local', 1)
-                                     for p in profiles)
+    """Publisher QoS from the recorded offered profiles (:func:`bd_ros.nodes.qos.matching_qos`),
+    keeping at least :data:`MIN_REPLAY_DEPTH` messages."""
+    from bd_ros.nodes.qos import matching_qos
     depth = max([MIN_REPLAY_DEPTH] + [int(p.get('depth') or 0) for p in profiles])
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=(ReliabilityPolicy.RELIABLE if reliable
-                                   else ReliabilityPolicy.BEST_EFFORT),
-                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                  else DurabilityPolicy.VOLATILE))
+    return matching_qos(profiles, depth)
 
 
 class _Progress:
@@ -247,12 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     full = list(sys.argv if argv is None else ['replay_node', *argv])
     try:
         args = parse_args(remove_ros_args(full)[1:])
-    except SystemExit as exc:
-        if exc.code not in (0, None):
-            print(exc.code if isinstance(exc.code, str) else 'replay_node: bad arguments',
-                  file=sys.stderr)
-            return 2
-        return 0
+    except SystemExit as exc:  # --help, or a bad argument (its one line already printed)
+        return 0 if exc.code in (0, None) else 2
     try:
         source = load(args)
     except logio.LogError as exc:
