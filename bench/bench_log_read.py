@@ -133,7 +133,8 @@ def measure(cmd: list[str]) -> tuple[float, float]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--size-gb', type=float, default=1.0, help='log size on disk, GB (1e9 bytes)')
-    p.add_argument('--keep', type=Path, help='build the bag here and keep it')
+    p.add_argument('--keep', type=Path,
+                   help='build the bag here and keep it (an existing bag there is reused)')
     args = p.parse_args()
     tmp = None
     if args.keep is None:
@@ -143,10 +144,15 @@ def main() -> int:
         bag = args.keep
     try:
         t0 = time.perf_counter()
-        n = build(bag, int(args.size_gb * 1e9))
+        if bag.is_dir() and any(bag.glob('*.mcap')):
+            from bd_ros import logio
+            n = logio.LogReader(bag).message_count
+            print(f'reusing {bag}')
+        else:
+            n = build(bag, int(args.size_gb * 1e9))
+            print(f'built {bag} in {time.perf_counter() - t0:.1f} s')
         size = sum(f.stat().st_size for f in bag.iterdir())
-        print(f'built {bag}: {size / 1e9:.2f} GB, {n} messages in '
-              f'{time.perf_counter() - t0:.1f} s')
+        print(f'{size / 1e9:.2f} GB, {n} messages')
         bd_log = shutil.which('bd-log') or str(Path(sys.executable).with_name('bd-log'))
         runs = {
             'bd-log info': [bd_log, 'info', str(bag)],

@@ -98,55 +98,60 @@ class _Scan:
     library: str = ''
     schemas: dict = dataclasses.field(default_factory=dict)        # data section, by id
     channels: dict = dataclasses.field(default_factory=dict)
-    summary_schemas: dict = dataclasses.field(default_factory=dict)
+    summary_schemas: dict = dataclasses.field(default_factory=dict)  # summary section, by id
     summary_channels: dict = dataclasses.field(default_factory=dict)
     statistics: Any = None
     chunk_indexes: list = dataclasses.field(default_factory=list)
     chunks: list = dataclasses.field(default_factory=list)         # ChunkInfo
     metadata: list = dataclasses.field(default_factory=list)       # (name, dict)
     counts: dict = dataclasses.field(default_factory=dict)         # counted messages by channel
-    loose: int = 0             # messages outside chunks
     start_ns: int | None = None
     end_ns: int | None = None
     in_order: bool = True      # messages in file order are in log-time order
     last_ns: int = -1
 
-    def message(self, channel_id: int, log_time: int) -> None:
-        if channel_id not in self.channels:
-            raise _Corrupt(f'message on unknown channel {channel_id}')
-        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
-        self.start_ns = log_time if self.start_ns is None else min(self.start_ns, log_time)
-        self.end_ns = log_time if self.end_ns is None else max(self.end_ns, log_time)
-        self.in_order = self.in_order and log_time >= self.last_ns
-        self.last_ns = log_time
+    def record(self, r) -> None:
+        """Take a schema, channel or message record of the data section into account."""
+        from mcap import records as rec
+        if isinstance(r, rec.Schema):
+            self.schemas[r.id] = r
+        elif isinstance(r, rec.Channel):
+            if r.schema_id and r.schema_id not in self.schemas:
+                raise _Corrupt(f'channel {r.topic!r} refers to unknown schema {r.schema_id}')
+            self.channels[r.id] = r
+        elif isinstance(r, rec.Message):
+            if r.channel_id not in self.channels:
+                raise _Corrupt(f'message on unknown channel {r.channel_id}')
+            t = r.log_time
+            self.counts[r.channel_id] = self.counts.get(r.channel_id, 0) + 1
+            self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+            self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
+            self.in_order = self.in_order and t >= self.last_ns
+            self.last_ns = t
 
 
 def _scan(f, size: int) -> _Scan:
     """One pass over every record of an open file (chunks decompressed) with the library's
-    stream reader, for a file without a summary that indexes it; ``_Corrupt`` if damaged."""
+    stream reader, for a file without a summary that indexes it; ``_Corrupt`` if damaged.
+
+    Only the data section is used (a summary, if any, was checked by :func:`_summary_scan`).
+    """
     from mcap import records as rec
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     scan = _Scan()
     reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
-    pos, in_summary, footer, footer_pos, first = 8, False, None, 0, True
+    pos, data_end, first = 8, False, True
     for r in reader.records:
         if first and not isinstance(r, rec.Header):
             raise _Corrupt('file does not start with a header record')
         first = False
-        if isinstance(r, rec.Header):
+        if isinstance(r, rec.DataEnd):
+            data_end = True
+        elif data_end:
+            pass
+        elif isinstance(r, rec.Header):
             scan.profile, scan.library = r.profile, r.library
-        elif isinstance(r, (rec.Schema, rec.Channel)):
-            table = {(rec.Schema, False): scan.schemas, (rec.Channel, False): scan.channels,
-                     (rec.Schema, True): scan.summary_schemas,
-                     (rec.Channel, True): scan.summary_channels}[type(r), in_summary]
-            if isinstance(r, rec.Channel) and r.schema_id and not in_summary and \
-                    r.schema_id not in scan.schemas:
-                raise _Corrupt(f'channel {r.topic!r} refers to unknown schema {r.schema_id}')
-            table[r.id] = r
-        elif isinstance(r, rec.Message):
-            scan.loose += 1
-            scan.message(r.channel_id, r.log_time)
         elif isinstance(r, rec.Chunk):
             if r.uncompressed_size > _MAX_CHUNK_BYTES:
                 raise _Corrupt(f'implausible chunk size {r.uncompressed_size}')
@@ -155,44 +160,15 @@ def _scan(f, size: int) -> _Scan:
             scan.chunks.append(ChunkInfo(r.message_start_time, r.message_end_time, pos,
                                          f.tell() - pos, r.compression))
             for inner in breakup_chunk(r, validate_crc=True):
-                if isinstance(inner, rec.Schema):
-                    scan.schemas[inner.id] = inner
-                elif isinstance(inner, rec.Channel):
-                    scan.channels[inner.id] = inner
-                elif isinstance(inner, rec.Message):
-                    scan.message(inner.channel_id, inner.log_time)
-        elif isinstance(r, rec.Metadata) and not in_summary:
+                scan.record(inner)
+        elif isinstance(r, rec.Metadata):
             scan.metadata.append((r.name, dict(r.metadata)))
-        elif isinstance(r, rec.DataEnd):
-            in_summary = True
-        elif isinstance(r, rec.Statistics):
-            scan.statistics = r
-        elif isinstance(r, rec.ChunkIndex):
-            scan.chunk_indexes.append(r)
-        elif isinstance(r, rec.Footer):
-            footer, footer_pos = r, pos
+        else:
+            scan.record(r)
         pos = f.tell()
-    if footer is None or not in_summary:
+    if not data_end:
         raise _Corrupt('no data end record')
-    _check_summary(f, footer, footer_pos, scan)
     return scan
-
-
-def _check_summary(f, footer, footer_pos: int, scan: _Scan) -> None:
-    """The summary's CRC, and its chunk indexes against the chunks the data section holds."""
-    if footer.summary_start:
-        if not 8 <= footer.summary_start <= footer_pos:
-            raise _Corrupt('footer points outside the file')
-        if footer.summary_crc:
-            f.seek(footer.summary_start)
-            covered = f.read(footer_pos + _FOOTER_CRC_PREFIX - footer.summary_start)
-            if zlib.crc32(covered) != footer.summary_crc:
-                raise _Corrupt('summary CRC mismatch')
-    chunks = {c.offset: c for c in scan.chunks}
-    for index in scan.chunk_indexes:
-        chunk = chunks.get(index.chunk_start_offset)
-        if chunk is None or chunk.length != index.chunk_length:
-            raise _Corrupt('the summary indexes a chunk the file does not hold')
 
 
 def _summary_scan(f, size: int) -> _Scan | None:
@@ -363,8 +339,7 @@ class LogReader:
         self._size = self.path.stat().st_size
         self._in_order = scan.in_order
         if self._indexed:
-            schemas = {**scan.schemas, **scan.summary_schemas}
-            channels = {**scan.channels, **scan.summary_channels}
+            schemas, channels = scan.summary_schemas, scan.summary_channels
             counts = dict(scan.statistics.channel_message_counts)
             self.message_count = scan.statistics.message_count
             times = (scan.statistics.message_start_time, scan.statistics.message_end_time)
