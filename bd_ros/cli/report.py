@@ -317,8 +317,7 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         _draw_dumbbells(ax, a, x, y, h, Circle)
         ax.set_aspect('equal', adjustable='datalim')
     else:
-        ax.text(0.5, 0.5, 'no pose topic in the log', ha='center', va='center',
-                transform=ax.transAxes)
+        _say_missing(ax, 'no pose topic in the log')
     ax.set_xlabel('x (um)')
     ax.set_ylabel('y (um)')
     ax.set_title('Trajectory of the centre of reaction')
@@ -356,8 +355,7 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc='best', fontsize=9)
     else:
-        ax.text(0.5, 0.5, 'no heading data in the log', ha='center', va='center',
-                transform=ax.transAxes)
+        _say_missing(ax, 'no heading data in the log')
     written.append(_save(fig, out_dir / 'heading.png', plt))
 
     fig, ax = plt.subplots(figsize=(9, 5))
@@ -377,13 +375,17 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         h2, l2 = ax2.get_legend_handles_labels()
         ax.legend(h1 + h2, l1 + l2, loc='best', fontsize=9)
     else:
-        ax.text(0.5, 0.5, 'no forcing topic in the log', ha='center', va='center',
-                transform=ax.transAxes)
+        _say_missing(ax, 'no forcing topic in the log')
         ax.set_ylabel('forcing amplitude (m/s^2)')
     ax.set_xlabel('time since log start (s)')
     ax.set_title('Forcing commands')
     written.append(_save(fig, out_dir / 'forcing.png', plt))
     return written
+
+
+def _say_missing(ax, text: str) -> None:
+    """Write ``text`` in the middle of an empty plot."""
+    ax.text(0.5, 0.5, text, ha='center', va='center', transform=ax.transAxes)
 
 
 def _draw_dumbbells(ax, a: RunAnalysis, x, y, h, Circle) -> None:
