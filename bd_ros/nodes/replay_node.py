@@ -178,7 +178,8 @@ class ReplayNode:
         """Sleep to the wall time ``target``, publishing /clock meanwhile.
 
         Sleeps to within ``SPIN_S`` of the target and spins the rest: ``time.sleep`` wakes
-        ~0.1 ms late, the spin makes the typical error a few microseconds for little CPU.
+        late, the short spin takes that lateness out for little CPU (``bench/bench_recorder.py``
+        measures the interval error).
         """
         period = 1.0 / self.args.clock if self.clock_pub else None
         while not self.stopped:
