@@ -23,7 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bd_ros import logio
-from bd_ros.cli.common import ArgumentParser
+from bd_ros.cli.common import ArgumentParser, json_safe
 from bd_ros.core.angles import wrap_angle, yaw_from_quaternion
 
 #: Heading tolerance used when the log holds no controller configuration, rad (1 degree).
@@ -464,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(result))
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
+            Path(args.json).write_text(json.dumps(json_safe(result.to_json()), indent=2))
         if not args.no_plots:
             out = Path(args.out) if args.out else default_out_dir(args.log)
             paths = plot(result, out)
