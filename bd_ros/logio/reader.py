@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import operator
 import os
 import zlib
 from pathlib import Path
@@ -33,9 +34,12 @@ from bd_ros.logio.qos import parse_qos_profiles
 __all__ = ['LogReader', 'LogMessage', 'TopicInfo', 'ChunkInfo']
 
 _MAGIC = b'\x89MCAP0\r\n'
+_log_time = operator.attrgetter('log_time')
 # Chunks claiming more than this are refused as corrupt: bounds memory whatever a damaged
 # length says.
 _MAX_CHUNK_BYTES = 1 << 30
+# Opcode and length before every record's body.
+_RECORD_FRAMING = 1 + 8
 # Sizes of the footer and data end records with their framing (opcode, length), MCAP v0.
 _FOOTER_OPCODE, _FOOTER_LENGTH = 0x02, 1 + 8 + 20
 _DATA_END_OPCODE, _DATA_END_LENGTH = 0x0F, 1 + 8 + 4
@@ -349,6 +353,9 @@ class LogReader:
             times = (scan.start_ns or 0, scan.end_ns or 0)
         self.start_ns, self.end_ns = times if self.message_count else (0, 0)
         self.chunks: list[ChunkInfo] = list(scan.chunks)
+        # Chunks in file order whose log times do not overlap can be read one after the other.
+        self._chunks_in_order = all(a.end_ns <= b.start_ns
+                                    for a, b in zip(self.chunks, self.chunks[1:]))
         self.channels: dict[int, TopicInfo] = {
             cid: self._topic_info(c, schemas, counts.get(cid, 0)) for cid, c in channels.items()}
         self.topics: dict[str, TopicInfo] = {}
@@ -406,6 +413,9 @@ class LogReader:
             return
         try:
             with open(self.path, 'rb') as f:
+                if self._indexed and self._chunks_in_order:
+                    yield from self._chunk_by_chunk(f, names, start_ns, end_ns)
+                    return
                 if self._indexed:
                     reader = SeekingReader(f, validate_crcs=True, record_size_limit=self._size)
                     ordered = True
@@ -422,6 +432,32 @@ class LogReader:
             raise LogError(f'{self.path}: cannot read: {exc.strerror}') from None
         except Exception as exc:  # the library's errors on a damaged chunk
             raise LogError(f'{self.path}: corrupted log: {_describe(exc)}') from None
+
+    def _chunk_by_chunk(self, f, names, start_ns, end_ns) -> Iterator[LogMessage]:
+        """The messages of chunks that follow each other in time, one chunk at a time, each
+        sorted by log time (stable: file order among equal times).
+
+        The same order as the library's :class:`~mcap.reader.SeekingReader` gives, without its
+        queue of every message ordered by Python comparisons.
+        """
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk, Message
+        from mcap.stream_reader import breakup_chunk
+
+        lo = -1 if start_ns is None else start_ns
+        hi = 1 << 64 if end_ns is None else end_ns
+        wanted = {cid for cid, t in self.channels.items() if names is None or t.name in names}
+        for c in self.chunks:
+            if c.end_ns < lo or c.start_ns > hi:
+                continue
+            f.seek(c.offset + _RECORD_FRAMING)
+            records = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+            found = [r for r in records if isinstance(r, Message) and r.channel_id in wanted
+                     and lo <= r.log_time <= hi]
+            found.sort(key=_log_time)
+            for m in found:
+                yield LogMessage(self.channels[m.channel_id].name, m.log_time, m.publish_time,
+                                 m.data, m.channel_id, m.sequence)
 
     def decoded(self, topic: str) -> Iterator[tuple[LogMessage, dict]]:
         """``(message, decoded dict)`` of every message of ``topic`` in log-time order.
