@@ -86,8 +86,10 @@ FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABL
 _OUTPUT_RATES = {'markers': 'marker_rate_hz', 'path': 'path_rate_hz',
                  'diagnostics': 'diagnostics_rate_hz'}
 #: A real-time factor (own clock) or tick rate (wall clock) achieved below this fraction of
-#: the one asked for is logged, once per value asked for.
+#: the one asked for is logged, once per value asked for ...
 _SHORTFALL_FRACTION = 0.9
+#: ... in this many checks in a row, a wall-clock second apart.
+_SHORTFALL_CHECKS = 3
 _NS = 1_000_000_000
 
 
@@ -158,6 +160,7 @@ class DynamicsNode(Node):
         self._tick_rates = RateMeter()  # achieved tick rate and real-time factor
         self._next_rate_check_ns = 0
         self._shortfalls_logged: set[tuple[str, float]] = set()
+        self._shortfall_count = 0
         self._outputs = OutputSchedule(_OUTPUT_RATES)
         x, y, h = self.ticker.sim.pose
         self.get_logger().info(
@@ -275,23 +278,44 @@ class DynamicsNode(Node):
 
     def _log_shortfall(self) -> None:
         """Log once (per value asked for) a real-time factor (own clock) or tick rate (wall
-        clock) achieved below the one asked for; under an external clock its pace is not this
-        node's to keep."""
+        clock) achieved below the one asked for in :data:`_SHORTFALL_CHECKS` checks in a row
+        (a second apart: a start-up or a passing stall is not logged); under an external clock
+        its pace is not this node's to keep."""
         meter, v = self._tick_rates, self.params.values
         if not meter.full or (self._ros_time_active and not self._publish_clock):
             return
         if self._publish_clock:
             key, achieved = ('real_time_factor', v['real_time_factor']), meter.node_rate()
-            text = (f'simulated time runs at {achieved:.3g}x the wall clock (the '
-                    f'{self.ticker.sim.model} model on this machine integrates no faster); '
-                    f'/diagnostics reports achieved_real_time_factor')
         else:
             key, achieved = ('update_rate_hz', v['update_rate_hz']), meter.event_rate_hz()
+        if key in self._shortfalls_logged or achieved >= _SHORTFALL_FRACTION * key[1]:
+            self._shortfall_count = 0
+            return
+        self._shortfall_count += 1
+        if self._shortfall_count < _SHORTFALL_CHECKS:
+            return
+        self._shortfalls_logged.add(key)
+        if self._publish_clock:
+            text = (f'simulated time runs at {achieved:.3g}x the wall clock '
+                    f'({self._shortfall_reason(achieved)}); /diagnostics reports '
+                    f'achieved_real_time_factor')
+        else:
             text = (f'{achieved:.4g} ticks per second (each integrates the time since the '
                     f'last); /diagnostics reports achieved_tick_rate_hz')
-        if achieved < _SHORTFALL_FRACTION * key[1] and key not in self._shortfalls_logged:
-            self._shortfalls_logged.add(key)
-            self.get_logger().warning(f'{key[0]} {key[1]:g} is not achieved: {text}')
+        self.get_logger().warning(f'{key[0]} {key[1]:g} is not achieved: {text}')
+
+    def _shortfall_reason(self, achieved: float) -> str:
+        """Why an owned clock runs slower than asked: the model's step cap, or the CPU."""
+        v, lead_ns = self.params.values, self.ticker.lead_ns
+        if lead_ns is not None:
+            rate = OwnedClock.step_rate_hz(v['update_rate_hz'], v['real_time_factor'],
+                                           v['max_tick_rate_hz'])
+            if achieved >= 0.8 * lead_ns / _NS * rate:
+                return (f'the {self.ticker.sim.model} model integrates at most '
+                        f'{lead_ns / _NS:g} s a tick, and at most max_tick_rate_hz '
+                        f'{v["max_tick_rate_hz"]:g} ticks run a second; a lower update_rate_hz '
+                        f'gives longer ticks')
+        return f'the {self.ticker.sim.model} model on this machine integrates no faster'
 
     def _apply(self, changed: set[str]) -> None:
         """Make accepted parameter changes current (at a tick, under the lock)."""
