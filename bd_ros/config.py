@@ -194,7 +194,9 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               'fastest: the largest speed within the bounds; set: travel at target_speed_m_s',
               choices=('fastest', 'set')),
     _f('target_speed_m_s', 1e-7, 'wanted speed when speed_mode is set', 'm/s', 0.0, 1.0),
-    _f('control_rate_hz', 10.0, 'control updates per second (node clock)', 'Hz', 0.1, 1000.0),
+    _f('control_rate_hz', 10.0, 'control updates per second (node clock); on simulated time '
+       'whose /clock steps less often than this per simulated second, fewer (the rate achieved '
+       'is achieved_control_rate_hz in ~/status and /diagnostics)', 'Hz', 0.1, 1000.0),
     _f('heading_tolerance_rad', math.radians(1.0), 'heading counted as reached within this',
        'rad', 0.0, math.pi),
     _f('course_tolerance_rad', math.radians(1.0), 'course counted as reached within this', 'rad',

@@ -1,8 +1,9 @@
 """bd-demo: the whole product, end to end, in under a minute of wall time.
 
 Starts the dynamics node, the heading controller and the recorder as separate processes (as
-``ros2 run`` would), in simulated time owned by the dynamics node (``publish_clock``) at a high
-real-time factor, and runs a scenario: straight travel on three courses that need different
+``ros2 run`` would) with the shipped configuration, in simulated time owned by the dynamics node
+(``publish_clock``) at a high real-time factor (it prints the factor achieved), and runs a
+scenario: straight travel on three courses that need different
 forcings (one a reversal), then a goal point. It measures every goal itself from the published
 pose (not from what the controller says), prints a table, writes the log and the report's plots,
 and exits non-zero if any goal was missed.
@@ -55,6 +56,9 @@ GOAL_DISTANCE_M = 100e-6
 GOAL_BEARING_FROM_COURSE_RAD = 0.6
 #: Simulated seconds the robot has to reach the goal point and stop there.
 GOAL_TIMEOUT_S = 1500.0
+#: Simulated seconds per wall second: the scenario (some 2500 simulated seconds) in under
+#: half a minute of wall time.
+DEFAULT_REAL_TIME_FACTOR = 100.0
 #: The nodes, in the order they start (the recorder first, so that it sees every topic from
 #: the start); they stop in the reverse order.
 NODE_NAMES = ('recorder_node', 'dynamics_node', 'heading_controller_node')
@@ -190,6 +194,7 @@ class DemoClient:
         self.samples: list[Sample] = []
         self.forcing: tuple[float, float, float] | None = None
         self.status: dict | None = None
+        self._first_wall = self._last_wall = None      # (wall s, simulated s) of a pose
         self._context = self._node = self._executor = None
 
     def __enter__(self) -> DemoClient:
@@ -225,7 +230,11 @@ class DemoClient:
             x, y, _ = pose_stamped_from_msg(msg)
         except InputError:
             return
-        self.samples.append((stamp_from_msg(msg.header.stamp) * 1e-9, x, y))
+        t = stamp_from_msg(msg.header.stamp) * 1e-9
+        self.samples.append((t, x, y))
+        self._last_wall = (time.monotonic(), t)
+        if self._first_wall is None:
+            self._first_wall = self._last_wall
 
     def _on_forcing(self, msg: Float64MultiArray) -> None:
         try:
@@ -243,6 +252,15 @@ class DemoClient:
     def now(self) -> float:
         """Simulated time of the latest pose, s (0 before the first)."""
         return self.samples[-1][0] if self.samples else 0.0
+
+    @property
+    def achieved_factor(self) -> float:
+        """Simulated seconds per wall second from the first pose to the latest (NaN before
+        two)."""
+        if self._first_wall is None or self._last_wall[0] <= self._first_wall[0]:
+            return math.nan
+        (w0, t0), (w1, t1) = self._first_wall, self._last_wall
+        return (t1 - t0) / (w1 - w0)
 
     @property
     def goal(self) -> dict:
@@ -453,18 +471,14 @@ def print_summary(results: Sequence[GoalResult], log_path: Path, report_dir: Pat
 # --------------------------------------------------------------------------- the run
 
 def node_commands(config: Path, log_path: Path, real_time_factor: float) -> dict[str, list[str]]:
-    """The command line of each node, in :data:`NODE_NAMES` order."""
+    """The command line of each node, in :data:`NODE_NAMES` order: the configuration as
+    shipped, the dynamics node owning ``/clock`` at ``real_time_factor``."""
     rtf = str(real_time_factor)
-    # Rates are in simulated time: at a real-time factor of 100, 2 Hz is 200 ticks per wall
-    # second. The robot's time constants are tens of simulated seconds.
     commands = {
         'dynamics_node': ['dynamics_node', '--ros-args', '--params-file', str(config),
-                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}',
-                          '-p', 'update_rate_hz:=2.0', '-p', 'marker_rate_hz:=0.5',
-                          '-p', 'path_rate_hz:=0.5', '-p', 'diagnostics_rate_hz:=0.2'],
+                          '-p', 'publish_clock:=true', '-p', f'real_time_factor:={rtf}'],
         'heading_controller_node': ['heading_controller_node', '--ros-args', '--params-file',
-                                    str(config), '-p', 'use_sim_time:=true',
-                                    '-p', 'control_rate_hz:=2.0'],
+                                    str(config), '-p', 'use_sim_time:=true'],
         'recorder_node': ['recorder_node', '--ros-args', '-p', f'output:={log_path}',
                           '-p', 'use_sim_time:=true'],
     }
@@ -506,6 +520,8 @@ def run(args) -> int:
         results = [drive_course(client, robot, c, wall_per_sim, say) for c in COURSES_DEG]
         results.append(drive_to_goal_point(client, values['odom_frame_id'], goal_tolerance_m,
                                            wall_per_sim, say))
+        say(f'[demo] simulated time ran at {client.achieved_factor:.1f}x the wall clock '
+            f'(asked: {args.real_time_factor:g}x)')
     report_dir = run_dir / 'report'
     report = write_report(log_path, report_dir)
     return print_summary(results, log_path, report_dir, report, nodes.exit_codes)
@@ -515,8 +531,9 @@ def main(argv=None) -> int:
     p = ArgumentParser(prog='bd-demo', description=__doc__.splitlines()[0])
     p.add_argument('--config', help='params file (default: the installed config/bd_ros.yaml)')
     p.add_argument('--out', help='run directory (default runs/demo_<time>)')
-    p.add_argument('--real-time-factor', type=float, default=60.0,
-                   help='simulated seconds per wall second (default 60)')
+    p.add_argument('--real-time-factor', type=float, default=DEFAULT_REAL_TIME_FACTOR,
+                   help=f'simulated seconds per wall second (default '
+                        f'{DEFAULT_REAL_TIME_FACTOR:g})')
     p.add_argument('--quiet', action='store_true', help='only the final table')
     args = p.parse_args(argv)
     if not (math.isfinite(args.real_time_factor) and args.real_time_factor > 0):
