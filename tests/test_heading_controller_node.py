@@ -495,6 +495,10 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
                 'heading_rad', 'feasible', 'reason', 'forcing', 'stamp_s'):
         assert key in s, key
     assert s['mode'] == 'heading' and s['phi0'] == pytest.approx(h, abs=1e-9)
+    # The clock steps often enough for every control update: the rate achieved is the one
+    # configured (per simulated second; 20 %: a stall of the loaded machine in the 2 s window
+    # the controller measures over).
+    assert s['achieved_control_rate_hz'] == pytest.approx(CONTROL_HZ, rel=0.2)
 
     def controller_diag():
         for arr in reversed(list(sysm.client.diagnostics)[n_diag:]):
@@ -505,7 +509,7 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
                         return kv
         return None
     kv = wait_for(controller_diag, WAIT, what='controller diagnostics of the heading goal')
-    assert {'phi0', 'feasible', 'reason', 'mode'} <= set(kv)
+    assert {'phi0', 'feasible', 'reason', 'mode', 'achieved_control_rate_hz'} <= set(kv)
     assert float(kv['phi0']) == pytest.approx(h, abs=1e-6)
 
 

@@ -217,3 +217,31 @@ def test_the_closed_loop_at_1000x_holds_its_course_records_everything_and_replay
     assert clocks == sorted(clocks) and len(clocks) > 50
     assert want[0].log_time_ns - 10**9 <= clocks[0] and clocks[-1] <= reader.end_ns
     assert clocks[-1] - clocks[0] >= 0.8 * (reader.end_ns - want[0].log_time_ns)
+
+
+def test_on_the_wall_clock_the_node_reports_the_tick_rate_it_achieves(domain, client):
+    """No publish_clock, 1 kHz: the diagnostics report the ticks a second the node achieves
+    (its own published count over the wall time between two diagnostics agrees) and a
+    real-time factor of 1."""
+    with Proc(python_module('bd_ros.nodes.dynamics_node', '--ros-args', '--params-file',
+                            str(CONFIG), '-p', 'update_rate_hz:=1000.0'),
+              env=ros_env(domain)) as proc:
+        try:
+            first = diag_of(client, '/dynamics_node', time.monotonic(), timeout=TIMEOUT,
+                            pred=lambda kv: kv['achieved_tick_rate_hz'] != 'nan')
+        except AssertionError:
+            raise AssertionError(proc.describe()) from None
+        time.sleep(3.0)
+        last = diag_of(client, '/dynamics_node', time.monotonic(), timeout=5.0)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0, proc.describe()
+    # On the wall clock the diagnostics' stamps are wall-clock times.
+    counted = (int(last['published_ticks']) - int(first['published_ticks'])) / (
+        (last['_stamp_ns'] - first['_stamp_ns']) * 1e-9)
+    # Two measurements over different windows (the node's last 2 s, ~3 s here) of a loaded
+    # machine: within 20 %.
+    assert float(last['achieved_tick_rate_hz']) == pytest.approx(counted, rel=0.2)
+    assert float(last['achieved_real_time_factor']) == pytest.approx(1.0, rel=FACTOR_TOLERANCE)
+    assert float(last['stamp_interval_s']) == pytest.approx(
+        float(last['achieved_real_time_factor']) / float(last['achieved_tick_rate_hz']),
+        rel=1e-9)
