@@ -47,7 +47,7 @@ class LoopRun:
     course_errors_rad: list[float]      # one per pose in the window with a full course window
     control_updates_per_sim_s: float    # status messages per simulated second in the window
     reported_control_rate_hz: float     # the controller's achieved_control_rate_hz (last)
-    stamp_interval_s: float             # median simulated time between recorded poses
+    stamp_interval_s: float             # mean simulated time between recorded poses
     published: int                      # the node's count between two of its diagnostics
     recorded: int                       # poses in the log between the same two stamps
     cpu_percent: dict[str, float]       # % of one core per process over the window
@@ -295,7 +295,6 @@ def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
     log = read_log(log_path)
     statuses = [s for s in log['status'] if sim_a <= s.get('stamp_s', -1) <= sim_b]
     stamps = [t for t, _, _ in log['pose'] if sim_a <= t <= sim_b]
-    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
     published, recorded = count_loss(log, sim_a, sim_b)
     return LoopRun(
         factor=factor, achieved_factor=achieved, sim_window_s=(sim_a, sim_b),
@@ -303,7 +302,8 @@ def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
         course_errors_rad=course_errors(log['pose'], course_goal_rad, sim_a, sim_b),
         control_updates_per_sim_s=len(statuses) / (sim_b - sim_a),
         reported_control_rate_hz=math.nan if reported is None else float(reported),
-        stamp_interval_s=gaps[len(gaps) // 2] if gaps else math.nan,
+        stamp_interval_s=((stamps[-1] - stamps[0]) / (len(stamps) - 1) if len(stamps) > 1
+                          else math.nan),
         published=published, recorded=recorded, cpu_percent=cpu, load_average=load,
         diagnostics=log['diagnostics'][-1][1] if log['diagnostics'] else {},
         log_path=log_path, outputs=outputs)

@@ -71,6 +71,11 @@ def test_an_owned_clock_steps_at_most_max_tick_rate_times_a_second_at_any_factor
     steps = [b - a for a, b in zip(published, published[1:])]
     assert all(abs(d - 25 * 10**9) < 10**6 for d in steps)  # 10000 / 400 = 25 s each
     assert c.sim_ns == pytest.approx(10000 * 2 * 10**9, rel=0.01)
+    # A late step covers the time elapsed and is not caught up by steps back to back.
+    late = OwnedClock(published.append)
+    late.run_due(0, 50.0, 10000.0, 400.0, None)
+    assert late.run_due(30 * MS, 50.0, 10000.0, 400.0, None) == pytest.approx(2.5e-3)
+    assert late.sim_ns == pytest.approx(10000 * 30 * MS, rel=1e-6)
     # Slow factors: one step a tick period, but at least MIN_STEP_RATE_HZ.
     assert OwnedClock.step_rate_hz(50.0, 2.0, 400.0) == 100.0
     assert OwnedClock.step_rate_hz(50.0, 0.01, 400.0) == OwnedClock.MIN_STEP_RATE_HZ

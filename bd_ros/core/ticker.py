@@ -41,7 +41,7 @@ ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_
                           'omega_rad_s', 'excess_mass_kg', 'model'})
 _NS = 1_000_000_000
 #: Tick periods of simulated time that one full-model tick integrates at most, and that an
-#: owned clock may run ahead of its state.
+#: owned clock may run ahead of the state.
 _LEAD_TICKS = 4
 
 

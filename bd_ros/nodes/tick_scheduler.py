@@ -121,7 +121,11 @@ class OwnedClock:
         period = int(_NS / rate)
         if self._next_step_ns is None or now_steady_ns >= self._next_step_ns:
             self._step(now_steady_ns, real_time_factor, limit_ns)
-            self._next_step_ns = next_due(self._next_step_ns, now_steady_ns, period)
+            nxt = now_steady_ns if self._next_step_ns is None else self._next_step_ns
+            nxt += period
+            # Late steps are not caught up: each step covers the time elapsed since the last,
+            # so steps run back to back would only add ticks of almost no simulated time.
+            self._next_step_ns = nxt if nxt > now_steady_ns else now_steady_ns + period
         return (self._next_step_ns - now_steady_ns) / _NS
 
     def _step(self, now_steady_ns: int, real_time_factor: float, limit_ns: int | None) -> None:
