@@ -1,6 +1,7 @@
 """The closed loop in simulated time at high real-time factors: what holds, at what cost.
 
-For each real-time factor (default 10, 100, 1000, 10000, then higher ones until one fails) the
+For each real-time factor (default 10, 100, 1000, 10000, then 2, 5 x 10^k up from the highest
+that held, below any that failed, until one fails: the highest that holds) the
 dynamics node (``config/bd_ros.yaml``: the averaged model, ``update_rate_hz`` 50, owning
 ``/clock``), the heading controller (``use_sim_time``) and the recorder run as separate
 processes, with a course goal of 60 degrees (:func:`closed_loop.run_closed_loop`). After
@@ -36,8 +37,13 @@ sys.path.insert(0, str(REPO / 'tests'))
 from closed_loop import run_closed_loop  # noqa: E402
 from ros_helpers import domain_id_lease  # noqa: E402
 
-#: The factors tried after the given ones, in order, until one does not hold.
-HIGHER = (20000.0, 50000.0, 100000.0, 200000.0)
+def ladder(low: float, high: float) -> list[float]:
+    """The factors 1, 2, 5 x 10^k strictly between ``low`` and ``high``, ascending: where the
+    highest factor that holds is searched."""
+    out = [m * 10.0 ** k for k in range(0, 8) for m in (1.0, 2.0, 5.0)]
+    return [f for f in out if low < f < high]
+
+
 COURSE_TOLERANCE_DEG = 1.0
 FACTOR_TOLERANCE = 0.1
 
@@ -83,20 +89,27 @@ def main(argv=None) -> int:
     print(f'closed loop (dynamics node + heading controller + recorder), course goal 60 deg; '
           f'max_tick_rate_hz {args.max_tick_rate or "default"}')
     print_row(HEADER)
-    factors = list(args.factors) + ([] if args.no_higher else
-                                    [f for f in HIGHER if f > max(args.factors)])
-    highest = None
+    held, failed = [], []
     with tempfile.TemporaryDirectory(prefix='bench_real_time_') as tmp:
-        for k, factor in enumerate(factors):
+        def run_at(factor: float) -> bool:
             with domain_id_lease() as dom:
-                run = run_closed_loop(dom, Path(tmp) / f'run{k}', factor,
-                                      settle_sim_s=args.settle, measure_wall_s=args.wall,
-                                      dynamics_params=dyn)
+                run = run_closed_loop(dom, Path(tmp) / f'run{len(held) + len(failed)}',
+                                      factor, settle_sim_s=args.settle,
+                                      measure_wall_s=args.wall, dynamics_params=dyn)
             print_row(row(run))
-            if holds(run):
-                highest = factor if highest is None else max(highest, factor)
-            elif k >= len(args.factors):
+            (held if holds(run) else failed).append(factor)
+            return holds(run)
+
+        for factor in args.factors:
+            run_at(factor)
+        # The highest that holds: up the ladder from the highest that held, below the lowest
+        # that failed above it, until one fails.
+        while not args.no_higher and held:
+            above = [f for f in failed if f > max(held)]
+            nxt = ladder(max(held), min(above) if above else math.inf)
+            if not nxt or not run_at(nxt[0]) and not above:
                 break
+    highest = max(held) if held else None
     print(f'highest factor that holds: {highest:g}' if highest else 'no factor holds')
     return 0
 
