@@ -128,6 +128,12 @@ class OwnedClock:
             self._next_step_ns = nxt if nxt > now_steady_ns else now_steady_ns + period
         return (self._next_step_ns - now_steady_ns) / _NS
 
+    def seconds_to_next_step(self, now_steady_ns: int) -> float:
+        """Steady seconds from ``now_steady_ns`` to the next step (0: due now)."""
+        if self._next_step_ns is None:
+            return 0.0
+        return max(0.0, (self._next_step_ns - now_steady_ns) / _NS)
+
     def _step(self, now_steady_ns: int, real_time_factor: float, limit_ns: int | None) -> None:
         """Advance simulated time by real_time_factor times the steady time elapsed."""
         if self._last_steady_ns is None:
@@ -315,23 +321,25 @@ class TickScheduler:
         """Step the owned clock and run the tick if due; return how long (s, steady) to sleep
         before the next is due, at most 0.1 s."""
         v = self._settings()
-        wait = _MAX_WAIT_S
-        if self._clock is not None:
-            wait = min(wait, self._clock.run_due(time.monotonic_ns(), v['update_rate_hz'],
-                                                 v['real_time_factor'], v['max_tick_rate_hz'],
-                                                 self._limit_ns()))
+        clock = self._clock
+        if clock is not None:
+            clock.run_due(time.monotonic_ns(), v['update_rate_hz'], v['real_time_factor'],
+                          v['max_tick_rate_hz'], self._limit_ns())
         now = self._now_ns()
-        if now <= 0:
-            return wait             # no time yet (use_sim_time before the first /clock)
-        due = self._due_ns
-        period = int(_NS / v['update_rate_hz'])
-        if due is not None and now < due - 2 * period:
-            due = None              # the clock jumped back: start again from now
-        if due is None or now >= due:
-            self._tick(now)
-            self._due_ns = due = next_due(due, now, period)
-        # Under simulated time a clock step (owned) or the jump callback (external) wakes
-        # the loop instead.
-        if self._clock is None and not self._clock_is_external():
-            wait = min(wait, (due - now) / _NS)
-        return max(wait, 0.0)
+        if now > 0:                 # else no time yet (use_sim_time before the first /clock)
+            due = self._due_ns
+            period = int(_NS / v['update_rate_hz'])
+            if due is not None and now < due - 2 * period:
+                due = None          # the clock jumped back: start again from now
+            if due is None or now >= due:
+                self._tick(now)
+                self._due_ns = next_due(due, now, period)
+        # The wait counts from now, after the tick. Under an external clock its jump callback
+        # wakes the loop.
+        if clock is not None:
+            wait = clock.seconds_to_next_step(time.monotonic_ns())
+        elif now > 0 and not self._clock_is_external():
+            wait = (self._due_ns - self._now_ns()) / _NS
+        else:
+            wait = _MAX_WAIT_S
+        return min(max(wait, 0.0), _MAX_WAIT_S)
