@@ -178,7 +178,7 @@ def test_the_closed_loop_at_1000x_holds_its_course_records_everything_and_replay
     within 1 degree (measured from the logged poses), the controller's reported control rate
     equal to the updates in its log, every pose the node counts published in the log, and
     replay_node --clock plays the log back with its simulated time."""
-    run = run_closed_loop(domain, tmp_path / 'loop', 1000.0, measure_wall_s=3.0)
+    run = run_closed_loop(domain, tmp_path / 'loop', 1000.0, measure_wall_s=5.0)
     assert run.achieved_factor == pytest.approx(1000.0, rel=FACTOR_TOLERANCE)
     assert run.course_errors_rad, 'no course measured'
     assert math.degrees(run.max_course_error_rad) <= 1.0, run.course_errors_rad

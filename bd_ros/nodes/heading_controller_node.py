@@ -63,8 +63,10 @@ __all__ = ['HeadingControllerNode', 'make_steering', 'make_controller', 'main']
 #: Period of /diagnostics [s], on the node clock and at least as long on the wall clock (the
 #: status topic carries every update).
 DIAGNOSTICS_PERIOD_S = 1.0
-#: An achieved control rate below this fraction of control_rate_hz is logged (once per value).
+#: An achieved control rate below this fraction of control_rate_hz is logged (once per value)
+#: when seen at this many diagnostics in a row.
 SHORTFALL_FRACTION = 0.9
+SHORTFALL_CHECKS = 3
 #: Distance kept from degenerate headings, as a fraction of the heading tolerance, so that the
 #: nearest achievable heading of a degenerate goal is still within the tolerance of it.
 MARGIN_FRACTION = 0.5
@@ -112,6 +114,7 @@ class HeadingControllerNode(Node):
         self._last_diag_steady_ns = 0
         self._update_rates = RateMeter()
         self._shortfalls_logged: set[float] = set()
+        self._shortfall_count = 0
         self._last_feasible: bool | None = None
         self._arrived_logged = False
 
@@ -230,11 +233,16 @@ class HeadingControllerNode(Node):
                                    f'{self.params.values["arrival_action"]}')
 
     def _log_shortfall(self) -> None:
-        """Log once (per control_rate_hz) an achieved rate below the one configured."""
+        """Log once (per control_rate_hz) an achieved rate below the one configured at
+        SHORTFALL_CHECKS diagnostics in a row (a start-up or a passing stall is not logged)."""
         wanted = self.params.values['control_rate_hz']
         achieved = self._update_rates.events_per_node_second()
-        if (self._update_rates.full and achieved < SHORTFALL_FRACTION * wanted
-                and wanted not in self._shortfalls_logged):
+        if (not self._update_rates.full or wanted in self._shortfalls_logged
+                or not achieved < SHORTFALL_FRACTION * wanted):
+            self._shortfall_count = 0
+            return
+        self._shortfall_count += 1
+        if self._shortfall_count >= SHORTFALL_CHECKS:
             self._shortfalls_logged.add(wanted)
             self.get_logger().warning(
                 f'control_rate_hz {wanted:g} is not achieved: {achieved:.3g} updates per '
