@@ -26,12 +26,13 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- The mcap Python library is on PyPI only: where rosdep has no key for it, `rosdep install
-       -r` and `pip install mcap`. numba is the optional extra bd_ros[fast] of setup.py, not a
+  <!-- The mcap and mcap-ros2-support Python libraries are on PyPI only: where rosdep has no key
+       for them, `rosdep install -r` and `pip install mcap mcap-ros2-support`. numba is the optional extra bd_ros[fast] of setup.py, not a
        dependency: with it the full model's kernels are compiled, without it the same code runs
        as plain Python. rosdep's python3-numba resolves on Debian, not on Ubuntu noble, so it is
        not listed here: `pip install numba` (or `pip install -e ".[fast]"` in a checkout). -->
   <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

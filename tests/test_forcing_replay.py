@@ -30,6 +30,7 @@ import yaml
 rclpy = pytest.importorskip('rclpy')
 
 import ros_helpers as rh  # noqa: E402
+import ros_free  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros import forcing_replay, logio  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
@@ -318,32 +319,8 @@ def test_bad_logs_and_flags_give_one_line_and_status_2(tmp_path):
         assert err.startswith('bd-sim: error:'), err
 
 
-#: Run as ``python -c``: every ROS Python package unimportable, then bd-sim's main.
-_WITHOUT_ROS = r'''
-import importlib.abc, sys
-ROS = ('rclpy', 'rosidl', 'rpyutils', 'builtin_interfaces', 'rcl_interfaces',
-       'type_description_interfaces')
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if name.split('.')[0] in ROS or name.split('.')[0].endswith(('_msgs', '_srvs')):
-            raise ImportError(f'{name} blocked')
-sys.meta_path.insert(0, Block())
-try:
-    import rclpy
-    sys.exit('rclpy was not blocked')
-except ImportError:
-    pass
-from bd_ros.cli.sim import main
-code = main(sys.argv[1:])
-assert not [m for m in sys.modules if m.split('.')[0] in ROS], 'ROS imported'
-sys.exit(code)
-'''
-
-
 def test_the_replay_runs_without_ros(tmp_path):
     write_ticker_log(tmp_path / 'log', ARRIVALS)
-    r = subprocess.run([sys.executable, '-c', _WITHOUT_ROS, '--forcing-from',
-                        str(tmp_path / 'log'), '--json'], capture_output=True, text=True,
-                       timeout=120, cwd=str(rh.REPO_ROOT), env=rh.ros_env(0))
+    r = ros_free.run(tmp_path, 'bd-sim', '--forcing-from', str(tmp_path / 'log'), '--json')
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)['max_position_difference'] < 1e-12
