@@ -11,8 +11,9 @@ forcing is the elliptic one, ``a`` and ``b`` in units of ``G_SCALE``.
 
 Averaged and printed models: the whole batch at once, :mod:`bd_ros.core.maps`. Full model (and
 ``compare``, the same run): one :meth:`~bd_ros.core.full.FullModel.period_means` run per point
-from the spring's periodic orbit at the initial heading; per forcing period, the measured mean
-rotation rate and velocity against the averaged model's at that period's mean heading.
+from the spring's periodic orbit at the initial heading; per forcing period after a warm-up,
+the measured mean rotation rate and velocity against the averaged model's at that period's
+mean heading (docs/sweep.md, "Validity columns").
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ __all__ = ['Problem', 'PointError', 'resolve', 'compute_batch', 'result_columns'
 FULL_RTOL = 1e-11
 _FULL_ATOL = 1e-14
 _SAMPLES_PER_PERIOD = 16        # for each period's mean heading (trapezoid, spectral)
+_TRANSIENT_TIME_CONSTANTS = 12  # spring transient left out: exp(-12) ~ 6e-6 of it remains
 
 
 class PointError(ValueError):
@@ -60,7 +62,8 @@ def result_columns(mode: str, model: str) -> tuple[str, ...]:
         cols += (f'full_heading_rad', f'full_rotation_rate_{r}', f'full_velocity_x_{v}',
                  f'full_velocity_y_{v}', f'averaged_rotation_rate_{r}',
                  f'averaged_velocity_x_{v}', f'averaged_velocity_y_{v}',
-                 'rotation_rate_error', 'velocity_error', 'periods', 'error')
+                 'rotation_rate_error', 'velocity_error', 'periods', 'warmup_periods',
+                 'error')
     return cols
 
 
@@ -180,6 +183,18 @@ def averaged_table(problem: Problem, r: Resolved, variant: str) -> dict[str, np.
             'n_states': m.n_states.astype(np.int64)}
 
 
+def _warmup_periods(p: Dimensionless, n_total: int) -> int:
+    """Forcing periods left out of the measurement at the start of a run: the spring's
+    length starts on its frozen-axis periodic orbit, off the true one by O(eps), and that
+    transient (decaying as ``exp(-K t)``) moves the robot by an amount that, over a short
+    run, rivals the mean drift. At most half the run."""
+    if p.robot_type == 'rod':
+        return 0
+    if p.K <= 0:
+        return n_total // 2
+    return min(math.ceil(_TRANSIENT_TIME_CONSTANTS / (2 * math.pi * p.K)), n_total // 2)
+
+
 def _full_point(problem: Problem, r: Resolved, i: int) -> dict[str, Any]:
     """One full-model run: per-period rates against the averaged ones, in the table's units."""
     from bd_ros.core.forcing import Forcing
@@ -188,11 +203,14 @@ def _full_point(problem: Problem, r: Resolved, i: int) -> dict[str, Any]:
     p = r.params(i)
     f = Forcing.elliptic(float(r.a[i]), float(r.b[i]))
     tau_end = problem.duration * float(r.omega[i])
-    n_periods = max(1, int(round(tau_end / (2 * math.pi))))
+    n_total = max(2, int(round(tau_end / (2 * math.pi))))
+    warmup = _warmup_periods(p, n_total)
     fm = FullModel(p, f)
     state0 = fm.initial_state(0.0, 0.0, float(r.heading0[i]), on_periodic_orbit=True)
-    phi_mean, rot, vel, _ = fm.period_means(state0, n_periods, samples=_SAMPLES_PER_PERIOD,
+    phi_mean, rot, vel, _ = fm.period_means(state0, n_total, samples=_SAMPLES_PER_PERIOD,
                                             rtol=FULL_RTOL, atol=_FULL_ATOL)
+    phi_mean, rot, vel = phi_mean[warmup:], rot[warmup:], vel[warmup:]
+    n_periods = n_total - warmup
     # The averaged rates at each period's mean heading (the point repeated per period).
     rows = np.full(n_periods, i)
     w, v = mean_rate_coefficients(r.groups.take(rows), *_elliptic(r.a[rows], r.b[rows]))
@@ -209,7 +227,7 @@ def _full_point(problem: Problem, r: Resolved, i: int) -> dict[str, Any]:
             'averaged_rotation_rate': float(rot_avg.mean()) * om,
             'averaged_velocity': vel_avg.mean(axis=0) * V,
             'rotation_rate_error': rot_err, 'velocity_error': vel_err,
-            'periods': n_periods}
+            'periods': n_periods, 'warmup_periods': warmup}
 
 
 def full_table(problem: Problem, r: Resolved) -> dict[str, np.ndarray]:
@@ -224,6 +242,7 @@ def full_table(problem: Problem, r: Resolved) -> dict[str, np.ndarray]:
         f'averaged_velocity_x_{vel}', f'averaged_velocity_y_{vel}', 'rotation_rate_error',
         'velocity_error')}
     out['periods'] = np.zeros(n, dtype=np.int64)
+    out['warmup_periods'] = np.zeros(n, dtype=np.int64)
     out['error'] = np.full(n, '', dtype=object)
     for i in range(n):
         try:
@@ -240,6 +259,7 @@ def full_table(problem: Problem, r: Resolved) -> dict[str, np.ndarray]:
         out['rotation_rate_error'][i] = res['rotation_rate_error']
         out['velocity_error'][i] = res['velocity_error']
         out['periods'][i] = res['periods']
+        out['warmup_periods'][i] = res['warmup_periods']
     return out
 
 

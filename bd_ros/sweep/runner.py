@@ -7,7 +7,7 @@ to the :class:`~bd_ros.sweep.store.ResultStore` as they arrive; points already s
 computed again.
 
 - :class:`SerialExecutor`: one batch after another in this process.
-- :class:`PoolExecutor`: ``concurrent.futures.ProcessPoolExecutor``; when a worker process
+- :class:`PoolExecutor`: ``concurrent.futures.ProcessPoolExecutor`` (forkserver); when a worker process
   dies (killed, out of memory) the pool breaks, and the batches not yet back are resubmitted to
   a new pool.
 - :class:`DaskExecutor`: a ``dask.distributed`` client of a running scheduler; the scheduler
@@ -16,6 +16,7 @@ computed again.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import multiprocessing as mp
 import os
 from typing import Iterator, Sequence
 
@@ -91,7 +92,11 @@ class PoolExecutor:
         self.restarts = 0
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=self.workers)
+        # forkserver: workers forked from a clean server process that imported the model
+        # once (not from this process, whose threads a fork would copy mid-state).
+        ctx = mp.get_context('forkserver')
+        ctx.set_forkserver_preload(['bd_ros.sweep.evaluate'])
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
 
     def worker_pids(self) -> list[int]:
         """Process ids of the pool's workers (empty before the first batch)."""
