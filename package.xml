@@ -31,6 +31,12 @@
        as plain Python without it); rosdep's python3-numba resolves on Debian, not on Ubuntu
        noble, so it is not listed: `pip install numba` for the fast full model. -->
   <exec_depend>python3-mcap</exec_depend>
+  <!-- bd-sweep: Dask runs sweeps on a cluster (python3-dask, python3-distributed on Debian and
+       Ubuntu); pyarrow writes its parquet tables and is on PyPI only where the distribution
+       has no python3-pyarrow: `rosdep install -r` and `pip install pyarrow`. -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

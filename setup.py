@@ -17,8 +17,8 @@ setup(
     # ROS packages (rclpy, message packages) come from the system on a real ROS install and
     # from requirements-ros-wheels.txt in the quick start; they are deliberately not listed here.
     install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.10', 'PyYAML>=6', 'mcap>=1.1',
-                      'matplotlib>=3.6', 'tqdm>=4.60', 'pyarrow>=14', 'dask>=2024.1',
-                      'distributed>=2024.1'],
+                      'matplotlib>=3.6', 'tqdm>=4.60', 'pyarrow>=14', 'dask>=2022.12',
+                      'distributed>=2022.12'],
     # numba compiles the full model's kernels; without it the same code runs as plain Python.
     extras_require={'fast': ['numba>=0.57']},
     zip_safe=True,

@@ -77,8 +77,7 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 def _heat(ax, fig, x, y, z, name, cats, spec, p, gridded):
     import matplotlib.pyplot as plt
     norm, cmap_name = _norm(name, z)
-    cmap = plt.get_cmap(cmap_name if cats is None else 'tab10').copy()
-    cmap.set_bad(_NO_VALUE)
+    cmap = plt.get_cmap(cmap_name if cats is None else 'tab10').with_extremes(bad=_NO_VALUE)
     xlog = _axis_scale(spec, p.x) == 'log'
     ylog = _axis_scale(spec, p.y) == 'log'
     if gridded:
@@ -152,12 +151,15 @@ def plot_entry(table: dict[str, np.ndarray], spec: SweepSpec, p: PlotSpec, path:
 
 
 def base_note(spec: SweepSpec) -> str:
-    """What the base holds fixed that a reader of the figure needs (the forcing)."""
+    """What the base holds fixed that a reader of the figure needs (forcing, run length)."""
     b: dict[str, Any] = spec.base_values
     if spec.mode == 'si':
-        fixed = [f'{k} = {b[k]:.4g}' for k in ('forcing_a_m_s2', 'forcing_b_m_s2',
-                                               'stiffness_n_m') if k not in spec.names]
+        keys = ('forcing_a_m_s2', 'forcing_b_m_s2', 'stiffness_n_m')
+        heading, run = 'initial_heading_rad', f'{spec.duration:.4g} s'
     else:
-        fixed = [f'{k} = {b[k]:.4g}' for k in ('a', 'b', 'k', 'eps', 'delta', 'alpha')
-                 if k not in spec.names]
-    return ', '.join(fixed) + ('; grey: no value (no straight motion, or none measured)')
+        keys = ('a', 'b', 'k', 'eps', 'delta', 'alpha')
+        heading, run = 'heading', f'{spec.duration / (2 * math.pi):.4g} periods'
+    fixed = [f'{k} = {b[k]:.4g}' for k in keys if k not in spec.names]
+    if spec.model in ('full', 'compare'):
+        fixed.append(f'full model over {run} from heading {b[heading]:.3g} rad')
+    return ', '.join(fixed) + '; grey: no value (no straight motion, or none measured)'
