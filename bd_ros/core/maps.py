@@ -227,7 +227,6 @@ class RectilinearMap:
 
 def _roots(w: np.ndarray):
     """Every zero of ``dphi/dt`` per point: (point index, heading in (-pi, pi]) pairs."""
-    n = w.shape[0]
     grid = np.linspace(-np.pi, np.pi, _GRID)
     vals = _trig_on(w, grid)
     fa, fb = vals[:, :-1], vals[:, 1:]

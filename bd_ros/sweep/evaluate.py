@@ -59,7 +59,7 @@ def result_columns(mode: str, model: str) -> tuple[str, ...]:
     cols = ('regime', 'heading_rad', 'course_rad', u['speed'], u['tau'], 'n_states')
     if model in ('full', 'compare'):
         r, v = u['rate'], u['vel']
-        cols += (f'full_heading_rad', f'full_rotation_rate_{r}', f'full_velocity_x_{v}',
+        cols += ('full_heading_rad', f'full_rotation_rate_{r}', f'full_velocity_x_{v}',
                  f'full_velocity_y_{v}', f'averaged_rotation_rate_{r}',
                  f'averaged_velocity_x_{v}', f'averaged_velocity_y_{v}',
                  'rotation_rate_error', 'velocity_error', 'periods', 'warmup_periods',
