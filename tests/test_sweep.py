@@ -385,6 +385,44 @@ def test_a_killed_sweep_resumed_computes_only_the_missing_points(tmp_path):
     assert summary(out)['points'] == {'total': 24, 'computed': 0, 'reused': 24}
 
 
+def test_random_parameters_draw_jointly_and_repeatably(tmp_path):
+    text = f"""
+base: {CONFIG}
+vary:
+  forcing_b_m_s2: {{random: {{low: -250, high: 250, n: 20, seed: 7}}}}
+  stiffness_n_m: {{random: {{low: 1.0e-7, high: 1.0e-4, n: 20, log: true}}}}
+  forcing_a_m_s2: [150.0, 200.0]
+plot:
+  - {{x: forcing_b_m_s2, y: stiffness_n_m, value: heading_rad, at: {{forcing_a_m_s2: 200}}}}
+"""
+    spec = write_spec(tmp_path, text)
+    out = tmp_path / 'out'
+    code, err = sweep_main(spec, '--out', out, '--workers', '1', '--quiet')
+    assert code == 0, err
+    t = table(out)
+    assert len(t['point']) == 40
+    b, k, a = t['forcing_b_m_s2'], t['stiffness_n_m'], t['forcing_a_m_s2']
+    assert np.all((-250 <= b) & (b <= 250)) and np.all((1e-7 <= k) & (k <= 1e-4))
+    assert len(set(b)) == 20 and len(set(k)) == 20
+    # Each draw is one (b, k) pair, taken with every value of the grid axis.
+    pairs = {x: set() for x in (150.0, 200.0)}
+    for bi, ki, ai in zip(b, k, a):
+        pairs[ai].add((bi, ki))
+    assert pairs[150.0] == pairs[200.0] and len(pairs[150.0]) == 20
+    # Log-uniform: half the draws below the geometric middle (1e-5.5): binomial(20, 1/2), 10
+    # +- 2.24; within 4 standard deviations.
+    assert 1 <= np.sum(k < 10 ** -5.5) / 2 <= 19
+    # The same seed draws the same points; another seed, others.
+    out2 = tmp_path / 'again'
+    assert sweep_main(spec, '--out', out2, '--workers', '1', '--quiet')[0] == 0
+    np.testing.assert_array_equal(table(out2)['forcing_b_m_s2'], b)
+    spec.write_text(text.replace('seed: 7', 'seed: 8'))
+    out3 = tmp_path / 'other'
+    assert sweep_main(spec, '--out', out3, '--workers', '1', '--quiet')[0] == 0
+    assert not np.any(np.isin(table(out3)['forcing_b_m_s2'], b))
+    assert (out / summary(out)['plots'][0]).is_file()
+
+
 # --------------------------------------------------------------------------- bad specs
 @pytest.mark.parametrize('body, expected', [
     (f'base: {CONFIG}\nvary:\n  stifness_n_m: [1.0e-6]\n',

@@ -92,7 +92,7 @@ def _heat(ax, fig, x, y, z, name, cats, spec, p, gridded):
     else:
         kw = {'norm': norm} if norm is not None else {}
         ax.set_facecolor('white')
-        m = ax.scatter(x, y, c=np.ma.masked_invalid(z), cmap=cmap, s=16, plotnonfinite=True,
+        m = ax.scatter(x, y, c=z, cmap=cmap, s=16, plotnonfinite=True,
                        **kw)
     ax.set_xscale('log' if xlog else 'linear')
     ax.set_yscale('log' if ylog else 'linear')

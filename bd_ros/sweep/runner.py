@@ -98,11 +98,6 @@ class PoolExecutor:
         ctx.set_forkserver_preload(['bd_ros.sweep.evaluate'])
         return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
 
-    def worker_pids(self) -> list[int]:
-        """Process ids of the pool's workers (empty before the first batch)."""
-        procs = getattr(self._pool, '_processes', None) or {}
-        return list(procs)
-
     def run(self, batches: Sequence[Batch]) -> Iterator[dict[str, np.ndarray]]:
         left = dict(enumerate(batches))
         breaks = 0

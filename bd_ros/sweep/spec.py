@@ -289,10 +289,11 @@ def _axes(vary: Any, mode: str, path: str) -> tuple[Axis, ...]:
                 if random_n is not None and n != random_n:
                     raise SpecError(f'{where}: random.n = {n}, but another random parameter '
                                     f'has n = {random_n} (random parameters draw jointly)')
-                if random_seed is not None and seed != random_seed:
+                if seed is not None and random_seed is not None and seed != random_seed:
                     raise SpecError(f'{where}: random.seed = {seed}, but another random '
                                     f'parameter has seed = {random_seed} (one joint draw)')
-                random_n, random_seed = n, seed
+                random_n = n
+                random_seed = seed if seed is not None else random_seed
                 is_random = True
             else:
                 raise SpecError(f'{where}: expected a list, {{linspace: [lo, hi, n]}}, '
@@ -306,10 +307,11 @@ def _axes(vary: Any, mode: str, path: str) -> tuple[Axis, ...]:
             raise SpecError(f'{where}: empty range (no values)')
         arr = np.array(values, dtype=object if text else float)
         axes.append(Axis(name, arr, is_random, log))
-    # Joint random draws: one generator for all random axes, columns in spec order.
+    # Joint random draws: one generator for all random axes, columns in spec order (until
+    # here a random axis holds its bounds).
     rand = [a for a in axes if a.random]
     if rand:
-        rng = np.random.default_rng(random_seed)
+        rng = np.random.default_rng(0 if random_seed is None else random_seed)
         u = rng.random((random_n, len(rand)))
         out = []
         for a in axes:
@@ -362,8 +364,8 @@ def _random(arg: Any, where: str):
         raise SpecError(f'{where}: empty range (random.n must be an integer >= 1, got {n!r})')
     if not (math.isfinite(lo) and math.isfinite(hi)) or hi < lo:
         raise SpecError(f'{where}: random: need finite low <= high, got {lo!r}, {hi!r}')
-    seed = arg.get('seed', 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    seed = arg.get('seed')
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise SpecError(f'{where}: random.seed: must be an integer >= 0, got {seed!r}')
     log = arg.get('log', False)
     if not isinstance(log, bool):
