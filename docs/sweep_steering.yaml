@@ -8,4 +8,4 @@ vary:
   forcing_b_m_s2: {linspace: [-300, 300, 121]}
   stiffness_n_m: {logspace: [1.0e-7, 1.0e-3, 81]}
 plot:
-  - {x: forcing_b_m_s2, y: stiffness_n_m, value: [course_rad, speed_m_s]}
+  - {x: forcing_b_m_s2, x_per: forcing_a_m_s2, y: stiffness_n_m, value: [course_rad, speed_m_s]}

@@ -162,6 +162,17 @@ def test_maps_equal_the_scalar_rectilinear_states(variant):
     assert seen == {'straight', 'rotating', 'still'}
 
 
+def test_maps_is_part_of_the_ros_free_core():
+    code = ('import sys, bd_ros.core.maps; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in '
+            '("rclpy", "rosidl_runtime_py", "std_msgs", "bd_ros") and not '
+            'm.startswith("bd_ros.core")))')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                       env=_env(), timeout=TIMEOUT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "['bd_ros']"
+
+
 def test_maps_of_a_batch_do_not_depend_on_the_other_points():
     params, ab = _random_cases(90, seed=5)
     whole = _vectorized(params, ab)

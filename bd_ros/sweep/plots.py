@@ -48,6 +48,15 @@ def _numeric(name: str, col: np.ndarray) -> tuple[np.ndarray, list[str] | None]:
     return col.astype(float), None
 
 
+def _per(spec: SweepSpec, name: str | None) -> float:
+    """The base value an axis is divided by (1 for none)."""
+    return 1.0 if name is None else float(spec.base_values[name])
+
+
+def _label(name: str, per: str | None) -> str:
+    return name if per is None else f'{name} / {per}'
+
+
 def _norm(name: str, values: np.ndarray):
     from matplotlib.colors import LogNorm, Normalize
     finite = values[np.isfinite(values)]
@@ -96,7 +105,7 @@ def _heat(ax, fig, x, y, z, name, cats, spec, p, gridded):
                        **kw)
     ax.set_xscale('log' if xlog else 'linear')
     ax.set_yscale('log' if ylog else 'linear')
-    ax.set_ylabel(p.y)
+    ax.set_ylabel(_label(p.y, p.y_per))
     bar = fig.colorbar(m, ax=ax)
     if cats is not None:
         bar.set_ticks(range(len(cats)))
@@ -116,7 +125,7 @@ def plot_entry(table: dict[str, np.ndarray], spec: SweepSpec, p: PlotSpec, path:
     keep, notes = _select(table, spec, p)
     n = len(p.values)
     fig, axes = plt.subplots(1, n, figsize=(5.6 * n, 4.4), squeeze=False)
-    x = table[p.x][keep].astype(float)
+    x = table[p.x][keep].astype(float) / _per(spec, p.x_per)
     gridded = p.y is not None and not any(a.random for a in spec.axes
                                           if a.name in (p.x, p.y))
     for ax, name in zip(axes[0], p.values):
@@ -134,9 +143,9 @@ def plot_entry(table: dict[str, np.ndarray], spec: SweepSpec, p: PlotSpec, path:
                 ax.set_yscale('log')
             ax.grid(True, alpha=0.3)
         else:
-            y = table[p.y][keep].astype(float)
+            y = table[p.y][keep].astype(float) / _per(spec, p.y_per)
             _heat(ax, fig, x, y, z, name, cats, spec, p, gridded)
-        ax.set_xlabel(p.x)
+        ax.set_xlabel(_label(p.x, p.x_per))
         ax.set_title(name, fontsize=10)
     title = f'bd-sweep: {spec.model} model'
     if notes:

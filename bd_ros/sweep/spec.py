@@ -73,6 +73,8 @@ class PlotSpec:
     y: str | None
     values: tuple[str, ...]
     at: Mapping[str, Any] = field(default_factory=dict)
+    x_per: str | None = None    # show x (y) divided by this base parameter (b/a, say)
+    y_per: str | None = None
 
     @property
     def file_name(self) -> str:
@@ -403,9 +405,16 @@ def _plots(plots: Any, spec: SweepSpec, path: str) -> tuple[PlotSpec, ...]:
         where = f'{path}: plot[{i}]'
         if not isinstance(p, dict):
             raise SpecError(f'{where}: expected {{x: .., y: .., value: ..}}')
-        extra = sorted(set(p) - {'x', 'y', 'value', 'at'})
+        keys = ('x', 'y', 'value', 'at', 'x_per', 'y_per')
+        extra = sorted(set(p) - set(keys))
         if extra:
-            raise SpecError(f'{where}.{extra[0]}: unknown key (x, y, value, at)')
+            raise SpecError(f'{where}.{extra[0]}: unknown key ({", ".join(keys)})')
+        for key in ('x_per', 'y_per'):
+            per = p.get(key)
+            if per is not None and (per in names or not isinstance(
+                    spec.base_values.get(per), float) or spec.base_values[per] == 0):
+                raise SpecError(f'{where}.{key}: {per!r} is not a non-zero number of the base '
+                                f'that is held fixed (a varied parameter cannot divide an axis)')
         for key in ('x', 'y'):
             if key in p and p[key] not in names:
                 raise SpecError(f'{where}.{key}: {p[key]!r} is not a varied parameter '
@@ -426,5 +435,6 @@ def _plots(plots: Any, spec: SweepSpec, path: str) -> tuple[PlotSpec, ...]:
         for k in at:
             if k not in names or k in (p['x'], p.get('y')):
                 raise SpecError(f'{where}.at.{k}: not a varied parameter off the plot axes')
-        out.append(PlotSpec(p['x'], p.get('y'), tuple(values), at))
+        out.append(PlotSpec(p['x'], p.get('y'), tuple(values), at, p.get('x_per'),
+                            p.get('y_per')))
     return tuple(out)
