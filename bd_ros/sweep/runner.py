@@ -67,6 +67,20 @@ def run_batch(batch: Batch) -> dict[str, np.ndarray]:
     return compute_batch(problem, index, columns)
 
 
+def _result(future, batch: Batch) -> dict[str, np.ndarray]:
+    """A finished batch's rows; a batch that raised (a bug, a worker without bd_ros, a task
+    Dask gave up on) as a ``RuntimeError`` naming its points."""
+    try:
+        return future.result()
+    except cf.process.BrokenProcessPool:
+        raise
+    except Exception as exc:        # noqa: BLE001 - reported in one line, not a traceback
+        index = batch[1]
+        raise RuntimeError(f'the batch of points {int(index[0])}..{int(index[-1])} failed on '
+                           f'a worker: {type(exc).__name__}: {" ".join(str(exc).split())}'
+                           ) from exc
+
+
 class SerialExecutor:
     """Batches one after another in this process."""
 
@@ -107,7 +121,7 @@ class PoolExecutor:
                 futures = {self._pool.submit(run_batch, b): k for k, b in left.items()}
                 try:
                     for fut in cf.as_completed(futures):
-                        result = fut.result()
+                        result = _result(fut, left[futures[fut]])
                         del left[futures[fut]]
                         breaks = 0
                         yield result
@@ -150,10 +164,10 @@ class DaskExecutor:
 
     def run(self, batches: Sequence[Batch]) -> Iterator[dict[str, np.ndarray]]:
         from distributed import as_completed
-        futures = [self.client.submit(run_batch, b, pure=False, retries=2) for b in batches]
+        futures = {self.client.submit(run_batch, b, pure=False, retries=2): b for b in batches}
         try:
-            for fut in as_completed(futures):
-                yield fut.result()
+            for fut in as_completed(list(futures)):
+                yield _result(fut, futures[fut])
                 fut.release()
         finally:
             self.client.cancel([f for f in futures if not f.done()])
