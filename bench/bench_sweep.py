@@ -35,6 +35,7 @@ from bd_ros.sweep.spec import parse_spec  # noqa: E402
 
 CONFIG = REPO / 'config' / 'bd_ros.yaml'
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
+REPEATS = 2          # alternated runs on 1 and 2 workers
 
 
 def load() -> str:
@@ -102,11 +103,18 @@ def main(argv=None) -> int:
     # 2. Full model: 1 and 2 workers.
     periods = 1000 if q else 3000
     spec = full_spec(16 if q else 24, periods)
-    one = sweep_rate(spec, PoolExecutor(1))
+    # Alternated and repeated, best of each: other processes on a shared machine slow one
+    # run or another, never speed one up.
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(REPEATS):
+        for workers in (1, 2):
+            rates[workers].append(sweep_rate(spec, PoolExecutor(workers)))
+    one, two = max(rates[1]), max(rates[2])
     print(f'full model ({spec.n_points} points of {periods} periods), pool of 1: '
-          f'{one:.2f} points/s [load {load()}]')
-    two = sweep_rate(spec, PoolExecutor(2))
-    print(f'full model, pool of 2: {two:.2f} points/s -> scaling {two / one:.2f}x '
+          f'{one:.2f} points/s (runs: {", ".join(f"{r:.2f}" for r in rates[1])}) '
+          f'[load {load()}]')
+    print(f'full model, pool of 2: {two:.2f} points/s (runs: '
+          f'{", ".join(f"{r:.2f}" for r in rates[2])}) -> scaling {two / one:.2f}x '
           f'[load {load()}]')
 
     # 3. Dask overhead per point, against the local pool (short points: overhead dominates).

@@ -126,8 +126,13 @@ class PoolExecutor:
                         breaks = 0
                         yield result
                 except cf.process.BrokenProcessPool:
-                    # A worker died: this pool is unusable; the batches not yet back go to a
-                    # new one.
+                    # A worker died: this pool is unusable. Batches that finished meanwhile
+                    # are kept; the others go to a new pool.
+                    for fut, k in futures.items():
+                        if (k in left and fut.done() and not fut.cancelled()
+                                and fut.exception() is None):
+                            del left[k]
+                            yield fut.result()
                     breaks += 1
                     self.restarts += 1
                     self._pool.shutdown(wait=False, cancel_futures=True)
