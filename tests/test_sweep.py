@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import psutil
@@ -324,6 +325,8 @@ def _pool_workers(proc: subprocess.Popen) -> list[psutil.Process]:
     return [w for k in kids if 'forkserver' in ' '.join(k.cmdline()) for w in k.children()]
 
 
+DIMENSIONLESS_BASE = {'robot_type': 'spring', 'R1': 1.3, 'R2': 0.7, 'delta': 0.01, 'eps': 0.05,
+                      'alpha': 1.0, 'k': 0.2, 'a': 1.0, 'b': 0.4, 'heading': 0.0}
 FULL_SPEC = """
 base: {dimensionless: {eps: 0.05, delta: 0.01, alpha: 1, R1: 1.3, R2: 0.7, k: 0.2, a: 1, b: 0.4}}
 model: full
@@ -331,13 +334,29 @@ vary:
   eps: {linspace: [0.02, 0.06, %d]}
 duration: %r
 """
-#: Forcing periods per point in the tests that interrupt a sweep: ~0.1 s of work a point, so
-#: that the sweep is still running a second after it has stored its first points.
-RUN_PERIODS = 1500
+#: Seconds of work, on one worker, of the sweeps that the tests interrupt: well past the first
+#: part file (written a second after the first point finishes), however fast the machine.
+INTERRUPTED_WORK_S = 6.0
 
 
-def test_a_killed_pool_worker_does_not_lose_points(tmp_path):
-    spec = write_spec(tmp_path, FULL_SPEC % (16, 2 * math.pi * RUN_PERIODS))
+@pytest.fixture(scope='module')
+def run_periods() -> Callable[[int], int]:
+    """Forcing periods per point for ``n`` points to take about ``INTERRUPTED_WORK_S`` on one
+    worker on this machine, as it is loaded now (measured on a short run)."""
+    from bd_ros.sweep.evaluate import Problem, compute_batch
+    problem = Problem('dimensionless', {**DIMENSIONLESS_BASE}, 'full', 2 * math.pi * 400)
+    compute_batch(problem, np.array([0]), {'eps': np.array([0.04])})      # compiled, warm
+    t0 = time.perf_counter()
+    compute_batch(problem, np.array([0]), {'eps': np.array([0.04])})
+    per_period = (time.perf_counter() - t0) / 400
+
+    def periods(n: int) -> int:
+        return max(200, int(INTERRUPTED_WORK_S / (n * per_period)))
+    return periods
+
+
+def test_a_killed_pool_worker_does_not_lose_points(tmp_path, run_periods):
+    spec = write_spec(tmp_path, FULL_SPEC % (16, 2 * math.pi * run_periods(16)))
     out = tmp_path / 'out'
     proc = start_sweep(spec, '--out', out, '--workers', '2')
     workers = wait_for(lambda: len(_pool_workers(proc)) == 2 and _pool_workers(proc),
@@ -354,9 +373,9 @@ def test_a_killed_pool_worker_does_not_lose_points(tmp_path):
     assert set(t['error']) == {''} and np.all(np.isfinite(t['rotation_rate_error']))
 
 
-def test_a_killed_dask_worker_does_not_lose_points(tmp_path, dask_cluster):
+def test_a_killed_dask_worker_does_not_lose_points(tmp_path, dask_cluster, run_periods):
     cluster, client = dask_cluster
-    spec = write_spec(tmp_path, FULL_SPEC % (16, 2 * math.pi * RUN_PERIODS))
+    spec = write_spec(tmp_path, FULL_SPEC % (16, 2 * math.pi * run_periods(16)))
     out = tmp_path / 'out'
     proc = start_sweep(spec, '--out', out, '--scheduler', cluster.scheduler_address)
     wait_for(lambda: parts(out), what='a first finished point')
@@ -370,8 +389,8 @@ def test_a_killed_dask_worker_does_not_lose_points(tmp_path, dask_cluster):
     assert set(t['error']) == {''}
 
 
-def test_a_killed_sweep_resumed_computes_only_the_missing_points(tmp_path):
-    spec = write_spec(tmp_path, FULL_SPEC % (24, 2 * math.pi * RUN_PERIODS))
+def test_a_killed_sweep_resumed_computes_only_the_missing_points(tmp_path, run_periods):
+    spec = write_spec(tmp_path, FULL_SPEC % (24, 2 * math.pi * run_periods(24)))
     out = tmp_path / 'out'
     proc = start_sweep(spec, '--out', out, '--workers', '1')
     wait_for(lambda: parts(out), what='a first finished point')
