@@ -4,7 +4,8 @@
 :mod:`.evaluate` turns points into the core's terms and computes a batch of them;
 :mod:`.store` keeps finished batches on disk (resumable) and merges them; :mod:`.runner` runs
 the batches serially, on a local process pool or on a Dask cluster; :mod:`.plots` draws the
-maps.
+maps; :mod:`.run` ties them together (:func:`~bd_ros.sweep.run.run_sweep`, what ``bd-sweep``
+does). The vectorized averaged model itself is the core's :mod:`bd_ros.core.maps`.
 """
 from .spec import SpecError, SweepSpec, load_spec, parse_spec
 
