@@ -101,7 +101,7 @@ def main(argv=None) -> int:
           f'vectorized is {vec / inproc:.0f}x faster')
 
     # 2. Full model: 1 and 2 workers.
-    periods = 1000 if q else 3000
+    periods = 5000 if q else 20000     # seconds of work a run: pool start-up a small part
     spec = full_spec(16 if q else 24, periods)
     # Alternated and repeated, best of each: other processes on a shared machine slow one
     # run or another, never speed one up.
