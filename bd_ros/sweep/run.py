@@ -60,7 +60,8 @@ def _versions() -> dict[str, str | None]:
     return out
 
 
-def _units(spec: SweepSpec) -> dict[str, str]:
+def _column_units(spec: SweepSpec) -> dict[str, str]:
+    """Units of the result columns, for sweep.json."""
     si = spec.mode == 'si'
     u = {'heading_rad': 'rad in [0, pi)', 'course_rad': 'rad', 'full_heading_rad': 'rad'}
     for c in result_columns(spec.mode, spec.model):
@@ -133,7 +134,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, executor, progress: bool = True
         'executor': {'kind': executor.name, 'workers': executor.workers,
                      'address': getattr(executor, 'address', None),
                      'pool_restarts': getattr(executor, 'restarts', 0)},
-        'units': _units(spec),
+        'units': _column_units(spec),
         'columns': list(cols),
         'timings': {'started': datetime.datetime.fromtimestamp(started, datetime.timezone.utc)
                     .isoformat(timespec='seconds'),
