@@ -5,7 +5,9 @@ Prints, each against a baseline measured in the same run:
 1. averaged-model points per second, vectorized (one sweep in this process) against one
    ``bd-sim --json`` call per point (a process each, as a shell loop would do it) and against
    ``bd-sim``'s ``main`` called in this process per point (no interpreter start-up);
-2. full-model points per second on a local pool of 1 and of 2 workers (the scaling);
+2. full-model points per second on a local pool of 1 and of 2 workers (the scaling), and the
+   workers' CPU time per point (on a shared machine the wall-clock scaling shows the other
+   load; the CPU time per point shows what the pool itself costs);
 3. Dask's overhead per point: the same sweep on a ``LocalCluster`` of two worker processes
    against the local pool of two, with points so short that the overhead dominates.
 
@@ -35,7 +37,7 @@ from bd_ros.sweep.spec import parse_spec  # noqa: E402
 
 CONFIG = REPO / 'config' / 'bd_ros.yaml'
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
-REPEATS = 2          # alternated runs on 1 and 2 workers
+REPEATS = 2          # alternated runs of the compared set-ups, best of each kept
 
 
 def load() -> str:
@@ -60,6 +62,26 @@ def sweep_rate(spec, executor) -> float:
         r = run_sweep(spec, out, executor, progress=False)
     executor.close()
     return r.computed / r.compute_s
+
+
+class _ForkPool(PoolExecutor):
+    """The local pool with workers forked from this process, so that their CPU time, once
+    they are joined, shows in ``RUSAGE_CHILDREN`` (the forkserver's workers are not ours)."""
+
+    def _new_pool(self):
+        import concurrent.futures as cf
+        import multiprocessing as mp
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context('fork'))
+
+
+def pool_rate_and_cpu(spec, workers: int) -> tuple[float, float]:
+    """Points per second (wall) and worker CPU seconds per point."""
+    import resource
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    rate = sweep_rate(spec, _ForkPool(workers))
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return rate, cpu / spec.n_points
 
 
 def bd_sim_points(values, in_process: bool) -> float:
@@ -106,15 +128,21 @@ def main(argv=None) -> int:
     # Alternated and repeated, best of each: other processes on a shared machine slow one
     # run or another, never speed one up.
     rates: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[float]] = {1: [], 2: []}
     for _ in range(REPEATS):
         for workers in (1, 2):
-            rates[workers].append(sweep_rate(spec, PoolExecutor(workers)))
+            r, c = pool_rate_and_cpu(spec, workers)
+            rates[workers].append(r)
+            cpu[workers].append(c)
     one, two = max(rates[1]), max(rates[2])
+    c1, c2 = min(cpu[1]), min(cpu[2])
     print(f'full model ({spec.n_points} points of {periods} periods), pool of 1: '
-          f'{one:.2f} points/s (runs: {", ".join(f"{r:.2f}" for r in rates[1])}) '
-          f'[load {load()}]')
+          f'{one:.2f} points/s (runs: {", ".join(f"{r:.2f}" for r in rates[1])}), worker CPU '
+          f'{c1 * 1e3:.0f} ms/point [load {load()}]')
     print(f'full model, pool of 2: {two:.2f} points/s (runs: '
-          f'{", ".join(f"{r:.2f}" for r in rates[2])}) -> scaling {two / one:.2f}x '
+          f'{", ".join(f"{r:.2f}" for r in rates[2])}), worker CPU {c2 * 1e3:.0f} ms/point '
+          f'-> scaling {two / one:.2f}x wall; CPU per point 2 workers / 1 worker = '
+          f'{c2 / c1:.2f} (the scaling two idle cores would give: {2 * c1 / c2:.2f}x) '
           f'[load {load()}]')
 
     # 3. Dask overhead per point, against the local pool (short points: overhead dominates).
@@ -124,13 +152,16 @@ def main(argv=None) -> int:
 
     from bd_ros.sweep.runner import DaskExecutor
     spec = full_spec(100 if q else 300, 2)
-    pool = sweep_rate(spec, PoolExecutor(2))
+    pool_rates, dask_rates = [], []
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None, silence_logs=logging.ERROR) as cluster:
-        dask = sweep_rate(spec, DaskExecutor(cluster.scheduler_address))
+        for _ in range(REPEATS):
+            pool_rates.append(sweep_rate(spec, PoolExecutor(2)))
+            dask_rates.append(sweep_rate(spec, DaskExecutor(cluster.scheduler_address)))
+    pool, dask = max(pool_rates), max(dask_rates)
     per_point_ms = (1 / dask - 1 / pool) * 1e3
-    print(f'short points ({spec.n_points} of 2 periods): pool of 2 {pool:.0f} points/s, '
-          f'Dask LocalCluster of 2 {dask:.0f} points/s -> Dask overhead '
+    print(f'short points ({spec.n_points} of 2 periods, best of {REPEATS}): pool of 2 '
+          f'{pool:.0f} points/s, Dask LocalCluster of 2 {dask:.0f} points/s -> Dask overhead '
           f'{per_point_ms:.2f} ms per point [load {load()}]')
     return 0
 
