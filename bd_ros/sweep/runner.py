@@ -7,9 +7,9 @@ to the :class:`~bd_ros.sweep.store.ResultStore` as they arrive; points already s
 computed again.
 
 - :class:`SerialExecutor`: one batch after another in this process.
-- :class:`PoolExecutor`: ``concurrent.futures.ProcessPoolExecutor`` (forkserver); when a worker process
-  dies (killed, out of memory) the pool breaks, and the batches not yet back are resubmitted to
-  a new pool.
+- :class:`PoolExecutor`: ``concurrent.futures.ProcessPoolExecutor`` (forkserver); when a
+  worker process dies (killed, out of memory) the pool breaks, and the batches not yet back
+  are resubmitted to a new pool.
 - :class:`DaskExecutor`: a ``dask.distributed`` client of a running scheduler; the scheduler
   reruns the batches of a worker that died on the others.
 """
@@ -53,10 +53,11 @@ def make_batches(problem: Problem, columns: dict[str, np.ndarray], todo: np.ndar
                  batch_size: int) -> list[Batch]:
     """The batches holding the points ``todo``: points ``[k*size, (k+1)*size)`` make batch
     ``k``, whichever of them are still to do."""
-    todo = np.asarray(todo, dtype=np.int64)
+    todo = np.sort(np.asarray(todo, dtype=np.int64))
+    keys = todo // batch_size
+    groups = np.split(todo, np.flatnonzero(np.diff(keys)) + 1) if todo.size else []
     out = []
-    for k in np.unique(todo // batch_size):
-        idx = todo[(todo // batch_size) == k]
+    for idx in groups:
         out.append((problem, idx, {name: col[idx] for name, col in columns.items()}))
     return out
 
