@@ -26,13 +26,20 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- The mcap and mcap-ros2-support Python libraries are on PyPI only: where rosdep has no key
-       for them, `rosdep install -r` and `pip install mcap mcap-ros2-support`. numba is the optional extra bd_ros[fast] of setup.py, not a
-       dependency: with it the full model's kernels are compiled, without it the same code runs
-       as plain Python. rosdep's python3-numba resolves on Debian, not on Ubuntu noble, so it is
-       not listed here: `pip install numba` (or `pip install -e ".[fast]"` in a checkout). -->
+  <!-- The mcap and mcap-ros2-support Python libraries are on PyPI only: where rosdep has no
+       key for them, `rosdep install -r` and `pip install mcap mcap-ros2-support`. numba is the
+       optional extra bd_ros[fast] of setup.py, not a dependency: with it the full model's
+       kernels are compiled, without it the same code runs as plain Python. rosdep's
+       python3-numba resolves on Debian, not on Ubuntu noble, so it is not listed here:
+       `pip install numba` (or `pip install -e ".[fast]"` in a checkout). -->
   <exec_depend>python3-mcap</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <!-- bd-sweep: Dask runs sweeps on a cluster (python3-dask, python3-distributed on Debian and
+       Ubuntu); pyarrow writes its parquet tables and is on PyPI only where the distribution
+       has no python3-pyarrow: `rosdep install -r` and `pip install pyarrow`. -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
