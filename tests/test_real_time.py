@@ -172,12 +172,16 @@ def test_a_model_that_cannot_keep_up_slows_time_and_says_so(domain, client):
     assert worst <= 1e-5 * travelled + 1e-12, (worst, travelled)
 
 
-def test_the_closed_loop_at_1000x_holds_its_course_records_everything_and_replays(
-        domain, tmp_path):
+def test_the_closed_loop_at_1000x_holds_its_course_records_everything_and_replays(tmp_path):
     """The dynamics node, heading controller and recorder at 1000x: the course goal held
     within 1 degree (measured from the logged poses), the controller's reported control rate
     equal to the updates in its log, every pose the node counts published in the log, and
     replay_node --clock plays the log back with its simulated time."""
+    with domain_id_lease() as domain:   # its own: no other subscriber to the topics
+        closed_loop_at_1000x(domain, tmp_path)
+
+
+def closed_loop_at_1000x(domain: int, tmp_path) -> None:
     run = run_closed_loop(domain, tmp_path / 'loop', 1000.0, measure_wall_s=5.0)
     assert run.achieved_factor == pytest.approx(1000.0, rel=FACTOR_TOLERANCE)
     assert run.course_errors_rad, 'no course measured'

@@ -24,10 +24,8 @@ from typing import Sequence
 from bd_ros import logio
 from bd_ros.cli.common import ArgumentParser
 
-#: Replayed publishers keep at least this many messages, so fast replays lose none: also the
-#: bursts of a log recorded on simulated time, where every message received between two
-#: /clock updates of the recorder has the same log time and is republished at once.
-MIN_REPLAY_DEPTH = 1000
+#: Replayed publishers keep at least this many messages, so fast replays lose none.
+MIN_REPLAY_DEPTH = 100
 #: The last part of each wait that is spun rather than slept, s.
 SPIN_S = 0.0002
 
