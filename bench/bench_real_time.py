@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     p.add_argument('--no-higher', action='store_true',
                    help='do not try factors beyond the given ones')
     p.add_argument('--wall', type=float, default=5.0, help='wall seconds measured per factor')
-    p.add_argument('--settle', type=float, default=200.0,
+    p.add_argument('--settle', type=float, default=600.0,
                    help='simulated seconds from the goal to the measurement')
     p.add_argument('--max-tick-rate', type=float, default=None,
                    help="the dynamics node's max_tick_rate_hz (default: its default)")

@@ -224,7 +224,7 @@ def count_loss(log: dict[str, list], t_start: float, t_end: float) -> tuple[int,
 
 
 def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
-                    course_goal_rad: float = math.radians(60.0), settle_sim_s: float = 200.0,
+                    course_goal_rad: float = math.radians(60.0), settle_sim_s: float = 600.0,
                     measure_wall_s: float = 5.0, measure_sim_s: float = 100.0,
                     dynamics_params: dict | None = None, controller_params: dict | None = None,
                     start_timeout_s: float = 30.0) -> LoopRun:

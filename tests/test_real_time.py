@@ -182,7 +182,11 @@ def test_the_closed_loop_at_1000x_holds_its_course_records_everything_and_replay
 
 
 def closed_loop_at_1000x(domain: int, tmp_path) -> None:
-    run = run_closed_loop(domain, tmp_path / 'loop', 1000.0, measure_wall_s=5.0)
+    # Settling: the course goal within 1 degree after 1000 simulated seconds (some 40 time
+    # constants of the robot; the loop, updated a few times a time constant, settles slower
+    # than at a low factor).
+    run = run_closed_loop(domain, tmp_path / 'loop', 1000.0, settle_sim_s=1000.0,
+                          measure_wall_s=5.0)
     assert run.achieved_factor == pytest.approx(1000.0, rel=FACTOR_TOLERANCE)
     assert run.course_errors_rad, 'no course measured'
     assert math.degrees(run.max_course_error_rad) <= 1.0, run.course_errors_rad
@@ -219,7 +223,10 @@ def closed_loop_at_1000x(domain: int, tmp_path) -> None:
     clocks = [conv.stamp_from_msg(deserialize_message(bytes.fromhex(h), ClockMsg).clock)
               for _, h in got['/clock']]
     assert clocks == sorted(clocks) and len(clocks) > 50
-    assert want[0].log_time_ns - 10**9 <= clocks[0] and clocks[-1] <= reader.end_ns
+    # (It ticks at 200 Hz of wall time: 2.5 s of log time at 500x, at most one tick beyond
+    # either end.)
+    tick_ns = 500 * 10**9 // 200
+    assert want[0].log_time_ns - tick_ns <= clocks[0] and clocks[-1] <= reader.end_ns + tick_ns
     assert clocks[-1] - clocks[0] >= 0.8 * (reader.end_ns - want[0].log_time_ns)
 
 
