@@ -246,9 +246,9 @@ class HeadingControllerNode(Node):
             self._shortfalls_logged.add(wanted)
             self.get_logger().warning(
                 f'control_rate_hz {wanted:g} is not achieved: {achieved:.3g} updates per '
-                f'second of the node clock (its clock steps less often); the loop uses the '
-                f'period it measures, and ~/status and /diagnostics report '
-                f'achieved_control_rate_hz')
+                f'second of the node clock (its clock steps less often, or this process '
+                f'cannot keep up); the loop uses the period it measures, and ~/status and '
+                f'/diagnostics report achieved_control_rate_hz')
 
     def _publish_diagnostics(self, status: dict, now_ns: int) -> None:
         mode = status.get('mode', 'idle')
