@@ -4,8 +4,8 @@ the closed loop at 1000x, its log and its replay. Real processes, real DDS on lo
 Timing here is measured, not assumed: the achieved factor is the slope of the /clock values
 against the times another process received them (its lower envelope, so that the receiver's
 own delays do not count), and the tolerance is the issue's 10 %, which the loaded 2-core machine
-keeps with a wide margin (measured: within 2 % at 100x and 1000x with a load average of 5-9).
-Expected motion comes from the core, run independently of the node.
+keeps with a wide margin (bench/bench_real_time.py prints the factors achieved). Expected
+motion comes from the core, run independently of the node.
 """
 from __future__ import annotations
 
