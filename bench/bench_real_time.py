@@ -4,10 +4,12 @@ For each real-time factor (default 10, 100, 1000, 10000, then 2, 5 x 10^k up fro
 that held, below any that failed, until one fails: the highest that holds) the
 dynamics node (``config/bd_ros.yaml``: the averaged model, ``update_rate_hz`` 50, owning
 ``/clock``), the heading controller (``use_sim_time``) and the recorder run as separate
-processes, with a course goal of 60 degrees (:func:`closed_loop.run_closed_loop`). After
-``--settle`` simulated seconds it measures, over at least ``--wall`` wall seconds:
+processes, with a course goal of 60 degrees (:func:`closed_loop.run_closed_loop`). Once it has
+settled it measures, over at least ``--wall`` wall seconds:
 
 * the achieved factor: ``/clock`` against the wall clock, as received by another process;
+* the settling time: simulated seconds from the goal to the controller's first "settled" status
+  (the measurement starts then, and at least ``--settle`` simulated seconds after the goal);
 * the course error: the direction of travel over 40 simulated seconds, from the logged poses,
   against the goal (the largest over the window);
 * the controller's updates per simulated second (its status messages in the log) and the rate it
@@ -54,13 +56,13 @@ def holds(run) -> bool:
             and run.published > 0 and run.recorded == run.published)
 
 
-HEADER = ('factor', 'achieved', 'course err deg', 'updates/sim s', 'reported Hz',
+HEADER = ('factor', 'achieved', 'settle s', 'course err deg', 'updates/sim s', 'reported Hz',
           'stamp dt s', 'recorded/published', 'CPU % dyn/ctrl/rec', 'load', 'holds')
 
 
 def row(run) -> tuple[str, ...]:
     cpu = run.cpu_percent
-    return (f'{run.factor:g}', f'{run.achieved_factor:.4g}',
+    return (f'{run.factor:g}', f'{run.achieved_factor:.4g}', f'{run.settle_s:.0f}',
             f'{math.degrees(run.max_course_error_rad):.3f}',
             f'{run.control_updates_per_sim_s:.3g}', f'{run.reported_control_rate_hz:.3g}',
             f'{run.stamp_interval_s:.3g}', f'{run.recorded}/{run.published}',
@@ -70,7 +72,7 @@ def row(run) -> tuple[str, ...]:
 
 
 def print_row(cells) -> None:
-    widths = (8, 10, 14, 13, 11, 10, 18, 18, 14, 5)
+    widths = (8, 10, 8, 14, 13, 11, 10, 18, 18, 14, 5)
     print('  '.join(str(c).ljust(w) for c, w in zip(cells, widths)), flush=True)
 
 
@@ -80,8 +82,9 @@ def main(argv=None) -> int:
     p.add_argument('--no-higher', action='store_true',
                    help='do not try factors beyond the given ones')
     p.add_argument('--wall', type=float, default=5.0, help='wall seconds measured per factor')
-    p.add_argument('--settle', type=float, default=600.0,
-                   help='simulated seconds from the goal to the measurement')
+    p.add_argument('--settle', type=float, default=200.0,
+                   help='simulated seconds from the goal to the measurement at least (and '
+                        'until the controller says settled)')
     p.add_argument('--max-tick-rate', type=float, default=None,
                    help="the dynamics node's max_tick_rate_hz (default: its default)")
     args = p.parse_args(argv)

@@ -2,8 +2,9 @@
 
 :func:`run_closed_loop` starts the recorder, the dynamics node (``config/bd_ros.yaml``, owning
 ``/clock`` at a real-time factor) and the heading controller (``use_sim_time``) as separate
-processes, sends one course goal, lets it settle, measures for a while and stops them. What it
-returns (:class:`LoopRun`) is measured outside the nodes:
+processes, sends one course goal, lets it settle (at least a given simulated time, and until
+the controller's status says ``settled``), measures for a while and stops them. What it returns
+(:class:`LoopRun`) is measured outside the nodes:
 
 * the achieved real-time factor: ``/clock`` values against the wall-clock times a probe in this
   process received them (a least-squares slope over the measurement window);
@@ -43,6 +44,7 @@ class LoopRun:
     factor: float                       # real_time_factor asked
     achieved_factor: float              # /clock against the wall clock
     sim_window_s: tuple[float, float]   # simulated times of the measurement window
+    settle_s: float                     # simulated s from the goal to settled (NaN: never)
     wall_window_s: float
     course_errors_rad: list[float]      # one per pose in the window with a full course window
     control_updates_per_sim_s: float    # status messages per simulated second in the window
@@ -90,6 +92,9 @@ class _Probe:
         self.node = rclpy.create_node('closed_loop_probe', context=self.context)
         self.clock: list[tuple[float, float]] = []      # (wall s, simulated s)
         self.status: dict | None = None
+        self.wanted: float | None = None        # the course goal sent
+        self.taken_at: float | None = None      # status stamp (s) first showing it
+        self.settled_at: float | None = None    # ... and first settled (see _on_status)
         self.node.create_subscription(
             Clock, '/clock', self._on_clock,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
@@ -110,7 +115,18 @@ class _Probe:
 
     def _on_status(self, msg):
         with contextlib.suppress(ValueError):
-            self.status = json.loads(msg.data)
+            status = self.status = json.loads(msg.data)
+            goal = status.get('goal') or {}
+            if (self.wanted is None or goal.get('kind') != 'course'
+                    or abs(goal.get('rad', 1e9) - self.wanted) > 1e-9):
+                return
+            if self.taken_at is None:
+                self.taken_at = status.get('stamp_s')
+            # Settled: the course it measures and the heading it steers to, both within 1 deg
+            # (the course alone can pass through the goal while the robot still turns).
+            if (self.settled_at is None and status.get('settled')
+                    and abs(status.get('heading_error_rad') or 1.0) < math.radians(1.0)):
+                self.settled_at = status.get('stamp_s')
 
     @property
     def sim_now(self) -> float:
@@ -118,9 +134,10 @@ class _Probe:
 
     def send_course_goal(self, course_rad: float, timeout: float) -> None:
         """Publish the goal until the controller's status shows it."""
+        self.wanted, self.taken_at, self.settled_at = course_rad, None, None
+
         def taken():
-            goal = (self.status or {}).get('goal') or {}
-            if goal.get('kind') == 'course' and abs(goal.get('rad', 1e9) - course_rad) < 1e-9:
+            if self.taken_at is not None:
                 return True
             self.goal_pub.publish(self._float(data=course_rad))
             return False
@@ -224,15 +241,16 @@ def count_loss(log: dict[str, list], t_start: float, t_end: float) -> tuple[int,
 
 
 def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
-                    course_goal_rad: float = math.radians(60.0), settle_sim_s: float = 600.0,
+                    course_goal_rad: float = math.radians(60.0), settle_sim_s: float = 200.0,
                     measure_wall_s: float = 5.0, measure_sim_s: float = 100.0,
                     dynamics_params: dict | None = None, controller_params: dict | None = None,
-                    start_timeout_s: float = 30.0) -> LoopRun:
+                    start_timeout_s: float = 30.0, settle_wall_s: float = 60.0) -> LoopRun:
     """Run the closed loop at ``factor`` and measure it (see the module docstring).
 
-    The goal is sent once the nodes are up; the measurement window starts ``settle_sim_s``
-    simulated seconds later and lasts at least ``measure_wall_s`` wall seconds and
-    ``measure_sim_s`` simulated seconds.
+    The goal is sent once the nodes are up; the measurement window starts when the controller
+    has said ``settled`` and at least ``settle_sim_s`` simulated seconds have passed (or when
+    ``settle_wall_s`` wall seconds have passed, settled or not) and lasts at least
+    ``measure_wall_s`` wall seconds and ``measure_sim_s`` simulated seconds.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -264,10 +282,14 @@ def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
             return probe.clock and probe.goal_pub.get_subscription_count() > 0
         wait_for(up, start_timeout_s, what='the nodes to start')
         probe.send_course_goal(course_goal_rad, start_timeout_s)
-        t_goal = probe.sim_now
+        t_goal = probe.taken_at
         wall_limit = 60.0 + 5 * (settle_sim_s + measure_sim_s) / factor
         wait_for(lambda: probe.sim_now >= t_goal + settle_sim_s, wall_limit,
                  what=f'{settle_sim_s:g} simulated seconds')
+        settle_deadline = time.monotonic() + settle_wall_s
+        wait_for(lambda: probe.settled_at is not None or time.monotonic() > settle_deadline,
+                 settle_wall_s + 5, what='the controller to settle')
+        settle_s = math.nan if probe.settled_at is None else probe.settled_at - t_goal
         pids = {name: p.popen.pid for name, p in procs.items()}
         cpu0 = {name: _cpu_seconds(pid) for name, pid in pids.items()}
         wall_a, sim_a = time.monotonic(), probe.sim_now
@@ -297,7 +319,7 @@ def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
     stamps = [t for t, _, _ in log['pose'] if sim_a <= t <= sim_b]
     published, recorded = count_loss(log, sim_a, sim_b)
     return LoopRun(
-        factor=factor, achieved_factor=achieved, sim_window_s=(sim_a, sim_b),
+        factor=factor, achieved_factor=achieved, sim_window_s=(sim_a, sim_b), settle_s=settle_s,
         wall_window_s=wall_b - wall_a,
         course_errors_rad=course_errors(log['pose'], course_goal_rad, sim_a, sim_b),
         control_updates_per_sim_s=len(statuses) / (sim_b - sim_a),
