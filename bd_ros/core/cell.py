@@ -1,0 +1,423 @@
+"""A fluid cell: several robots of different build in one oscillating fluid, one forcing for all.
+
+The forcing is the fluid's (physics.md section 6): every robot feels the same elliptic
+``g = (-a sin wt, b cos wt)`` at the same phase. What differs is the build of each robot
+(radii, rest length, excess mass, spring, rod amplitude) and its pose. A command
+``(a, b, stiffness)`` gives spring robot ``i`` the stiffness ``stiffness_scale_i * stiffness``;
+a rod robot keeps its own length oscillation (``rod_amplitude_m`` of its build).
+
+The averaged models are vectorized over robots: when the forcing changes, the coefficients of
+the rotation rate and of the velocity along ``sigma`` (trigonometric polynomials of degree <= 2
+in the heading, as in :class:`~bd_ros.core.averaged.MeanRates`) are computed for all robots at
+once from their closed forms (docs/cell.md section 1), and a step is classical RK4 on arrays
+with each robot's own sub-step count (the one :class:`~bd_ros.core.simulator.Simulator` would
+use), so a robot of a cell moves exactly as that robot alone. The full model runs each robot
+through the compiled kernels of :mod:`bd_ros.core.full`.
+
+Dilute cells only: no hydrodynamic interaction or contact between robots is modelled;
+:meth:`Cell.close_pairs` finds the pairs for which that assumption fails.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .angles import wrap_angle
+from .averaged import VARIANTS, MeanRates, motion_regime
+from .forcing import Forcing
+from .full import FullModel
+from .params import G_SCALE, RobotParams, finite_number
+from .simulator import MODELS, Prediction
+
+__all__ = ['CellRobot', 'Cell', 'rate_coefficients']
+
+#: Largest heading change [rad] of one RK4 sub-step, as in MeanRates.step.
+_MAX_TURN = 0.01
+
+
+@dataclass(frozen=True)
+class CellRobot:
+    """One robot of a cell.
+
+    Attributes
+    ----------
+    name : str
+        Its name in the cell (unique).
+    build : RobotParams
+        Its physical build. ``build.stiffness_n_m`` is not used: the spring's stiffness is
+        ``stiffness_scale`` times the cell's commanded stiffness. ``viscosity_pa_s`` and
+        ``omega_rad_s`` must equal those of every other robot of the cell (one fluid).
+    stiffness_scale : float
+        Its spring's stiffness relative to the commanded one (``>= 0``; spring robots).
+    initial_pose : tuple (x_m, y_m, heading_rad)
+        Where it starts and returns to on :meth:`Cell.reset`.
+    """
+
+    name: str
+    build: RobotParams = RobotParams()
+    stiffness_scale: float = 1.0
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f'robot name must be a non-empty string, got {self.name!r}')
+        s = finite_number(f'robot {self.name}: stiffness_scale', self.stiffness_scale)
+        if s < 0:
+            raise ValueError(f'robot {self.name}: stiffness_scale must be >= 0, got {s!r}')
+        if len(self.initial_pose) != 3:
+            raise ValueError(f'robot {self.name}: initial_pose must be (x_m, y_m, heading_rad)')
+        for what, v in zip(('x', 'y', 'heading'), self.initial_pose):
+            finite_number(f'robot {self.name}: initial {what}', v)
+
+
+def rate_coefficients(kind_spring: np.ndarray, eps: np.ndarray, gamma: np.ndarray,
+                      mu: np.ndarray, K: np.ndarray, a: float, b: float,
+                      variant: str = 'averaged') -> tuple[np.ndarray, np.ndarray]:
+    """Trigonometric coefficients of the averaged rates under the elliptic forcing.
+
+    For each robot, ``dphi/dt`` and the velocity along ``sigma`` are
+    ``c0 + a1 cos phi + b1 sin phi + a2 cos 2phi + b2 sin 2phi`` (dimensionless time); the
+    closed forms are docs/cell.md section 1 (physics.md sections 3 and 4).
+
+    Parameters
+    ----------
+    kind_spring : ndarray of bool, shape (n,)
+        True for a spring robot, False for a rod (``lt = sin t``).
+    eps, gamma, mu, K : ndarray, shape (n,)
+        The robots' groups (``K`` is ignored for rods).
+    a, b : float
+        Forcing amplitudes (dimensionless, ``g = (-a sin t, b cos t)``).
+    variant : {'averaged', 'printed'}
+
+    Returns
+    -------
+    rotation, velocity : ndarray, shape (n, 5)
+        Columns ``[c0, a1, b1, a2, b2]`` of ``dphi/dt`` and of ``v . sigma``.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+    n = kind_spring.shape[0]
+    G = 0.5 * a * b                                   # <g1^tau g2>
+    # U = u0 + u1 sin phi + u2 sin 2phi (docs/cell.md sec. 1).
+    spring_den = 2.0 * (1.0 + K * K)
+    u0 = np.where(kind_spring, -gamma * a * b / spring_den, 0.0)
+    u1 = np.where(kind_spring, 0.0, 0.5 * a)
+    u2 = np.where(kind_spring, gamma * K * (a * a - b * b) / (2.0 * spring_den), 0.0)
+    e2 = eps * eps
+    rot = np.zeros((n, 5))
+    vel = np.zeros((n, 5))
+    sign = 1.0 if variant == 'averaged' else -1.0
+    rot[:, 0] = e2 * gamma * (u0 + sign * gamma * G)
+    rot[:, 2] = e2 * gamma * u1
+    rot[:, 4] = e2 * gamma * u2
+    if variant == 'averaged':                         # -(eps^2 mu / 2)(3U + gamma G)
+        vel[:, 0] = -0.5 * e2 * mu * (3.0 * u0 + gamma * G)
+        vel[:, 2] = -1.5 * e2 * mu * u1
+        vel[:, 4] = -1.5 * e2 * mu * u2
+    else:                                             # -eps^2 mu U (eq. X-phi-final)
+        vel[:, 0] = -e2 * mu * u0
+        vel[:, 2] = -e2 * mu * u1
+        vel[:, 4] = -e2 * mu * u2
+    return rot, vel
+
+
+def _trig(c: np.ndarray, cs, sn, c2, s2):
+    """``c0 + a1 cos + b1 sin + a2 cos2 + b2 sin2`` per robot (columns of ``c``)."""
+    return c[:, 0] + c[:, 1] * cs + c[:, 2] * sn + c[:, 3] * c2 + c[:, 4] * s2
+
+
+class Cell:
+    """Robots of different build in one fluid, under one forcing, advanced in SI time.
+
+    Parameters
+    ----------
+    robots : sequence of CellRobot
+        At least one; unique names; one fluid (equal ``viscosity_pa_s`` and ``omega_rad_s``).
+    model : {'averaged', 'printed', 'full'}
+    forcing : tuple (a, b, stiffness)
+        ``a``, ``b`` in m/s^2; the commanded stiffness [N/m] (``None``: the first robot's
+        ``build.stiffness_n_m``).
+
+    Raises ``ValueError`` naming the robot and the value at fault. The state is kept in arrays
+    of shape ``(n,)``, in the order of ``robots``.
+    """
+
+    def __init__(self, robots: Sequence[CellRobot], model: str = 'averaged',
+                 forcing: tuple[float, float, float | None] = (0.0, 0.0, None)):
+        robots = tuple(robots)
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+        if not robots:
+            raise ValueError('a cell needs at least one robot')
+        names = [r.name for r in robots]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f'robot name {name!r} appears twice')
+        first = robots[0].build
+        for r in robots[1:]:
+            for field in ('viscosity_pa_s', 'omega_rad_s'):
+                if getattr(r.build, field) != getattr(first, field):
+                    raise ValueError(
+                        f'robot {r.name}: {field} = {getattr(r.build, field)!r} differs from '
+                        f'robot {robots[0].name}\'s {getattr(first, field)!r} (one fluid)')
+        self.robots, self.model, self.names = robots, model, tuple(names)
+        self.n = len(robots)
+        self.omega_rad_s = float(first.omega_rad_s)
+        self._groups()
+        self.tau = 0.0
+        self._x = np.zeros(self.n)
+        self._y = np.zeros(self.n)
+        self._phi = np.zeros(self.n)
+        self._steppers: list | None = None
+        self._predictions: list[Prediction] | None = None
+        self.set_poses(self.initial_poses)
+        a, b, k = forcing
+        self.set_forcing(a, b, first.stiffness_n_m if k is None else k)
+
+    # ------------------------------------------------------------------ construction
+    def _groups(self) -> None:
+        """The robots' scales and the paper's groups that do not depend on the command
+        (RobotParams.dimensionless, as arrays)."""
+        b = [r.build for r in self.robots]
+        col = lambda f: np.array([getattr(x, f) for x in b], dtype=float)   # noqa: E731
+        self.is_spring = np.array([x.robot_type == 'spring' for x in b])
+        self.rest_length_m = col('rest_length_m')
+        self.stiffness_scale = np.array([r.stiffness_scale for r in self.robots], dtype=float)
+        self.initial_poses = np.array([r.initial_pose for r in self.robots], dtype=float)
+        r1, r2 = col('radius1_m'), col('radius2_m')
+        eta, L, om = col('viscosity_pa_s'), self.rest_length_m, self.omega_rad_s
+        R = 0.5 * (r1 + r2)
+        R1 = r1 / R
+        R2 = 2.0 - R1
+        self._R1, self._R2 = R1, R2
+        kappa = R1 * R2
+        delta = 3.0 * R / (4.0 * L)
+        m = col('excess_mass_kg') * G_SCALE / (6 * math.pi * eta * R * L * om)
+        eps = np.where(self.is_spring, m, col('rod_amplitude_m') / L)
+        alpha = np.where(self.is_spring, 1.0, m / np.where(eps == 0, 1.0, eps))
+        self._eps, self._kappa = eps, kappa
+        self._gamma = 2.0 * alpha / kappa
+        self._mu = delta * alpha * (R1 - R2)
+        self._stiffness_unit = 6 * math.pi * eta * R * om       # k* = stiffness / this
+        self.velocity_scale_m_s = L * om
+
+    # ------------------------------------------------------------------ commands
+    def check_forcing(self, a: float, b: float, stiffness: float) -> None:
+        """Raise ``ValueError`` naming the bad value unless the command can be applied."""
+        finite_number('forcing a', a)
+        finite_number('forcing b', b)
+        finite_number('forcing stiffness', stiffness)
+        if stiffness < 0:
+            raise ValueError(f'stiffness must be >= 0 N/m, got {stiffness!r}')
+
+    def set_forcing(self, a: float, b: float, stiffness: float) -> None:
+        """Apply a command (checked first: a bad one raises and changes nothing)."""
+        self.check_forcing(a, b, stiffness)
+        self.forcing_command = (float(a), float(b), float(stiffness))
+        self.forcing = Forcing.elliptic(a, b)
+        self.spring_stiffness_n_m = self.stiffness_scale * float(stiffness)
+        self._K = 2.0 * (self.spring_stiffness_n_m / self._stiffness_unit) / self._kappa
+        variant = 'printed' if self.model == 'printed' else 'averaged'
+        a_d, b_d = float(a) / G_SCALE, float(b) / G_SCALE
+        self._w, self._v = rate_coefficients(self.is_spring, self._eps, self._gamma, self._mu,
+                                             self._K, a_d, b_d, variant)
+        for c in (self._w, self._v):        # as MeanRates: round-off residues are zero
+            scale = np.abs(c).max(axis=1, keepdims=True)
+            c[np.abs(c) < 1e-15 * np.maximum(scale, 1e-300)] = 0.0
+        self._rate_bound = np.abs(self._w).sum(axis=1)
+        self._slope_bound = np.abs(self._w[:, 1:3]).sum(axis=1) + 2 * np.abs(
+            self._w[:, 3:5]).sum(axis=1)
+        self._moving = np.any(self._w != 0, axis=1) | np.any(self._v != 0, axis=1)
+        self._predictions = None
+        if self.model == 'full':
+            states = None if self._steppers is None else [s.y for s in self._steppers]
+            self._full = [FullModel(self.dimensionless(i), self.forcing) for i in range(self.n)]
+            if states is None:
+                states = [m.initial_state(x, y, p) for m, x, y, p
+                          in zip(self._full, self._x, self._y, self._phi)]
+            self._steppers = [m.integrator(s, self.tau) for m, s in zip(self._full, states)]
+
+    def dimensionless(self, i: int):
+        """Robot ``i``'s :class:`~bd_ros.core.params.Dimensionless` under the current command."""
+        r = self.robots[i].build
+        if r.robot_type == 'spring':
+            return r.dimensionless(stiffness_n_m=float(self.spring_stiffness_n_m[i]))
+        return r.dimensionless()
+
+    def set_poses(self, poses) -> None:
+        """Place every robot: ``poses`` of shape ``(n, 3)`` rows ``(x_m, y_m, heading_rad)``
+        (the full model restarts each at rest length there)."""
+        poses = np.array(poses, dtype=float)
+        if poses.shape != (self.n, 3):
+            raise ValueError(f'poses must have shape ({self.n}, 3), got {poses.shape}')
+        if not np.all(np.isfinite(poses)):
+            i = int(np.nonzero(~np.all(np.isfinite(poses), axis=1))[0][0])
+            raise ValueError(f'robot {self.names[i]}: pose must be finite, got '
+                             f'{tuple(poses[i])}')
+        self._x = poses[:, 0] / self.rest_length_m
+        self._y = poses[:, 1] / self.rest_length_m
+        self._phi = wrap_angle(poses[:, 2])
+        if self._steppers is not None:
+            for i in range(self.n):
+                self._restart_full(i)
+
+    def set_pose(self, i: int, x_m: float, y_m: float, heading_rad: float) -> None:
+        """Place robot ``i`` (the full model restarts it at rest length there)."""
+        for what, v in (('x', x_m), ('y', y_m), ('heading', heading_rad)):
+            finite_number(f'robot {self.names[i]}: pose {what}', v)
+        self._x[i] = x_m / self.rest_length_m[i]
+        self._y[i] = y_m / self.rest_length_m[i]
+        self._phi[i] = wrap_angle(heading_rad)
+        if self._steppers is not None:
+            self._restart_full(i)
+
+    def _restart_full(self, i: int) -> None:
+        m = self._full[i]
+        self._steppers[i] = m.integrator(
+            m.initial_state(self._x[i], self._y[i], self._phi[i]), self.tau)
+
+    def reset(self) -> None:
+        """Every robot back to its initial pose (the forcing is the caller's)."""
+        self.set_poses(self.initial_poses)
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, dt_s: float) -> None:
+        """Advance every robot by ``dt_s`` simulated seconds (``>= 0``)."""
+        if not dt_s > 0.0:
+            if dt_s == 0.0:
+                return
+            raise ValueError(f'dt_s must be >= 0, got {dt_s!r}')
+        dtau = dt_s * self.omega_rad_s
+        if self.model == 'full':
+            for i, s in enumerate(self._steppers):
+                s.advance_to(self.tau + dtau)
+                self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
+        else:
+            self._rk4(dtau)
+        self.tau += dtau
+
+    def _rhs(self, phi):
+        cs, sn = np.cos(phi), np.sin(phi)
+        c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+        vs = _trig(self._v, cs, sn, c2, s2)
+        return -vs * sn, vs * cs, _trig(self._w, cs, sn, c2, s2)
+
+    def _rk4(self, dtau: float) -> None:
+        """RK4 with robot ``i`` taking ``n_i`` equal sub-steps, the count MeanRates.step uses
+        (heading change <= 0.01 rad per sub-step)."""
+        n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound, self._slope_bound)
+                                  / _MAX_TURN))
+        n = np.where(self._moving, n, 0)
+        n_max = int(n.max())
+        if n_max == 0:
+            return
+        h_all = dtau / np.maximum(n, 1)
+        uniform = bool(n.min() == n_max)
+        x, y, phi = self._x, self._y, self._phi
+        for k in range(n_max):
+            # A robot whose sub-steps are done takes steps of zero length (exactly no change).
+            h = h_all if uniform else np.where(n > k, h_all, 0.0)
+            k1 = self._rhs(phi)
+            k2 = self._rhs(phi + 0.5 * h * k1[2])
+            k3 = self._rhs(phi + 0.5 * h * k2[2])
+            k4 = self._rhs(phi + h * k3[2])
+            x = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            y = y + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            phi = phi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        self._x, self._y, self._phi = x, y, phi
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def time_s(self) -> float:
+        return self.tau / self.omega_rad_s
+
+    @property
+    def poses(self) -> np.ndarray:
+        """Shape ``(n, 3)``: ``x_m, y_m`` of each centre of reaction and the heading in
+        ``(-pi, pi]``."""
+        L = self.rest_length_m
+        return np.column_stack([self._x * L, self._y * L, wrap_angle(self._phi)])
+
+    def _rates_dimless(self):
+        if self.model == 'full':
+            r = np.array([m.rates(self.tau, s.y)[:3] for m, s in zip(self._full,
+                                                                      self._steppers)])
+            return r[:, 0], r[:, 1], r[:, 2]
+        return self._rhs(self._phi)
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Shape ``(n, 3)``: world-frame ``vx_m_s, vy_m_s, yaw_rate_rad_s`` (mean rates of the
+        averaged models, instantaneous ones of the full model)."""
+        vx, vy, w = self._rates_dimless()
+        V = self.velocity_scale_m_s
+        return np.column_stack([vx * V, vy * V, w * self.omega_rad_s])
+
+    @property
+    def body_twists(self) -> np.ndarray:
+        """Shape ``(n, 3)``: ``v_axis, v_sigma, yaw_rate`` in each robot's base_link."""
+        v = self.velocities
+        c, s = np.cos(self._phi), np.sin(self._phi)
+        return np.column_stack([v[:, 0] * c + v[:, 1] * s, -v[:, 0] * s + v[:, 1] * c,
+                                v[:, 2]])
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        """Shape ``(n,)``: current distance between each robot's sphere centres."""
+        L = self.rest_length_m
+        if self.model != 'full':
+            return L.copy()
+        out = np.empty(self.n)
+        lt = float(self.forcing.lt_value(self.tau))
+        for i, s in enumerate(self._steppers):
+            if self.is_spring[i]:
+                out[i] = s.y[3] * L[i]
+            else:
+                out[i] = (1.0 + self._eps[i] * lt) * L[i]
+        return out
+
+    def sphere_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions [m] of spheres 1 and 2 (eq. notations), each shape ``(n, 2)``."""
+        p = self.poses
+        l = self.lengths_m
+        n = np.column_stack([np.cos(p[:, 2]), np.sin(p[:, 2])])
+        c = p[:, :2]
+        return (c + (self._R2 / 2 * l)[:, None] * n, c - (self._R1 / 2 * l)[:, None] * n)
+
+    def predictions(self) -> list[Prediction]:
+        """Per robot: regime, rectilinear states (SI) and validity problems for the current
+        forcing (computed once per command)."""
+        if self._predictions is None:
+            out = []
+            variant = 'printed' if self.model == 'printed' else 'averaged'
+            for i in range(self.n):
+                p = self.dimensionless(i)
+                rates = MeanRates(p, self.forcing, variant)
+                states = tuple(s.in_si(self.velocity_scale_m_s[i], 1.0 / self.omega_rad_s)
+                               for s in rates.rectilinear_states())
+                out.append(Prediction(motion_regime(rates, states), states,
+                                      tuple(p.validity_problems(self.forcing.g_max))))
+            self._predictions = out
+        return self._predictions
+
+    def close_pairs(self) -> list[tuple[int, int, float]]:
+        """Pairs ``(i, j, distance_m)``, ``i < j``, whose centres of reaction are closer than
+        the larger of their rest lengths: there the dilute-cell assumption (no interaction)
+        fails. Sorted by distance."""
+        if self.n < 2:
+            return []
+        xy = self.poses[:, :2]
+        L = self.rest_length_m
+        pairs = cKDTree(xy).query_pairs(float(L.max()), output_type='ndarray')
+        if pairs.size == 0:
+            return []
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = np.hypot(*(xy[i] - xy[j]).T)
+        keep = d < np.maximum(L[i], L[j])
+        i, j, d = np.minimum(i, j)[keep], np.maximum(i, j)[keep], d[keep]
+        order = np.argsort(d, kind='stable')
+        return [(int(i[k]), int(j[k]), float(d[k])) for k in order]
