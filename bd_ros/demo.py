@@ -36,8 +36,8 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from bd_ros.cli.common import ArgumentParser
 from bd_ros.config import load_params_file, robot_from_values
-from bd_ros.conversions import (InputError, forcing_from_msg, pose_from_pose_stamped,
-                                pose_stamped, stamp_to_s)
+from bd_ros.conversions import (InputError, forcing_from_msg, pose_stamped_from_msg,
+                                pose_stamped_to_msg, stamp_from_msg)
 from bd_ros.core.angles import angle_difference
 from bd_ros.core.simulator import Simulator
 
@@ -222,10 +222,10 @@ class DemoClient:
     # ---- what the nodes publish
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            x, y, _ = pose_from_pose_stamped(msg)
+            x, y, _ = pose_stamped_from_msg(msg)
         except InputError:
             return
-        self.samples.append((stamp_to_s(msg.header.stamp), x, y))
+        self.samples.append((stamp_from_msg(msg.header.stamp) * 1e-9, x, y))
 
     def _on_forcing(self, msg: Float64MultiArray) -> None:
         try:
@@ -284,7 +284,7 @@ class DemoClient:
 
     def send_goal_point(self, x_m: float, y_m: float, frame_id: str) -> None:
         """Send a goal pose at ``(x_m, y_m)`` in ``frame_id`` until the controller shows it."""
-        msg = pose_stamped((x_m, y_m, 0.0), 0, frame_id)
+        msg = pose_stamped_to_msg((x_m, y_m, 0.0), 0, frame_id)
         self._send_until_taken(lambda: self._goal_pub.publish(msg),
                                lambda g: g.get('kind') == 'pose'
                                and abs(g.get('x_m', math.nan) - x_m) < 1e-12,
