@@ -13,7 +13,9 @@ No rclpy here: this module is plain Python, like the core.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
@@ -23,6 +25,7 @@ __all__ = [
     'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'RECORDER_PARAMS',
     'NODE_SCHEMAS',
     'defaults', 'validate_values', 'read_yaml', 'load_params_file', 'robot_from_values',
+    'CELL_ROBOT_FIELDS', 'check_robot_names', 'cell_robot_params', 'cell_params',
 ]
 
 
@@ -170,7 +173,62 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('forcing_timeout_s', 0.0,
        '0 = a command holds forever; otherwise zero forcing after this long without one', 's',
        0.0, 1e9),
+    ParamSpec('robots', list, (),
+              'a fluid cell: names of the robots sharing the one forcing, each built by the '
+              'nested parameters NAME.radius1_m etc. (defaults: the top-level values); the '
+              'forcing\'s third value is then the stiffness (spring i gets NAME.stiffness_scale '
+              'times it); empty: one robot', read_only=True),
+    ParamSpec('robot_topics', bool, True,
+              'cell: per-robot NAME/pose, NAME/twist, NAME/odom, NAME/initialpose and one '
+              'diagnostics status per robot; false (large cells): the poses topic and the '
+              'cell status only', read_only=True),
 )
+
+#: A robot name of a cell: one ROS name token (it becomes a sub-namespace of the node).
+ROBOT_NAME_PATTERN = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
+#: The nested parameters of each robot of a cell (``NAME.field``): its build and start pose.
+CELL_ROBOT_FIELDS = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
+                     'stiffness_scale', 'rod_amplitude_m', 'initial_x_m', 'initial_y_m',
+                     'initial_heading_rad')
+_STIFFNESS_SCALE = _f('stiffness_scale', 1.0,
+                      'the spring\'s stiffness relative to the commanded one (spring robot)',
+                      '', 0.0, 1e6)
+
+
+def check_robot_names(names: Iterable[str]) -> list[str]:
+    """The robot names of a cell, or ``ValueError`` naming the first that is not a ROS name
+    token or appears twice."""
+    out: list[str] = []
+    for name in names:
+        if not isinstance(name, str) or not ROBOT_NAME_PATTERN.fullmatch(name) \
+                or '__' in name:
+            raise ValueError(f'robots: {name!r} is not a valid robot name (a letter, then '
+                             f'letters, digits or single underscores)')
+        if name in out:
+            raise ValueError(f'robots: {name!r} appears twice')
+        out.append(name)
+    return out
+
+
+def cell_robot_params(name: str, values: Mapping[str, Any]) -> tuple[ParamSpec, ...]:
+    """The nested parameters ``name.field`` of one robot of a cell, with the type, units and
+    range of the top-level parameter of that field and its value in ``values`` as default
+    (``stiffness_scale``: 1)."""
+    specs = {p.name: p for p in DYNAMICS_PARAMS}
+    specs['stiffness_scale'] = _STIFFNESS_SCALE
+    out = []
+    for field in CELL_ROBOT_FIELDS:
+        spec = specs[field]
+        default = spec.default if field == 'stiffness_scale' else values[field]
+        out.append(dataclasses.replace(spec, name=f'{name}.{field}', default=default,
+                                       description=f'robot {name}: {spec.description}'))
+    return tuple(out)
+
+
+def cell_params(values: Mapping[str, Any]) -> tuple[ParamSpec, ...]:
+    """The nested parameters of every robot in ``values['robots']`` (empty: none)."""
+    return tuple(spec for name in check_robot_names(values.get('robots', ()))
+                 for spec in cell_robot_params(name, values))
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('max_amplitude_m_s2', 300.0, 'bound on |a| and |b| of commanded forcings', 'm/s^2',
@@ -299,7 +357,7 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
                 params = section['ros__parameters'] or {}
                 if not isinstance(params, dict):
                     raise ValueError(f'{path}: {k}.ros__parameters must be a mapping')
-                merged.update(params)
+                merged.update(_flatten(params))
                 matched = True
     if not matched:
         raise ValueError(f'{path}: no section for {node_name} (nor /**)')
@@ -307,7 +365,40 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
     known = {p.name for p in schema}
     # Parameters a node does not declare (e.g. use_sim_time) are not ours to validate.
     ours = {k: v for k, v in merged.items() if k in known}
-    return validate_values(schema, ours)
+    values = validate_values(schema, ours)
+    if node_name == 'dynamics_node':
+        values.update(_cell_values(merged, values, path))
+    return values
+
+
+def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested mappings as the dotted names ROS gives them (``r1: {radius1_m: x}`` is
+    ``r1.radius1_m``)."""
+    out: dict[str, Any] = {}
+    for k, v in params.items():
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, f'{prefix}{k}.'))
+        else:
+            out[f'{prefix}{k}'] = v
+    return out
+
+
+def _cell_values(merged: Mapping[str, Any], values: Mapping[str, Any], path: str
+                 ) -> dict[str, Any]:
+    """The validated nested parameters of a cell's robots (``ValueError`` naming an unknown
+    robot or a bad value)."""
+    try:
+        names = check_robot_names(values['robots'])
+        for key in merged:
+            head = key.split('.', 1)[0]
+            if '.' in key and head not in names:
+                raise ValueError(f'{key}: unknown robot {head!r} (robots: '
+                                 f'{", ".join(names) or "none"})')
+        schema = cell_params(values)
+        known = {p.name for p in schema}
+        return validate_values(schema, {k: v for k, v in merged.items() if k in known})
+    except ValueError as exc:
+        raise ValueError(f'{path}: {exc}') from None
 
 
 def robot_from_values(values: Mapping[str, Any]):

@@ -24,8 +24,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import (Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion,
-                               TwistStamped, Vector3Stamped)
+from geometry_msgs.msg import (Point, Pose, PoseArray, PoseStamped, PoseWithCovarianceStamped,
+                               Quaternion, TwistStamped, Vector3Stamped)
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
@@ -38,6 +38,7 @@ __all__ = [
     'InputError', 'FORCING_LAYOUT',
     'yaw_to_msg', 'yaw_from_msg', 'stamp_to_msg', 'stamp_from_msg',
     'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg', 'pose_stamped_from_msg',
+    'pose_array_to_msg', 'pose_array_from_msg',
     'initialpose_to_msg', 'initialpose_from_msg', 'twist_stamped_to_msg',
     'twist_stamped_from_msg', 'odometry_to_msg', 'odometry_from_msg',
     'forcing_to_msg', 'forcing_from_msg', 'forcing_applied_to_msg', 'forcing_applied_from_msg',
@@ -119,6 +120,24 @@ def pose_stamped_from_msg(msg: PoseStamped, expected_frame: str | None = None
     frame than ``expected_frame`` (when given)."""
     _check_frame('pose', msg.header.frame_id, expected_frame)
     return pose_from_msg(msg.pose)
+
+
+def pose_array_to_msg(poses: Iterable[Sequence[float]], stamp, frame_id: str) -> PoseArray:
+    """A ``PoseArray`` of planar poses ``(x_m, y_m, heading_rad)`` (a cell's ``poses``; the
+    node publishes the same bytes built from arrays, :class:`bd_ros.nodes.cdr_patch.
+    PoseArrayBytes`)."""
+    msg = PoseArray(poses=[pose_to_msg(p) for p in poses])
+    msg.header.stamp = stamp_to_msg(stamp)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def pose_array_from_msg(msg: PoseArray, expected_frame: str | None = None
+                        ) -> list[tuple[float, float, float]]:
+    """The planar poses of a ``PoseArray``; :class:`InputError` if one is non-finite or the
+    frame is not ``expected_frame`` (when given)."""
+    _check_frame('poses', msg.header.frame_id, expected_frame)
+    return [pose_from_msg(p) for p in msg.poses]
 
 
 def initialpose_to_msg(pose: Sequence[float], stamp, frame_id: str

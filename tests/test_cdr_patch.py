@@ -48,3 +48,33 @@ def test_cdr_patcher_refuses_a_field_it_cannot_locate():
     with pytest.raises(ValueError, match='cannot locate header.stamp.sec'):
         # The same field twice: two sentinels, the first overwritten, so it is not found.
         CdrPatcher(PoseStamped(), [('header.stamp.sec', 'i'), ('header.stamp.sec', 'i')])
+
+
+@settings(max_examples=40, deadline=None)
+@given(poses=st.lists(st.tuples(finite, finite, st.floats(-10.0, 10.0)), max_size=6),
+       stamp_ns=st.integers(0, 2**31 * 10**9 - 1),
+       frame=st.sampled_from(['odom', '', 'a', 'abc', 'abcd', 'world_frame_long']))
+def test_pose_array_bytes_are_the_builders_pose_array(poses, stamp_ns, frame):
+    """A cell's poses written from arrays deserialize to the PoseArray the builder makes, for
+    any frame length (which moves the pose block) and any number of robots; equal input,
+    equal bytes."""
+    import numpy as np
+    from geometry_msgs.msg import PoseArray
+    from bd_ros.nodes.cdr_patch import PoseArrayBytes
+
+    writer = PoseArrayBytes(frame)
+    arr = np.array(poses, dtype=float).reshape(-1, 3)
+    raw = writer.serialize(arr, stamp_ns)
+    got = deserialize_message(raw, PoseArray)
+    ref = conv.pose_array_to_msg(poses, stamp_ns, frame)
+    assert got.header == ref.header
+    assert len(got.poses) == len(ref.poses)
+    for g, r in zip(got.poses, ref.poses):
+        assert (g.position.x, g.position.y, g.position.z) == (r.position.x, r.position.y, 0.0)
+        assert (g.orientation.x, g.orientation.y) == (0.0, 0.0)
+        assert g.orientation.z == pytest.approx(r.orientation.z, abs=1e-15)
+        assert g.orientation.w == pytest.approx(r.orientation.w, abs=1e-15)
+    assert writer.serialize(arr, stamp_ns) == raw
+    back = np.array(conv.pose_array_from_msg(got, frame)).reshape(-1, 3)
+    np.testing.assert_allclose(back[:, :2], arr[:, :2], rtol=0, atol=0)
+    np.testing.assert_allclose(np.cos(back[:, 2] - arr[:, 2]), 1.0, rtol=0, atol=1e-12)

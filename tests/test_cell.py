@@ -189,3 +189,31 @@ def test_bad_robots_and_commands_are_refused():
     assert cell.forcing_command == before
     with pytest.raises(ValueError, match='robot r2: pose must be finite'):
         cell.set_poses([[0, 0, 0], [0, math.nan, 0], [0, 0, 0]])
+
+
+@pytest.mark.parametrize('model', ['averaged', 'printed'])
+def test_closed_form_predictions_equal_the_general_ones(model):
+    """Regimes and first stable states of many robots at once, against the root finding of
+    MeanRates robot by robot (sprung, rod, rotating, still)."""
+    rng = np.random.default_rng(5)
+    robots = [CellRobot(f'r{i}', RobotParams(robot_type='rod' if i % 4 == 0 else 'spring',
+                                             rest_length_m=rng.uniform(1e-3, 2e-3)),
+                        rng.uniform(0.1, 3.0)) for i in range(24)]
+    for forcing in [(200.0, 80.0, STIFFNESS), (-150.0, 140.0, 3 * STIFFNESS),
+                    (0.0, 0.0, STIFFNESS), (90.0, 5.0, STIFFNESS)]:
+        cell = Cell(robots, model, forcing)
+        fast = cell.predicted_motion()
+        assert set(fast.regime) >= ({'still'} if forcing[0] == forcing[1] == 0 else set())
+        for i, pr in enumerate(cell.predictions()):
+            assert fast.regime[i] == pr.regime
+            stable = pr.stable_states
+            if not stable:
+                assert math.isnan(fast.stable_heading_rad[i])
+                continue
+            s = stable[0]
+            assert fast.stable_heading_rad[i] == pytest.approx(s.heading_rad, abs=1e-9)
+            assert fast.speed_m_s[i] == pytest.approx(s.speed_m_s, rel=1e-9)
+            assert abs(angle_difference(fast.course_rad[i], s.course_rad)) < 1e-9
+            assert fast.time_constant_s[i] == pytest.approx(s.time_constant_s, rel=1e-6)
+    assert {'straight', 'rotating'} <= set(Cell(robots, model, (-150.0, 140.0, 3 * STIFFNESS))
+                                           .predicted_motion().regime)

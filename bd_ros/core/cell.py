@@ -33,7 +33,7 @@ from .full import FullModel
 from .params import G_SCALE, RobotParams, finite_number
 from .simulator import MODELS, Prediction
 
-__all__ = ['CellRobot', 'Cell', 'rate_coefficients']
+__all__ = ['CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
 
 #: Largest heading change [rad] of one RK4 sub-step, as in MeanRates.step.
 _MAX_TURN = 0.01
@@ -123,6 +123,29 @@ def rate_coefficients(kind_spring: np.ndarray, eps: np.ndarray, gamma: np.ndarra
         vel[:, 2] = -e2 * mu * u1
         vel[:, 4] = -e2 * mu * u2
     return rot, vel
+
+
+@dataclass(frozen=True)
+class CellPrediction:
+    """What the averaged model predicts for every robot of a cell under the current forcing.
+
+    Arrays of shape ``(n,)``, in the cell's order. The stable state given is, as in the
+    single-robot diagnostics, the first stable rectilinear state by heading in ``(-pi, pi]``;
+    NaN where there is none (``regime`` not ``'straight'``).
+
+    Attributes
+    ----------
+    regime : ndarray of str
+        ``'straight'``, ``'rotating'`` or ``'still'`` (see
+        :func:`~bd_ros.core.averaged.motion_regime`).
+    stable_heading_rad, speed_m_s, course_rad, time_constant_s : ndarray of float
+    """
+
+    regime: np.ndarray
+    stable_heading_rad: np.ndarray
+    speed_m_s: np.ndarray
+    course_rad: np.ndarray
+    time_constant_s: np.ndarray
 
 
 def _trig(c: np.ndarray, cs, sn, c2, s2):
@@ -403,6 +426,42 @@ class Cell:
                                       tuple(p.validity_problems(self.forcing.g_max))))
             self._predictions = out
         return self._predictions
+
+    def predicted_motion(self) -> CellPrediction:
+        """Regime and first stable rectilinear state of every robot, from the closed forms of
+        the rates (docs/cell.md section 1: ``c0 + b1 sin phi`` for a rod, ``c0 + b2 sin 2phi``
+        for a spring), for all robots at once. :meth:`predictions` gives the same from the
+        general computation, robot by robot."""
+        w, spring = self._w, self.is_spring
+        coef = np.where(spring, w[:, 4], w[:, 2])          # b2 (spring) or b1 (rod)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            s = -w[:, 0] / coef
+        has = (coef != 0) & (np.abs(s) <= 1)
+        base = np.arcsin(np.clip(np.where(has, s, 0.0), -1, 1))
+        # Candidate roots: spring 2phi in {asin s, pi - asin s}, phi and phi + pi; rod phi in
+        # {asin s, pi - asin s} (the last two columns repeat the first two).
+        two = np.column_stack([base, np.pi - base])
+        cand = np.where(spring[:, None], np.column_stack([two / 2, two / 2 + np.pi]),
+                        np.column_stack([two, two]))
+        cand = wrap_angle(cand)
+        mult = np.where(spring, 2.0, 1.0)[:, None]
+        slope = coef[:, None] * mult * np.cos(mult * cand)
+        stable = has[:, None] & (slope < 0)
+        key = np.where(stable, cand, np.inf)
+        pick = np.argmin(key, axis=1)
+        rows = np.arange(self.n)
+        any_stable = stable[rows, pick]
+        phi = np.where(any_stable, cand[rows, pick], np.nan)
+        cs, sn = np.cos(phi), np.sin(phi)
+        vs = _trig(self._v, cs, sn, cs * cs - sn * sn, 2 * sn * cs)
+        V = self.velocity_scale_m_s
+        regime = np.where(~self._moving, 'still', np.where(any_stable, 'straight', 'rotating'))
+        with np.errstate(divide='ignore'):
+            tc = 1.0 / np.abs(slope[rows, pick]) / self.omega_rad_s
+        return CellPrediction(
+            regime=regime, stable_heading_rad=phi, speed_m_s=np.abs(vs) * V,
+            course_rad=np.where(any_stable, np.arctan2(vs * cs, -vs * sn), np.nan),
+            time_constant_s=np.where(any_stable, tc, np.nan))
 
     def close_pairs(self) -> list[tuple[int, int, float]]:
         """Pairs ``(i, j, distance_m)``, ``i < j``, whose centres of reaction are closer than

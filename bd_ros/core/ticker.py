@@ -21,6 +21,11 @@ watchdog's zeroing) is recorded with the clock time it took effect
 A parameter set here is a mapping with the dynamics node's parameter names
 (``bd_ros.config.DYNAMICS_PARAMS``); the robot's names are those of
 :class:`~bd_ros.core.params.RobotParams`. Times are integer nanoseconds of the node clock.
+
+With a non-empty ``robots`` list the ticker drives a fluid cell
+(:class:`~bd_ros.core.cell.Cell`) by the same rules: one forcing ``(a, b, stiffness)`` for all
+robots, each built from the nested parameters ``NAME.field`` (missing ones take the top-level
+value; see :func:`cell_robots_from_values`).
 """
 from __future__ import annotations
 
@@ -28,12 +33,16 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numpy as np
+
+from .averaged import REGIMES
+from .cell import Cell, CellRobot
 from .params import RobotParams, finite_number
 from .simulator import Simulator
 
 __all__ = ['InputError', 'ForcingLimits', 'AppliedForcing', 'DynamicsTicker', 'ROBOT_FIELDS',
            'third_name', 'initial_forcing', 'initial_pose', 'robot_from_values',
-           'make_simulator']
+           'make_simulator', 'is_cell', 'cell_robots_from_values']
 
 #: Parameters that describe the physical robot or the model: changing one rebuilds the
 #: simulator (keeping the pose and the forcing command).
@@ -63,7 +72,7 @@ class ForcingLimits:
     def from_values(cls, values: Mapping[str, Any]) -> 'ForcingLimits':
         """The limits a parameter set configures (``max_amplitude_m_s2`` and, by
         ``robot_type``, ``max_stiffness_n_m`` or ``max_rod_amplitude_m``)."""
-        if values.get('robot_type', 'spring') == 'rod':
+        if values.get('robot_type', 'spring') == 'rod' and not is_cell(values):
             return cls(values['max_amplitude_m_s2'], values['max_rod_amplitude_m'],
                        'rod amplitude', 'm')
         return cls(values['max_amplitude_m_s2'], values['max_stiffness_n_m'])
@@ -81,10 +90,17 @@ class ForcingLimits:
                              f'maximum {self.max_third:g} {self.third_units}')
 
 
+def is_cell(values: Mapping[str, Any]) -> bool:
+    """True if the parameters describe a fluid cell (a non-empty ``robots`` list)."""
+    return bool(values.get('robots'))
+
+
 def third_name(values: Mapping[str, Any]) -> str:
     """The parameter holding the forcing's third value: ``stiffness_n_m`` or, for the rod
-    robot, ``rod_amplitude_m``."""
-    return 'rod_amplitude_m' if values['robot_type'] == 'rod' else 'stiffness_n_m'
+    robot (not in a cell, whose third value is always the stiffness), ``rod_amplitude_m``."""
+    if values['robot_type'] == 'rod' and not is_cell(values):
+        return 'rod_amplitude_m'
+    return 'stiffness_n_m'
 
 
 def initial_forcing(values: Mapping[str, Any]) -> tuple[float, float, float]:
@@ -107,11 +123,43 @@ def robot_from_values(values: Mapping[str, Any]) -> RobotParams:
     return RobotParams(**{name: values[name] for name in _ROBOT_NAMES})
 
 
-def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator:
+#: The nested parameters of a cell's robot that build its RobotParams (the fluid is the cell's).
+_CELL_BUILD_NAMES = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
+                     'rod_amplitude_m')
+
+
+def cell_robots_from_values(values: Mapping[str, Any]) -> list[CellRobot]:
+    """The robots of a cell: for each name in ``values['robots']``, the nested parameters
+    ``NAME.field`` (``NAME.stiffness_scale``, ``NAME.initial_x_m``, ... and the build), each
+    defaulting to the top-level ``field`` (``stiffness_scale``: 1). ``ValueError`` naming the
+    robot and the broken rule."""
+    out = []
+    for name in values['robots']:
+        def get(field, default=None):
+            return values.get(f'{name}.{field}', values.get(field, default))
+        try:
+            build = RobotParams(**{f: (get(f) if f in _CELL_BUILD_NAMES else values[f])
+                                   for f in _ROBOT_NAMES})
+            out.append(CellRobot(name, build, get('stiffness_scale', 1.0),
+                                 (get('initial_x_m'), get('initial_y_m'),
+                                  get('initial_heading_rad'))))
+        except ValueError as exc:
+            raise ValueError(f'robot {name}: {exc}'.replace(f'robot {name}: robot {name}: ',
+                                                            f'robot {name}: ')) from None
+    return out
+
+
+def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator | Cell:
     """The core's simulator for a parameter set, at its initial forcing and pose unless given
-    (``ValueError`` naming a broken rule)."""
-    return Simulator(robot_from_values(values), values['model'],
-                     forcing=initial_forcing(values) if forcing is None else forcing,
+    (``ValueError`` naming a broken rule): a :class:`~bd_ros.core.cell.Cell` if the set has
+    ``robots`` (``pose``: shape ``(n, 3)``, one row per robot), else a :class:`Simulator`."""
+    forcing = initial_forcing(values) if forcing is None else forcing
+    if is_cell(values):
+        cell = Cell(cell_robots_from_values(values), values['model'], forcing)
+        if pose is not None:
+            cell.set_poses(pose)
+        return cell
+    return Simulator(robot_from_values(values), values['model'], forcing=forcing,
                      pose=initial_pose(values) if pose is None else pose)
 
 
@@ -171,8 +219,10 @@ class DynamicsTicker:
         parameter set accepted but not yet applied) or the current parameters."""
         limits = self.limits if values is None else ForcingLimits.from_values(values)
         limits.check(a, b, third)
-        sim = self.sim if values is None else make_simulator(values, (a, b, third),
-                                                              self.sim.pose)
+        # A cell's check does not depend on the robots' builds (and is not worth rebuilding
+        # thousands of robots for).
+        sim = self.sim if values is None or self.is_cell else make_simulator(
+            values, (a, b, third), self.sim.pose)
         try:
             sim.check_forcing(a, b, third)
         except ValueError as exc:
@@ -185,15 +235,20 @@ class DynamicsTicker:
         self.check_forcing(*forcing, values=values)
         self._events.append(_Event(t_ns, 'forcing', tuple(forcing)))
 
-    def command_pose(self, pose: tuple[float, float, float], t_ns: int) -> None:
-        """Queue a pose ``(x_m, y_m, heading_rad)`` to place the robot at, arrived at
-        ``t_ns``."""
+    def command_pose(self, pose: tuple[float, float, float], t_ns: int,
+                     robot: int | None = None) -> None:
+        """Queue a pose ``(x_m, y_m, heading_rad)`` to place the robot (of a cell: robot
+        number ``robot``) at, arrived at ``t_ns``."""
         try:
             for v in pose:
                 finite_number('pose', v)
         except ValueError:
             raise InputError(f'pose must be finite, got {tuple(pose)}') from None
-        self._events.append(_Event(t_ns, 'pose', tuple(pose)))
+        if self.is_cell != (robot is not None) or (
+                robot is not None and not 0 <= robot < self.sim.n):
+            raise InputError(f'no robot {robot!r} to place')
+        payload = tuple(pose) if robot is None else (robot,) + tuple(pose)
+        self._events.append(_Event(t_ns, 'pose', payload))
 
     def request_reset(self, t_ns: int) -> None:
         """Queue a return to the initial pose and forcing of the parameters."""
@@ -214,9 +269,15 @@ class DynamicsTicker:
     def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
         """Make a validated parameter set current (at a tick boundary)."""
         self._set_values(values)
-        if changed & ROBOT_FIELDS:
-            self.sim = make_simulator(self.values, self.sim.forcing_command, self.sim.pose)
+        if changed & ROBOT_FIELDS or any('.' in name for name in changed):
+            pose = self.sim.poses if self.is_cell else self.sim.pose
+            self.sim = make_simulator(self.values, self.sim.forcing_command, pose)
             self._prediction = None
+
+    @property
+    def is_cell(self) -> bool:
+        """True if :attr:`sim` is a :class:`~bd_ros.core.cell.Cell`."""
+        return isinstance(self.sim, Cell)
 
     def _set_values(self, values: Mapping[str, Any]) -> None:
         """The parameter set and what the tick derives from it."""
@@ -310,7 +371,10 @@ class DynamicsTicker:
             self.sim.set_pose(*ev.payload)
         elif ev.kind == 'reset':
             self._set_forcing(initial_forcing(self.values), ev.t_ns, 'reset')
-            self.sim.set_pose(*initial_pose(self.values))
+            if self.is_cell:
+                self.sim.reset()
+            else:
+                self.sim.set_pose(*initial_pose(self.values))
         if ev.kind in ('forcing', 'reset'):
             self._last_command_ns = ev.t_ns
             self.timed_out = False
@@ -329,10 +393,57 @@ class DynamicsTicker:
     # ------------------------------------------------------------------ outputs
     def prediction(self):
         """The core's :class:`~bd_ros.core.simulator.Prediction` for the current forcing
-        (cached until the forcing changes)."""
+        (cached until the forcing changes); for a cell, the
+        :class:`~bd_ros.core.cell.CellPrediction` of all robots."""
         if self._prediction is None:
-            self._prediction = self.sim.prediction()
+            self._prediction = (self.sim.predicted_motion() if self.is_cell
+                                else self.sim.prediction())
         return self._prediction
+
+    def robot_diagnostic_values(self) -> list[dict[str, Any]]:
+        """A cell's per-robot status values (in ``robots`` order): regime, the predicted
+        stable state as in :meth:`diagnostic_values`, the build's stiffness and the pose."""
+        pr = self.prediction()
+        poses = self.sim.poses
+        out = []
+        for i, name in enumerate(self.sim.names):
+            out.append({
+                'robot': name,
+                'robot_type': self.sim.robots[i].build.robot_type,
+                'regime': str(pr.regime[i]),
+                'stable_heading_rad': float(pr.stable_heading_rad[i]),
+                'predicted_speed_m_s': float(pr.speed_m_s[i]),
+                'predicted_course_rad': float(pr.course_rad[i]),
+                'time_constant_s': float(pr.time_constant_s[i]),
+                'stiffness_n_m': float(self.sim.spring_stiffness_n_m[i]),
+                'x_m': float(poses[i, 0]), 'y_m': float(poses[i, 1]),
+                'heading_rad': float(poses[i, 2]),
+            })
+        return out
+
+    def cell_diagnostic_values(self) -> dict[str, Any]:
+        """A cell's own status values: the forcing, the robots per regime, the close pairs
+        (where the dilute-cell assumption fails), simulated time and rejected commands."""
+        pr = self.prediction()
+        a, b, stiffness = self.sim.forcing_command
+        pairs = self.sim.close_pairs()
+        names = self.sim.names
+        regimes = {r: int(np.count_nonzero(pr.regime == r)) for r in REGIMES}
+        return {
+            'model': self.sim.model,
+            'robots': self.sim.n,
+            **{f'robots_{r}': n for r, n in regimes.items()},
+            'forcing_a_m_s2': a,
+            'forcing_b_m_s2': b,
+            'forcing_stiffness_n_m': stiffness,
+            'close_pairs': len(pairs),
+            'closest_pair': (f'{names[pairs[0][0]]} {names[pairs[0][1]]}' if pairs else ''),
+            'closest_pair_distance_m': pairs[0][2] if pairs else math.nan,
+            'sim_time_s': self.sim_time_s,
+            'rejected_commands': self.rejected_commands,
+            'last_rejection': self.last_rejection,
+            'forcing_timed_out': self.timed_out,
+        }
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Key/values of the node's status: validity, regime, predicted stable state, forcing,

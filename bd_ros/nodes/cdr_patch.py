@@ -2,7 +2,8 @@
 
 :class:`CdrPatcher` finds where fixed-size fields sit in a message's CDR serialization and
 rewrites only those; :class:`StateMessages` uses it for the dynamics node's ``pose``, ``twist``
-and ``odom`` of every tick. ``Publisher.publish`` accepts the bytes as a serialized message,
+and ``odom`` of every tick. :class:`PoseArrayBytes` writes a cell's ``poses`` from arrays, without
+a Python object per robot. ``Publisher.publish`` accepts the bytes as a serialized message,
 far cheaper than publishing message objects (no Python-to-C conversion of every field).
 The messages are those :mod:`bd_ros.conversions` builds (same fields, same values).
 """
@@ -13,11 +14,12 @@ import math
 import struct
 from typing import Sequence
 
-from geometry_msgs.msg import PoseStamped, TwistStamped
+import numpy as np
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
-__all__ = ['CdrPatcher', 'StateMessages']
+__all__ = ['CdrPatcher', 'StateMessages', 'PoseArrayBytes']
 
 
 class CdrPatcher:
@@ -157,3 +159,60 @@ class StateMessages:
         pose_p, twist_p, odom_p = self._patchers
         return (pose_p.serialize(*stamp, *p), twist_p.serialize(*stamp, *t),
                 odom_p.serialize(*stamp, *p, *t))
+
+
+class PoseArrayBytes:
+    """``geometry_msgs/PoseArray`` of planar poses serialized straight from arrays.
+
+    The header's bytes and the place of the pose sequence are found from a serialized
+    template (one pose of sentinel values), not assumed; the poses are then written as one
+    block of float64 (``x, y, 0, 0, 0, sin(h/2), cos(h/2)`` each).
+    """
+
+    _SENTINEL = -1.0471975511965976e-301
+
+    def __init__(self, frame_id: str = 'odom'):
+        probe = PoseArray()
+        probe.header.frame_id = frame_id
+        probe.poses = [Pose()]
+        probe.poses[0].position.x = self._SENTINEL
+        raw = serialize_message(probe)
+        if len(raw) < 4 or raw[0] != 0:
+            raise ValueError(f'not a CDR serialization: {raw[:4]!r}')
+        order = '<' if raw[1] & 1 else '>'
+        offset = raw.find(struct.pack(order + 'd', self._SENTINEL))
+        if offset < 0 or len(raw) != offset + 56:
+            raise ValueError('cannot locate the poses in the serialized PoseArray')
+        u32 = struct.Struct(order + 'I')
+        # The count follows the frame id, aligned to 4 bytes from the end of the 4-byte
+        # encapsulation header (CDR alignment).
+        text_end = 16 + len(frame_id.encode()) + 1
+        count_at = 4 + -(-(text_end - 4) // 4) * 4
+        if count_at + 4 > offset or u32.unpack_from(raw, count_at)[0] != 1:
+            raise ValueError('cannot locate the pose count in the serialized PoseArray')
+        self._head = bytearray(raw[:offset])
+        # Alignment padding (after the frame id, after the count) is left undefined by the
+        # serializer: zero it, so equal messages give equal bytes.
+        self._head[text_end:count_at] = bytes(count_at - text_end)
+        self._head[count_at + 4:offset] = bytes(offset - count_at - 4)
+        self._count_at = count_at
+        self._u32 = u32
+        self._stamp = struct.Struct(order + 'iI')
+        self._dtype = np.dtype(order + 'f8')
+        self.frame_id = frame_id
+
+    def serialize(self, poses: np.ndarray, stamp_ns: int) -> bytes:
+        """CDR bytes of the PoseArray of ``poses`` (shape ``(n, 3)``: x_m, y_m, heading_rad)
+        stamped ``stamp_ns`` (integer ns)."""
+        poses = np.asarray(poses, dtype=float)
+        n = poses.shape[0]
+        head = self._head
+        self._stamp.pack_into(head, 4, *divmod(int(stamp_ns), 1_000_000_000))
+        self._u32.pack_into(head, self._count_at, n)
+        block = np.zeros((n, 7), dtype=self._dtype)
+        block[:, 0] = poses[:, 0]
+        block[:, 1] = poses[:, 1]
+        half = 0.5 * poses[:, 2]
+        block[:, 5] = np.sin(half)
+        block[:, 6] = np.cos(half)
+        return bytes(head) + block.tobytes()
