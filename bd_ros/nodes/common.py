@@ -89,15 +89,20 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
     """
     values = {}
     for spec in schema:
+        default = spec.default
+        if spec.type is list and not default:
+            # rclpy takes an empty list for a byte array: declare the type instead (the
+            # parameter is then "not set" until given, and its value is the empty default).
+            default = Parameter.Type.STRING_ARRAY
         try:
-            p = node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
+            p = node.declare_parameter(spec.name, default, parameter_descriptor(spec))
         except InvalidParameterTypeException as exc:
             hint = ' (write e.g. 1000.0, not 1000)' if spec.type is float else ''
             raise ValueError(f'{spec.name}: expected a {_TYPE_NAMES[spec.type]} value{hint}; '
                              f'{exc.args[0]}') from None
         except Exception as exc:  # InvalidParameterValueException (range) and the like
             raise ValueError(f'{spec.name}: {exc}') from None
-        values[spec.name] = p.value
+        values[spec.name] = spec.default if p.value is None else p.value
     return values
 
 

@@ -35,6 +35,11 @@ The tick's rules (command timing, watchdog, clock jumps, step cap) are the core'
 :class:`~bd_ros.core.ticker.DynamicsTicker`; the tick thread's pacing is
 :mod:`bd_ros.nodes.tick_scheduler`; this node converts messages (:mod:`bd_ros.conversions`),
 stores the latest input and publishes what each tick gives.
+
+With a non-empty ``robots`` parameter the node simulates a fluid cell: several robots, each
+built by its nested parameters (``NAME.radius1_m``, ...), under the one ``forcing``
+``[a, b, stiffness]``; ``pose``, ``twist``, ``odom`` and ``path`` give way to the cell's topics
+(:mod:`bd_ros.nodes.cell_topics`).
 """
 from __future__ import annotations
 
@@ -61,10 +66,11 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
-from bd_ros.config import DYNAMICS_PARAMS
+from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_robot_names
 from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
                                 initial_pose, make_simulator)
 from bd_ros.nodes.cdr_patch import StateMessages
+from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
 from bd_ros.nodes.tick_scheduler import OutputSchedule, OwnedClock, TickScheduler
 
@@ -102,7 +108,8 @@ class DynamicsNode(Node):
         self.exit_status = 0            # set to 1 if the tick loop fails (run_node returns it)
         self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
         self.params = SchemaParameters(self, DYNAMICS_PARAMS, extra_check=self._check_values)
-        self.ticker = DynamicsTicker(self.params.values)
+        self.cell_params = self._declare_cell(self.params.values)
+        self.ticker = DynamicsTicker(self._all_values())
         v = self.params.values
 
         self._publish_clock = v['publish_clock']
@@ -126,10 +133,15 @@ class DynamicsNode(Node):
         # No QoS-event handlers on the outputs (one waitable less each for the executor); an
         # incompatible reader is told on its own side.
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10, event_callbacks=quiet)
-        self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10,
-                                                event_callbacks=quiet)
-        self._odom_pub = self.create_publisher(Odometry, 'odom', 10, event_callbacks=quiet)
+        self._cell = None
+        if self.ticker.is_cell:
+            self._cell = CellTopics(self, self.ticker.sim, v, self._on_robot_initialpose)
+        else:
+            self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10,
+                                                   event_callbacks=quiet)
+            self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10,
+                                                    event_callbacks=quiet)
+            self._odom_pub = self.create_publisher(Odometry, 'odom', 10, event_callbacks=quiet)
         self._applied_pub = self.create_publisher(Vector3Stamped, 'forcing_applied',
                                                   FORCING_APPLIED_QOS, event_callbacks=quiet)
         self._output_pubs = {
@@ -138,18 +150,25 @@ class DynamicsNode(Node):
             'diagnostics': self.create_publisher(DiagnosticArray, '/diagnostics', 10,
                                                  event_callbacks=quiet)}
         self.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
-        self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
-                                 10)
+        if self._cell is None:
+            self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                     self._on_initialpose, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
         self._path = collections.deque(maxlen=v['path_max_length'])
         self._state_msgs = StateMessages(v['odom_frame_id'], v['base_frame_id'])
         self._published_ticks = 0       # pose/twist/odom triples published (for loss checks)
         self._outputs = OutputSchedule(_OUTPUT_RATES)
-        x, y, h = self.ticker.sim.pose
+        if self._cell is not None:
+            what = (f'cell of {self.ticker.sim.n} robots ({", ".join(v["robots"][:5])}'
+                    f'{", ..." if self.ticker.sim.n > 5 else ""}), {v["model"]} model, '
+                    f'{v["update_rate_hz"]:g} Hz')
+        else:
+            x, y, h = self.ticker.sim.pose
+            what = (f'{v["robot_type"]} robot, {v["model"]} model, {v["update_rate_hz"]:g} Hz, '
+                    f'pose ({x:g} m, {y:g} m, {h:g} rad)')
         self.get_logger().info(
-            f'{v["robot_type"]} robot, {v["model"]} model, {v["update_rate_hz"]:g} Hz, '
-            f'pose ({x:g} m, {y:g} m, {h:g} rad), forcing {self.ticker.sim.forcing_command}'
+            f'{what}, forcing {self.ticker.sim.forcing_command}'
             + (f', owning /clock at {v["real_time_factor"]:g}x real time'
                if self._publish_clock else ''))
         self.context.on_shutdown(self._scheduler.stop)
@@ -221,6 +240,8 @@ class DynamicsNode(Node):
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: int) -> None:
         changed = self.params.take_update()
+        if self.cell_params is not None:
+            changed |= self.cell_params.take_update()
         with self._lock:
             if changed:
                 self._apply(changed)
@@ -236,12 +257,15 @@ class DynamicsNode(Node):
                     self._applied_pub.publish(conv.forcing_applied_to_msg(a.t_ns, a.forcing,
                                                                           frame))
             sim = ticker.sim
-            # Serialized once by the node: much cheaper than publishing message objects.
-            pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
-                sim.pose, sim.body_twist, ticker.state_ns)
-            self._pose_pub.publish(pose_msg)
-            self._twist_pub.publish(twist_msg)
-            self._odom_pub.publish(odom_msg)
+            if self._cell is not None:
+                self._cell.publish_state(sim, ticker.state_ns)
+            else:
+                # Serialized once by the node: much cheaper than publishing message objects.
+                pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
+                    sim.pose, sim.body_twist, ticker.state_ns)
+                self._pose_pub.publish(pose_msg)
+                self._twist_pub.publish(twist_msg)
+                self._odom_pub.publish(odom_msg)
             self._published_ticks += 1
             for name in self._outputs.due(now, v):
                 getattr(self, f'_publish_{name}')()
@@ -258,24 +282,60 @@ class DynamicsNode(Node):
     def _apply(self, changed: set[str]) -> None:
         """Make accepted parameter changes current (at a tick, under the lock)."""
         v = self.params.values
-        self.ticker.apply_values(v, changed)
+        self.ticker.apply_values(self._all_values(), changed)
         if 'path_max_length' in changed:
             self._path = collections.deque(self._path, maxlen=v['path_max_length'])
         if changed & {'odom_frame_id', 'base_frame_id'}:
             self._state_msgs.set_frames(v['odom_frame_id'], v['base_frame_id'])
+            if self._cell is not None:
+                self._cell.set_frames(v['odom_frame_id'], v['base_frame_id'])
         for name, param in _OUTPUT_RATES.items():
             if param in changed:
                 self._outputs.restart(name)     # due now, then at the new rate
         self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
 
     # ------------------------------------------------------------------ parameters
+    def _declare_cell(self, values) -> SchemaParameters | None:
+        """A cell's nested parameters (``None`` without ``robots``); ``ValueError`` naming the
+        robot and parameter at fault, or a nested override of a robot not in ``robots``."""
+        names = check_robot_names(values['robots'])
+        # rclpy's own dotted parameters (qos_overrides./topic...) are not robots.
+        for key in getattr(self, '_parameter_overrides', {}):
+            head = key.split('.', 1)[0]
+            if '.' in key and head != 'qos_overrides' and head not in names:
+                raise ValueError(f'{key}: unknown robot {head!r} (robots: '
+                                 f'{", ".join(names) or "none"})')
+        if not names:
+            return None
+        return SchemaParameters(self, cell_params(values), extra_check=self._check_cell_values)
+
+    def _all_values(self, top=None, nested=None) -> dict:
+        """The top-level parameters and, for a cell, the robots' nested ones, in one set."""
+        top = self.params.values if top is None else top
+        cell = getattr(self, 'cell_params', None)
+        if cell is None:
+            return dict(top)
+        return {**top, **(cell.values if nested is None else nested)}
+
+    def _check_cell_values(self, nested) -> str | None:
+        """The robots of a cell, built from the (new) nested parameters, must be valid."""
+        try:
+            make_simulator(self._all_values(self.params.latest, nested))
+        except ValueError as exc:
+            return str(exc)
+        return None
+
     def _check_values(self, values) -> str | None:
         """Node rules on a whole parameter set: the initial forcing and every command in force
         must satisfy the (new) limits and the core's rules for the (new) robot."""
         limits = ForcingLimits.from_values(values)
         try:
             limits.check(*initial_forcing(values))
-            make_simulator(values)
+            cell = getattr(self, 'cell_params', None)
+            if cell is not None:
+                make_simulator(self._all_values(values, cell.latest))
+            elif not values['robots']:
+                make_simulator(values)      # a cell is checked once its robots are declared
         except ValueError as exc:
             return f'initial forcing or pose: {exc}'
         ticker = getattr(self, 'ticker', None)
@@ -314,14 +374,24 @@ class DynamicsNode(Node):
             except InputError as exc:
                 self._reject('initialpose', str(exc))
 
+    def _on_robot_initialpose(self, robot: int, msg: PoseWithCovarianceStamped) -> None:
+        name = self.ticker.sim.names[robot]
+        with self._lock:
+            try:
+                pose = conv.initialpose_from_msg(msg, self.params.latest['odom_frame_id'])
+                self.ticker.command_pose(pose, self._now_ns(), robot=robot)
+            except InputError as exc:
+                self._reject(f'{name}/initialpose', str(exc))
+
     def _on_reset(self, request, response):
         with self._lock:
             self.ticker.request_reset(self._now_ns())
             self._path.clear()
         v = self.params.latest
         response.success = True
-        response.message = (f'reset to pose {initial_pose(v)} and forcing {initial_forcing(v)} '
-                            f'at the next tick')
+        where = (f'{self.ticker.sim.n} robots to their initial poses' if self._cell is not None
+                 else f'to pose {initial_pose(v)}')
+        response.message = f'reset {where} and forcing {initial_forcing(v)} at the next tick'
         return response
 
     # ------------------------------------------------------------------ low-rate outputs
@@ -330,11 +400,16 @@ class DynamicsNode(Node):
 
     def _publish_markers(self) -> None:
         sim, v = self.ticker.sim, self.params.values
+        if self._cell is not None:
+            self._output_pubs['markers'].publish(self._cell.markers(sim, self.ticker.state_ns))
+            return
         self._output_pubs['markers'].publish(conv.dumbbell_to_msg(
             sim.sphere_centres(), (v['radius1_m'], v['radius2_m']), self._state_stamp(),
             v['odom_frame_id'], ns=self.get_name()))
 
     def _publish_path(self) -> None:
+        if self._cell is not None:
+            return      # a cell's trajectories: poses (or NAME/pose)
         frame = self.params.values['odom_frame_id']
         if not self._path or conv.stamp_from_msg(self._path[-1].header.stamp) != \
                 self.ticker.state_ns:
@@ -343,7 +418,23 @@ class DynamicsNode(Node):
         self._output_pubs['path'].publish(conv.path_to_msg(self._path, self._state_stamp(),
                                                            frame))
 
+    def _publish_cell_diagnostics(self) -> None:
+        pairs = self.ticker.sim.close_pairs()
+        names = self.ticker.sim.names
+        if pairs:
+            i, j, d = pairs[0]
+            self._warnings.warn('close_pairs', (
+                f'robots {names[i]} and {names[j]} are {d:.3g} m apart, closer than their rest '
+                f'length ({len(pairs)} such pair(s)): the cell model ignores interactions '
+                f'between robots'))
+        statuses = self._cell.statuses(self.ticker, self.get_fully_qualified_name(), pairs)
+        self._output_pubs['diagnostics'].publish(
+            conv.diagnostic_array_to_msg(statuses, self.ticker.state_ns))
+
     def _publish_diagnostics(self) -> None:
+        if self._cell is not None:
+            self._publish_cell_diagnostics()
+            return
         values = self.ticker.diagnostic_values()
         values['published_ticks'] = self._published_ticks
         pred = self.ticker.prediction()
