@@ -11,6 +11,9 @@ The run itself uses the core's long-run integrators: :func:`~bd_ros.core.average
 integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.full.
 FullModel.simulate` for ``full`` (which starts at rest length, as the node's does).
 
+A configuration with ``robots`` (a fluid cell) runs every robot of the cell under the one
+forcing (:mod:`bd_ros.cli.sim_cell`), with a summary per robot.
+
 ``--forcing-from LOG`` instead replays a run recorded by ``recorder_node``: the logged
 ``dynamics_node`` configuration, its logged ``forcing_applied`` and ``pose`` re-simulated by the
 node's own tick (:mod:`bd_ros.forcing_replay`), with the largest position and heading
@@ -489,6 +492,13 @@ def _run(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.forcing_from is not None:
         return _run_replay(args)
+    if args.config and not args.dimensionless:
+        from bd_ros.cli import sim_cell
+        if sim_cell.is_cell_config(args.config):
+            doc = sim_cell.run_cell(args, DEFAULT_DURATION_S if args.duration is None
+                                    else args.duration)
+            print(sim_cell.dumps(doc) if args.json else sim_cell.text_cell(doc))
+            return 0
     case = build_case(args)
     from bd_ros.core.params import ModelValidityWarning
     with warnings.catch_warnings(record=True) as caught:

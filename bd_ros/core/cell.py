@@ -365,6 +365,12 @@ class Cell:
         L = self.rest_length_m
         return np.column_stack([self._x * L, self._y * L, wrap_angle(self._phi)])
 
+    @property
+    def continuous_headings(self) -> np.ndarray:
+        """Shape ``(n,)``: the headings [rad] not wrapped, continuous since each robot was last
+        placed (their change is the total turn)."""
+        return self._phi.copy()
+
     def _rates_dimless(self):
         if self.model == 'full':
             r = np.array([m.rates(self.tau, s.y)[:3] for m, s in zip(self._full,
