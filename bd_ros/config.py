@@ -26,6 +26,7 @@ __all__ = [
     'NODE_SCHEMAS',
     'defaults', 'validate_values', 'read_yaml', 'load_params_file', 'robot_from_values',
     'CELL_ROBOT_FIELDS', 'check_robot_names', 'cell_robot_params', 'cell_params',
+    'cell_values',
 ]
 
 
@@ -258,7 +259,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
 
 #: What the recorder subscribes to by default: everything the dynamics node and the heading
 #: controller publish and subscribe, and /clock when a node owns time.
-RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_applied', 'pose', 'twist', 'odom',
+RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_applied', 'pose', 'twist', 'odom', 'poses',
                            'heading_goal', 'course_goal', 'goal_pose', '/diagnostics',
                            'heading_controller_node/status', '/clock')
 #: The nodes whose parameters the recorder asks for and stores in the log by default.
@@ -266,8 +267,10 @@ RECORDER_DEFAULT_QUERY_NODES = ('dynamics_node', 'heading_controller_node')
 
 RECORDER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('topics', list, RECORDER_DEFAULT_TOPICS,
-              'topics to record (relative names resolve in the node namespace); a topic '
-              'appearing late is picked up by the rescan', read_only=True),
+              'topics to record (relative names resolve in the node namespace); an entry '
+              're:REGEX records every topic whose fully qualified name matches REGEX (e.g. '
+              're:/cell/.* for all of a cell in /cell); a topic appearing late is picked up by '
+              'the rescan', read_only=True),
     ParamSpec('output', str, '',
               'bag directory (or .mcap file with output_format mcap); default '
               'bd_run_<date>_<time> in the working directory', read_only=True),
@@ -367,7 +370,10 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
     ours = {k: v for k, v in merged.items() if k in known}
     values = validate_values(schema, ours)
     if node_name == 'dynamics_node':
-        values.update(_cell_values(merged, values, path))
+        try:
+            values.update(cell_values(merged, values))
+        except ValueError as exc:
+            raise ValueError(f'{path}: {exc}') from None
     return values
 
 
@@ -383,22 +389,18 @@ def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
-def _cell_values(merged: Mapping[str, Any], values: Mapping[str, Any], path: str
-                 ) -> dict[str, Any]:
-    """The validated nested parameters of a cell's robots (``ValueError`` naming an unknown
-    robot or a bad value)."""
-    try:
-        names = check_robot_names(values['robots'])
-        for key in merged:
-            head = key.split('.', 1)[0]
-            if '.' in key and head not in names:
-                raise ValueError(f'{key}: unknown robot {head!r} (robots: '
-                                 f'{", ".join(names) or "none"})')
-        schema = cell_params(values)
-        known = {p.name for p in schema}
-        return validate_values(schema, {k: v for k, v in merged.items() if k in known})
-    except ValueError as exc:
-        raise ValueError(f'{path}: {exc}') from None
+def cell_values(params: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The validated nested parameters (``NAME.field``) of the robots in ``values['robots']``
+    among ``params`` (dotted names); ``ValueError`` naming an unknown robot or a bad value."""
+    names = check_robot_names(values['robots'])
+    for key in params:
+        head = key.split('.', 1)[0]
+        if '.' in key and head != 'qos_overrides' and head not in names:
+            raise ValueError(f'{key}: unknown robot {head!r} (robots: '
+                             f'{", ".join(names) or "none"})')
+    schema = cell_params(values)
+    known = {p.name for p in schema}
+    return validate_values(schema, {k: v for k, v in params.items() if k in known})
 
 
 def robot_from_values(values: Mapping[str, Any]):

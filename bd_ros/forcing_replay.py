@@ -8,6 +8,9 @@ after the first logged ``forcing_applied``, the core's :class:`~bd_ros.core.tick
 DynamicsTicker` applies each logged forcing at its stamp and ticks at each logged pose stamp,
 which is what the node did; the differences from the logged poses are then rounding.
 
+A cell's log (``robots`` in the logged parameters) is replayed the same way from its ``poses``
+(``geometry_msgs/PoseArray``, every robot at every tick), robot by robot.
+
 Not in these topics, so not replayed: ``initialpose`` and the pose part of a reset, and
 parameter changes made during the run; the differences show where they happened.
 
@@ -26,9 +29,10 @@ from bd_ros.core.ticker import DynamicsTicker, InputError, third_name
 __all__ = ['POSE_TOPIC', 'APPLIED_TOPIC', 'ReplayError', 'LoggedPose', 'ReplayLog',
            'load_log', 'replay']
 
-POSE_TOPIC, APPLIED_TOPIC = '/pose', '/forcing_applied'
+POSE_TOPIC, APPLIED_TOPIC, CELL_POSES_TOPIC = '/pose', '/forcing_applied', '/poses'
 _TYPES = {POSE_TOPIC: 'geometry_msgs/msg/PoseStamped',
-          APPLIED_TOPIC: 'geometry_msgs/msg/Vector3Stamped'}
+          APPLIED_TOPIC: 'geometry_msgs/msg/Vector3Stamped',
+          CELL_POSES_TOPIC: 'geometry_msgs/msg/PoseArray'}
 _NS = 1_000_000_000
 
 
@@ -38,12 +42,14 @@ class ReplayError(ValueError):
 
 @dataclass(frozen=True)
 class LoggedPose:
-    """A logged ``pose``: the node-clock time of the state (its stamp) and the planar pose."""
+    """A logged ``pose``: the node-clock time of the state (its stamp) and the planar pose
+    (for a cell: ``robots``, one ``(x, y, heading)`` per robot, and the first robot's above)."""
 
     t_ns: int
     x: float
     y: float
     heading: float
+    robots: tuple[tuple[float, float, float], ...] | None = None
 
 
 @dataclass
@@ -82,13 +88,17 @@ def _logged_values(path: str, reader) -> tuple[dict[str, Any], str]:
         values = config.validate_values(config.DYNAMICS_PARAMS,
                                         {k: v for k, v in meta.items() if k in known})
         config.robot_from_values(values).dimensionless()
+        if values['robots']:
+            values.update(config.cell_values(meta, values))
     except ValueError as exc:
         raise ReplayError(f'{path}: logged dynamics_node configuration: {exc}') from None
     return values, str(meta.get('source', ''))
 
 
-def _check_topics(path: str, reader) -> None:
+def _check_topics(path: str, reader, pose_topic: str) -> None:
     for topic, type_name in _TYPES.items():
+        if topic in (POSE_TOPIC, CELL_POSES_TOPIC) and topic != pose_topic:
+            continue
         info = reader.topics.get(topic)
         if info is None and topic == APPLIED_TOPIC:
             raise ReplayError(f'{path}: the log has no {APPLIED_TOPIC} topic: it predates the '
@@ -114,14 +124,20 @@ def load_log(path) -> ReplayLog:
     except logio.LogError as exc:
         raise ReplayError(str(exc)) from None
     values, source = _logged_values(path, reader)
-    _check_topics(path, reader)
+    cell = bool(values['robots'])
+    _check_topics(path, reader, CELL_POSES_TOPIC if cell else POSE_TOPIC)
     try:
         poses = []
-        for _, d in reader.decoded(POSE_TOPIC):
-            p, q = d['pose']['position'], d['pose']['orientation']
-            poses.append(LoggedPose(_stamp_ns(d['header']['stamp']), float(p['x']),
-                                    float(p['y']),
-                                    yaw_from_quaternion(q['x'], q['y'], q['z'], q['w'])))
+        for _, d in reader.decoded(CELL_POSES_TOPIC if cell else POSE_TOPIC):
+            planar = [(float(p['position']['x']), float(p['position']['y']),
+                       yaw_from_quaternion(p['orientation']['x'], p['orientation']['y'],
+                                           p['orientation']['z'], p['orientation']['w']))
+                      for p in (d['poses'] if cell else [d['pose']])]
+            if cell and len(planar) != len(values['robots']):
+                raise ReplayError(f'{path}: a {CELL_POSES_TOPIC} message has {len(planar)} '
+                                  f'poses for {len(values["robots"])} robots')
+            poses.append(LoggedPose(_stamp_ns(d['header']['stamp']), *planar[0],
+                                    robots=tuple(planar) if cell else None))
         applied = []
         for _, d in reader.decoded(APPLIED_TOPIC):
             v = d['vector']
@@ -157,9 +173,13 @@ def _replay_values(log: ReplayLog, pose: LoggedPose, forcing) -> dict[str, Any]:
     """The logged parameters starting at ``pose`` with ``forcing``; no watchdog, since its
     zeroing is among the logged forcings."""
     a, b, third = forcing
+    start = {}
+    for name, (x, y, h) in zip(log.values['robots'], pose.robots or ()):
+        start.update({f'{name}.initial_x_m': x, f'{name}.initial_y_m': y,
+                      f'{name}.initial_heading_rad': h})
     return dict(log.values, initial_x_m=pose.x, initial_y_m=pose.y,
                 initial_heading_rad=pose.heading, forcing_a_m_s2=a, forcing_b_m_s2=b,
-                **{third_name(log.values): third}, forcing_timeout_s=0.0)
+                **{third_name(log.values): third}, forcing_timeout_s=0.0, **start)
 
 
 def replay(log: ReplayLog) -> dict[str, Any]:
@@ -182,6 +202,8 @@ def replay(log: ReplayLog) -> dict[str, Any]:
     k = 1
     dpos = dhead = 0.0
     at_pos = at_head = poses[0].t_ns
+    cell = ticker.is_cell
+    robot_dpos = [0.0] * (ticker.sim.n if cell else 0)
     for p in poses[1:]:
         while k < len(applied) and applied[k][0] <= p.t_ns:
             t, forcing = applied[k]
@@ -193,15 +215,22 @@ def replay(log: ReplayLog) -> dict[str, Any]:
                                   f'parameters changed during the run?') from None
             k += 1
         ticker.tick(p.t_ns)
-        x, y, heading = ticker.sim.pose
-        d = math.hypot(x - p.x, y - p.y)
-        h = abs(angle_difference(heading, p.heading))
+        if cell:
+            sim_poses = ticker.sim.poses
+            ds = [math.hypot(q[0] - r[0], q[1] - r[1]) for q, r in zip(sim_poses, p.robots)]
+            robot_dpos = [max(a, b) for a, b in zip(robot_dpos, ds)]
+            d = max(ds)
+            h = max(abs(angle_difference(q[2], r[2])) for q, r in zip(sim_poses, p.robots))
+        else:
+            x, y, heading = ticker.sim.pose
+            d = math.hypot(x - p.x, y - p.y)
+            h = abs(angle_difference(heading, p.heading))
         if d > dpos:
             dpos, at_pos = d, p.t_ns
         if h > dhead:
             dhead, at_head = h, p.t_ns
     v = log.values
-    return {
+    out = {
         'log': log.path, 'model': v['model'], 'robot_type': v['robot_type'],
         'config_source': log.config_source,
         'units': {'length': 'm', 'time': 's', 'angle': 'rad'},
@@ -214,3 +243,8 @@ def replay(log: ReplayLog) -> dict[str, Any]:
         'max_position_difference': dpos, 'max_position_difference_at': at_pos / _NS,
         'max_heading_difference': dhead, 'max_heading_difference_at': at_head / _NS,
     }
+    if cell:
+        # Per robot: its largest position difference (the rest is over all robots).
+        out['robots'] = [{'name': n, 'max_position_difference': d}
+                         for n, d in zip(v['robots'], robot_dpos)]
+    return out

@@ -6,7 +6,10 @@ Prints the duration, per-topic message counts and rates, distance travelled, mea
 each heading (course) goal, the heading (course) reached; writes ``trajectory.png`` (path in
 micrometres with the dumbbell drawn at a few instants, to the logged robot's proportions),
 ``heading.png`` (heading, heading goals and the controller's commanded ``phi0`` against time) and
-``forcing.png`` (a, b and stiffness against time).
+``forcing.png`` (a, b and stiffness against time). For a fluid cell (a ``poses`` topic,
+``geometry_msgs/PoseArray``), ``trajectory.png`` draws every robot's path, one colour each, with a
+legend of the robots' names (those of the logged ``robots`` parameter), and the table gives each
+robot's distance and mean speed.
 
 The numbers come from :func:`analyse`, which needs only :mod:`bd_ros.logio` (no ROS); the plots
 from :func:`plot`. A bad log gives a one-line error and exit status 2.
@@ -53,6 +56,23 @@ class Series:
 
 
 @dataclasses.dataclass
+class CellPaths:
+    """The robots of a cell from its ``poses`` topic: ``xy_m`` has shape ``(len(t_s), n, 2)``."""
+
+    topic: str
+    names: list[str]
+    t_s: np.ndarray
+    xy_m: np.ndarray
+
+    def distances_m(self) -> np.ndarray:
+        return np.sum(np.hypot(*np.diff(self.xy_m, axis=0).transpose(2, 0, 1)), axis=0)
+
+    def mean_speeds_m_s(self) -> np.ndarray:
+        span = self.t_s[-1] - self.t_s[0] if len(self.t_s) > 1 else 0.0
+        return self.distances_m() / span if span > 0 else np.zeros(len(self.names))
+
+
+@dataclasses.dataclass
 class RunAnalysis:
     """Everything the report shows. Times are log times from the log start, s; SI units."""
 
@@ -71,9 +91,10 @@ class RunAnalysis:
     robot: dict[str, Any]             # radius1_m, radius2_m, rest_length_m if logged
     software: dict[str, Any]
     heading_tolerance_rad: float
+    cell: CellPaths | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out = {
             'log': self.log, 'duration_s': self.duration_s, 'message_count': self.message_count,
             'topics': self.topics, 'pose_topic': self.pose_topic, 'distance_m': self.distance_m,
             'mean_speed_m_s': self.mean_speed_m_s,
@@ -82,6 +103,12 @@ class RunAnalysis:
             'robot': self.robot, 'software': self.software,
             'heading_tolerance_rad': self.heading_tolerance_rad,
         }
+        if self.cell is not None:
+            out['cell'] = {'topic': self.cell.topic, 'robots': [
+                {'name': n, 'distance_m': float(d), 'mean_speed_m_s': float(v)}
+                for n, d, v in zip(self.cell.names, self.cell.distances_m(),
+                                   self.cell.mean_speeds_m_s())]}
+        return out
 
 
 def _find_topic(reader: logio.LogReader, basename: str, types: Sequence[str]) -> str | None:
@@ -113,7 +140,7 @@ def _robot_config(reader: logio.LogReader) -> tuple[dict[str, Any], float]:
     for name, values in sorted(reader.metadata.items()):
         if not name.startswith(logio.RUN_CONFIG_PREFIX):
             continue
-        for key in ('radius1_m', 'radius2_m', 'rest_length_m', 'robot_type', 'model'):
+        for key in ('radius1_m', 'radius2_m', 'rest_length_m', 'robot_type', 'model', 'robots'):
             if key in values and key not in robot:
                 robot[key] = values[key]
         if isinstance(values.get('heading_tolerance_rad'), (int, float)):
@@ -202,7 +229,30 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
     software.pop('topics_resolved', None)
     return RunAnalysis(str(reader.bag_dir or reader.path), end_s, reader.message_count, topics,
                        pose_topic, pose, distance, speed, heading_goals, course_goals, forcing,
-                       phi0, robot, software, tolerance)
+                       phi0, robot, software, tolerance, _cell_paths(reader, robot, t0))
+
+
+def _cell_paths(reader: logio.LogReader, robot: dict[str, Any], t0: int) -> CellPaths | None:
+    """Every robot's path from a cell's ``poses`` (``None`` without one); the names are the
+    logged ``robots`` if they match the poses' count, else ``robot 1``, ``robot 2``, ..."""
+    topic = _find_topic(reader, 'poses', ['geometry_msgs/msg/PoseArray'])
+    if topic is None:
+        return None
+    t, rows = [], []
+    for m, d in reader.decoded(topic):
+        xy = [(p['position']['x'], p['position']['y']) for p in d['poses']]
+        if rows and len(xy) != len(rows[0]):
+            continue            # another cell size (a restarted node): keep the first
+        t.append((m.log_time_ns - t0) / 1e9)
+        rows.append(xy)
+    if not rows or not rows[0]:
+        return None
+    n = len(rows[0])
+    names = robot.get('robots')
+    if not (isinstance(names, list) and len(names) == n):
+        names = [f'robot {i + 1}' for i in range(n)]
+    return CellPaths(topic, [str(x) for x in names], np.array(t, dtype=float),
+                     np.array(rows, dtype=float))
 
 
 def _status_goal_kinds(reader) -> list[tuple[float, str]]:
@@ -278,8 +328,14 @@ def format_table(a: RunAnalysis) -> str:
     if a.pose is not None:
         lines.append(f'distance travelled: {a.distance_m * 1e6:.4f} um   (from {a.pose_topic})')
         lines.append(f'mean speed:         {a.mean_speed_m_s * 1e6:.4f} um/s')
-    else:
+    elif a.cell is None:
         lines.append('no pose topic: no distance or speed')
+    if a.cell is not None:
+        w = max(len('robot'), *(len(n) for n in a.cell.names))
+        lines.append(f'cell of {len(a.cell.names)} robots (from {a.cell.topic}):')
+        lines.append(f'  {"robot":<{w}}  {"distance (um)":>14}  {"mean speed (um/s)":>18}')
+        for n, d, v in zip(a.cell.names, a.cell.distances_m(), a.cell.mean_speeds_m_s()):
+            lines.append(f'  {n:<{w}}  {d * 1e6:>14.4f}  {v * 1e6:>18.4f}')
     for title, goals in (('heading', a.heading_goals), ('course', a.course_goals)):
         if not goals:
             continue
@@ -307,7 +363,9 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     plt.rcParams.update({'font.size': 11, 'axes.grid': True, 'grid.alpha': 0.3})
 
     fig, ax = plt.subplots(figsize=(8, 7))
-    if a.pose is not None and len(a.pose.t_s):
+    if a.cell is not None:
+        _draw_cell(ax, a.cell, plt)
+    elif a.pose is not None and len(a.pose.t_s):
         x = a.pose.values['x_m'] * 1e6
         y = a.pose.values['y_m'] * 1e6
         h = a.pose.values['heading_rad']
@@ -320,7 +378,8 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         _say_missing(ax, 'no pose topic in the log')
     ax.set_xlabel('x (um)')
     ax.set_ylabel('y (um)')
-    ax.set_title('Trajectory of the centre of reaction')
+    ax.set_title('Trajectory of the centre of reaction' if a.cell is None else
+                 f'Trajectories of the {len(a.cell.names)} robots of the cell')
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc='best', fontsize=9)
     written.append(_save(fig, out_dir / 'trajectory.png', plt))
@@ -381,6 +440,23 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     ax.set_title('Forcing commands')
     written.append(_save(fig, out_dir / 'forcing.png', plt))
     return written
+
+
+#: Robots named in the trajectory's legend at most (a large cell is drawn without names).
+_LEGEND_MAX = 20
+
+
+def _draw_cell(ax, cell: CellPaths, plt) -> None:
+    """Each robot's path in its own colour, start dot and end square, names in the legend."""
+    n = len(cell.names)
+    cmap = plt.get_cmap('tab10' if n <= 10 else 'tab20' if n <= 20 else 'viridis')
+    for i, name in enumerate(cell.names):
+        colour = cmap(i if n <= 20 else i / max(n - 1, 1))
+        x, y = cell.xy_m[:, i, 0] * 1e6, cell.xy_m[:, i, 1] * 1e6
+        ax.plot(x, y, '-', color=colour, lw=1.6, label=name if n <= _LEGEND_MAX else None)
+        ax.plot(x[0], y[0], 'o', color=colour, ms=5)
+        ax.plot(x[-1], y[-1], 's', color=colour, ms=6)
+    ax.set_aspect('equal', adjustable='datalim')
 
 
 def _say_missing(ax, text: str) -> None:

@@ -1,7 +1,8 @@
 """recorder_node: record the bd_ros topics into a rosbag2-compatible MCAP log.
 
 Subscribes raw (bytes, no deserialisation) to the topics of parameter ``topics`` as they appear in
-the graph (a periodic rescan picks up late ones), with a QoS compatible with every publisher, and
+the graph (a periodic rescan picks up late ones; an entry ``re:REGEX`` stands for every topic whose
+fully qualified name matches, such as all the robots of a cell), with a QoS compatible with every publisher, and
 writes each message with its log time (node clock) and, where the message starts with a
 ``std_msgs/Header``, its header stamp as publish time. The file format, chunking and repair are
 :mod:`bd_ros.logio`'s; this node only wires the graph to a :class:`~bd_ros.logio.LogWriter`.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import datetime
 import os
+import re
 import signal
 import socket
 import sys
@@ -41,6 +43,10 @@ from bd_ros.nodes.qos import matching_qos, qos_profile_to_dict
 DEFAULT_TOPICS = list(config.RECORDER_DEFAULT_TOPICS)
 DEFAULT_QUERY_NODES = list(config.RECORDER_DEFAULT_QUERY_NODES)
 
+#: A ``topics`` entry starting with this is a regular expression, matched against the whole
+#: fully qualified name of every topic in the graph (``re:/cell/.*`` records everything under
+#: ``/cell``, each robot of a cell included, without naming them).
+TOPIC_PATTERN_PREFIX = 're:'
 #: s without an answer to a parameter query before it is sent again (see _query_parameters).
 QUERY_RESEND_S = 3.0
 
@@ -62,7 +68,10 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder_node', **kwargs)
         p = self._declare_parameters()
-        self._topics_wanted = [self.resolve_topic_name(t) for t in p['topics']]
+        self._topics_wanted = [self.resolve_topic_name(t) for t in p['topics']
+                               if not t.startswith(TOPIC_PATTERN_PREFIX)]
+        self._topic_patterns = [re.compile(t[len(TOPIC_PATTERN_PREFIX):]) for t in p['topics']
+                                if t.startswith(TOPIC_PATTERN_PREFIX)]
         output = p['output'] or datetime.datetime.now().strftime('bd_run_%Y%m%d_%H%M%S')
         run_configs = self._read_run_config_file(p['run_config_file'])
         self._writer = logio.LogWriter(output, bag=p['output_format'] == 'bag',
@@ -116,6 +125,13 @@ class RecorderNode(Node):
         p['query_nodes'] = [n for n in p['query_nodes'] if n]
         if not p['topics'] or not all(p['topics']):
             raise ValueError('topics: must be a non-empty list of topic names')
+        for t in p['topics']:
+            if t.startswith(TOPIC_PATTERN_PREFIX):
+                try:
+                    re.compile(t[len(TOPIC_PATTERN_PREFIX):])
+                except re.error as exc:
+                    raise ValueError(f'topics: {t!r} is not a regular expression: {exc}') \
+                        from None
         return p
 
     @staticmethod
@@ -140,7 +156,11 @@ class RecorderNode(Node):
 
     def _rescan(self) -> None:
         present = dict(self.get_topic_names_and_types())
-        for topic in self._topics_wanted:
+        wanted = list(self._topics_wanted)
+        if self._topic_patterns:
+            wanted += sorted(t for t in present if t not in wanted
+                             and any(pat.fullmatch(t) for pat in self._topic_patterns))
+        for topic in wanted:
             if topic in self._reported or topic not in present:
                 continue
             if topic in self._recording:
