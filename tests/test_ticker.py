@@ -165,3 +165,70 @@ def test_full_model_lags_instead_of_stalling():
     assert t.state_ns == 10**12 + 40_000_000
     assert t.lag_s == pytest.approx(0.96)
     assert t.sim.time_s == pytest.approx(0.04)
+
+
+# --------------------------------------------------------------------------- a fluid cell
+
+def cell_values(**robots) -> dict:
+    """A parameter set of a cell: ``robots`` maps each name to its nested parameters."""
+    values = core_values(**dict(FAST, robots=list(robots)))
+    for name, fields in robots.items():
+        values.update({f'{name}.{k}': v for k, v in fields.items()})
+    return values
+
+
+def test_a_cell_applies_commands_between_ticks_to_every_robot_and_resets_them_all():
+    """The tick's rules for a cell: a command between two ticks acts from its arrival on every
+    robot (each as the single-robot simulator moves it), a placement moves one robot, a reset
+    returns every robot to its start with the initial forcing; the third value is the
+    stiffness, spring i getting its scale times it."""
+    values = cell_values(p={'stiffness_scale': 0.5, 'initial_heading_rad': 0.3},
+                         q={'robot_type': 'rod', 'rod_amplitude_m': 6e-5,
+                            'initial_x_m': 5e-3})
+    ticker = DynamicsTicker(values)
+    assert ticker.is_cell and ticker.sim.names == ('p', 'q')
+    ticker.tick(10**9)
+    ticker.command_forcing(FORCING, 10**9 + 7_000_000)             # between two ticks
+    for k in range(1, 101):
+        ticker.tick(10**9 + k * 20_000_000)
+    builds = [robot_from_values(dict(values, robot_type='spring')),
+              robot_from_values(dict(values, robot_type='rod', rod_amplitude_m=6e-5))]
+    sims = [Simulator(builds[0], forcing=(0.0, 0.0, 0.5 * FORCING[2]), pose=(0, 0, 0.3)),
+            Simulator(builds[1], forcing=(0.0, 0.0, 6e-5), pose=(5e-3, 0, 0))]
+    sims[0].advance(0.007)
+    sims[1].advance(0.007)
+    sims[0].set_forcing(FORCING[0], FORCING[1], 0.5 * FORCING[2])
+    sims[1].set_forcing(FORCING[0], FORCING[1], 6e-5)
+    for s in sims:
+        s.advance(0.013)
+        for _ in range(99):
+            s.advance(0.02)
+    for i, s in enumerate(sims):
+        np.testing.assert_allclose(ticker.sim.poses[i, :2], s.pose[:2], rtol=1e-12, atol=0)
+    ticker.command_pose((1e-3, 2e-3, 0.5), 10**9 + 101 * 20_000_000, robot=1)
+    ticker.tick(10**9 + 101 * 20_000_000)
+    assert tuple(ticker.sim.poses[1]) == pytest.approx((1e-3, 2e-3, 0.5))
+    with pytest.raises(InputError, match='no robot'):
+        ticker.command_pose((0.0, 0.0, 0.0), 10**9, robot=2)
+    with pytest.raises(InputError, match='no robot'):
+        ticker.command_pose((0.0, 0.0, 0.0), 10**9)
+    with pytest.raises(InputError, match='stiffness'):
+        ticker.command_forcing((1.0, 2.0, 5e-3), 10**9)      # above max_stiffness_n_m
+    ticker.request_reset(10**9 + 102 * 20_000_000)
+    ticker.tick(10**9 + 102 * 20_000_000)
+    np.testing.assert_array_equal(ticker.sim.poses, [[0, 0, 0.3], [5e-3, 0, 0]])
+    assert ticker.sim.forcing_command == (0.0, 0.0, values['stiffness_n_m'])
+    cell = ticker.cell_diagnostic_values()
+    assert cell['robots'] == 2 and cell['robots_still'] == 2 and cell['close_pairs'] == 0
+    assert [v['robot'] for v in ticker.robot_diagnostic_values()] == ['p', 'q']
+
+
+def test_a_cell_parameter_change_rebuilds_it_keeping_the_poses():
+    values = cell_values(p={}, q={'initial_x_m': 5e-3})
+    ticker = DynamicsTicker(dict(values, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0))
+    ticker.tick(10**9)
+    ticker.tick(3 * 10**9)
+    before = ticker.sim.poses
+    ticker.apply_values(dict(ticker.values, **{'q.radius1_m': 20e-6}), {'q.radius1_m'})
+    np.testing.assert_allclose(ticker.sim.poses, before, rtol=1e-15)
+    assert ticker.sim.robots[1].build.radius1_m == 20e-6

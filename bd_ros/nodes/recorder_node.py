@@ -2,8 +2,8 @@
 
 Subscribes raw (bytes, no deserialisation) to the topics of parameter ``topics`` as they appear in
 the graph (a periodic rescan picks up late ones; an entry ``re:REGEX`` stands for every topic whose
-fully qualified name matches, such as all the robots of a cell), with a QoS compatible with every publisher, and
-writes each message with its log time (node clock) and, where the message starts with a
+fully qualified name matches, such as all the robots of a cell), with a QoS compatible with every
+publisher, and writes each message with its log time (node clock) and, where the message starts with a
 ``std_msgs/Header``, its header stamp as publish time. The file format, chunking and repair are
 :mod:`bd_ros.logio`'s; this node only wires the graph to a :class:`~bd_ros.logio.LogWriter`.
 
