@@ -8,8 +8,9 @@ micrometres with the dumbbell drawn at a few instants, to the logged robot's pro
 ``heading.png`` (heading, heading goals and the controller's commanded ``phi0`` against time) and
 ``forcing.png`` (a, b and stiffness against time). For a fluid cell (a ``poses`` topic,
 ``geometry_msgs/PoseArray``), ``trajectory.png`` draws every robot's path, one colour each, with a
-legend of the robots' names (those of the logged ``robots`` parameter), and the table gives each
-robot's distance and mean speed.
+legend of the robots' names (those of the logged ``robots`` parameter; each path from its own start
+when the robots are far apart for how far they travel), and the table gives each robot's distance
+and mean speed.
 
 The numbers come from :func:`analyse`, which needs only :mod:`bd_ros.logio` (no ROS); the plots
 from :func:`plot`. A bad log gives a one-line error and exit status 2.
@@ -363,8 +364,9 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     plt.rcParams.update({'font.size': 11, 'axes.grid': True, 'grid.alpha': 0.3})
 
     fig, ax = plt.subplots(figsize=(8, 7))
+    relative = False
     if a.cell is not None:
-        _draw_cell(ax, a.cell, plt)
+        relative = _draw_cell(ax, a.cell, plt)
     elif a.pose is not None and len(a.pose.t_s):
         x = a.pose.values['x_m'] * 1e6
         y = a.pose.values['y_m'] * 1e6
@@ -376,10 +378,11 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         ax.set_aspect('equal', adjustable='datalim')
     else:
         _say_missing(ax, 'no pose topic in the log')
-    ax.set_xlabel('x (um)')
-    ax.set_ylabel('y (um)')
+    ax.set_xlabel('x - x(start) (um)' if relative else 'x (um)')
+    ax.set_ylabel('y - y(start) (um)' if relative else 'y (um)')
     ax.set_title('Trajectory of the centre of reaction' if a.cell is None else
-                 f'Trajectories of the {len(a.cell.names)} robots of the cell')
+                 f'Trajectories of the {len(a.cell.names)} robots of the cell'
+                 + (', each from its own start' if relative else ''))
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc='best', fontsize=9)
     written.append(_save(fig, out_dir / 'trajectory.png', plt))
@@ -446,17 +449,32 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
 _LEGEND_MAX = 20
 
 
-def _draw_cell(ax, cell: CellPaths, plt) -> None:
-    """Each robot's path in its own colour, start dot and end square, names in the legend."""
+#: Robots further apart than this many times the longest path are drawn from a common start.
+_SPREAD_OVER_PATH = 20.0
+
+
+def _draw_cell(ax, cell: CellPaths, plt) -> bool:
+    """Each robot's path in its own colour, start dot and end square, names in the legend.
+
+    Robots far apart for how little they move (a dilute cell) are drawn as displacements
+    from their own starts, so that the courses can be compared; returns True then."""
     n = len(cell.names)
     cmap = plt.get_cmap('tab10' if n <= 10 else 'tab20' if n <= 20 else 'viridis')
+    xy = cell.xy_m * 1e6
+    starts = xy[0]
+    spread = max(np.ptp(starts[:, 0]), np.ptp(starts[:, 1]))
+    path = max(float(np.max(np.hypot(*(xy - starts).transpose(2, 0, 1)))), 1e-12)
+    relative = spread > _SPREAD_OVER_PATH * path
+    if relative:
+        xy = xy - starts
     for i, name in enumerate(cell.names):
         colour = cmap(i if n <= 20 else i / max(n - 1, 1))
-        x, y = cell.xy_m[:, i, 0] * 1e6, cell.xy_m[:, i, 1] * 1e6
+        x, y = xy[:, i, 0], xy[:, i, 1]
         ax.plot(x, y, '-', color=colour, lw=1.6, label=name if n <= _LEGEND_MAX else None)
         ax.plot(x[0], y[0], 'o', color=colour, ms=5)
         ax.plot(x[-1], y[-1], 's', color=colour, ms=6)
     ax.set_aspect('equal', adjustable='datalim')
+    return relative
 
 
 def _say_missing(ax, text: str) -> None:
