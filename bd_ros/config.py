@@ -180,9 +180,9 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               'forcing\'s third value is then the stiffness (spring i gets NAME.stiffness_scale '
               'times it); empty: one robot', read_only=True),
     ParamSpec('robot_topics', bool, True,
-              'cell: per-robot NAME/pose, NAME/twist, NAME/odom, NAME/initialpose and one '
-              'diagnostics status per robot; false (large cells): the poses topic and the '
-              'cell status only', read_only=True),
+              'cell: per-robot NAME/pose, NAME/twist, NAME/odom, NAME/initialpose, markers '
+              'and one diagnostics status per robot; false (large cells): the poses topic and '
+              'the cell status only', read_only=True),
 )
 
 #: A robot name of a cell: one ROS name token (it becomes a sub-namespace of the node).

@@ -118,3 +118,39 @@ def test_the_report_draws_every_robot(logs, tmp_path):
     assert (tmp_path / 'trajectory.png').stat().st_size > 10_000
     for name in ('soft', 'stiff', 'rod'):
         assert any(line.split()[:1] == [name] for line in res.stdout.splitlines()), res.stdout
+
+
+def test_the_cell_log_is_republished(logs):
+    """replay_node plays a cell's poses back: every message, every robot, in order."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.signals import SignalHandlerOptions
+    expected = logio.LogReader(logs[0]).counts()['/poses']
+    with rh.domain_id_lease() as domain:
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node('cell_replay_client', context=context)
+        got = []
+        node.create_subscription(PoseArray, '/poses', got.append, 1000)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            with rh.Proc(rh.python_module('bd_ros.nodes.replay_node', str(logs[0]), '--topics',
+                                          '/poses', '--rate', '4', '--wait-for-subscribers',
+                                          '20'),
+                         env=rh.ros_env(domain)) as rp:
+                deadline = time.monotonic() + 60
+                while rp.popen.poll() is None and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.05)
+                end = time.monotonic() + 1.0
+                while time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.05)
+                assert rp.wait(5) == 0, rp.describe()
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            context.try_shutdown()
+    assert len(got) == expected
+    assert all(len(m.poses) == 3 for m in got)
+    stamps = [conv.stamp_from_msg(m.header.stamp) for m in got]
+    assert stamps == sorted(stamps)

@@ -12,8 +12,9 @@
 ``/diagnostics``           one status per robot and one for the cell     out
 =========================  =============================================  ====================
 
-``NAME/...`` exist only with ``robot_topics`` (a large cell publishes ``poses`` alone, without
-a publisher, subscription or diagnostics status per robot); ``NAME/base`` is ``NAME/`` followed
+``NAME/...`` and ``markers`` exist only with ``robot_topics`` (a large cell publishes ``poses``
+alone, without a publisher, subscription, marker or diagnostics status per robot: the markers
+are message objects, a few hundred microseconds per robot); ``NAME/base`` is ``NAME/`` followed
 by ``base_frame_id``. The forcing, ``~/reset``, ``forcing_applied`` and ``/clock`` are the node's.
 This module only makes and fills the cell's messages; the node owns the lock and the tick.
 """
@@ -81,8 +82,11 @@ class CellTopics:
             for pub, raw in zip(pubs, msgs.serialized(poses[i], twists[i], stamp_ns)):
                 pub.publish(raw)
 
-    def markers(self, sim, stamp_ns: int) -> MarkerArray:
-        """Every dumbbell, in a marker namespace named after its robot."""
+    def markers(self, sim, stamp_ns: int) -> MarkerArray | None:
+        """Every dumbbell, in a marker namespace named after its robot (``None`` without
+        ``robot_topics``)."""
+        if not self.robot_topics:
+            return None
         c1, c2 = sim.sphere_centres()
         out = MarkerArray()
         stamp = conv.stamp_to_msg(stamp_ns)

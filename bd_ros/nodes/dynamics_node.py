@@ -401,7 +401,9 @@ class DynamicsNode(Node):
     def _publish_markers(self) -> None:
         sim, v = self.ticker.sim, self.params.values
         if self._cell is not None:
-            self._output_pubs['markers'].publish(self._cell.markers(sim, self.ticker.state_ns))
+            markers = self._cell.markers(sim, self.ticker.state_ns)
+            if markers is not None:
+                self._output_pubs['markers'].publish(markers)
             return
         self._output_pubs['markers'].publish(conv.dumbbell_to_msg(
             sim.sphere_centres(), (v['radius1_m'], v['radius2_m']), self._state_stamp(),
