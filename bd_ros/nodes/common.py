@@ -89,20 +89,22 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
     """
     values = {}
     for spec in schema:
-        default = spec.default
+        default, descriptor = spec.default, parameter_descriptor(spec)
         if spec.type is list and not default:
-            # rclpy takes an empty list for a byte array: declare the type instead (the
-            # parameter is then "not set" until given, and its value is the empty default).
-            default = Parameter.Type.STRING_ARRAY
+            # rclpy takes an empty list for a byte array and would then refuse a string array
+            # given at start; an unset parameter instead would empty every get_parameters
+            # answer. So the type is left open (the schema checks the value).
+            default, descriptor.dynamic_typing = [], True
         try:
-            p = node.declare_parameter(spec.name, default, parameter_descriptor(spec))
+            p = node.declare_parameter(spec.name, default, descriptor)
         except InvalidParameterTypeException as exc:
             hint = ' (write e.g. 1000.0, not 1000)' if spec.type is float else ''
             raise ValueError(f'{spec.name}: expected a {_TYPE_NAMES[spec.type]} value{hint}; '
                              f'{exc.args[0]}') from None
         except Exception as exc:  # InvalidParameterValueException (range) and the like
             raise ValueError(f'{spec.name}: {exc}') from None
-        values[spec.name] = spec.default if p.value is None else p.value
+        values[spec.name] = (list(spec.default) if spec.type is list and p.value is None
+                             else p.value)
     return values
 
 
