@@ -87,25 +87,38 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
     Raises ``ValueError`` naming the parameter when an override has the wrong type or is out of
     range (rclpy's own exceptions carry less readable messages).
     """
-    values = {}
-    for spec in schema:
-        default, descriptor = spec.default, parameter_descriptor(spec)
-        if spec.type is list and not default:
-            # rclpy takes an empty list for a byte array and would then refuse a string array
-            # given at start; an unset parameter instead would empty every get_parameters
-            # answer. So the type is left open (the schema checks the value).
-            default, descriptor.dynamic_typing = [], True
-        try:
-            p = node.declare_parameter(spec.name, default, descriptor)
-        except InvalidParameterTypeException as exc:
-            hint = ' (write e.g. 1000.0, not 1000)' if spec.type is float else ''
-            raise ValueError(f'{spec.name}: expected a {_TYPE_NAMES[spec.type]} value{hint}; '
-                             f'{exc.args[0]}') from None
-        except Exception as exc:  # InvalidParameterValueException (range) and the like
-            raise ValueError(f'{spec.name}: {exc}') from None
-        values[spec.name] = (list(spec.default) if spec.type is list and p.value is None
-                             else p.value)
-    return values
+    specs = list(schema)
+    try:    # one call: a cell declares ten parameters per robot, one by one they take long
+        declared = node.declare_parameters('', [_declaration(spec) for spec in specs])
+    except Exception:
+        # Declared up to the bad one: declare the rest one by one, which names it.
+        declared = [node.get_parameter(spec.name) if node.has_parameter(spec.name)
+                    else _declare_one(node, spec) for spec in specs]
+    return {spec.name: (list(spec.default) if spec.type is list and p.value is None
+                        else p.value) for spec, p in zip(specs, declared)}
+
+
+def _declaration(spec: ParamSpec) -> tuple[str, Any, ParameterDescriptor]:
+    """``(name, default, descriptor)`` of ``spec`` for ``declare_parameter(s)``."""
+    default, descriptor = spec.default, parameter_descriptor(spec)
+    if spec.type is list and not default:
+        # rclpy takes an empty list for a byte array and would then refuse a string array
+        # given at start; an unset parameter instead would empty every get_parameters
+        # answer. So the type is left open (the schema checks the value).
+        default, descriptor.dynamic_typing = [], True
+    return spec.name, default, descriptor
+
+
+def _declare_one(node: Node, spec: ParamSpec):
+    """Declare one parameter; ``ValueError`` with a readable reason if its override is bad."""
+    try:
+        return node.declare_parameter(*_declaration(spec))
+    except InvalidParameterTypeException as exc:
+        hint = ' (write e.g. 1000.0, not 1000)' if spec.type is float else ''
+        raise ValueError(f'{spec.name}: expected a {_TYPE_NAMES[spec.type]} value{hint}; '
+                         f'{exc.args[0]}') from None
+    except Exception as exc:  # InvalidParameterValueException (range) and the like
+        raise ValueError(f'{spec.name}: {exc}') from None
 
 
 def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
