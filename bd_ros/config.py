@@ -26,7 +26,7 @@ __all__ = [
     'NODE_SCHEMAS',
     'defaults', 'validate_values', 'read_yaml', 'load_params_file', 'robot_from_values',
     'CELL_ROBOT_FIELDS', 'check_robot_names', 'cell_robot_params', 'cell_params',
-    'cell_values',
+    'cell_values', 'check_nested_names',
 ]
 
 
@@ -211,6 +211,17 @@ def check_robot_names(names: Iterable[str]) -> list[str]:
     return out
 
 
+def check_nested_names(robots: Iterable[str], keys: Iterable[str]) -> None:
+    """``ValueError`` naming the first dotted parameter name among ``keys`` whose first part is
+    not one of ``robots`` (rclpy's own ``qos_overrides.`` names excepted)."""
+    names = check_robot_names(robots)
+    for key in keys:
+        head = key.split('.', 1)[0]
+        if '.' in key and head != 'qos_overrides' and head not in names:
+            raise ValueError(f'{key}: unknown robot {head!r} (robots: '
+                             f'{", ".join(names) or "none"})')
+
+
 def cell_robot_params(name: str, values: Mapping[str, Any]) -> tuple[ParamSpec, ...]:
     """The nested parameters ``name.field`` of one robot of a cell, with the type, units and
     range of the top-level parameter of that field and its value in ``values`` as default
@@ -392,12 +403,7 @@ def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 def cell_values(params: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
     """The validated nested parameters (``NAME.field``) of the robots in ``values['robots']``
     among ``params`` (dotted names); ``ValueError`` naming an unknown robot or a bad value."""
-    names = check_robot_names(values['robots'])
-    for key in params:
-        head = key.split('.', 1)[0]
-        if '.' in key and head != 'qos_overrides' and head not in names:
-            raise ValueError(f'{key}: unknown robot {head!r} (robots: '
-                             f'{", ".join(names) or "none"})')
+    check_nested_names(values['robots'], params)
     schema = cell_params(values)
     known = {p.name for p in schema}
     return validate_values(schema, {k: v for k, v in params.items() if k in known})

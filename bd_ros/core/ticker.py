@@ -144,8 +144,9 @@ def cell_robots_from_values(values: Mapping[str, Any]) -> list[CellRobot]:
                                  (get('initial_x_m'), get('initial_y_m'),
                                   get('initial_heading_rad'))))
         except ValueError as exc:
-            raise ValueError(f'robot {name}: {exc}'.replace(f'robot {name}: robot {name}: ',
-                                                            f'robot {name}: ')) from None
+            text = str(exc)     # CellRobot's own messages name the robot already
+            raise ValueError(text if text.startswith(f'robot {name}: ')
+                             else f'robot {name}: {text}') from None
     return out
 
 

@@ -66,7 +66,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
-from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_robot_names
+from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_nested_names
 from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
                                 initial_pose, make_simulator)
 from bd_ros.nodes.cdr_patch import StateMessages
@@ -298,14 +298,9 @@ class DynamicsNode(Node):
     def _declare_cell(self, values) -> SchemaParameters | None:
         """A cell's nested parameters (``None`` without ``robots``); ``ValueError`` naming the
         robot and parameter at fault, or a nested override of a robot not in ``robots``."""
-        names = check_robot_names(values['robots'])
-        # rclpy's own dotted parameters (qos_overrides./topic...) are not robots.
-        for key in getattr(self, '_parameter_overrides', {}):
-            head = key.split('.', 1)[0]
-            if '.' in key and head != 'qos_overrides' and head not in names:
-                raise ValueError(f'{key}: unknown robot {head!r} (robots: '
-                                 f'{", ".join(names) or "none"})')
-        if not names:
+        # rclpy keeps the start-up overrides (command line, params file) here.
+        check_nested_names(values['robots'], getattr(self, '_parameter_overrides', {}))
+        if not values['robots']:
             return None
         return SchemaParameters(self, cell_params(values), extra_check=self._check_cell_values)
 
