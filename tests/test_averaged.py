@@ -96,6 +96,24 @@ def test_rod_closed_form(variant):
     assert rectilinear_states(p, Forcing.elliptic(a, 2.0, lt={1: -1j * l0}), variant) == []
 
 
+@pytest.mark.parametrize('variant', ['averaged', 'printed'])
+@pytest.mark.parametrize('a', [1.0, -0.7])
+def test_rod_states_at_plus_minus_pi_are_found(variant, a):
+    # Unidirectional forcing along x on the rod (lt = l0 sin t): G = 0 and
+    # G1 = <lt g1> = -a l0 / 2, so dphi/dt is proportional to (a l0 / 2) sin(phi) in both
+    # variants (physics.md sec. 3-4): zeros at 0 and pi, the stable one where a l0 cos(phi) < 0.
+    # The zero at +-pi falls on the ends of the bracketing grid.
+    l0 = 0.9
+    p = Dimensionless(robot_type='rod', eps=0.05, alpha=1.0)
+    f = Forcing.elliptic(a, 0.0, lt={1: -1j * l0})
+    states = rectilinear_states(p, f, variant)
+    assert sorted(round(abs(s.heading), 9) for s in states) == [0.0, round(math.pi, 9)]
+    stable = [s for s in states if s.stable]
+    assert len(stable) == 1
+    assert a * l0 * math.cos(stable[0].heading) < 0
+    assert motion_regime(MeanRates(p, f, variant)) == 'straight'
+
+
 def _series(coefs, orders, t):
     """``Re sum_j c_j e^{i j t}``: a harmonic column of a Forcing sampled at ``t``."""
     return np.real(np.exp(1j * np.outer(t, orders)) @ np.asarray(coefs))

@@ -35,6 +35,9 @@ __all__ = ['VARIANTS', 'REGIMES', 'averaged_rates', 'MeanRates', 'RectilinearSta
            'spring_elliptic_headings', 'rod_elliptic_sin_phi0']
 
 VARIANTS = ('averaged', 'printed')
+#: A rotation rate within this many ulps of its largest coefficient counts as zero when the
+#: rectilinear states are bracketed (rounding of the trigonometric polynomial).
+ROOT_ZERO_ULPS = 8
 #: What the averaged model predicts for a forcing (see :func:`motion_regime`).
 REGIMES = ('straight', 'rotating', 'still')
 
@@ -254,10 +257,13 @@ class MeanRates:
         grid = np.linspace(-np.pi, np.pi, 721)
         vals = np.array([self.rotation_rate(a) for a in grid])
         scale = np.abs(self._w).max()
+        # A sample within rounding of zero is a root: the rate at +-pi evaluates to a few ulps
+        # of opposite signs, so a root there shows no sign change in either end cell.
+        zero = ROOT_ZERO_ULPS * np.finfo(float).eps * scale
         roots = []
         for i in range(len(grid) - 1):
             a, b, fa, fb = grid[i], grid[i + 1], vals[i], vals[i + 1]
-            if fa == 0.0:
+            if abs(fa) <= zero:
                 roots.append(a)
             elif fa * fb < 0:
                 roots.append(brentq(self.rotation_rate, a, b, xtol=1e-15, rtol=1e-15))

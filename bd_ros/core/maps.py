@@ -23,12 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .params import Dimensionless
+from .averaged import REGIMES, ROOT_ZERO_ULPS
 
 __all__ = ['GroupArrays', 'mean_rate_coefficients', 'trig_eval', 'trig_slope',
            'rectilinear_map', 'RectilinearMap', 'REGIMES']
-
-#: Regime codes of :attr:`RectilinearMap.regime`, as :func:`bd_ros.core.averaged.regime` names.
-REGIMES = ('straight', 'rotating', 'still')
 
 _SAMPLES = 8            # samples per turn: exact for trigonometric degree <= 3
 _GRID = 721             # root bracketing grid over [-pi, pi], as MeanRates uses
@@ -230,11 +228,12 @@ def _roots(w: np.ndarray):
     grid = np.linspace(-np.pi, np.pi, _GRID)
     vals = _trig_on(w, grid)
     fa, fb = vals[:, :-1], vals[:, 1:]
-    exact = fa == 0.0
+    scale = np.abs(w).max(axis=1)
+    # Samples within rounding of zero are roots, as in MeanRates.rectilinear_states.
+    exact = np.abs(fa) <= (ROOT_ZERO_ULPS * np.finfo(float).eps) * scale[:, None]
     change = (fa * fb < 0) & ~exact
     # A tangency (double root) between samples counts only where no root precedes it, as in
     # MeanRates.rectilinear_states.
-    scale = np.abs(w).max(axis=1)
     mid = 0.5 * (grid[:-1] + grid[1:])
     tangent = (~exact & ~change
                & (np.abs(_trig_on(w, mid))
