@@ -96,10 +96,11 @@ class CellTopics:
                 self._odom_frame, ns=name).markers)
         return out
 
-    def statuses(self, ticker, node_name: str, close_pairs) -> list:
-        """The ``DiagnosticStatus`` of the cell (with the close-approach warning) and, with
-        ``robot_topics``, one per robot."""
-        values = ticker.cell_diagnostic_values()
+    def statuses(self, ticker, node_name: str, close_pairs, node_values=None) -> list:
+        """The ``DiagnosticStatus`` of the cell (with the close-approach warning, and the
+        node's own ``node_values`` such as the rates it achieves) and, with ``robot_topics``,
+        one per robot."""
+        values = {**ticker.cell_diagnostic_values(), **(node_values or {})}
         names = self.names
         if close_pairs:
             i, j, d = close_pairs[0]

@@ -477,6 +477,15 @@ class DynamicsNode(Node):
         self._output_pubs['path'].publish(conv.path_to_msg(self._path, self._state_stamp(),
                                                            frame))
 
+    def _rate_values(self) -> dict:
+        """What the node achieves: ticks published, the real-time factor and tick rate over
+        the last seconds, and the simulated seconds between successive stamps."""
+        meter = self._tick_rates
+        factor, rate = meter.node_rate(), meter.event_rate_hz()
+        return {'published_ticks': self._published_ticks,
+                'achieved_real_time_factor': factor, 'achieved_tick_rate_hz': rate,
+                'stamp_interval_s': factor / rate if rate > 0 else math.nan}
+
     def _publish_cell_diagnostics(self) -> None:
         pairs = self.ticker.sim.close_pairs()
         names = self.ticker.sim.names
@@ -486,7 +495,8 @@ class DynamicsNode(Node):
                 f'robots {names[i]} and {names[j]} are {d:.3g} m apart, closer than their rest '
                 f'length ({len(pairs)} such pair(s)): the cell model ignores interactions '
                 f'between robots'))
-        statuses = self._cell.statuses(self.ticker, self.get_fully_qualified_name(), pairs)
+        statuses = self._cell.statuses(self.ticker, self.get_fully_qualified_name(), pairs,
+                                       self._rate_values())
         self._output_pubs['diagnostics'].publish(
             conv.diagnostic_array_to_msg(statuses, self.ticker.state_ns))
 
@@ -495,12 +505,7 @@ class DynamicsNode(Node):
             self._publish_cell_diagnostics()
             return
         values = self.ticker.diagnostic_values()
-        values['published_ticks'] = self._published_ticks
-        meter = self._tick_rates
-        values['achieved_real_time_factor'] = factor = meter.node_rate()
-        values['achieved_tick_rate_hz'] = rate = meter.event_rate_hz()
-        # Simulated seconds between successive stamps, on average.
-        values['stamp_interval_s'] = factor / rate if rate > 0 else math.nan
+        values.update(self._rate_values())
         pred = self.ticker.prediction()
         if pred.validity_problems:
             level, message = 'warn', 'outside the model\'s validity: ' + '; '.join(
