@@ -1,0 +1,557 @@
+"""Ensemble steering: several spring robots to their own goals through one shared forcing.
+
+:class:`EnsemblePlanner` chooses, each call, the forcing ``(a, b, stiffness)`` to command to a
+whole cell from the measured poses: it keeps a plan (a sequence of constant forcings with
+durations), checks it against the measured state with the closed-form averaged response of
+:mod:`bd_ros.core.ensemble_response`, and refines or replaces it when the prediction misses the
+goals. New plans come from time-sharing over a dictionary of shared forcings (non-negative least
+squares for the dwell times, with each robot's stable copy tracked and the transients corrected
+through the model) and from short plans optimised through the model for the final approach. The
+method, its assumptions and its limits are in docs/ensemble.md. ROS-free: a cell controller node
+wires it to topics.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares, nnls
+
+from .angles import wrap_angle
+from .ensemble_response import CellResponse, CellRobot
+from .params import finite_number
+from .steering import SteeringBounds
+
+__all__ = ['EnsembleCommand', 'EnsemblePlanner']
+
+#: Relative tolerance at which two robots count as having the same steering ratio.
+_SAME_RATIO_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class EnsembleCommand:
+    """One planner update: the forcing ``(a [m/s^2], b [m/s^2], stiffness [N/m])`` to command
+    now and the status (JSON-safe; see :meth:`EnsemblePlanner.update`)."""
+
+    forcing: tuple[float, float, float]
+    status: dict[str, Any]
+
+
+class EnsemblePlanner:
+    """Receding-horizon planner of one shared forcing for a cell of spring robots.
+
+    Parameters
+    ----------
+    robots : sequence of CellRobot
+        The planner's model of each robot (it may differ from the real ones: the plan is
+        re-checked against the measured poses every call).
+    bounds : SteeringBounds
+        ``max_amplitude_m_s2`` bounds ``|a|`` and ``|b|``; the commanded stiffness stays in
+        ``[min_stiffness_n_m, max_stiffness_n_m]`` (with a zero minimum, the planner uses
+        ``1e-3 * max_stiffness_n_m`` as its lowest). The speed mode and margin are not used.
+    goal_tolerance_m : float
+        A robot is at its goal within this distance; once every robot with a goal is, the
+        forcing is zero.
+    full_replan_interval_s : float
+        Least simulated time between two full re-plans while the current plan is predicted to
+        miss (in between, it is only refined).
+    seed : int
+        Seed of the random candidates of the final approach (plans are reproducible).
+    """
+
+    #: Dictionary of shared forcings: ellipse angles (at the amplitude bound) x stiffnesses.
+    N_ANGLES = 24
+    N_STIFFNESSES = 5
+    #: Cost of plan duration, in squared goal tolerances per second (prefers quicker plans
+    #: among equally accurate ones).
+    TIME_WEIGHT = 1e-4
+    #: A plan is kept (not re-optimised) while each robot's predicted final error is below
+    #: the larger of KEEP_TOL_FRACTION tolerances and KEEP_DIST_FRACTION of its distance.
+    KEEP_TOL_FRACTION = 0.4
+    KEEP_DIST_FRACTION = 0.1
+    #: Re-arm after arrival when a robot is this many tolerances from its goal.
+    REARM_FACTOR = 2.0
+    #: Random short plans tried for the final approach, and how many are refined.
+    N_RANDOM = 192
+    N_REFINE = 3
+    #: Time-sharing patterns (family and copies) refined through the model.
+    N_PATTERNS = 3
+    #: Segments settle for this many of the slowest robot's time constants.
+    SETTLE_TAUS = 5.0
+    #: Longest segment a refinement may make, in typical time constants.
+    MAX_SEGMENT_TAUS = 2000.0
+
+    def __init__(self, robots: Sequence[CellRobot], bounds: SteeringBounds,
+                 goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
+                 seed: int = 0):
+        if not isinstance(bounds, SteeringBounds):
+            raise ValueError(f'bounds must be a SteeringBounds, got {type(bounds).__name__}')
+        if finite_number('goal_tolerance_m', goal_tolerance_m) <= 0:
+            raise ValueError(f'goal_tolerance_m must be positive, got {goal_tolerance_m!r}')
+        if finite_number('full_replan_interval_s', full_replan_interval_s) < 0:
+            raise ValueError('full_replan_interval_s must be >= 0, '
+                             f'got {full_replan_interval_s!r}')
+        self.model = CellResponse(robots)
+        self.n = self.model.n
+        self.bounds = bounds
+        self.tol = float(goal_tolerance_m)
+        self.full_interval = float(full_replan_interval_s)
+        self._rng = np.random.default_rng(seed)
+        A = bounds.max_amplitude_m_s2
+        self.A = A
+        s_hi = bounds.max_stiffness_n_m
+        s_lo = bounds.min_stiffness_n_m if bounds.min_stiffness_n_m > 0 else 1e-3 * s_hi
+        self.s_lo, self.s_hi = s_lo, s_hi
+        self.steerable = A > 0 and s_hi > 0
+        self._ls = (math.log(s_lo), math.log(s_hi)) if self.steerable else (0.0, 0.0)
+        self._build_dictionary()
+        self.goals = np.full((self.n, 2), np.nan)
+        self.anchors = np.full((self.n, 2), np.nan)
+        self._reset_plan()
+        self.arrived = False
+        self.plans_made = 0
+
+    # ------------------------------------------------------------------ forcings
+    def forcing_of(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(a, b, s)`` of parameters ``z[..., 0] = th`` (ellipse angle, at the amplitude
+        bound) and ``z[..., 1] = log s``."""
+        z = np.asarray(z, float)
+        th = z[..., 0]
+        c, s = np.cos(th), np.sin(th)
+        m = np.maximum(np.abs(c), np.abs(s))
+        return self.A * c / m, self.A * s / m, np.exp(z[..., 1])
+
+    def _segments(self, z) -> np.ndarray:
+        """``(a, b, s, T)`` rows of plans ``z`` (``B + (M, 3)``: th, log s, T)."""
+        a, b, s = self.forcing_of(z)
+        return np.stack([a, b, s, np.asarray(z, float)[..., 2]], axis=-1)
+
+    def _build_dictionary(self):
+        th = -0.5 * math.pi + (np.arange(self.N_ANGLES) + 0.5) * math.pi / self.N_ANGLES
+        ls = np.linspace(*self._ls, self.N_STIFFNESSES)
+        T, L = np.meshgrid(th, ls, indexing='ij')
+        self.dict_z = np.stack([T.ravel(), L.ravel()], axis=-1)        # (J, 2)
+        a, b, s = self.forcing_of(self.dict_z)
+        self.dict_abs = (a, b, s)
+        #: Family: 0 where |a| > |b| (stable axes within pi/4 of +-y), 1 otherwise (of +-x);
+        #: within one family every robot keeps its copy (docs/ensemble.md, sec. 3).
+        self.dict_family = (np.abs(b) > np.abs(a)).astype(int)
+        # Reference headings of each family's "copy 0" region, and each forcing's stable
+        # state there (NaN: the robot turns for ever under that forcing).
+        ref = np.where(self.dict_family == 1, 0.0, 0.5 * math.pi)[:, None]
+        self.dict_heading, self.dict_velocity = self.model.settled(ref, a, b, s)
+        c = self.model.coefficients(a, b, s)
+        lam = np.sqrt(np.maximum(c['nu'] ** 2 - c['wpsi'] ** 2, 0.0))   # |d psi' / d psi|
+        with np.errstate(divide='ignore'):
+            self.dict_tau = np.where(lam > 0, 1.0 / np.maximum(lam, 1e-300), np.inf)
+        finite = self.dict_tau[np.isfinite(self.dict_tau)]
+        self.tau_ref = float(np.median(finite)) if finite.size else 10.0
+
+    # ------------------------------------------------------------------ goals and state
+    def _reset_plan(self):
+        self.plan = np.zeros((0, 3))
+        self._plan_t0 = None
+        self._plan_cost0 = math.inf
+        self._last_full_t = -math.inf
+        self._step_offset = 0
+
+    def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
+        """Set every robot's goal ``(x_m, y_m)`` or ``None`` (hold near its current position,
+        taken from ``poses``). Raises ``ValueError`` (nothing changed) on bad input."""
+        goals = list(goals)
+        if len(goals) != self.n:
+            raise ValueError(f'goals must have one entry per robot ({self.n}), got {len(goals)}')
+        poses = self._check_poses(poses)
+        new = np.full((self.n, 2), np.nan)
+        for i, g in enumerate(goals):
+            if g is None:
+                continue
+            if len(g) != 2:
+                raise ValueError(f'goals[{i}] must be (x_m, y_m) or None')
+            new[i] = [finite_number(f'goals[{i}] x', g[0]), finite_number(f'goals[{i}] y', g[1])]
+        if np.array_equal(new, self.goals, equal_nan=True):
+            return
+        for i in range(self.n):
+            if np.isnan(new[i, 0]) and (not np.isnan(self.goals[i, 0])
+                                        or np.isnan(self.anchors[i, 0])):
+                self.anchors[i] = poses[i, :2]
+        self.goals = new
+        self.arrived = False
+        self._reset_plan()
+
+    def _check_poses(self, poses) -> np.ndarray:
+        p = np.asarray(poses, dtype=float)
+        if p.shape != (self.n, 3):
+            raise ValueError(f'poses must have shape ({self.n}, 3) (x_m, y_m, heading_rad), '
+                             f'got {p.shape}')
+        if not np.all(np.isfinite(p)):
+            raise ValueError('poses must be finite')
+        return p
+
+    def _targets(self) -> tuple[np.ndarray, np.ndarray]:
+        has_goal = ~np.isnan(self.goals[:, 0])
+        return np.where(has_goal[:, None], self.goals, self.anchors), has_goal
+
+    # ------------------------------------------------------------------ costs
+    def _cost(self, z, state, targets) -> tuple[np.ndarray, np.ndarray]:
+        """Cost of plans ``z`` (``B + (M, 3)``) from ``state``: squared final distances in
+        tolerances (all robots, held ones at their anchors) plus the time term. Returns the
+        cost (``B``) and the final positions (``B + (N, 2)``)."""
+        x, y, phi = state
+        z = np.asarray(z, float)
+        if z.shape[-2] == 0:
+            X = np.broadcast_to(np.stack([x, y], -1), z.shape[:-2] + (self.n, 2))
+        else:
+            xe, ye, _ = self.model.rollout(x, y, phi, self._segments(z))
+            X = np.stack([xe, ye], axis=-1)
+        err = np.sum((X - targets) ** 2, axis=(-1, -2)) / self.tol ** 2
+        return err + self.TIME_WEIGHT * np.sum(z[..., 2], axis=-1), X
+
+    # ------------------------------------------------------------------ local refinement
+    def _residuals(self, z, state, targets) -> np.ndarray:
+        """Residuals whose squares sum to :meth:`_cost` (``B + (2N + 1,)``)."""
+        x, y, phi = state
+        xe, ye, _ = self.model.rollout(x, y, phi, self._segments(z))
+        r = (np.stack([xe, ye], axis=-1) - targets) / self.tol
+        r = r.reshape(r.shape[:-2] + (2 * self.n,))
+        rt = np.sqrt(self.TIME_WEIGHT * np.maximum(np.sum(z[..., 2], axis=-1), 0.0))
+        return np.concatenate([r, rt[..., None]], axis=-1)
+
+    def _refine(self, z0: np.ndarray, state, targets, max_nfev: int) -> tuple[np.ndarray, float]:
+        """Gauss-Newton (scipy's bounded trust region) on all segments' ``(th, log s, T)``,
+        the Jacobian by differences evaluated as one batch of rollouts."""
+        M = z0.shape[0]
+        c0 = float(self._cost(z0[None], state, targets)[0][0])
+        if M == 0:
+            return z0, c0
+        scale = np.tile([1.0, 1.0, self.tau_ref], M)
+        lo = np.tile([-0.5 * math.pi, self._ls[0], 0.0], M) / scale
+        hi = np.tile([0.5 * math.pi, self._ls[1] + 1e-9,
+                      self.MAX_SEGMENT_TAUS * self.tau_ref], M) / scale
+        n = 3 * M
+        step = 1e-6
+        cache = {}
+
+        def evaluate(u):
+            key = u.tobytes()
+            if key not in cache:
+                # Steps away from the nearer bound, so that every point is inside.
+                h = np.where(u + step <= hi, step, -step)
+                U = np.vstack([u, u + h[:, None] * np.eye(n)])
+                R = self._residuals((U * scale).reshape(n + 1, M, 3), state, targets)
+                cache.clear()
+                cache[key] = (R[0], ((R[1:] - R[0]) / h[:, None]).T)
+            return cache[key]
+
+        u0 = np.clip(z0.ravel() / scale, lo, hi)
+        res = least_squares(lambda u: evaluate(u)[0], u0, jac=lambda u: evaluate(u)[1],
+                            bounds=(lo, hi), method='trf', max_nfev=max_nfev, x_scale='jac')
+        z = (res.x * scale).reshape(M, 3)
+        c = float(self._cost(z[None], state, targets)[0][0])
+        return (z, c) if c <= c0 else (z0, c0)
+
+    # ------------------------------------------------------------------ time-sharing
+    def _bits(self, heading, family):
+        """Which copy (0/1) of a family's stable states the headings are in."""
+        return np.where(family == 1, np.cos(heading) < 0, np.sin(heading) < 0).astype(int)
+
+    def _columns(self, family: int, bits: np.ndarray, has_goal: np.ndarray):
+        """Dictionary columns of one family usable with copies ``bits``: indices and velocity
+        matrix (2N x J), held robots' rows included."""
+        idx = np.flatnonzero((self.dict_family == family)
+                             & np.all(np.isfinite(self.dict_heading), axis=1))
+        sign = np.where(bits == 1, -1.0, 1.0)
+        V = self.dict_velocity[idx] * sign[None, :, None]              # (J, N, 2)
+        return idx, V.transpose(1, 2, 0).reshape(2 * self.n, len(idx))
+
+    def _nnls(self, V, D):
+        rows = np.vstack([V, math.sqrt(self.TIME_WEIGHT) * self.tol * np.ones(V.shape[1])])
+        rhs = np.concatenate([D.ravel(), [0.0]])
+        scale = np.maximum(np.abs(rows).max(axis=0), 1e-300)
+        t, _ = nnls(rows / scale, rhs, maxiter=20 * rows.shape[1])
+        t = t / scale
+        resid = np.sum((V @ t - D.ravel()) ** 2) / self.tol ** 2
+        return t, resid + self.TIME_WEIGHT * t.sum()
+
+    def _entries(self, phi):
+        """Entry sequences (one or two dictionary forcings from the current headings) and the
+        family and copies each leaves the robots in: ``[(entry indices, family, bits)]``."""
+        a, b, s = self.dict_abs
+        J = len(a)
+        h1, _ = self.model.settled(phi, a, b, s)                          # (J, N)
+        out = {}
+        ok1 = np.all(np.isfinite(h1), axis=1)
+        bits1 = self._bits(h1, self.dict_family[:, None])
+        for j in np.flatnonzero(ok1):
+            key = (int(self.dict_family[j]), tuple(bits1[j]))
+            out.setdefault(key, (j,))
+        # Two steps: the second forcing sets the copies from where the first left them.
+        h2, _ = self.model.settled(np.where(ok1[:, None, None], h1[:, None, :], 0.0),
+                                   a[None, :], b[None, :], s[None, :])     # (J, J, N)
+        ok2 = ok1[:, None] & np.all(np.isfinite(h2), axis=2)
+        bits2 = self._bits(h2, self.dict_family[None, :, None])
+        for j1, j2 in zip(*np.nonzero(ok2)):
+            key = (int(self.dict_family[j2]), tuple(bits2[j1, j2]))
+            out.setdefault(key, (j1, j2))
+        return [(v, k[0], np.array(k[1])) for k, v in out.items()]
+
+    def _settle_time(self, j: int) -> float:
+        tau = self.dict_tau[j]
+        return float(self.SETTLE_TAUS * np.max(tau[np.isfinite(tau)], initial=0.0))
+
+    def _timeshare_plans(self, state, targets, has_goal) -> list[np.ndarray]:
+        x, y, phi = state
+        D = targets - np.stack([x, y], -1)
+        scored = []
+        for entry, fam, bits in self._entries(phi):
+            idx, V = self._columns(fam, bits, has_goal)
+            if not len(idx):
+                continue
+            t, c = self._nnls(V, D)
+            scored.append((c, entry, fam, bits, idx, V))
+        scored.sort(key=lambda r: r[0])
+        plans = []
+        for c, entry, fam, bits, idx, V in scored[:self.N_PATTERNS]:
+            head = np.array([[*self.dict_z[j], self._settle_time(j)] for j in entry])
+            D_eff = D.copy()
+            best = None
+            for _ in range(3):
+                t, _ = self._nnls(V, D_eff)
+                act = np.flatnonzero(t > 1e-3 * self.tau_ref)
+                order = act[np.argsort(self.dict_z[idx[act], 0])]
+                body = np.array([[*self.dict_z[idx[k]], t[k]] for k in order]).reshape(-1, 3)
+                z = np.vstack([head, body])
+                cost, X = self._cost(z[None], state, targets)
+                if best is None or cost[0] < best[0]:
+                    best = (cost[0], z)
+                # Transient offsets: what the model does beyond the straight-line prediction.
+                straight = (V @ t).reshape(self.n, 2)
+                D_eff = D - (X[0] - np.stack([x, y], -1) - straight)
+            plans.append(best[1])
+        return plans
+
+    def _random_plans(self, state, targets) -> list[np.ndarray]:
+        M = max(3, math.ceil(2 * self.n / 3) + 1)
+        B = self.N_RANDOM
+        z = np.empty((B, M, 3))
+        z[..., 0] = self._rng.uniform(-0.5 * math.pi, 0.5 * math.pi, (B, M))
+        z[..., 1] = self._rng.uniform(*self._ls, (B, M))
+        z[..., 2] = self._rng.uniform(0.0, 3.0 * self.tau_ref, (B, M))
+        cost, _ = self._cost(z, state, targets)
+        return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
+
+    def _full_plan(self, state, targets, has_goal, warm: np.ndarray | None):
+        cands = self._timeshare_plans(state, targets, has_goal)
+        cands += self._random_plans(state, targets)
+        best = None
+        for z in cands:
+            z, c = self._refine(z, state, targets, max_nfev=30)
+            if best is None or c < best[1]:
+                best = (z, c)
+        if warm is not None and warm.shape[0]:
+            z, c = self._refine(warm, state, targets, max_nfev=30)
+            if c < best[1]:
+                best = (z, c)
+        self.plans_made += 1
+        return best
+
+    # ------------------------------------------------------------------ the update
+    def update(self, t_s: float, poses, goals: Sequence[Sequence[float] | None] | None = None
+               ) -> EnsembleCommand:
+        """The forcing to command at time ``t_s`` [s] for the measured ``poses``.
+
+        Parameters
+        ----------
+        t_s : float
+            Current (simulated) time; plans are timed against it.
+        poses : array_like, shape (N, 3)
+            Measured ``(x_m, y_m, heading_rad)`` per robot.
+        goals : sequence of (x_m, y_m) or None, optional
+            New goals (see :meth:`set_goals`); ``None`` keeps the current ones.
+
+        Returns
+        -------
+        EnsembleCommand
+            Status keys: ``mode`` (``idle``, ``planning``, ``reached``, ``best_effort``),
+            ``feasible``, ``reason``, ``plan_step``, ``plan_steps``, ``plan_remaining_s``,
+            ``planning_time_s``, ``plans_made``, and ``robots``: per robot ``has_goal``,
+            ``distance_to_goal_m`` (to its goal, or to its hold point), ``reached``,
+            ``predicted_error_m``, ``copy`` (0: at the current forcing's stable heading
+            ``stable_heading_rad`` in ``(-pi/2, pi/2]``, 1: at it plus pi, None: not settling),
+            ``regime`` and ``feasible``/``reason``.
+        """
+        wall0 = time.perf_counter()
+        t_s = finite_number('t_s', t_s)
+        poses = self._check_poses(poses)
+        if goals is not None:
+            self.set_goals(goals, poses)
+        for i in range(self.n):             # robots never given a goal hold where first seen
+            if np.isnan(self.goals[i, 0]) and np.isnan(self.anchors[i, 0]):
+                self.anchors[i] = poses[i, :2]
+        state = (poses[:, 0].copy(), poses[:, 1].copy(), poses[:, 2].copy())
+        targets, has_goal = self._targets()
+        dist = np.hypot(*(poses[:, :2] - targets).T)
+        reasons = self._infeasibility(poses, targets, has_goal)
+        mode = 'planning'
+        if not has_goal.any():
+            mode = 'idle'
+        elif self.arrived and np.all(dist[has_goal] <= self.REARM_FACTOR * self.tol):
+            mode = 'reached'
+        elif np.all(dist[has_goal] <= self.tol):
+            self.arrived, mode = True, 'reached'
+        else:
+            self.arrived = False
+        if not self.steerable:
+            mode = 'idle' if mode == 'idle' else 'best_effort'
+            reasons['cell'] = ('max_amplitude_m_s2 = 0 or max_stiffness_n_m = 0: no forcing '
+                               'steers the robots')
+        predicted = np.stack([state[0], state[1]], -1)
+        if mode == 'planning':
+            self._advance_plan(t_s)
+            now_cost = float(self._cost(np.zeros((1, 0, 3)), state, targets)[0][0])
+            z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist)
+            if z.shape[0] == 0 or cost >= now_cost - 0.05:
+                mode = 'best_effort'
+                self._reset_plan()
+                predicted = np.stack([state[0], state[1]], -1)
+        if mode == 'planning':
+            forcing = self._forcing_tuple(self.plan[0])
+        else:
+            forcing = (0.0, 0.0, float(self.s_lo))
+        status = self._status(mode, forcing, state, targets, has_goal, dist, predicted,
+                              reasons, time.perf_counter() - wall0)
+        return EnsembleCommand(forcing, status)
+
+    def _forcing_tuple(self, z) -> tuple[float, float, float]:
+        a, b, s = self.forcing_of(z)
+        s = min(max(float(s), self.bounds.min_stiffness_n_m), self.s_hi)
+        return float(np.clip(a, -self.A, self.A)), float(np.clip(b, -self.A, self.A)), s
+
+    def _advance_plan(self, t_s: float) -> None:
+        """Drop what of the plan has been executed since it was made (or last advanced)."""
+        if self._plan_t0 is None:
+            return
+        elapsed = max(0.0, t_s - self._plan_t0)
+        self._plan_t0 = t_s
+        while elapsed > 0 and self.plan.shape[0]:
+            if self.plan[0, 2] > elapsed:
+                self.plan[0, 2] -= elapsed
+                break
+            elapsed -= self.plan[0, 2]
+            self.plan = self.plan[1:]
+            self._step_offset += 1
+
+    def _keeps(self, X, state, targets, has_goal, dist) -> bool:
+        err = np.hypot(*(X - targets).T)
+        limit = np.maximum(self.KEEP_TOL_FRACTION * self.tol, self.KEEP_DIST_FRACTION * dist)
+        limit = np.where(has_goal, limit, np.maximum(limit, self.tol))
+        return bool(np.all(err <= limit))
+
+    def _choose_plan(self, t_s, state, targets, has_goal, dist):
+        z = self.plan
+        if z.shape[0]:
+            cost, X = self._cost(z[None], state, targets)
+            if self._keeps(X[0], state, targets, has_goal, dist):
+                return z, float(cost[0]), X[0]
+            z, c = self._refine(z, state, targets, max_nfev=10)
+            cost, X = self._cost(z[None], state, targets)
+            if (self._keeps(X[0], state, targets, has_goal, dist)
+                    or t_s - self._last_full_t < self.full_interval):
+                self._set_plan(z, t_s, float(cost[0]), new=False)
+                return z, float(cost[0]), X[0]
+        z, c = self._full_plan(state, targets, has_goal, z if z.shape[0] else None)
+        self._last_full_t = t_s
+        # Drop segments of (almost) no duration: they only cost a command.
+        z = z[z[:, 2] > 1e-6 * self.tau_ref]
+        cost, X = self._cost(z[None], state, targets)
+        self._set_plan(z, t_s, float(cost[0]), new=True)
+        return z, float(cost[0]), X[0]
+
+    def _set_plan(self, z, t_s, cost, new: bool):
+        self.plan = np.array(z, float)
+        self._plan_t0 = t_s
+        self._plan_cost0 = cost
+        if new:
+            self._step_offset = 0
+
+    # ------------------------------------------------------------------ feasibility
+    def _infeasibility(self, poses, targets, has_goal) -> dict[Any, str]:
+        """Goals that cannot be reached independently, with the reason (keys: robot index)."""
+        out: dict[Any, str] = {}
+        m = self.model
+        vel = m.eps2 * m.mu * m.gamma * m.velocity_scale
+        ok = np.isfinite(self.dict_heading) & (np.hypot(*self.dict_velocity.T).T > 0)
+        for i in range(self.n):
+            if not has_goal[i]:
+                continue
+            if vel[i] == 0:
+                out[i] = f'robot {i} does not travel (equal spheres or no excess mass)'
+            elif not ok[:, i].any():
+                out[i] = (f'robot {i}: no straight course within the bounds (every forcing '
+                          'allowed turns it for ever or leaves it still)')
+        D = targets - poses[:, :2]
+        for i in range(self.n):
+            for j in range(i + 1, self.n):
+                if not (has_goal[i] or has_goal[j]) or vel[i] == 0 or vel[j] == 0:
+                    continue
+                ki, kj = m.K_per_stiffness[i], m.K_per_stiffness[j]
+                if abs(ki - kj) > _SAME_RATIO_RTOL * max(ki, kj):
+                    continue
+                c = vel[j] / vel[i]
+                gap = float(np.hypot(*(D[j] - c * D[i])))
+                if gap > self.tol * (1 + abs(c)):
+                    why = (f'robots {i} and {j} have the same steering ratio K/stiffness '
+                           f'({ki:.4g} m/N): they settle on the same headings and their '
+                           f'straight-line displacements stay in the ratio {c:.3g}; the '
+                           f'goals need {gap * 1e6:.1f} um more than that allows')
+                    for r in (i, j):
+                        if has_goal[r]:
+                            out[r] = (out[r] + '; ' if r in out else '') + why
+        return out
+
+    # ------------------------------------------------------------------ status
+    def _status(self, mode, forcing, state, targets, has_goal, dist, predicted, reasons,
+                wall_s) -> dict[str, Any]:
+        a, b, s = forcing
+        h, _ = self.model.settled(state[2], a, b, s)
+        c = self.model.coefficients(a, b, s)
+        lock = np.abs(c['wpsi']) <= np.abs(c['nu'])
+        moving = (c['wpsi'] != 0) | (c['nu'] != 0)
+        err = np.hypot(*(predicted - targets).T)
+        robots = []
+        for i in range(self.n):
+            copy, stable = None, None
+            if np.isfinite(h[i]):
+                w = wrap_angle(float(h[i]))
+                stable = w if -0.5 * math.pi < w <= 0.5 * math.pi else wrap_angle(w - math.pi)
+                copy = 0 if abs(wrap_angle(w - stable)) < 1e-6 else 1
+            planner_miss = (mode in ('planning', 'best_effort') and has_goal[i]
+                            and err[i] > self.tol and i not in reasons)
+            reason = reasons.get(i, '')
+            if planner_miss:
+                reason = (f'the best plan found leaves robot {i} {err[i] * 1e6:.1f} um from '
+                          'its goal (bounds, or too little difference between the robots)')
+            robots.append({
+                'has_goal': bool(has_goal[i]),
+                'distance_to_goal_m': float(dist[i]),
+                'reached': bool(has_goal[i] and dist[i] <= self.tol),
+                'predicted_error_m': float(err[i]),
+                'copy': copy, 'stable_heading_rad': stable,
+                'regime': ('still' if not moving[i] else 'straight' if lock[i] else 'rotating'),
+                'feasible': not reason, 'reason': reason,
+            })
+        cell_reason = reasons.get('cell', '')
+        all_reasons = [r['reason'] for r in robots if r['reason']] + (
+            [cell_reason] if cell_reason else [])
+        return {
+            'mode': mode, 'forcing': [a, b, s],
+            'feasible': not all_reasons, 'reason': '; '.join(dict.fromkeys(all_reasons)),
+            'plan_step': self._step_offset if self.plan.shape[0] else None,
+            'plan_steps': self._step_offset + int(self.plan.shape[0]),
+            'plan_remaining_s': float(self.plan[:, 2].sum()),
+            'planning_time_s': wall_s, 'plans_made': self.plans_made,
+            'robots': robots,
+        }
