@@ -81,6 +81,9 @@ class EnsemblePlanner:
     N_PATTERNS = 3
     #: Segments settle for this many of the slowest robot's time constants.
     SETTLE_TAUS = 5.0
+    #: A plan still ending where it was predicted to is kept this long without a full
+    #: re-plan even if that misses the goals (simulated seconds).
+    ON_COURSE_MAX_S = 60.0
     #: Longest segment a refinement may make, in typical time constants.
     MAX_SEGMENT_TAUS = 2000.0
 
@@ -157,6 +160,7 @@ class EnsemblePlanner:
         self._plan_cost0 = math.inf
         self._last_full_t = -math.inf
         self._step_offset = 0
+        self._plan_X0 = None
 
     def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
         """Set every robot's goal ``(x_m, y_m)`` or ``None`` (hold near its current position,
@@ -454,7 +458,8 @@ class EnsemblePlanner:
         z = self.plan
         if z.shape[0]:
             cost, X = self._cost(z[None], state, targets)
-            if self._keeps(X[0], state, targets, has_goal, dist):
+            if (self._keeps(X[0], state, targets, has_goal, dist)
+                    or self._still_on_course(X[0], t_s, dist)):
                 return z, float(cost[0]), X[0]
             z, c = self._refine(z, state, targets, max_nfev=10)
             cost, X = self._cost(z[None], state, targets)
@@ -467,10 +472,21 @@ class EnsemblePlanner:
         # Drop segments of (almost) no duration: they only cost a command.
         z = z[z[:, 2] > 1e-6 * self.tau_ref]
         cost, X = self._cost(z[None], state, targets)
-        self._set_plan(z, t_s, float(cost[0]), new=True)
+        self._set_plan(z, t_s, float(cost[0]), new=True, X=X[0])
         return z, float(cost[0]), X[0]
 
-    def _set_plan(self, z, t_s, cost, new: bool):
+    def _still_on_course(self, X, t_s, dist) -> bool:
+        """The plan still ends where it was predicted to when it was made (a best effort
+        that misses the goals is not re-planned every call), and it is recent."""
+        if self._plan_X0 is None or t_s - self._last_full_t > self.ON_COURSE_MAX_S:
+            return False
+        drift = np.hypot(*(X - self._plan_X0).T)
+        return bool(np.all(drift <= np.maximum(self.KEEP_TOL_FRACTION * self.tol,
+                                               self.KEEP_DIST_FRACTION * dist)))
+
+    def _set_plan(self, z, t_s, cost, new: bool, X=None):
+        if new:
+            self._plan_X0 = X
         self.plan = np.array(z, float)
         self._plan_t0 = t_s
         self._plan_cost0 = cost

@@ -1,0 +1,205 @@
+"""Ensemble steering (bd_ros.core.ensemble and ensemble_response), closing the loop in-process.
+
+The plant is the core's averaged :class:`~bd_ros.core.simulator.Simulator`, one per robot, all
+given the same forcing (each robot's spring at its own ``stiffness_scale`` times the commanded
+stiffness); the planner only sees the poses. Every judgement is made from the plant's poses.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bd_ros.config import load_params_file, robot_from_values
+from bd_ros.core.angles import angle_difference
+from bd_ros.core.averaged import MeanRates, spring_elliptic_headings
+from bd_ros.core.ensemble import EnsemblePlanner
+from bd_ros.core.ensemble_response import CellResponse, CellRobot
+from bd_ros.core.forcing import Forcing
+from bd_ros.core.simulator import Simulator
+from bd_ros.core.steering import SteeringBounds
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'bd_ros.yaml'
+BASE = robot_from_values(load_params_file(str(CONFIG)))
+BOUNDS = SteeringBounds(max_amplitude_m_s2=300.0, min_stiffness_n_m=1e-7,
+                        max_stiffness_n_m=1e-4)
+UM = 1e-6
+#: Control period of the closed loops [s] (a few per time constant of the robots).
+CONTROL_PERIOD_S = 4.0
+
+
+def build(r1_m: float, r2_m: float) -> 'RobotParams':  # noqa: F821
+    return dataclasses.replace(BASE, radius1_m=r1_m, radius2_m=r2_m)
+
+
+TWO = [CellRobot(BASE, 1.0), CellRobot(BASE, 2.0)]
+TWO_STARTS = [(0.0, 0.0, 0.3), (50 * UM, 0.0, 0.3)]
+# 200 um apart, in different directions from the starts.
+TWO_GOALS = [(60 * UM, 120 * UM), (-40 * UM, -55 * UM)]
+THREE = [CellRobot(BASE, 1.0), CellRobot(build(24e-6, 16e-6), 2.0),
+         CellRobot(build(28e-6, 12e-6), 0.5)]
+THREE_STARTS = [(0.0, 0.0, 0.3), (50 * UM, 0.0, 1.0), (0.0, 50 * UM, -0.5)]
+THREE_GOALS = [(120 * UM, 0.0), (-60 * UM, 80 * UM), (20 * UM, -100 * UM)]
+
+
+def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0):
+    """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
+    stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
+    last status and the time."""
+    planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m)
+    sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p)
+            for r, p in zip(plant, starts)]
+    t = 0.0
+    while True:
+        cmd = planner.update(t, [s.pose for s in sims], goals)
+        if cmd.status['mode'] != 'planning' or t >= t_max_s:
+            break
+        a, b, s = cmd.forcing
+        assert abs(a) <= BOUNDS.max_amplitude_m_s2 and abs(b) <= BOUNDS.max_amplitude_m_s2
+        assert BOUNDS.min_stiffness_n_m <= s <= BOUNDS.max_stiffness_n_m
+        for r, sim in zip(plant, sims):
+            sim.set_forcing(a, b, s * r.stiffness_scale)
+            sim.advance(CONTROL_PERIOD_S)
+        t += CONTROL_PERIOD_S
+    return np.array([s.pose for s in sims]), cmd, t
+
+
+def distances(poses, goals):
+    return np.hypot(*(poses[:, :2] - np.array(goals)).T)
+
+
+def off_by_10_percent(robots, what):
+    """The planner's model: every robot's radii (both, keeping the sum) or spring 10% off."""
+    out = []
+    for i, r in enumerate(robots):
+        f = 1.1 if i % 2 == 0 else 0.9
+        if what == 'radii':
+            p = r.params
+            out.append(CellRobot(dataclasses.replace(p, radius1_m=p.radius1_m * f,
+                                                     radius2_m=p.radius2_m / f),
+                                 r.stiffness_scale))
+        else:
+            out.append(CellRobot(r.params, r.stiffness_scale * f))
+    return out
+
+
+# ---------------------------------------------------------------------- the response model
+
+def test_segment_response_matches_the_simulator():
+    """Closed-form heading and quadrature displacement against the simulator's RK4 of the
+    general harmonic averaged model, in both regimes."""
+    cell = CellResponse(THREE)
+    rng = np.random.default_rng(3)
+    regimes = set()
+    for _ in range(8):
+        a, b = rng.uniform(-300, 300, 2)
+        s = 10 ** rng.uniform(-6.5, -4.5)
+        T = rng.uniform(5, 300)
+        phi0 = rng.uniform(-math.pi, math.pi, 3)
+        x, y, phi = cell.advance(np.zeros(3), np.zeros(3), phi0, a, b, s, T)
+        for i, r in enumerate(THREE):
+            sim = Simulator(r.params, forcing=(a, b, s * r.stiffness_scale),
+                            pose=(0.0, 0.0, phi0[i]))
+            regimes.add(sim.prediction().regime)
+            sim.advance(T)
+            px, py, ph = sim.pose
+            assert math.hypot(x[i] - px, y[i] - py) < 1e-3 * UM + 1e-6 * math.hypot(px, py)
+            assert abs(angle_difference(phi[i], ph)) < 1e-6
+    assert regimes == {'straight', 'rotating'}
+
+
+def test_settled_heading_is_the_stable_closed_form_and_its_basin():
+    """The settled heading is a stable root of sin 2phi0 = Phi (physics.md sec. 4), the copy
+    the robot reaches from where it is (a long simulation ends there), with the velocity of
+    the averaged model there."""
+    cell = CellResponse(TWO)
+    a, b, s = 250.0, 60.0, 9.5e-6
+    for phi0 in np.linspace(-3.0, 3.0, 7):
+        h, v = cell.settled(np.full(2, phi0), a, b, s)
+        for i, r in enumerate(TWO):
+            p = r.params.dimensionless(stiffness_n_m=s * r.stiffness_scale)
+            stable = [hh for hh, st in spring_elliptic_headings(a, b, p.K) if st]
+            assert min(abs(angle_difference(h[i], hh)) for hh in stable) < 1e-9
+            sim = Simulator(r.params, forcing=(a, b, s * r.stiffness_scale),
+                            pose=(0.0, 0.0, phi0))
+            sim.advance(2000.0)
+            assert abs(angle_difference(sim.pose[2], h[i])) < 1e-6
+            rates = MeanRates(p, Forcing.elliptic(a, b)).velocity(h[i])
+            V = r.params.velocity_scale_m_s
+            assert np.allclose(v[i], np.array(rates) * V, rtol=1e-9, atol=1e-18)
+
+
+# ---------------------------------------------------------------------- closed loops
+
+def test_two_robots_differing_in_stiffness_reach_goals_apart():
+    poses, cmd, _ = closed_loop(TWO, TWO, TWO_STARTS, TWO_GOALS, tolerance_m=2 * UM)
+    assert math.dist(TWO_GOALS[0], TWO_GOALS[1]) == pytest.approx(200 * UM, rel=0.02)
+    assert cmd.status['mode'] == 'reached'
+    assert cmd.forcing[:2] == (0.0, 0.0)
+    assert np.all(distances(poses, TWO_GOALS) < 5 * UM)
+
+
+def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals():
+    poses, cmd, _ = closed_loop(THREE, THREE, THREE_STARTS, THREE_GOALS, tolerance_m=4 * UM)
+    assert cmd.status['mode'] == 'reached'
+    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
+
+
+@pytest.mark.parametrize('robots, starts, goals, within, what', [
+    (TWO, TWO_STARTS, TWO_GOALS, 5 * UM, 'radii'),
+    (THREE, THREE_STARTS, THREE_GOALS, 10 * UM, 'stiffness'),
+])
+def test_a_model_10_percent_off_still_reaches_the_goals(robots, starts, goals, within, what):
+    model = off_by_10_percent(robots, what)
+    poses, cmd, _ = closed_loop(model, robots, starts, goals, tolerance_m=0.4 * within)
+    assert cmd.status['mode'] == 'reached'
+    assert np.all(distances(poses, goals) < within)
+
+
+def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
+    """Two identical robots at one point move as one: the least total squared distance to
+    two goals is at their midpoint."""
+    twins = [CellRobot(BASE, 1.0), CellRobot(BASE, 1.0)]
+    starts = [(0.0, 0.0, 0.3)] * 2
+    goals = [(60 * UM, 80 * UM), (-40 * UM, 20 * UM)]
+    poses, cmd, _ = closed_loop(twins, twins, starts, goals, tolerance_m=2 * UM)
+    status = cmd.status
+    assert status['mode'] == 'best_effort' and status['feasible'] is False
+    assert 'same steering ratio' in status['reason']
+    assert all(not r['feasible'] for r in status['robots'])
+    midpoint = np.mean(goals, axis=0)
+    assert np.all(np.hypot(*(poses[:, :2] - midpoint).T) < 5 * UM)
+
+
+# ---------------------------------------------------------------------- interface
+
+def test_bad_input_is_a_one_line_error_and_changes_nothing():
+    planner = EnsemblePlanner(TWO, BOUNDS)
+    with pytest.raises(ValueError, match='poses must have shape'):
+        planner.update(0.0, [(0.0, 0.0, 0.0)], [None, None])
+    with pytest.raises(ValueError, match='goals'):
+        planner.update(0.0, TWO_STARTS, [(1.0, math.nan), None])
+    with pytest.raises(ValueError, match='one entry per robot'):
+        planner.update(0.0, TWO_STARTS, [None])
+    assert np.all(np.isnan(planner.goals))
+    with pytest.raises(ValueError, match='spring robots only'):
+        CellRobot(dataclasses.replace(BASE, robot_type='rod'))
+    with pytest.raises(ValueError, match='stiffness_scale'):
+        CellRobot(BASE, -1.0)
+
+
+def test_without_goals_the_forcing_is_zero():
+    cmd = EnsemblePlanner(TWO, BOUNDS).update(0.0, TWO_STARTS, [None, None])
+    assert cmd.status['mode'] == 'idle' and cmd.forcing[:2] == (0.0, 0.0)
+
+
+def test_ensemble_imports_no_ros():
+    code = ('import sys, bd_ros.core.ensemble; '
+            'sys.exit(1 if any(m.split(".")[0] in ("rclpy", "std_msgs", "geometry_msgs") '
+            'for m in sys.modules) else 0)')
+    assert subprocess.run([sys.executable, '-c', code]).returncode == 0
