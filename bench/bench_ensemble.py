@@ -71,7 +71,8 @@ def apply(robots, sims, forcing, dt):
 
 
 def run_ensemble(robots, starts, goals, period):
-    planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=TOLERANCE_M)
+    planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=TOLERANCE_M,
+                              control_period_s=period)
     sims = plants(robots, starts)
     t, rotating, walls = 0.0, 0.0, []
     while True:

@@ -51,7 +51,8 @@ def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0):
     """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
     stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
     last status and the time."""
-    planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m)
+    planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m,
+                              control_period_s=CONTROL_PERIOD_S)
     sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p)
             for r, p in zip(plant, starts)]
     t = 0.0
@@ -74,14 +75,15 @@ def distances(poses, goals):
 
 
 def off_by_10_percent(robots, what):
-    """The planner's model: every robot's radii (both, keeping the sum) or spring 10% off."""
+    """The planner's model: every robot's size (both radii) or spring 10% off, alternately
+    too large and too small."""
     out = []
     for i, r in enumerate(robots):
         f = 1.1 if i % 2 == 0 else 0.9
         if what == 'radii':
             p = r.params
             out.append(CellRobot(dataclasses.replace(p, radius1_m=p.radius1_m * f,
-                                                     radius2_m=p.radius2_m / f),
+                                                     radius2_m=p.radius2_m * f),
                                  r.stiffness_scale))
         else:
             out.append(CellRobot(r.params, r.stiffness_scale * f))

@@ -58,6 +58,9 @@ class EnsemblePlanner:
     full_replan_interval_s : float
         Least simulated time between two full re-plans while the current plan is predicted to
         miss (in between, it is only refined).
+    control_period_s : float
+        Time between calls [s] when known (0: unknown). Segment durations are then whole
+        numbers of periods, so that the plan switches forcing exactly when it is executed.
     seed : int
         Seed of the random candidates of the final approach (plans are reproducible).
     """
@@ -71,16 +74,35 @@ class EnsemblePlanner:
     #: A plan is kept (not re-optimised) while each robot's predicted final error is below
     #: the larger of KEEP_TOL_FRACTION tolerances and KEEP_DIST_FRACTION of its distance.
     KEEP_TOL_FRACTION = 0.4
-    KEEP_DIST_FRACTION = 0.1
+    KEEP_DIST_FRACTION = 0.03
+    #: A plan that misses by less than the larger of one tolerance and this fraction of the
+    #: distance is refined, not replaced.
+    REFINE_DIST_FRACTION = 0.1
+    #: A new plan replaces the one under way only if its cost is this many times lower.
+    SWITCH_GAIN = 2.0
     #: Re-arm after arrival when a robot is this many tolerances from its goal.
     REARM_FACTOR = 2.0
     #: Random short plans tried for the final approach, and how many are refined.
-    N_RANDOM = 192
+    N_RANDOM = 384
     N_REFINE = 3
     #: Time-sharing patterns (family and copies) refined through the model.
     N_PATTERNS = 3
     #: Segments settle for this many of the slowest robot's time constants.
     SETTLE_TAUS = 5.0
+    #: Plans longer than ``t_cap`` (a few times the time the fastest straight lines would
+    #: take, see :meth:`_time_cap`) cost this many tolerances per fraction of it over.
+    OVERTIME_WEIGHT = 10.0
+    #: A plan whose robots travel PATH_FACTOR times their total distance to the goals costs
+    #: one squared tolerance (more as the square of the ratio): time-sharing that detours far
+    #: is ill-conditioned, and a model error grows with the path.
+    PATH_FACTOR = 3.0
+    #: Segments starting a robot within MARGIN_RAD of an unstable heading cost up to
+    #: MARGIN_WEIGHT^2 squared tolerances.
+    MARGIN_RAD = 0.2
+    MARGIN_WEIGHT = 3.0
+    #: Least improvement of the total squared distance (in squared tolerances) a plan must
+    #: promise; below it the planner stops (best effort).
+    MIN_GAIN = 0.05
     #: A plan still ending where it was predicted to is kept this long without a full
     #: re-plan even if that misses the goals (simulated seconds).
     ON_COURSE_MAX_S = 60.0
@@ -89,7 +111,7 @@ class EnsemblePlanner:
 
     def __init__(self, robots: Sequence[CellRobot], bounds: SteeringBounds,
                  goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
-                 seed: int = 0):
+                 control_period_s: float = 0.0, seed: int = 0):
         if not isinstance(bounds, SteeringBounds):
             raise ValueError(f'bounds must be a SteeringBounds, got {type(bounds).__name__}')
         if finite_number('goal_tolerance_m', goal_tolerance_m) <= 0:
@@ -102,6 +124,9 @@ class EnsemblePlanner:
         self.bounds = bounds
         self.tol = float(goal_tolerance_m)
         self.full_interval = float(full_replan_interval_s)
+        if finite_number('control_period_s', control_period_s) < 0:
+            raise ValueError(f'control_period_s must be >= 0, got {control_period_s!r}')
+        self.period = float(control_period_s)
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
         self.A = A
@@ -109,6 +134,7 @@ class EnsemblePlanner:
         s_lo = bounds.min_stiffness_n_m if bounds.min_stiffness_n_m > 0 else 1e-3 * s_hi
         self.s_lo, self.s_hi = s_lo, s_hi
         self.steerable = A > 0 and s_hi > 0
+        self._speed_sum = float(self.model.speed_per_ab.sum())
         self._ls = (math.log(s_lo), math.log(s_hi)) if self.steerable else (0.0, 0.0)
         self._build_dictionary()
         self.goals = np.full((self.n, 2), np.nan)
@@ -161,6 +187,7 @@ class EnsemblePlanner:
         self._last_full_t = -math.inf
         self._step_offset = 0
         self._plan_X0 = None
+        self._t_cap = self._path_cap = math.inf
 
     def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
         """Set every robot's goal ``(x_m, y_m)`` or ``None`` (hold near its current position,
@@ -206,23 +233,48 @@ class EnsemblePlanner:
         cost (``B``) and the final positions (``B + (N, 2)``)."""
         x, y, phi = state
         z = np.asarray(z, float)
+        risk = 0.0
         if z.shape[-2] == 0:
             X = np.broadcast_to(np.stack([x, y], -1), z.shape[:-2] + (self.n, 2))
         else:
-            xe, ye, _ = self.model.rollout(x, y, phi, self._segments(z))
+            xe, ye, _, margin = self.model.rollout(x, y, phi, self._segments(z), margin=True)
             X = np.stack([xe, ye], axis=-1)
+            risk = np.sum(self._margin_residuals(z, margin) ** 2, axis=-1)
         err = np.sum((X - targets) ** 2, axis=(-1, -2)) / self.tol ** 2
-        return err + self.TIME_WEIGHT * np.sum(z[..., 2], axis=-1), X
+        total = np.sum(z[..., 2], axis=-1)
+        over = self.OVERTIME_WEIGHT * np.maximum(total / self._t_cap - 1.0, 0.0)
+        path = self._path(z) / self._path_cap if z.shape[-2] else 0.0
+        return err + self.TIME_WEIGHT * total + over ** 2 + path ** 2 + risk, X
 
     # ------------------------------------------------------------------ local refinement
     def _residuals(self, z, state, targets) -> np.ndarray:
         """Residuals whose squares sum to :meth:`_cost` (``B + (2N + 1,)``)."""
         x, y, phi = state
-        xe, ye, _ = self.model.rollout(x, y, phi, self._segments(z))
+        xe, ye, _, margin = self.model.rollout(x, y, phi, self._segments(z), margin=True)
         r = (np.stack([xe, ye], axis=-1) - targets) / self.tol
         r = r.reshape(r.shape[:-2] + (2 * self.n,))
-        rt = np.sqrt(self.TIME_WEIGHT * np.maximum(np.sum(z[..., 2], axis=-1), 0.0))
-        return np.concatenate([r, rt[..., None]], axis=-1)
+        rm = self._margin_residuals(z, margin)
+        total = np.maximum(np.sum(z[..., 2], axis=-1), 0.0)
+        rt = np.sqrt(self.TIME_WEIGHT * total)
+        rcap = self.OVERTIME_WEIGHT * np.maximum(total / self._t_cap - 1.0, 0.0)
+        rpath = self._path(z) / self._path_cap
+        return np.concatenate([r, rt[..., None], rcap[..., None], rpath[..., None], rm],
+                              axis=-1)
+
+    def _margin_residuals(self, z, margin) -> np.ndarray:
+        """``B + (M N,)``: how near each segment starts a robot to an unstable heading (1 on
+        it, 0 beyond MARGIN_RAD), weighted by how much of a transient the segment has: a
+        plan must not rest on which side of one a mismatched or noisy robot falls."""
+        near = np.maximum(1.0 - margin / self.MARGIN_RAD, 0.0)
+        weight = 1.0 - np.exp(-np.asarray(z, float)[..., 2] / self.tau_ref)
+        r = self.MARGIN_WEIGHT * near * weight[..., None]
+        return r.reshape(r.shape[:-2] + (-1,))
+
+    def _path(self, z) -> np.ndarray:
+        """Total straight-line path of all robots over plans ``z`` [m] (``B``): speed
+        ``eps^2 mu gamma |ab| / 2`` per robot (physics.md sec. 4) times the durations."""
+        a, b, _ = self.forcing_of(z)
+        return np.sum(np.abs(a * b) * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
 
     def _refine(self, z0: np.ndarray, state, targets, max_nfev: int) -> tuple[np.ndarray, float]:
         """Gauss-Newton (scipy's bounded trust region) on all segments' ``(th, log s, T)``,
@@ -272,13 +324,18 @@ class EnsemblePlanner:
         return idx, V.transpose(1, 2, 0).reshape(2 * self.n, len(idx))
 
     def _nnls(self, V, D):
-        rows = np.vstack([V, math.sqrt(self.TIME_WEIGHT) * self.tol * np.ones(V.shape[1])])
-        rhs = np.concatenate([D.ravel(), [0.0]])
+        """Dwell times ``t >= 0`` minimising ``|V t - D|^2 + (tol sum(t) / t_cap)^2`` (the
+        second term keeps ill-conditioned time-sharing from long detours); the value in
+        squared tolerances."""
+        speed = np.hypot(V[0::2], V[1::2]).sum(axis=0)
+        rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]),
+                          self.tol / self._path_cap * speed])
+        rhs = np.concatenate([D.ravel(), [0.0, 0.0]])
         scale = np.maximum(np.abs(rows).max(axis=0), 1e-300)
         t, _ = nnls(rows / scale, rhs, maxiter=20 * rows.shape[1])
         t = t / scale
         resid = np.sum((V @ t - D.ravel()) ** 2) / self.tol ** 2
-        return t, resid + self.TIME_WEIGHT * t.sum()
+        return t, resid + (t.sum() / self._t_cap) ** 2 + (speed @ t / self._path_cap) ** 2
 
     def _entries(self, phi):
         """Entry sequences (one or two dictionary forcings from the current headings) and the
@@ -338,12 +395,12 @@ class EnsemblePlanner:
         return plans
 
     def _random_plans(self, state, targets) -> list[np.ndarray]:
-        M = max(3, math.ceil(2 * self.n / 3) + 1)
+        M = max(4, math.ceil(2 * self.n / 3) + 2)
         B = self.N_RANDOM
         z = np.empty((B, M, 3))
         z[..., 0] = self._rng.uniform(-0.5 * math.pi, 0.5 * math.pi, (B, M))
         z[..., 1] = self._rng.uniform(*self._ls, (B, M))
-        z[..., 2] = self._rng.uniform(0.0, 3.0 * self.tau_ref, (B, M))
+        z[..., 2] = self._rng.uniform(0.0, 4.0 * self.tau_ref, (B, M))
         cost, _ = self._cost(z, state, targets)
         return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
 
@@ -356,8 +413,10 @@ class EnsemblePlanner:
             if best is None or c < best[1]:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
+            # The plan under way is replaced only by a clearly better one: switching between
+            # near-equal plans is how a receding-horizon planner dithers.
             z, c = self._refine(warm, state, targets, max_nfev=30)
-            if c < best[1]:
+            if c < best[1] / self.SWITCH_GAIN:
                 best = (z, c)
         self.plans_made += 1
         return best
@@ -415,9 +474,12 @@ class EnsemblePlanner:
         predicted = np.stack([state[0], state[1]], -1)
         if mode == 'planning':
             self._advance_plan(t_s)
-            now_cost = float(self._cost(np.zeros((1, 0, 3)), state, targets)[0][0])
             z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist)
-            if z.shape[0] == 0 or cost >= now_cost - 0.05:
+            if not self._gains(z, predicted, targets, dist):
+                z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist,
+                                                       full=True)
+            # Best effort: no plan found brings the robots nearer (in total squared distance).
+            if not self._gains(z, predicted, targets, dist):
                 mode = 'best_effort'
                 self._reset_plan()
                 predicted = np.stack([state[0], state[1]], -1)
@@ -428,6 +490,22 @@ class EnsemblePlanner:
         status = self._status(mode, forcing, state, targets, has_goal, dist, predicted,
                               reasons, time.perf_counter() - wall0)
         return EnsembleCommand(forcing, status)
+
+    def _time_cap(self, dist) -> float:
+        """Plan duration [s] beyond which time costs: three times what the slowest robot
+        would need at its fastest straight-line speed, plus settling."""
+        speed = np.nanmax(np.hypot(self.dict_velocity[..., 0], self.dict_velocity[..., 1]),
+                          axis=0, initial=0.0)
+        need = np.where(speed > 0, dist / np.maximum(speed, 1e-300), 0.0)
+        return float(3.0 * need.max() + 20.0 * self.tau_ref)
+
+    def _quantize(self, z):
+        """Durations in whole control periods (segments under half a period dropped)."""
+        if self.period <= 0 or not z.shape[0]:
+            return z
+        z = z.copy()
+        z[:, 2] = np.round(z[:, 2] / self.period) * self.period
+        return z[z[:, 2] > 0]
 
     def _forcing_tuple(self, z) -> tuple[float, float, float]:
         a, b, s = self.forcing_of(z)
@@ -441,36 +519,52 @@ class EnsemblePlanner:
         elapsed = max(0.0, t_s - self._plan_t0)
         self._plan_t0 = t_s
         while elapsed > 0 and self.plan.shape[0]:
-            if self.plan[0, 2] > elapsed:
+            if self.plan[0, 2] > elapsed + 1e-9 * (1.0 + elapsed):
                 self.plan[0, 2] -= elapsed
                 break
             elapsed -= self.plan[0, 2]
             self.plan = self.plan[1:]
             self._step_offset += 1
 
-    def _keeps(self, X, state, targets, has_goal, dist) -> bool:
+    def _keeps(self, X, state, targets, has_goal, dist, loose: bool = False) -> bool:
+        """Whether a plan ending at ``X`` is good enough to execute unchanged (``loose``:
+        good enough to keep refining rather than plan afresh)."""
         err = np.hypot(*(X - targets).T)
-        limit = np.maximum(self.KEEP_TOL_FRACTION * self.tol, self.KEEP_DIST_FRACTION * dist)
+        if loose:
+            limit = np.maximum(self.tol, self.REFINE_DIST_FRACTION * dist)
+        else:
+            limit = np.maximum(self.KEEP_TOL_FRACTION * self.tol, self.KEEP_DIST_FRACTION * dist)
         limit = np.where(has_goal, limit, np.maximum(limit, self.tol))
         return bool(np.all(err <= limit))
 
-    def _choose_plan(self, t_s, state, targets, has_goal, dist):
+    def _gains(self, z, X, targets, dist) -> bool:
+        """Whether plan ``z`` ending at ``X`` lowers the total squared distance enough."""
+        gain = (np.sum(dist ** 2) - np.sum((X - targets) ** 2)) / self.tol ** 2
+        return bool(z.shape[0]) and gain > self.MIN_GAIN
+
+    def _choose_plan(self, t_s, state, targets, has_goal, dist, full: bool = False):
+        """The plan to follow: the current one if it still does, refined if that suffices,
+        else a new one (always with ``full``). Returns the plan, its cost and the predicted
+        final positions."""
         z = self.plan
-        if z.shape[0]:
+        if z.shape[0] and not full:
             cost, X = self._cost(z[None], state, targets)
             if (self._keeps(X[0], state, targets, has_goal, dist)
                     or self._still_on_course(X[0], t_s, dist)):
                 return z, float(cost[0]), X[0]
             z, c = self._refine(z, state, targets, max_nfev=10)
+            z = self._quantize(z)
             cost, X = self._cost(z[None], state, targets)
-            if (self._keeps(X[0], state, targets, has_goal, dist)
+            if (self._keeps(X[0], state, targets, has_goal, dist, loose=True)
                     or t_s - self._last_full_t < self.full_interval):
                 self._set_plan(z, t_s, float(cost[0]), new=False)
                 return z, float(cost[0]), X[0]
+        self._t_cap = self._time_cap(dist)
+        self._path_cap = self.PATH_FACTOR * float(np.sum(dist)) + 10 * self.n * self.tol
         z, c = self._full_plan(state, targets, has_goal, z if z.shape[0] else None)
         self._last_full_t = t_s
         # Drop segments of (almost) no duration: they only cost a command.
-        z = z[z[:, 2] > 1e-6 * self.tau_ref]
+        z = self._quantize(z[z[:, 2] > 1e-6 * self.tau_ref])
         cost, X = self._cost(z[None], state, targets)
         self._set_plan(z, t_s, float(cost[0]), new=True, X=X[0])
         return z, float(cost[0]), X[0]

@@ -104,6 +104,9 @@ class CellResponse:
             [2.0 * r.stiffness_scale / (r.params.stiffness_scale_n_m * p.kappa)
              for r, p in zip(robots, dims)])
         self.velocity_scale = np.array([r.params.velocity_scale_m_s for r in robots])
+        #: Straight-line speed per unit ``|ab|`` [m/s per (m/s^2)^2]: ``eps^2 |mu gamma| / 2``
+        #: in SI (physics.md sec. 4).
+        self.speed_per_ab = 0.5 * np.abs(self.eps2 * self.mu * self.gamma) * self.velocity_scale
 
     @property
     def n(self) -> int:
@@ -159,13 +162,17 @@ class CellResponse:
         return _heading(phi, c['wpsi'], c['nu'], t)
 
     # ------------------------------------------------------------------ segments
-    def advance(self, x, y, phi, a, b, s, T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def advance(self, x, y, phi, a, b, s, T, margin: bool = False):
         """State after ``T`` seconds (shape ``S``) of the forcing ``(a, b, s)``.
 
         ``x, y, phi`` broadcast to ``S + (N,)``. The heading is exact; the displacement is the
         quadrature of the velocity over the transient (or over the last partial turn, for a
         robot that keeps turning: a full turn returns it to where it was, physics.md sec. 6)
         plus the settled velocity times the rest of the segment.
+
+        Returns ``(x, y, phi)`` and, with ``margin``, each robot's angular distance [rad]
+        from the nearest unstable heading at the start (where a small heading error decides
+        which copy it settles in; ``pi/2`` for a robot that does not lock).
         """
         c = self.coefficients(a, b, s)
         shape = c['K'].shape
@@ -193,18 +200,28 @@ class CellResponse:
         h_tail = np.where(lock.mask, lock.settled, phi)
         tx, ty = _velocity(h_tail, P, Q)
         phi_end = np.where(lock.mask, lock.at(T), np.where(rot.mask, rot.at(T), phi))
-        return x + dx + tail * tx, y + dy + tail * ty, phi_end
+        out = (x + dx + tail * tx, y + dy + tail * ty, phi_end)
+        if margin:
+            return out + (np.where(lock.mask, lock.margin, 0.5 * math.pi),)
+        return out
 
-    def rollout(self, x, y, phi, forcings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def rollout(self, x, y, phi, forcings, margin: bool = False):
         """State after a sequence of segments.
 
         ``forcings`` has shape ``B + (M, 4)``: ``(a, b, s, T)`` per segment; the state
-        ``x, y, phi`` (``(N,)`` or ``B + (N,)``) is advanced through them in order.
+        ``x, y, phi`` (``(N,)`` or ``B + (N,)``) is advanced through them in order. With
+        ``margin``, also the start margins of :meth:`advance`, shape ``B + (M, N)``.
         """
         f = np.asarray(forcings, float)
+        margins = []
         for j in range(f.shape[-2]):
-            x, y, phi = self.advance(x, y, phi, f[..., j, 0], f[..., j, 1], f[..., j, 2],
-                                     f[..., j, 3])
+            res = self.advance(x, y, phi, f[..., j, 0], f[..., j, 1], f[..., j, 2],
+                               f[..., j, 3], margin=margin)
+            x, y, phi = res[:3]
+            if margin:
+                margins.append(res[3])
+        if margin:
+            return x, y, phi, np.stack(margins, axis=-2)
         return x, y, phi
 
 
@@ -242,6 +259,7 @@ class _Lock:
         self.base = 0.5 * psi_s + k * math.pi
         self.sd, self.cd = np.sin(delta), np.cos(delta)
         self.settled = self.base
+        self.margin = np.minimum(delta - pr, pr - (delta - math.pi))
 
     def at(self, t):
         """Heading after ``t`` (``t`` may carry one more trailing axis than the state)."""
