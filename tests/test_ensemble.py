@@ -178,6 +178,24 @@ def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
     assert np.all(np.hypot(*(poses[:, :2] - midpoint).T) < 5 * UM)
 
 
+def test_a_robot_without_a_goal_stays_near_where_it_is():
+    goals = [TWO_GOALS[0], None]
+    poses, cmd, _ = closed_loop(TWO, TWO, TWO_STARTS, goals, tolerance_m=2 * UM)
+    assert cmd.status['mode'] == 'reached'
+    assert math.dist(poses[0, :2], TWO_GOALS[0]) < 5 * UM
+    assert math.dist(poses[1, :2], TWO_STARTS[1][:2]) < 5 * UM
+    assert cmd.status['robots'][1]['has_goal'] is False
+
+
+def test_a_robot_without_a_straight_course_is_reported():
+    """A spring of zero stiffness gives no preferred heading: no forcing steers it."""
+    robots = [CellRobot(BASE, 1.0), CellRobot(BASE, 0.0)]
+    cmd = EnsemblePlanner(robots, BOUNDS).update(0.0, TWO_STARTS, TWO_GOALS)
+    assert cmd.status['feasible'] is False
+    assert 'no straight course' not in cmd.status['robots'][0]['reason']
+    assert 'no straight course' in cmd.status['robots'][1]['reason']
+
+
 # ---------------------------------------------------------------------- interface
 
 def test_bad_input_is_a_one_line_error_and_changes_nothing():

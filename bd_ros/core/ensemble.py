@@ -600,8 +600,9 @@ class EnsemblePlanner:
             if vel[i] == 0:
                 out[i] = f'robot {i} does not travel (equal spheres or no excess mass)'
             elif not ok[:, i].any():
-                out[i] = (f'robot {i}: no straight course within the bounds (every forcing '
-                          'allowed turns it for ever or leaves it still)')
+                out[i] = (f'robot {i}: no straight course within the bounds (no forcing '
+                          'allowed gives it a stable straight-line state: it turns for ever, '
+                          'or its spring gives it no preferred heading)')
         D = targets - poses[:, :2]
         for i in range(self.n):
             for j in range(i + 1, self.n):
