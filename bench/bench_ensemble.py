@@ -107,7 +107,8 @@ def run_baseline(robots, starts, goals, period):
             x, y, yaw = sims[i].pose
             ctl.add_pose(t, x, y, yaw)
             out = ctl.update(t)
-            a, b, st = out.forcing if out.forcing is not None else (0.0, 0.0, own.min_stiffness_n_m)
+            a, b, st = (out.forcing if out.forcing is not None
+                        else (0.0, 0.0, own.min_stiffness_n_m))
             apply(robots, sims, (a, b, st / k), period)
             t += period
     err = np.hypot(*(np.array([s.pose[:2] for s in sims]) - np.array(goals)).T)

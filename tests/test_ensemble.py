@@ -21,6 +21,7 @@ from bd_ros.core.averaged import MeanRates, spring_elliptic_headings
 from bd_ros.core.ensemble import EnsemblePlanner
 from bd_ros.core.ensemble_response import CellResponse, CellRobot
 from bd_ros.core.forcing import Forcing
+from bd_ros.core.params import RobotParams
 from bd_ros.core.simulator import Simulator
 from bd_ros.core.steering import SteeringBounds
 
@@ -33,7 +34,7 @@ UM = 1e-6
 CONTROL_PERIOD_S = 4.0
 
 
-def build(r1_m: float, r2_m: float) -> 'RobotParams':  # noqa: F821
+def build(r1_m: float, r2_m: float) -> RobotParams:
     return dataclasses.replace(BASE, radius1_m=r1_m, radius2_m=r2_m)
 
 
@@ -118,7 +119,7 @@ def test_segment_response_matches_the_simulator():
 def test_settled_heading_is_the_stable_closed_form_and_its_basin():
     """The settled heading is a stable root of sin 2phi0 = Phi (physics.md sec. 4), the copy
     the robot reaches from where it is (a long simulation ends there), with the velocity of
-    the averaged model there."""
+    the averaged model there; the rates anywhere are the general harmonic model's."""
     cell = CellResponse(TWO)
     a, b, s = 250.0, 60.0, 9.5e-6
     for phi0 in np.linspace(-3.0, 3.0, 7):
@@ -131,9 +132,12 @@ def test_settled_heading_is_the_stable_closed_form_and_its_basin():
                             pose=(0.0, 0.0, phi0))
             sim.advance(2000.0)
             assert abs(angle_difference(sim.pose[2], h[i])) < 1e-6
-            rates = MeanRates(p, Forcing.elliptic(a, b)).velocity(h[i])
-            V = r.params.velocity_scale_m_s
-            assert np.allclose(v[i], np.array(rates) * V, rtol=1e-9, atol=1e-18)
+            rates = MeanRates(p, Forcing.elliptic(a, b))
+            V, om = r.params.velocity_scale_m_s, r.params.omega_rad_s
+            assert np.allclose(v[i], np.array(rates.velocity(h[i])) * V, rtol=1e-9, atol=1e-18)
+            vx, vy, w = cell.rates(np.full(2, phi0), a, b, s)
+            ref = np.array(rates.rhs(phi0)) * [V, V, om]
+            assert np.allclose([vx[i], vy[i], w[i]], ref, rtol=1e-9, atol=1e-18)
 
 
 # ---------------------------------------------------------------------- closed loops

@@ -183,7 +183,6 @@ class EnsemblePlanner:
     def _reset_plan(self):
         self.plan = np.zeros((0, 3))
         self._plan_t0 = None
-        self._plan_cost0 = math.inf
         self._last_full_t = -math.inf
         self._step_offset = 0
         self._plan_X0 = None
@@ -314,7 +313,7 @@ class EnsemblePlanner:
         """Which copy (0/1) of a family's stable states the headings are in."""
         return np.where(family == 1, np.cos(heading) < 0, np.sin(heading) < 0).astype(int)
 
-    def _columns(self, family: int, bits: np.ndarray, has_goal: np.ndarray):
+    def _columns(self, family: int, bits: np.ndarray):
         """Dictionary columns of one family usable with copies ``bits``: indices and velocity
         matrix (2N x J), held robots' rows included."""
         idx = np.flatnonzero((self.dict_family == family)
@@ -363,12 +362,12 @@ class EnsemblePlanner:
         tau = self.dict_tau[j]
         return float(self.SETTLE_TAUS * np.max(tau[np.isfinite(tau)], initial=0.0))
 
-    def _timeshare_plans(self, state, targets, has_goal) -> list[np.ndarray]:
+    def _timeshare_plans(self, state, targets) -> list[np.ndarray]:
         x, y, phi = state
         D = targets - np.stack([x, y], -1)
         scored = []
         for entry, fam, bits in self._entries(phi):
-            idx, V = self._columns(fam, bits, has_goal)
+            idx, V = self._columns(fam, bits)
             if not len(idx):
                 continue
             t, c = self._nnls(V, D)
@@ -404,8 +403,8 @@ class EnsemblePlanner:
         cost, _ = self._cost(z, state, targets)
         return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
 
-    def _full_plan(self, state, targets, has_goal, warm: np.ndarray | None):
-        cands = self._timeshare_plans(state, targets, has_goal)
+    def _full_plan(self, state, targets, warm: np.ndarray | None):
+        cands = self._timeshare_plans(state, targets)
         cands += self._random_plans(state, targets)
         best = None
         for z in cands:
@@ -526,7 +525,7 @@ class EnsemblePlanner:
             self.plan = self.plan[1:]
             self._step_offset += 1
 
-    def _keeps(self, X, state, targets, has_goal, dist, loose: bool = False) -> bool:
+    def _keeps(self, X, targets, has_goal, dist, loose: bool = False) -> bool:
         """Whether a plan ending at ``X`` is good enough to execute unchanged (``loose``:
         good enough to keep refining rather than plan afresh)."""
         err = np.hypot(*(X - targets).T)
@@ -549,19 +548,19 @@ class EnsemblePlanner:
         z = self.plan
         if z.shape[0] and not full:
             cost, X = self._cost(z[None], state, targets)
-            if (self._keeps(X[0], state, targets, has_goal, dist)
+            if (self._keeps(X[0], targets, has_goal, dist)
                     or self._still_on_course(X[0], t_s, dist)):
                 return z, float(cost[0]), X[0]
             z, c = self._refine(z, state, targets, max_nfev=10)
             z = self._quantize(z)
             cost, X = self._cost(z[None], state, targets)
-            if (self._keeps(X[0], state, targets, has_goal, dist, loose=True)
+            if (self._keeps(X[0], targets, has_goal, dist, loose=True)
                     or t_s - self._last_full_t < self.full_interval):
                 self._set_plan(z, t_s, float(cost[0]), new=False)
                 return z, float(cost[0]), X[0]
         self._t_cap = self._time_cap(dist)
         self._path_cap = self.PATH_FACTOR * float(np.sum(dist)) + 10 * self.n * self.tol
-        z, c = self._full_plan(state, targets, has_goal, z if z.shape[0] else None)
+        z, c = self._full_plan(state, targets, z if z.shape[0] else None)
         self._last_full_t = t_s
         # Drop segments of (almost) no duration: they only cost a command.
         z = self._quantize(z[z[:, 2] > 1e-6 * self.tau_ref])
@@ -583,7 +582,6 @@ class EnsemblePlanner:
             self._plan_X0 = X
         self.plan = np.array(z, float)
         self._plan_t0 = t_s
-        self._plan_cost0 = cost
         if new:
             self._step_offset = 0
 

@@ -154,13 +154,6 @@ class CellResponse:
         vx, vy = _velocity(h, c['P'], c['Q'])
         return h, np.stack([vx, vy], axis=-1)
 
-    def heading_after(self, phi, a, b, s, t) -> np.ndarray:
-        """Heading (continuous, not wrapped) after ``t`` seconds of constant forcing."""
-        c = self.coefficients(a, b, s)
-        phi = np.broadcast_to(np.asarray(phi, float), c['K'].shape)
-        t = np.broadcast_to(np.asarray(t, float)[..., None], c['K'].shape)
-        return _heading(phi, c['wpsi'], c['nu'], t)
-
     # ------------------------------------------------------------------ segments
     def advance(self, x, y, phi, a, b, s, T, margin: bool = False):
         """State after ``T`` seconds (shape ``S``) of the forcing ``(a, b, s)``.
@@ -228,11 +221,6 @@ class CellResponse:
 def _velocity(phi, P, Q):
     vs = P + Q * np.sin(2 * phi)
     return -vs * np.sin(phi), vs * np.cos(phi)
-
-
-def _heading(phi, wpsi, nu, t):
-    lock, rot = _Lock(phi, wpsi, nu), _Rotation(phi, wpsi, nu)
-    return np.where(lock.mask, lock.at(t), np.where(rot.mask, rot.at(t), phi))
 
 
 class _Lock:
