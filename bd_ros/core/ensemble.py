@@ -275,9 +275,11 @@ class EnsemblePlanner:
         a, b, _ = self.forcing_of(z)
         return np.sum(np.abs(a * b) * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
 
-    def _refine(self, z0: np.ndarray, state, targets, max_nfev: int) -> tuple[np.ndarray, float]:
-        """Gauss-Newton (scipy's bounded trust region) on all segments' ``(th, log s, T)``,
-        the Jacobian by differences evaluated as one batch of rollouts."""
+    def _refine(self, z0: np.ndarray, state, targets, max_nfev: int,
+                fixed_durations: bool = False) -> tuple[np.ndarray, float]:
+        """Gauss-Newton (scipy's bounded trust region) on all segments' ``(th, log s, T)``
+        (``fixed_durations``: on ``th`` and ``log s`` only), the Jacobian by differences
+        evaluated as one batch of rollouts. Returns the better of the result and ``z0``."""
         M = z0.shape[0]
         c0 = float(self._cost(z0[None], state, targets)[0][0])
         if M == 0:
@@ -286,8 +288,13 @@ class EnsemblePlanner:
         lo = np.tile([-0.5 * math.pi, self._ls[0], 0.0], M) / scale
         hi = np.tile([0.5 * math.pi, self._ls[1] + 1e-9,
                       self.MAX_SEGMENT_TAUS * self.tau_ref], M) / scale
-        n = 3 * M
+        free = np.ones(3 * M, bool)
+        if fixed_durations:
+            free[2::3] = False
+        n = int(free.sum())
         step = 1e-6
+        full0 = np.clip(z0.ravel() / scale, lo, hi)
+        lo, hi = lo[free], hi[free]
         cache = {}
 
         def evaluate(u):
@@ -295,16 +302,19 @@ class EnsemblePlanner:
             if key not in cache:
                 # Steps away from the nearer bound, so that every point is inside.
                 h = np.where(u + step <= hi, step, -step)
-                U = np.vstack([u, u + h[:, None] * np.eye(n)])
+                U = np.tile(full0, (n + 1, 1))
+                U[:, free] = np.vstack([u, u + h[:, None] * np.eye(n)])
                 R = self._residuals((U * scale).reshape(n + 1, M, 3), state, targets)
                 cache.clear()
                 cache[key] = (R[0], ((R[1:] - R[0]) / h[:, None]).T)
             return cache[key]
 
-        u0 = np.clip(z0.ravel() / scale, lo, hi)
-        res = least_squares(lambda u: evaluate(u)[0], u0, jac=lambda u: evaluate(u)[1],
-                            bounds=(lo, hi), method='trf', max_nfev=max_nfev, x_scale='jac')
-        z = (res.x * scale).reshape(M, 3)
+        res = least_squares(lambda u: evaluate(u)[0], full0[free],
+                            jac=lambda u: evaluate(u)[1], bounds=(lo, hi), method='trf',
+                            max_nfev=max_nfev, x_scale='jac')
+        u = full0.copy()
+        u[free] = res.x
+        z = (u * scale).reshape(M, 3)
         c = float(self._cost(z[None], state, targets)[0][0])
         return (z, c) if c <= c0 else (z0, c0)
 
@@ -498,13 +508,18 @@ class EnsemblePlanner:
         need = np.where(speed > 0, dist / np.maximum(speed, 1e-300), 0.0)
         return float(3.0 * need.max() + 20.0 * self.tau_ref)
 
-    def _quantize(self, z):
-        """Durations in whole control periods (segments under half a period dropped)."""
+    def _quantize(self, z, state, targets):
+        """Durations in whole control periods (segments under half a period dropped), the
+        forcings then refined for the rounded durations; the unrounded plan if rounding
+        costs more than a squared tolerance."""
         if self.period <= 0 or not z.shape[0]:
             return z
-        z = z.copy()
-        z[:, 2] = np.round(z[:, 2] / self.period) * self.period
-        return z[z[:, 2] > 0]
+        q = z.copy()
+        q[:, 2] = np.round(q[:, 2] / self.period) * self.period
+        q = q[q[:, 2] > 0]
+        q, cq = self._refine(q, state, targets, max_nfev=10, fixed_durations=True)
+        c = float(self._cost(z[None], state, targets)[0][0])
+        return q if cq <= c + 1.0 else z
 
     def _forcing_tuple(self, z) -> tuple[float, float, float]:
         a, b, s = self.forcing_of(z)
@@ -552,7 +567,7 @@ class EnsemblePlanner:
                     or self._still_on_course(X[0], t_s, dist)):
                 return z, float(cost[0]), X[0]
             z, c = self._refine(z, state, targets, max_nfev=10)
-            z = self._quantize(z)
+            z = self._quantize(z, state, targets)
             cost, X = self._cost(z[None], state, targets)
             if (self._keeps(X[0], targets, has_goal, dist, loose=True)
                     or t_s - self._last_full_t < self.full_interval):
@@ -563,7 +578,7 @@ class EnsemblePlanner:
         z, c = self._full_plan(state, targets, z if z.shape[0] else None)
         self._last_full_t = t_s
         # Drop segments of (almost) no duration: they only cost a command.
-        z = self._quantize(z[z[:, 2] > 1e-6 * self.tau_ref])
+        z = self._quantize(z[z[:, 2] > 1e-6 * self.tau_ref], state, targets)
         cost, X = self._cost(z[None], state, targets)
         self._set_plan(z, t_s, float(cost[0]), new=True, X=X[0])
         return z, float(cost[0]), X[0]
