@@ -61,6 +61,9 @@ class EnsemblePlanner:
     control_period_s : float
         Time between calls [s] when known (0: unknown). Segment durations are then whole
         numbers of periods, so that the plan switches forcing exactly when it is executed.
+    planning_budget_s : float
+        Wall time [s] after which a fresh plan stops refining further candidates (the best
+        candidate is always refined, so a call can take somewhat longer).
     seed : int
         Seed of the random candidates of the final approach (plans are reproducible).
     """
@@ -111,7 +114,8 @@ class EnsemblePlanner:
 
     def __init__(self, robots: Sequence[CellRobot], bounds: SteeringBounds,
                  goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
-                 control_period_s: float = 0.0, seed: int = 0):
+                 control_period_s: float = 0.0, planning_budget_s: float = 0.5,
+                 seed: int = 0):
         if not isinstance(bounds, SteeringBounds):
             raise ValueError(f'bounds must be a SteeringBounds, got {type(bounds).__name__}')
         if finite_number('goal_tolerance_m', goal_tolerance_m) <= 0:
@@ -127,6 +131,9 @@ class EnsemblePlanner:
         if finite_number('control_period_s', control_period_s) < 0:
             raise ValueError(f'control_period_s must be >= 0, got {control_period_s!r}')
         self.period = float(control_period_s)
+        if finite_number('planning_budget_s', planning_budget_s) < 0:
+            raise ValueError(f'planning_budget_s must be >= 0, got {planning_budget_s!r}')
+        self.budget = float(planning_budget_s)
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
         self.A = A
@@ -414,18 +421,23 @@ class EnsemblePlanner:
         return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
 
     def _full_plan(self, state, targets, warm: np.ndarray | None):
-        cands = self._timeshare_plans(state, targets)
-        cands += self._random_plans(state, targets)
+        """A fresh plan: every candidate refined, best first, while the planning budget
+        lasts (at least one); the plan under way (``warm``) is kept unless the fresh one
+        costs less than 1 / SWITCH_GAIN of it."""
+        start = time.perf_counter()
+        cands = self._timeshare_plans(state, targets) + self._random_plans(state, targets)
+        costs = [float(self._cost(z[None], state, targets)[0][0]) for z in cands]
         best = None
-        for z in cands:
-            z, c = self._refine(z, state, targets, max_nfev=30)
+        for k in np.argsort(costs):
+            if best is not None and time.perf_counter() - start > self.budget:
+                break
+            z, c = self._refine(cands[k], state, targets, max_nfev=30)
             if best is None or c < best[1]:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
-            # The plan under way is replaced only by a clearly better one: switching between
-            # near-equal plans is how a receding-horizon planner dithers.
+            # Switching between near-equal plans is how a receding-horizon planner dithers.
             z, c = self._refine(warm, state, targets, max_nfev=30)
-            if c < best[1] / self.SWITCH_GAIN:
+            if c <= self.SWITCH_GAIN * best[1]:
                 best = (z, c)
         self.plans_made += 1
         return best
