@@ -52,8 +52,9 @@ def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0):
     """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
     stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
     last status and the time."""
+    # No wall-time budget: the plans, and so the test, do not depend on the machine's load.
     planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m,
-                              control_period_s=CONTROL_PERIOD_S)
+                              control_period_s=CONTROL_PERIOD_S, planning_budget_s=math.inf)
     sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p)
             for r, p in zip(plant, starts)]
     t = 0.0

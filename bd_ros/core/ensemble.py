@@ -65,7 +65,8 @@ class EnsemblePlanner:
         Wall time [s] after which a fresh plan stops refining further candidates (the best
         candidate is always refined, so a call can take somewhat longer).
     seed : int
-        Seed of the random candidates of the final approach (plans are reproducible).
+        Seed of the random candidates of the final approach. Plans are reproducible when
+        no fresh plan reaches the budget (``math.inf``: never).
     """
 
     #: Dictionary of shared forcings: ellipse angles (at the amplitude bound) x stiffnesses.
@@ -131,8 +132,10 @@ class EnsemblePlanner:
         if finite_number('control_period_s', control_period_s) < 0:
             raise ValueError(f'control_period_s must be >= 0, got {control_period_s!r}')
         self.period = float(control_period_s)
-        if finite_number('planning_budget_s', planning_budget_s) < 0:
-            raise ValueError(f'planning_budget_s must be >= 0, got {planning_budget_s!r}')
+        if (isinstance(planning_budget_s, bool) or not isinstance(planning_budget_s, (int, float))
+                or not planning_budget_s >= 0):
+            raise ValueError('planning_budget_s must be a number >= 0 (inf: no budget), '
+                             f'got {planning_budget_s!r}')
         self.budget = float(planning_budget_s)
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
@@ -340,9 +343,10 @@ class EnsemblePlanner:
         return idx, V.transpose(1, 2, 0).reshape(2 * self.n, len(idx))
 
     def _nnls(self, V, D):
-        """Dwell times ``t >= 0`` minimising ``|V t - D|^2 + (tol sum(t) / t_cap)^2`` (the
-        second term keeps ill-conditioned time-sharing from long detours); the value in
-        squared tolerances."""
+        """Dwell times ``t >= 0`` minimising
+        ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + (tol path(t) / path_cap)^2`` (the last two
+        keep ill-conditioned time-sharing from long detours); and that value in squared
+        tolerances."""
         speed = np.hypot(V[0::2], V[1::2]).sum(axis=0)
         rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]),
                           self.tol / self._path_cap * speed])
@@ -355,25 +359,30 @@ class EnsemblePlanner:
 
     def _entries(self, phi):
         """Entry sequences (one or two dictionary forcings from the current headings) and the
-        family and copies each leaves the robots in: ``[(entry indices, family, bits)]``."""
+        family and copies each leaves the robots in: ``[(entry indices, family, bits)]``, one
+        per pattern reached (the shortest entry found for it)."""
         a, b, s = self.dict_abs
-        J = len(a)
+        fam = self.dict_family
+        weights = 2 ** np.arange(self.n)
         h1, _ = self.model.settled(phi, a, b, s)                          # (J, N)
-        out = {}
         ok1 = np.all(np.isfinite(h1), axis=1)
-        bits1 = self._bits(h1, self.dict_family[:, None])
-        for j in np.flatnonzero(ok1):
-            key = (int(self.dict_family[j]), tuple(bits1[j]))
-            out.setdefault(key, (j,))
+        code1 = self._bits(h1, fam[:, None]) @ weights + fam * 2 ** self.n
         # Two steps: the second forcing sets the copies from where the first left them.
         h2, _ = self.model.settled(np.where(ok1[:, None, None], h1[:, None, :], 0.0),
                                    a[None, :], b[None, :], s[None, :])     # (J, J, N)
         ok2 = ok1[:, None] & np.all(np.isfinite(h2), axis=2)
-        bits2 = self._bits(h2, self.dict_family[None, :, None])
-        for j1, j2 in zip(*np.nonzero(ok2)):
-            key = (int(self.dict_family[j2]), tuple(bits2[j1, j2]))
-            out.setdefault(key, (j1, j2))
-        return [(v, k[0], np.array(k[1])) for k, v in out.items()]
+        code2 = self._bits(h2, fam[None, :, None]) @ weights + fam[None, :] * 2 ** self.n
+        j1 = np.flatnonzero(ok1)
+        p1, p2 = np.nonzero(ok2)
+        codes = np.concatenate([code1[j1], code2[p1, p2]])
+        seqs = [(int(j),) for j in j1] + list(zip(p1.tolist(), p2.tolist()))
+        _, first = np.unique(codes, return_index=True)        # one-step entries come first
+        out = []
+        for k in first:
+            c = int(codes[k])
+            bits = (c % 2 ** self.n) // weights % 2
+            out.append((seqs[k], c >> self.n, bits))
+        return out
 
     def _settle_time(self, j: int) -> float:
         tau = self.dict_tau[j]
