@@ -87,7 +87,7 @@ def run_ensemble(robots, starts, goals, period):
         t += period
     err = np.hypot(*(np.array([s.pose[:2] for s in sims]) - np.array(goals)).T)
     return {'ok': cmd.status['mode'] == 'reached', 'err': err, 't': t, 'rot': rotating,
-            'wall_mean': float(np.mean(walls)), 'wall_max': float(np.max(walls)),
+            'walls': walls,
             'mode': cmd.status['mode'], 'reason': cmd.status['reason']}
 
 
@@ -126,7 +126,7 @@ def main(argv=None):
           f'{BOUNDS.min_stiffness_n_m:g}..{BOUNDS.max_stiffness_n_m:g} N/m, '
           f'{args.seeds} seeds per N, at most {T_MAX_S:g} s simulated')
     print(f"{'N':>2} {'success':>8} {'err med/max um':>15} {'t goals s':>10} "
-          f"{'rotating s':>10} {'plan ms mean/max':>17} | {'baseline err med/max um':>24} "
+          f"{'rotating s':>10} {'plan ms mean/p95/max':>21} | {'baseline err med/max um':>24} "
           f"{'t s':>7}")
     for n in range(2, args.max_robots + 1):
         robots = cell(n)
@@ -138,11 +138,12 @@ def main(argv=None):
         errs = np.concatenate([r['err'] for r in res]) / UM
         berrs = np.concatenate([b['err'] for b in base]) / UM
         ok = [r for r in res if r['ok']]
+        walls = np.concatenate([r['walls'] for r in res])
         t_ok = np.mean([r['t'] for r in ok]) if ok else math.nan
         print(f"{n:>2} {len(ok):>4}/{len(res):<3} {np.median(errs):>7.1f}/{errs.max():<7.1f} "
               f"{t_ok:>10.0f} {np.mean([r['rot'] for r in res]):>10.0f} "
-              f"{1e3 * np.mean([r['wall_mean'] for r in res]):>8.1f}/"
-              f"{1e3 * max(r['wall_max'] for r in res):<8.0f} | "
+              f"{1e3 * np.mean(walls):>7.1f}/{1e3 * np.percentile(walls, 95):.0f}/"
+              f"{1e3 * walls.max():<8.0f} | "
               f"{np.median(berrs):>11.1f}/{berrs.max():<12.1f} "
               f"{np.mean([b['t'] for b in base]):>7.0f}")
         for r in res:
