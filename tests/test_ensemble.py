@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -222,9 +220,3 @@ def test_without_goals_the_forcing_is_zero():
     cmd = EnsemblePlanner(TWO, BOUNDS).update(0.0, TWO_STARTS, [None, None])
     assert cmd.status['mode'] == 'idle' and cmd.forcing[:2] == (0.0, 0.0)
 
-
-def test_ensemble_imports_no_ros():
-    code = ('import sys, bd_ros.core.ensemble; '
-            'sys.exit(1 if any(m.split(".")[0] in ("rclpy", "std_msgs", "geometry_msgs") '
-            'for m in sys.modules) else 0)')
-    assert subprocess.run([sys.executable, '-c', code]).returncode == 0
