@@ -62,8 +62,8 @@ class EnsemblePlanner:
         Time between calls [s] when known (0: unknown). Segment durations are then whole
         numbers of periods, so that the plan switches forcing exactly when it is executed.
     planning_budget_s : float
-        Wall time [s] after which a fresh plan stops refining further candidates (the best
-        candidate is always refined, so a call can take somewhat longer).
+        Wall time [s] per call after which a fresh plan stops refining further candidates
+        (the best candidate is always refined, so a call can take somewhat longer).
     seed : int
         Seed of the random candidates of the final approach. Plans are reproducible when
         no fresh plan reaches the budget (``math.inf``: never).
@@ -137,6 +137,7 @@ class EnsemblePlanner:
             raise ValueError('planning_budget_s must be a number >= 0 (inf: no budget), '
                              f'got {planning_budget_s!r}')
         self.budget = float(planning_budget_s)
+        self._deadline = math.inf
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
         self.A = A
@@ -430,22 +431,24 @@ class EnsemblePlanner:
         return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
 
     def _full_plan(self, state, targets, warm: np.ndarray | None):
-        """A fresh plan: every candidate refined, best first, while the planning budget
-        lasts (at least one); the plan under way (``warm``) is kept unless the fresh one
-        costs less than 1 / SWITCH_GAIN of it."""
-        start = time.perf_counter()
+        """A fresh plan: every candidate refined, best first, while the call's planning
+        budget lasts (at least one); the plan under way (``warm``, refined if the budget
+        allows) is kept unless the fresh one costs less than 1 / SWITCH_GAIN of it."""
         cands = self._timeshare_plans(state, targets) + self._random_plans(state, targets)
         costs = [float(self._cost(z[None], state, targets)[0][0]) for z in cands]
         best = None
         for k in np.argsort(costs):
-            if best is not None and time.perf_counter() - start > self.budget:
+            if best is not None and time.perf_counter() > self._deadline:
                 break
             z, c = self._refine(cands[k], state, targets, max_nfev=30)
             if best is None or c < best[1]:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
             # Switching between near-equal plans is how a receding-horizon planner dithers.
-            z, c = self._refine(warm, state, targets, max_nfev=30)
+            if time.perf_counter() > self._deadline:
+                z, c = warm, float(self._cost(warm[None], state, targets)[0][0])
+            else:
+                z, c = self._refine(warm, state, targets, max_nfev=30)
             if c <= self.SWITCH_GAIN * best[1]:
                 best = (z, c)
         self.plans_made += 1
@@ -477,6 +480,7 @@ class EnsemblePlanner:
             ``regime`` and ``feasible``/``reason``.
         """
         wall0 = time.perf_counter()
+        self._deadline = wall0 + self.budget
         t_s = finite_number('t_s', t_s)
         poses = self._check_poses(poses)
         if goals is not None:
