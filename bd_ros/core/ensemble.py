@@ -22,7 +22,7 @@ from scipy.optimize import least_squares, nnls
 
 from .angles import wrap_angle
 from .ensemble_response import CellResponse, CellRobot
-from .params import finite_number
+from .params import G_SCALE, finite_number
 from .steering import SteeringBounds
 
 __all__ = ['EnsembleCommand', 'EnsemblePlanner']
@@ -284,7 +284,8 @@ class EnsemblePlanner:
         """Total straight-line path of all robots over plans ``z`` [m] (``B``): speed
         ``eps^2 mu gamma |ab| / 2`` per robot (physics.md sec. 4) times the durations."""
         a, b, _ = self.forcing_of(z)
-        return np.sum(np.abs(a * b) * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
+        ab = np.abs(a * b) / G_SCALE ** 2
+        return np.sum(ab * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
 
     def _refine(self, z0: np.ndarray, state, targets, max_nfev: int,
                 fixed_durations: bool = False) -> tuple[np.ndarray, float]:

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .params import RobotParams, finite_number
+from .params import G_SCALE, RobotParams, finite_number
 
 __all__ = ['CellRobot', 'CellResponse']
 
@@ -104,8 +104,8 @@ class CellResponse:
             [2.0 * r.stiffness_scale / (r.params.stiffness_scale_n_m * p.kappa)
              for r, p in zip(robots, dims)])
         self.velocity_scale = np.array([r.params.velocity_scale_m_s for r in robots])
-        #: Straight-line speed per unit ``|ab|`` [m/s per (m/s^2)^2]: ``eps^2 |mu gamma| / 2``
-        #: in SI (physics.md sec. 4).
+        #: Straight-line speed [m/s] per unit of the dimensionless ``|ab|``:
+        #: ``eps^2 |mu gamma| / 2`` times ``L omega`` (physics.md sec. 4).
         self.speed_per_ab = 0.5 * np.abs(self.eps2 * self.mu * self.gamma) * self.velocity_scale
 
     @property
@@ -121,7 +121,8 @@ class CellResponse:
         """
         a, b, s = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float),
                                       np.asarray(s, float))
-        a, b, s = a[..., None], b[..., None], s[..., None]
+        # Dimensionless amplitudes (params.G_SCALE) on a trailing robot axis.
+        a, b, s = a[..., None] / G_SCALE, b[..., None] / G_SCALE, s[..., None]
         K = self.K_per_stiffness * s
         den = 1.0 + K * K
         C = self.omega * self.eps2 * self.gamma ** 2 * K / (4.0 * den)
