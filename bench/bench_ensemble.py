@@ -11,7 +11,8 @@ rotating regime, wall time per planner call; and the baseline: the single-robot
 :class:`~bd_ros.core.controller.HeadingController` steering one robot at a time to its goal
 through the same shared forcing (how far from their goals all robots end up).
 
-Run: ``python bench/bench_ensemble.py [--seeds 3] [--max-robots 5] [--period 2]``.
+Run: ``python bench/bench_ensemble.py [--seeds 3] [--min-robots 2] [--max-robots 5]
+[--period 2]``.
 """
 from __future__ import annotations
 
@@ -79,7 +80,7 @@ def run_ensemble(robots, starts, goals, period):
         w0 = time.perf_counter()
         cmd = planner.update(t, [s.pose for s in sims], goals)
         walls.append(time.perf_counter() - w0)
-        if cmd.status['mode'] != 'planning' or t >= T_MAX_S:
+        if cmd.status['mode'] not in ('planning', 'waiting') or t >= T_MAX_S:
             break
         if any(r['regime'] == 'rotating' for r in cmd.status['robots']):
             rotating += period
@@ -120,6 +121,7 @@ def main(argv=None):
     ap.add_argument('--seeds', type=int, default=3)
     ap.add_argument('--max-robots', type=int, default=5)
     ap.add_argument('--period', type=float, default=2.0, help='control period [s]')
+    ap.add_argument('--min-robots', type=int, default=2)
     args = ap.parse_args(argv)
     print(f'goal tolerance {TOLERANCE_M / UM:g} um, control period {args.period:g} s, '
           f'|a|,|b| <= {BOUNDS.max_amplitude_m_s2:g} m/s^2, stiffness '
@@ -128,7 +130,7 @@ def main(argv=None):
     print(f"{'N':>2} {'success':>8} {'err med/max um':>15} {'t goals s':>10} "
           f"{'rotating s':>10} {'plan ms mean/p95/max':>21} | {'baseline err med/max um':>24} "
           f"{'t s':>7}")
-    for n in range(2, args.max_robots + 1):
+    for n in range(args.min_robots, args.max_robots + 1):
         robots = cell(n)
         res, base = [], []
         for seed in range(args.seeds):

@@ -58,7 +58,7 @@ def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0):
     t = 0.0
     while True:
         cmd = planner.update(t, [s.pose for s in sims], goals)
-        if cmd.status['mode'] != 'planning' or t >= t_max_s:
+        if cmd.status['mode'] not in ('planning', 'waiting') or t >= t_max_s:
             break
         a, b, s = cmd.forcing
         assert abs(a) <= BOUNDS.max_amplitude_m_s2 and abs(b) <= BOUNDS.max_amplitude_m_s2

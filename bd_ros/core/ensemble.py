@@ -107,6 +107,8 @@ class EnsemblePlanner:
     #: Least improvement of the total squared distance (in squared tolerances) a plan must
     #: promise; below it the planner stops (best effort).
     MIN_GAIN = 0.05
+    #: Fresh plans in a row that must fail before the planner settles for its best effort.
+    BEST_EFFORT_TRIES = 3
     #: A plan still ending where it was predicted to is kept this long without a full
     #: re-plan even if that misses the goals (simulated seconds).
     ON_COURSE_MAX_S = 60.0
@@ -153,6 +155,7 @@ class EnsemblePlanner:
         self._reset_plan()
         self.arrived = False
         self.plans_made = 0
+        self._failures = 0
 
     # ------------------------------------------------------------------ forcings
     def forcing_of(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -221,6 +224,7 @@ class EnsemblePlanner:
                 self.anchors[i] = poses[i, :2]
         self.goals = new
         self.arrived = False
+        self._failures = 0
         self._reset_plan()
 
     def _check_poses(self, poses) -> np.ndarray:
@@ -472,7 +476,8 @@ class EnsemblePlanner:
         Returns
         -------
         EnsembleCommand
-            Status keys: ``mode`` (``idle``, ``planning``, ``reached``, ``best_effort``),
+            Status keys: ``mode`` (``idle``, ``planning``, ``reached``, ``waiting``: no plan
+            found this call, zero forcing and a fresh try next call, ``best_effort``),
             ``feasible``, ``reason``, ``plan_step``, ``plan_steps``, ``plan_remaining_s``,
             ``planning_time_s``, ``plans_made``, and ``robots``: per robot ``has_goal``,
             ``distance_to_goal_m`` (to its goal, or to its hold point), ``reached``,
@@ -513,11 +518,16 @@ class EnsemblePlanner:
             if not self._gains(z, predicted, targets, dist):
                 z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist,
                                                        full=True)
-            # Best effort: no plan found brings the robots nearer (in total squared distance).
+            # Best effort: no plan found brings the robots nearer (in total squared distance),
+            # on BEST_EFFORT_TRIES calls in a row (the robots wait between them, and every
+            # fresh plan draws new random candidates).
             if not self._gains(z, predicted, targets, dist):
-                mode = 'best_effort'
+                self._failures += 1
+                mode = 'best_effort' if self._failures >= self.BEST_EFFORT_TRIES else 'waiting'
                 self._reset_plan()
                 predicted = np.stack([state[0], state[1]], -1)
+            else:
+                self._failures = 0
         if mode == 'planning':
             forcing = self._forcing_tuple(self.plan[0])
         else:
@@ -678,7 +688,7 @@ class EnsemblePlanner:
                 w = wrap_angle(float(h[i]))
                 stable = w if -0.5 * math.pi < w <= 0.5 * math.pi else wrap_angle(w - math.pi)
                 copy = 0 if abs(wrap_angle(w - stable)) < 1e-6 else 1
-            planner_miss = (mode in ('planning', 'best_effort') and has_goal[i]
+            planner_miss = (mode in ('planning', 'waiting', 'best_effort') and has_goal[i]
                             and err[i] > self.tol and i not in reasons)
             reason = reasons.get(i, '')
             if planner_miss:
