@@ -227,9 +227,19 @@ def test_initialpose_and_reset_of_every_robot(client, cell_run):
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = 'odom'
     msg.pose.pose = conv.pose_to_msg((1e-2, 2e-2, 0.25))
-    t = time.monotonic()
-    client.pub('/c/small/initialpose', msg)
-    client.wait_msgs('/c/small/pose', 1, t, pred=lambda m: abs(m.pose.position.x - 1e-2) < 1e-8)
+    # Sent again until it shows: a message published right after discovery can be dropped
+    # (the subscriber side may not have matched the new publisher yet); placing is idempotent.
+    deadline = time.monotonic() + 2 * WAIT
+    while True:
+        t = time.monotonic()
+        client.pub('/c/small/initialpose', msg)
+        try:
+            client.wait_msgs('/c/small/pose', 1, t, timeout=2.0,
+                             pred=lambda m: abs(m.pose.position.x - 1e-2) < 1e-8)
+            break
+        except AssertionError:
+            if time.monotonic() > deadline:
+                raise
     res = client.call(Trigger, '/c/dynamics_node/reset', Trigger.Request())
     assert res.success and '4 robots' in res.message
     t = time.monotonic()
