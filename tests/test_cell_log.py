@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402
 
 import ros_helpers as rh  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402

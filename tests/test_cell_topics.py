@@ -13,7 +13,6 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import (PoseArray, PoseStamped, PoseWithCovarianceStamped,  # noqa: E402

@@ -5,7 +5,6 @@ import math
 
 import pytest
 
-pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import Quaternion  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402

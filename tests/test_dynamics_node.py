@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TwistStamped,  # noqa: E402

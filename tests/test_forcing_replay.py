@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402
 
 import ros_helpers as rh  # noqa: E402
 import ros_free  # noqa: E402

@@ -17,7 +17,6 @@ import time
 
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import PoseStamped, Vector3Stamped  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402

@@ -16,7 +16,7 @@ import yaml
 import ros_helpers as rh
 from bd_ros import logio
 
-deserialize_message = pytest.importorskip('rclpy.serialization').deserialize_message
+from rclpy.serialization import deserialize_message  # noqa: E402
 
 RATE_HZ = 50.0
 COUNT = 60

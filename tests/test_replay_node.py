@@ -12,7 +12,7 @@ import pytest
 import ros_helpers as rh
 from bd_ros import logio
 
-serialization = pytest.importorskip('rclpy.serialization')
+from rclpy import serialization  # noqa: E402
 
 POSE_PERIOD_NS = 20_000_000
 DURATION_S = 3.0

@@ -395,7 +395,6 @@ _NODE_PARAMS = textwrap.dedent('''\
 def test_same_file_gives_the_node_and_bd_sim_the_same_robot(tmp_path):
     """rclpy's own --params-file parsing (wildcard section merged, node section winning)
     yields the robot, forcing, model and initial pose that bd-sim simulates."""
-    pytest.importorskip('rclpy')
     import ros_helpers as rh
 
     cfg = write(tmp_path, 'robot.yaml', '''\
