@@ -42,7 +42,11 @@ _ERR_EXP = -1.0 / 8.0                                 # 1 / (error order + 1)
 
 
 def pack_params(p) -> np.ndarray:
-    """``[spring?, kappa, delta*kappa, delta, m, Rm, k, eps]`` of a ``Dimensionless``."""
+    """``[spring?, kappa, delta*kappa, delta, m, Rm, k, eps]`` of a ``Dimensionless``.
+
+    Six more entries, when present, are external terms: a background velocity ``(ux, uy)``
+    and forces on sphere 1 and sphere 2 ``(f1x, f1y, f2x, f2y)``, dimensionless.
+    """
     return np.array([1.0 if p.robot_type == 'spring' else 0.0, p.kappa, p.delta * p.kappa,
                      p.delta, p.m, p.Rm, p.k, p.eps])
 
@@ -88,6 +92,24 @@ def _rates_into(t, y, c, h, out):
     out[0] = v_n * cp - v_s * sp
     out[1] = v_n * sp + v_s * cp
     out[2] = phi_rate
+    if c.shape[0] > 8:
+        _add_external(c, cp, sp, l, out)
+
+
+@njit(cache=True)
+def _add_external(c, cp, sp, l, out):
+    """Background velocity ``c[8:10]`` and sphere forces ``c[10:14]`` (f1, f2), applied
+    through the drag of the spheres without their interaction (docs/noise.md section 1)."""
+    Rm = c[5]
+    R1 = 1.0 + 0.5 * Rm
+    R2 = 1.0 - 0.5 * Rm
+    out[0] += c[8] + 0.5 * (c[10] + c[12])
+    out[1] += c[9] + 0.5 * (c[11] + c[13])
+    wx = c[10] / R1 - c[12] / R2          # x1' - x2' the forces alone would give
+    wy = c[11] / R1 - c[13] / R2
+    out[2] += (-wx * sp + wy * cp) / l
+    if c[0] > 0.5:
+        out[3] += wx * cp + wy * sp
 
 
 @njit(cache=True)

@@ -225,18 +225,47 @@ class MeanRates:
         return -vs * sn, vs * cs, w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2
 
     def step(self, x: float, y: float, phi: float, dt: float,
-             max_turn: float = 0.01) -> tuple[float, float, float]:
+             max_turn: float = 0.01, extra: tuple[float, float, float] | None = None
+             ) -> tuple[float, float, float]:
         """Advance the state by ``dt`` with classical RK4 sub-steps.
 
         Sub-steps are small enough that the heading turns, and the linearised rate changes it,
         by at most ``max_turn`` rad per sub-step (local error ~ max_turn^5). The heading is
         continued, not wrapped: wrap what is reported (:func:`~bd_ros.core.angles.wrap_angle`).
+        ``extra``, if given, is a constant rate ``(dx/dt, dy/dt, dphi/dt)`` added to the mean
+        rates (a background velocity, a thermal term held over a noise cell).
         """
+        if extra is not None:
+            return self._step_extra(x, y, phi, dt, max_turn, extra)
         if dt == 0.0 or self.is_zero:
             return x, y, phi
         n = max(1, math.ceil(abs(dt) * max(self.rate_bound, self.slope_bound) / max_turn))
         h = dt / n
         f = self.rhs
+        for _ in range(n):
+            k1 = f(phi)
+            k2 = f(phi + 0.5 * h * k1[2])
+            k3 = f(phi + 0.5 * h * k2[2])
+            k4 = f(phi + h * k3[2])
+            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        return x, y, phi
+
+    def _step_extra(self, x, y, phi, dt, max_turn, extra):
+        ex, ey, ep = extra
+        if dt == 0.0:
+            return x, y, phi
+        if self.is_zero:
+            return x + ex * dt, y + ey * dt, phi + ep * dt
+        n = max(1, math.ceil(abs(dt) * max(self.rate_bound + abs(ep), self.slope_bound)
+                             / max_turn))
+        h = dt / n
+        rhs = self.rhs
+
+        def f(p):
+            vx, vy, w = rhs(p)
+            return vx + ex, vy + ey, w + ep
         for _ in range(n):
             k1 = f(phi)
             k2 = f(phi + 0.5 * h * k1[2])

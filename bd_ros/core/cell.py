@@ -30,6 +30,8 @@ from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, motion_regime
 from .forcing import Forcing
 from .full import FullModel
+from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
+                    sphere_force_amplitudes)
 from .params import G_SCALE, RobotParams, finite_number
 from .simulator import MODELS, Prediction
 
@@ -164,13 +166,18 @@ class Cell:
     forcing : tuple (a, b, stiffness)
         ``a``, ``b`` in m/s^2; the commanded stiffness [N/m] (``None``: the first robot's
         ``build.stiffness_n_m``).
+    noise : NoiseSettings, optional
+        Thermal noise and background drift (one fluid: one temperature and one background
+        velocity for all). Robot ``i`` draws noise stream ``i``: it moves exactly as a
+        :class:`~bd_ros.core.simulator.Simulator` with ``robot_index=i``.
 
     Raises ``ValueError`` naming the robot and the value at fault. The state is kept in arrays
     of shape ``(n,)``, in the order of ``robots``.
     """
 
     def __init__(self, robots: Sequence[CellRobot], model: str = 'averaged',
-                 forcing: tuple[float, float, float | None] = (0.0, 0.0, None)):
+                 forcing: tuple[float, float, float | None] = (0.0, 0.0, None),
+                 noise: NoiseSettings | None = None):
         robots = tuple(robots)
         if model not in MODELS:
             raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -199,7 +206,27 @@ class Cell:
         self._predictions: list[Prediction] | None = None
         self.set_poses(self.initial_poses)
         a, b, k = forcing
+        self._normals = None
         self.set_forcing(a, b, first.stiffness_n_m if k is None else k)
+        self.set_noise(NoiseSettings() if noise is None else noise)
+
+    def set_noise(self, noise: NoiseSettings) -> None:
+        """Thermal noise and background drift from now on (the noise stays a function of
+        the seed, the robot's index and simulated time)."""
+        self.noise = noise
+        self._background = np.array(noise.background_velocity_m_s)[None, :] / \
+            self.velocity_scale_m_s[:, None]
+        if noise.thermal:
+            width = 4 if self.model == 'full' else 3
+            if (self._normals is None or self._normals.seed != noise.seed
+                    or self._normals.width != width):
+                self._normals = GridNormals(noise.seed, range(self.n), width)
+            amp = sphere_force_amplitudes if self.model == 'full' else averaged_amplitudes
+            self._amplitudes = np.array([amp(r.build, noise) for r in self.robots])
+        else:
+            self._normals = None
+        if self.model == 'full':
+            self._set_external(None)
 
     # ------------------------------------------------------------------ construction
     def _groups(self) -> None:
@@ -263,6 +290,8 @@ class Cell:
                 states = [m.initial_state(x, y, p) for m, x, y, p
                           in zip(self._full, self._x, self._y, self._phi)]
             self._steppers = [m.integrator(s, self.tau) for m, s in zip(self._full, states)]
+            if getattr(self, 'noise', None) is not None:
+                self._set_external(None)
 
     def dimensionless(self, i: int):
         """Robot ``i``'s :class:`~bd_ros.core.params.Dimensionless` under the current command."""
@@ -315,7 +344,9 @@ class Cell:
                 return
             raise ValueError(f'dt_s must be >= 0, got {dt_s!r}')
         dtau = dt_s * self.omega_rad_s
-        if self.model == 'full':
+        if self.noise.thermal or self.noise.drifting:
+            self._advance_noisy(dtau)
+        elif self.model == 'full':
             for i, s in enumerate(self._steppers):
                 s.advance_to(self.tau + dtau)
                 self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
@@ -323,31 +354,84 @@ class Cell:
             self._rk4(dtau)
         self.tau += dtau
 
+    def _set_external(self, forces) -> None:
+        """Background velocity (if any) and per-robot sphere forces (rows, or None) on every
+        full-model robot."""
+        drift = self.noise.drifting
+        for i, m in enumerate(self._full):
+            m.set_external(tuple(self._background[i]) if drift or forces is not None else None,
+                           None if forces is None else forces[i])
+
+    def _segments(self, dtau: float):
+        """``(thermal rates or None, end)`` pieces of the next ``dtau``: noise cells, or one
+        piece (as Simulator._segments, for every robot)."""
+        if self._normals is None:
+            yield None, self.tau + dtau
+            return
+        h = self.noise.step_s * self.omega_rad_s
+        for j, end in grid_segments(self.tau, self.tau + dtau, h):
+            yield self._normals.cell(j) * self._amplitudes, end
+
+    def _advance_noisy(self, dtau: float) -> None:
+        t = self.tau
+        bg = self._background
+        for xi, end in self._segments(dtau):
+            if self.model == 'full':
+                self._set_external(np.zeros((self.n, 4)) if xi is None else xi)
+                for s in self._steppers:
+                    s.advance_to(end)
+            else:
+                extra = (bg[:, 0], bg[:, 1], np.zeros(self.n)) if xi is None else (
+                    bg[:, 0] + xi[:, 0], bg[:, 1] + xi[:, 1], xi[:, 2])
+                self._rk4(end - t, extra)
+            t = end
+        if self.model == 'full':
+            self._set_external(None)
+            for i, s in enumerate(self._steppers):
+                self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
+
     def _rhs(self, phi):
         cs, sn = np.cos(phi), np.sin(phi)
         c2, s2 = cs * cs - sn * sn, 2 * sn * cs
         vs = _trig(self._v, cs, sn, c2, s2)
         return -vs * sn, vs * cs, _trig(self._w, cs, sn, c2, s2)
 
-    def _rk4(self, dtau: float) -> None:
+    def _rk4(self, dtau: float, extra=None) -> None:
         """RK4 with robot ``i`` taking ``n_i`` equal sub-steps, the count MeanRates.step uses
-        (heading change <= 0.01 rad per sub-step)."""
-        n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound, self._slope_bound)
-                                  / _MAX_TURN))
-        n = np.where(self._moving, n, 0)
+        (heading change <= 0.01 rad per sub-step). ``extra``: constant rates ``(ex, ey, ep)``
+        (arrays of shape ``(n,)``) added to the mean rates, as in MeanRates.step."""
+        if extra is not None:
+            ex, ey, ep = extra
+            n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound + np.abs(ep),
+                                                        self._slope_bound) / _MAX_TURN))
+            # A robot without mean rates moves by the constant rates alone (exactly).
+            n = np.where(self._moving, n, 0)
+            still = ~self._moving
+            self._x = np.where(still, self._x + ex * dtau, self._x)
+            self._y = np.where(still, self._y + ey * dtau, self._y)
+            self._phi = np.where(still, self._phi + ep * dtau, self._phi)
+        else:
+            n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound, self._slope_bound)
+                                      / _MAX_TURN))
+            n = np.where(self._moving, n, 0)
         n_max = int(n.max())
         if n_max == 0:
             return
         h_all = dtau / np.maximum(n, 1)
         uniform = bool(n.min() == n_max)
         x, y, phi = self._x, self._y, self._phi
+        rhs = self._rhs
+        if extra is not None:
+            def rhs(p):
+                vx, vy, w = self._rhs(p)
+                return vx + ex, vy + ey, w + ep
         for k in range(n_max):
             # A robot whose sub-steps are done takes steps of zero length (exactly no change).
             h = h_all if uniform else np.where(n > k, h_all, 0.0)
-            k1 = self._rhs(phi)
-            k2 = self._rhs(phi + 0.5 * h * k1[2])
-            k3 = self._rhs(phi + 0.5 * h * k2[2])
-            k4 = self._rhs(phi + h * k3[2])
+            k1 = rhs(phi)
+            k2 = rhs(phi + 0.5 * h * k1[2])
+            k3 = rhs(phi + 0.5 * h * k2[2])
+            k4 = rhs(phi + h * k3[2])
             x = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
             y = y + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
             phi = phi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
@@ -376,7 +460,8 @@ class Cell:
             r = np.array([m.rates(self.tau, s.y)[:3] for m, s in zip(self._full,
                                                                       self._steppers)])
             return r[:, 0], r[:, 1], r[:, 2]
-        return self._rhs(self._phi)
+        vx, vy, w = self._rhs(self._phi)
+        return vx + self._background[:, 0], vy + self._background[:, 1], w
 
     @property
     def velocities(self) -> np.ndarray:

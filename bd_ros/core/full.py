@@ -108,6 +108,23 @@ class FullModel:
         self._c = _kernels.pack_params(p)
         self._h = _kernels.pack_forcing(f)
 
+    def set_external(self, velocity=None, sphere_forces=None) -> None:
+        """Add a background velocity ``(ux, uy)`` and forces ``(f1x, f1y, f2x, f2y)`` on the
+        spheres (dimensionless; ``None`` for both: none, exactly the equations above).
+
+        The forces act through the drag of the spheres without their hydrodynamic
+        interaction (docs/noise.md section 1). They hold until the next call, also for a
+        :class:`Stepper` already made.
+        """
+        base = self._c[:8]
+        if velocity is None and sphere_forces is None:
+            self._c = base.copy() if self._c.size > 8 else self._c
+            return
+        if self._c.size == 8:
+            self._c = np.concatenate([base, np.zeros(6)])
+        self._c[8:10] = (0.0, 0.0) if velocity is None else velocity
+        self._c[10:14] = (0.0,) * 4 if sphere_forces is None else sphere_forces
+
     def rates(self, t: float, state) -> np.ndarray:
         """``(X', Y', phi'[, l'])`` at time ``t``."""
         return _kernels.full_rates(float(t), np.asarray(state, dtype=float), self._c, self._h)

@@ -21,6 +21,8 @@ from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
 from .forcing import Forcing
 from .full import FullModel
+from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
+                    sphere_force_amplitudes)
 from .params import Dimensionless, RobotParams, finite_number
 
 __all__ = ['MODELS', 'Simulator', 'Prediction', 'mean_rates_si']
@@ -66,12 +68,18 @@ class Simulator:
     harmonics : Forcing, optional
         A general periodic forcing (dimensionless harmonics, amplitudes in m/s^2) used instead
         of the elliptic ``(a, b)``; commands then only change ``third``.
+    noise : NoiseSettings, optional
+        Thermal noise and background drift (default: none, the deterministic model).
+    robot_index : int
+        Which robot's noise stream this robot draws (robot ``i`` of a
+        :class:`~bd_ros.core.cell.Cell` draws stream ``i``).
     """
 
     def __init__(self, robot: RobotParams, model: str = 'averaged',
                  forcing: tuple[float, float, float | None] = (0.0, 0.0, None),
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 harmonics: Forcing | None = None):
+                 harmonics: Forcing | None = None, noise: NoiseSettings | None = None,
+                 robot_index: int = 0):
         if model not in MODELS:
             raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
         self.robot, self.model = robot, model
@@ -82,6 +90,28 @@ class Simulator:
         self._set_pose_dimless(*self._check_pose(pose))
         a, b, third = forcing
         self.set_forcing(a, b, self._default_third() if third is None else third)
+        self.robot_index = int(robot_index)
+        self.set_noise(NoiseSettings() if noise is None else noise)
+
+    def set_noise(self, noise: NoiseSettings) -> None:
+        """Thermal noise and background drift from now on (the noise stays a function of
+        the seed, the robot index and simulated time)."""
+        self.noise = noise
+        V = self.robot.velocity_scale_m_s
+        self._background = (noise.background_velocity_m_s[0] / V,
+                            noise.background_velocity_m_s[1] / V)
+        if noise.thermal:
+            width = 4 if self.model == 'full' else 3
+            if (getattr(self, '_normals', None) is None or self._normals.seed != noise.seed
+                    or self._normals.width != width):
+                self._normals = GridNormals(noise.seed, [self.robot_index], width)
+            self._amplitudes = (sphere_force_amplitudes(self.robot, noise)
+                                if self.model == 'full' else averaged_amplitudes(self.robot,
+                                                                                 noise))
+        else:
+            self._normals = None
+        if self.model == 'full':
+            self._full.set_external(self._background if noise.drifting else None)
 
     # ------------------------------------------------------------------ commands
     def _default_third(self) -> float:
@@ -125,6 +155,8 @@ class Simulator:
         if self.model == 'full':
             state = self._full_state() if hasattr(self, '_full') else None
             self._full = FullModel(p, f)
+            if getattr(self, 'noise', None) is not None and self.noise.drifting:
+                self._full.set_external(self._background)
             if state is None:
                 state = self._full.initial_state(self._x, self._y, self._phi)
             self._integrator = self._full.integrator(state, self.tau)
@@ -159,7 +191,9 @@ class Simulator:
                 return
             raise ValueError(f'dt_s must be >= 0, got {dt_s!r}')
         dtau = dt_s * self.robot.omega_rad_s
-        if self.model == 'full':
+        if self.noise.thermal or self.noise.drifting:
+            self._advance_noisy(dtau)
+        elif self.model == 'full':
             r = self._integrator
             r.advance_to(self.tau + dtau)
             self._x, self._y = float(r.y[0]), float(r.y[1])
@@ -169,6 +203,33 @@ class Simulator:
         else:
             self._x, self._y, self._phi = self._rates.step(self._x, self._y, self._phi, dtau)
         self.tau += dtau
+
+    def _segments(self, dtau: float):
+        """``(normals or None, end)`` pieces of the next ``dtau``: noise cells, or one piece."""
+        if self._normals is None:
+            yield None, self.tau + dtau
+            return
+        h = self.noise.step_s * self.robot.omega_rad_s
+        for j, end in grid_segments(self.tau, self.tau + dtau, h):
+            yield self._normals.cell(j)[0] * self._amplitudes, end
+
+    def _advance_noisy(self, dtau: float) -> None:
+        ux, uy = self._background
+        t = self.tau
+        if self.model == 'full':
+            r = self._integrator
+            for xi, end in self._segments(dtau):
+                self._full.set_external((ux, uy), xi)
+                r.advance_to(end)
+            self._full.set_external((ux, uy) if self.noise.drifting else None)
+            self._x, self._y, self._phi = float(r.y[0]), float(r.y[1]), float(r.y[2])
+        else:
+            x, y, phi = self._x, self._y, self._phi
+            for xi, end in self._segments(dtau):
+                extra = (ux, uy, 0.0) if xi is None else (ux + xi[0], uy + xi[1], xi[2])
+                x, y, phi = self._rates.step(x, y, phi, end - t, extra=extra)
+                t = end
+            self._x, self._y, self._phi = x, y, phi
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -184,7 +245,9 @@ class Simulator:
         if self.model == 'full':
             r = self._full.rates(self.tau, self._full_state())
             return r[0], r[1], r[2]
-        return self._rates.rhs(self._phi)
+        vx, vy, w = self._rates.rhs(self._phi)
+        ux, uy = self._background
+        return vx + ux, vy + uy, w
 
     @property
     def velocity(self) -> tuple[float, float, float]:
