@@ -1,0 +1,176 @@
+"""Thermal noise and background drift (bd_ros.core.noise, in Simulator and Cell).
+
+Statistical tests use fixed seeds; each tolerance is four standard errors of the estimate,
+derived in the test from the sample count N:
+- mean squared displacement in 2D, |dX|^2 = 2 D t chi^2_2: mean 4 D t, standard deviation
+  4 D t, so the standard error of the ensemble mean is 4 D t / sqrt(N);
+- a variance estimated from N zero-mean Gaussian samples: standard error var * sqrt(2 / N);
+- the ensemble mean of one Gaussian component of variance s^2: standard error s / sqrt(N).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from bd_ros.core.cell import Cell, CellRobot
+from bd_ros.core.noise import (BOLTZMANN_J_K, GridNormals, NoiseSettings,
+                               diffusion_coefficients, grid_segments, noise_diagnostics)
+from bd_ros.core.params import RobotParams
+from bd_ros.core.simulator import Simulator
+
+ROBOT = RobotParams()
+T_ROOM = 293.0
+FORCING = (200.0, 80.0, None)
+
+
+def ensemble(n, model, forcing, noise):
+    return Cell([CellRobot(f'r{i}', ROBOT) for i in range(n)], model, forcing, noise=noise)
+
+
+def test_diffusion_coefficients_of_the_shipped_robot_match_the_physics_reference():
+    # physics.md sec. 7 quotes D_t = 5.4e-15 m^2/s and D_r = 1.0e-8 rad^2/s at 293 K.
+    dt, dr = diffusion_coefficients(ROBOT, T_ROOM)
+    assert dt == pytest.approx(5.4e-15, rel=0.01)
+    assert dr == pytest.approx(1.0e-8, rel=0.05)
+    # Independently: translation friction is the sum of the spheres' Stokes drags; rotation
+    # friction about the centre of friction is sum zeta_i d_i^2.
+    z1, z2 = (6 * math.pi * 1e-3 * r for r in (ROBOT.radius1_m, ROBOT.radius2_m))
+    L = ROBOT.rest_length_m
+    d1, d2 = z2 / (z1 + z2) * L, z1 / (z1 + z2) * L
+    kT = BOLTZMANN_J_K * T_ROOM
+    assert dt == pytest.approx(kT / (z1 + z2), rel=1e-12)
+    assert dr == pytest.approx(kT / (z1 * d1 ** 2 + z2 * d2 ** 2), rel=1e-12)
+    d = noise_diagnostics(ROBOT, T_ROOM, 0.5e-6)
+    assert d.peclet_number == pytest.approx(0.5e-6 * L / dt)
+    # After 4 D_t / v^2 the drift v t equals the diffusive spread sqrt(4 D_t t).
+    t = d.drift_dominates_after_s
+    assert 0.5e-6 * t == pytest.approx(math.sqrt(4 * dt * t))
+
+
+def test_zero_forcing_averaged_model_msd_and_heading_variance():
+    n, t = 1000, 1.0
+    cell = ensemble(n, 'averaged', (0.0, 0.0, None), NoiseSettings(T_ROOM, 3, 1e-2))
+    cell.advance(0.37)
+    cell.advance(t - 0.37)
+    dt, dr = diffusion_coefficients(ROBOT, T_ROOM)
+    msd = np.mean(np.sum(cell.poses[:, :2] ** 2, axis=1))
+    assert abs(msd - 4 * dt * t) < 4 * (4 * dt * t) / math.sqrt(n)
+    var_phi = np.mean(cell.continuous_headings ** 2)
+    assert abs(var_phi - 2 * dr * t) < 4 * 2 * dr * t * math.sqrt(2 / n)
+
+
+def test_zero_forcing_full_model_msd_heading_variance_and_spring_equipartition():
+    # 0.2 s is more than ten relaxation times of the spring (about 18 ms).
+    n, t = 300, 0.2
+    cell = ensemble(n, 'full', (0.0, 0.0, None), NoiseSettings(T_ROOM, 5, 1e-3))
+    cell.advance(t)
+    dt, dr = diffusion_coefficients(ROBOT, T_ROOM)
+    msd = np.mean(np.sum(cell.poses[:, :2] ** 2, axis=1))
+    assert abs(msd - 4 * dt * t) < 4 * (4 * dt * t) / math.sqrt(n)
+    var_phi = np.mean(cell.continuous_headings ** 2)
+    assert abs(var_phi - 2 * dr * t) < 4 * 2 * dr * t * math.sqrt(2 / n)
+    # Equipartition: k <(l - L)^2> = kT (the spring's one degree of freedom).
+    stretch = cell.lengths_m - ROBOT.rest_length_m
+    var_l = np.mean(stretch ** 2)
+    expected = BOLTZMANN_J_K * T_ROOM / ROBOT.stiffness_n_m
+    assert abs(var_l - expected) < 4 * expected * math.sqrt(2 / n)
+
+
+def test_forcing_on_ensemble_mean_follows_the_noise_free_trajectory_and_spreads_diffusively():
+    n, t = 400, 10.0
+    heading = Simulator(ROBOT, 'averaged', FORCING).prediction().stable_states[0].heading
+    start = (0.0, 0.0, heading)
+    cell = Cell([CellRobot(f'r{i}', ROBOT, initial_pose=start) for i in range(n)],
+                'averaged', FORCING, noise=NoiseSettings(T_ROOM, 11, 1e-2))
+    free = Simulator(ROBOT, 'averaged', FORCING, pose=start)
+    for _ in range(10):
+        cell.advance(t / 10)
+        free.advance(t / 10)
+    dt, _ = diffusion_coefficients(ROBOT, T_ROOM)
+    xy = cell.poses[:, :2]
+    travelled = math.hypot(*free.pose[:2])
+    assert travelled > 4 * math.sqrt(4 * dt * t)           # drift dominates the spread
+    mean_err = xy.mean(axis=0) - np.array(free.pose[:2])
+    assert np.all(np.abs(mean_err) < 4 * math.sqrt(2 * dt * t / n))
+    spread = np.mean(np.sum((xy - np.array(free.pose[:2])) ** 2, axis=1))
+    assert abs(spread - 4 * dt * t) < 4 * (4 * dt * t) / math.sqrt(n)
+
+
+@pytest.mark.parametrize('model', ['averaged', 'full'])
+def test_same_seed_same_trajectory_at_any_tick_split_and_another_seed_differs(model):
+    def run(seed, ticks):
+        sim = Simulator(ROBOT, model, FORCING, noise=NoiseSettings(T_ROOM, seed, 1e-3))
+        for d in ticks:
+            sim.advance(d)
+        return np.array(sim.pose)
+
+    total = 1.0
+    regular = [0.02] * 50
+    rng = np.random.default_rng(0)
+    cuts = np.sort(rng.uniform(0, total, 37))
+    irregular = np.diff(np.concatenate([[0.0], cuts, [total]]))
+    a, b = run(4, regular), run(4, regular)
+    assert np.array_equal(a, b)
+    c = run(4, irregular)
+    assert np.all(np.abs(c[:2] - a[:2]) < 1e-15) and abs(c[2] - a[2]) < 1e-12
+    d = run(5, regular)
+    # Another seed: apart by about the diffusive spread (0.1 um), far beyond rounding.
+    assert np.hypot(*(d[:2] - a[:2])) > 1e-9
+
+
+@pytest.mark.parametrize('model', ['averaged', 'full'])
+def test_temperature_zero_is_bit_identical_to_no_noise(model):
+    a = Simulator(ROBOT, model, FORCING)
+    b = Simulator(ROBOT, model, FORCING, noise=NoiseSettings(0.0, 9, 1e-3))
+    for _ in range(20):
+        a.advance(0.02)
+        b.advance(0.02)
+    assert a.pose == b.pose and a.velocity == b.velocity
+
+
+@pytest.mark.parametrize('model', ['averaged', 'full'])
+def test_background_velocity_carries_the_robot_without_changing_its_motion(model):
+    v = (3e-7, -2e-7)
+    a = Simulator(ROBOT, model, FORCING)
+    b = Simulator(ROBOT, model, FORCING, noise=NoiseSettings(background_velocity_m_s=v))
+    for _ in range(25):
+        a.advance(0.02)
+        b.advance(0.02)
+    t = 0.5
+    assert b.pose[0] - a.pose[0] == pytest.approx(v[0] * t, rel=1e-6)
+    assert b.pose[1] - a.pose[1] == pytest.approx(v[1] * t, rel=1e-6)
+    assert b.pose[2] == pytest.approx(a.pose[2], abs=1e-9)
+    assert b.velocity[0] - a.velocity[0] == pytest.approx(v[0], rel=1e-6)
+
+
+def test_cell_robot_i_moves_as_the_single_robot_with_index_i():
+    noise = NoiseSettings(T_ROOM, 2, 1e-3, (1e-7, 0.0))
+    pose1 = (1e-4, 0.0, 0.5)
+    cell = Cell([CellRobot('a', ROBOT), CellRobot('b', ROBOT, initial_pose=pose1)],
+                'averaged', FORCING, noise=noise)
+    single = Simulator(ROBOT, 'averaged', FORCING, pose=pose1, noise=noise, robot_index=1)
+    for _ in range(10):
+        cell.advance(0.05)
+        single.advance(0.05)
+    assert np.allclose(cell.poses[1], single.pose, rtol=0, atol=1e-15)
+
+
+def test_grid_normals_depend_on_seed_robot_and_cell_only():
+    a = GridNormals(1, [0, 1], 3)
+    later = [a.cell(j).copy() for j in (300, 5)]
+    b = GridNormals(1, [0, 1], 3)
+    assert np.array_equal(b.cell(5), later[1]) and np.array_equal(b.cell(300), later[0])
+    assert not np.array_equal(a.cell(5)[0], a.cell(5)[1])
+    assert not np.array_equal(GridNormals(2, [0], 3).cell(5)[0], later[1][0])
+    pieces = list(grid_segments(0.0, 0.35, 0.1))
+    assert [j for j, _ in pieces] == [0, 1, 2, 3] and pieces[-1][1] == 0.35
+
+
+@pytest.mark.parametrize('kwargs, word', [({'temperature_k': -1.0}, 'temperature_k'),
+                                          ({'seed': -2}, 'noise_seed'),
+                                          ({'step_s': 0.0}, 'noise_step_s'),
+                                          ({'background_velocity_m_s': (1.0,)},
+                                           'background_velocity_m_s')])
+def test_bad_settings_raise_a_named_error(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        NoiseSettings(**kwargs)
