@@ -34,8 +34,10 @@ __all__ = [
 class ParamSpec:
     """A parameter: name, type, default, description, units and bounds.
 
-    ``type`` is one of ``float``, ``int``, ``bool``, ``str``, or ``list`` for a list of strings
-    (a ROS string array; its default is a tuple, values are lists). ``low``/``high`` bound numbers
+    ``type`` is one of ``float``, ``int``, ``bool``, ``str``, ``list`` for a list of strings
+    (a ROS string array; its default is a tuple, values are lists), or ``tuple`` for a
+    fixed-length array of numbers (a ROS double array of the default's length; values are
+    tuples of floats). ``low``/``high`` bound numbers
     (inclusive), ``choices`` restricts strings. ``read_only`` parameters cannot change at run time.
     """
 
@@ -75,6 +77,18 @@ class ParamSpec:
                                                                for v in value):
                 raise ValueError(f'{self.name}: expected a list of strings, got {value!r}')
             value = list(value)
+        elif t is tuple:
+            if (not isinstance(value, (list, tuple)) or len(value) != len(self.default)
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                               and math.isfinite(v) for v in value)):
+                raise ValueError(f'{self.name}: expected {len(self.default)} finite numbers, '
+                                 f'got {value!r}')
+            value = tuple(float(v) for v in value)
+            for v in value:
+                if (self.low is not None and v < self.low) or (
+                        self.high is not None and v > self.high):
+                    raise ValueError(f'{self.name}: each value must be in {self.range_text} '
+                                     f'{self.units}, got {value!r}'.replace('  ', ' '))
         if t in (float, int):
             if self.low is not None and value < self.low:
                 raise ValueError(f'{self.name}: must be >= {_number_text(self.low)} '
@@ -174,6 +188,28 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('forcing_timeout_s', 0.0,
        '0 = a command holds forever; otherwise zero forcing after this long without one', 's',
        0.0, 1e9),
+    _f('temperature_k', 0.0,
+       'temperature of the fluid: thermal noise of the robots (docs/noise.md); 0 = none, '
+       'the deterministic model exactly', 'K', 0.0, 1e4),
+    ParamSpec('noise_seed', int, 0,
+              'seed of the thermal noise and of the tracker: the same seed and commands give '
+              'the same trajectory at any update_rate_hz', '', 0, 2 ** 32 - 1),
+    _f('noise_step_s', 1e-3,
+       'step of the noise grid in simulated time (the thermal term is constant over a step); '
+       'well below the robot\'s time constants', 's', 1e-6, 10.0),
+    ParamSpec('background_velocity_m_s', tuple, (0.0, 0.0),
+              'background flow [vx, vy] of the fluid, added to every robot', 'm/s', -1.0, 1.0),
+    _f('tracking_rate_hz', 0.0,
+       'frames per second of the simulated tracker publishing tracked_pose (0 = off)', 'Hz',
+       0.0, 1000.0),
+    _f('tracking_position_noise_m', 0.0,
+       'standard deviation of the tracker\'s position error, per axis', 'm', 0.0, 1.0),
+    _f('tracking_heading_noise_rad', 0.0,
+       'standard deviation of the tracker\'s heading error', 'rad', 0.0, math.pi),
+    _f('tracking_latency_s', 0.0,
+       'tracker delay: a tracked_pose is published this long after its stamp (the capture '
+       'time)', 's', 0.0, 10.0),
+    _f('tracking_dropout', 0.0, 'probability that a tracker frame is lost', '', 0.0, 1.0),
     ParamSpec('robots', list, (),
               'a fluid cell: names of the robots sharing the one forcing, each built by the '
               'nested parameters NAME.radius1_m etc. (defaults: the top-level values); the '
@@ -334,6 +370,9 @@ def validate_values(schema: Iterable[ParamSpec], values: Mapping[str, Any]) -> d
         spec = specs[name]
         if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if spec.type is tuple and not isinstance(value, (str, bytes)) and hasattr(
+                value, '__len__') and not isinstance(value, (list, tuple)):
+            value = list(value)         # rclpy gives a double array as array.array
         out[name] = spec.check(value)
     return out
 
@@ -423,11 +462,13 @@ def markdown_table(schema: Iterable[ParamSpec]) -> str:
     for p in schema:
         if p.type is list:
             default = '[' + ', '.join(p.default) + ']'
+        elif p.type is tuple:
+            default = '[' + ', '.join(_number_text(v) for v in p.default) + ']'
         else:
             default = repr(p.default) if p.type is str else (
                 str(p.default).lower() if p.type is bool else _number_text(p.default))
         ro = ' (read-only)' if p.read_only else ''
-        type_name = 'str[]' if p.type is list else p.type.__name__
+        type_name = {list: 'str[]', tuple: 'float[]'}.get(p.type, p.type.__name__)
         rows.append(f'| `{p.name}` | {type_name} | {default} | {p.units} | '
                     f'{p.range_text} | {p.description}{ro} |')
     return '\n'.join(rows)

@@ -150,6 +150,25 @@ def initialpose_to_msg(pose: Sequence[float], stamp, frame_id: str
     return msg
 
 
+def tracked_pose_to_msg(pose: Sequence[float], covariance: Sequence[float], stamp,
+                        frame_id: str) -> PoseWithCovarianceStamped:
+    """A tracker's measurement: planar pose, row-major 6x6 covariance of ``(x, y, z, roll,
+    pitch, yaw)``, stamped with the capture time."""
+    msg = initialpose_to_msg(pose, stamp, frame_id)
+    msg.pose.covariance = [float(c) for c in covariance]
+    return msg
+
+
+def tracked_pose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str | None = None
+                          ) -> tuple[int, tuple[float, float, float], tuple[float, ...]]:
+    """``(stamp_ns, (x_m, y_m, heading_rad), covariance)`` of a tracker's measurement;
+    :class:`InputError` if non-finite or not in ``expected_frame``."""
+    if expected_frame is not None:
+        _check_frame('tracked_pose', msg.header.frame_id, expected_frame)
+    return (stamp_from_msg(msg.header.stamp), pose_from_msg(msg.pose.pose),
+            tuple(float(c) for c in msg.pose.covariance))
+
+
 def initialpose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str
                          ) -> tuple[float, float, float]:
     """Planar pose of an RViz "2D Pose Estimate"; :class:`InputError` if non-finite or not in

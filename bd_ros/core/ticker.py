@@ -37,17 +37,27 @@ import numpy as np
 
 from .averaged import REGIMES
 from .cell import Cell, CellRobot
+from .noise import NoiseSettings, noise_diagnostics
 from .params import RobotParams, finite_number
 from .simulator import Simulator
+from .tracker import PoseTracker, TrackedFrame, TrackerSettings
 
 __all__ = ['InputError', 'ForcingLimits', 'AppliedForcing', 'DynamicsTicker', 'ROBOT_FIELDS',
            'third_name', 'initial_forcing', 'initial_pose', 'robot_from_values',
-           'make_simulator', 'is_cell', 'cell_robots_from_values']
+           'make_simulator', 'is_cell', 'cell_robots_from_values', 'NOISE_FIELDS',
+           'TRACKER_FIELDS', 'noise_from_values', 'tracker_from_values']
 
 #: Parameters that describe the physical robot or the model: changing one rebuilds the
 #: simulator (keeping the pose and the forcing command).
 ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
                           'omega_rad_s', 'excess_mass_kg', 'model'})
+#: Parameters of the thermal noise and the background flow (applied without a rebuild).
+NOISE_FIELDS = frozenset({'temperature_k', 'noise_seed', 'noise_step_s',
+                          'background_velocity_m_s'})
+#: Parameters of the simulated tracker (changing one restarts it).
+TRACKER_FIELDS = frozenset({'tracking_rate_hz', 'tracking_position_noise_m',
+                            'tracking_heading_noise_rad', 'tracking_latency_s',
+                            'tracking_dropout'})
 _NS = 1_000_000_000
 #: Tick periods of simulated time that one full-model tick integrates at most, and that an
 #: owned clock may run ahead of the state.
@@ -150,18 +160,36 @@ def cell_robots_from_values(values: Mapping[str, Any]) -> list[CellRobot]:
     return out
 
 
+def noise_from_values(values: Mapping[str, Any]) -> NoiseSettings:
+    """The thermal noise and background flow a parameter set configures (defaults: none)."""
+    return NoiseSettings(values.get('temperature_k', 0.0), values.get('noise_seed', 0),
+                         values.get('noise_step_s', NoiseSettings.step_s),
+                         tuple(values.get('background_velocity_m_s', (0.0, 0.0))))
+
+
+def tracker_from_values(values: Mapping[str, Any]) -> TrackerSettings:
+    """The simulated tracker a parameter set configures (default: off)."""
+    return TrackerSettings(values.get('tracking_rate_hz', 0.0),
+                           values.get('tracking_position_noise_m', 0.0),
+                           values.get('tracking_heading_noise_rad', 0.0),
+                           values.get('tracking_latency_s', 0.0),
+                           values.get('tracking_dropout', 0.0))
+
+
 def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator | Cell:
     """The core's simulator for a parameter set, at its initial forcing and pose unless given
     (``ValueError`` naming a broken rule): a :class:`~bd_ros.core.cell.Cell` if the set has
     ``robots`` (``pose``: shape ``(n, 3)``, one row per robot), else a :class:`Simulator`."""
     forcing = initial_forcing(values) if forcing is None else forcing
     if is_cell(values):
-        cell = Cell(cell_robots_from_values(values), values['model'], forcing)
+        cell = Cell(cell_robots_from_values(values), values['model'], forcing,
+                    noise=noise_from_values(values))
         if pose is not None:
             cell.set_poses(pose)
         return cell
     return Simulator(robot_from_values(values), values['model'], forcing=forcing,
-                     pose=initial_pose(values) if pose is None else pose)
+                     pose=initial_pose(values) if pose is None else pose,
+                     noise=noise_from_values(values))
 
 
 @dataclass(frozen=True)
@@ -213,6 +241,9 @@ class DynamicsTicker:
         self._applied: list[AppliedForcing] = []
         self._last_command_ns: int | None = None   # watchdog reference (None: node start)
         self._prediction = None
+        self.sim_ns = 0                 # simulated ns integrated so far (the tracker's grid)
+        self._tracked: list[tuple[int, TrackedFrame]] = []
+        self._make_tracker()
 
     # ------------------------------------------------------------------ commands
     def check_forcing(self, a: float, b: float, third: float, values=None) -> None:
@@ -274,6 +305,30 @@ class DynamicsTicker:
             pose = self.sim.poses if self.is_cell else self.sim.pose
             self.sim = make_simulator(self.values, self.sim.forcing_command, pose)
             self._prediction = None
+        elif changed & NOISE_FIELDS:
+            self.sim.set_noise(noise_from_values(self.values))
+        if changed & TRACKER_FIELDS or 'noise_seed' in changed:
+            self._make_tracker()
+
+    def _make_tracker(self) -> None:
+        settings = tracker_from_values(self.values)
+        self.tracker = (PoseTracker(settings, self.values.get('noise_seed', 0),
+                                    self.sim.n if self.is_cell else 1)
+                        if settings.on else None)
+        self._next_frame = None if self.tracker is None else self.tracker.next_index(
+            self.sim_ns)
+
+    def take_tracked(self, now_ns: int) -> list[tuple[int, TrackedFrame]]:
+        """Frames due by node-clock time ``now_ns`` (capture stamp plus latency), in order,
+        as ``(stamp_ns, frame)``; they are forgotten. Frames in which every robot was lost
+        are not returned."""
+        if not self._tracked:
+            return []
+        latency = 0 if self.tracker is None else int(round(
+            self.tracker.settings.latency_s * _NS))
+        due = [f for f in self._tracked if f[0] + latency <= now_ns]
+        self._tracked = self._tracked[len(due):]
+        return due
 
     @property
     def is_cell(self) -> bool:
@@ -352,11 +407,25 @@ class DynamicsTicker:
         self._applied.append(AppliedForcing(now_ns, self.sim.forcing_command, 'start'))
 
     def _advance_to(self, t_ns: int) -> None:
-        dt_ns = t_ns - self.state_ns
+        # The tracker's captures cut the interval; the noise does not depend on the cuts.
+        while self.tracker is not None:
+            capture = self.tracker.capture_ns(self._next_frame)
+            if capture > self.sim_ns + (t_ns - self.state_ns):
+                break
+            self._advance_by(capture - self.sim_ns)
+            frame = self.tracker.capture(self._next_frame, self.sim.poses if self.is_cell
+                                         else [self.sim.pose])
+            if frame.seen.any():
+                self._tracked.append((self.state_ns, frame))
+            self._next_frame += 1
+        self._advance_by(t_ns - self.state_ns)
+
+    def _advance_by(self, dt_ns: int) -> None:
         if dt_ns > 0:
             self.sim.advance(dt_ns / _NS)
             self.sim_time_s += dt_ns / _NS
-            self.state_ns = t_ns
+            self.sim_ns += dt_ns
+            self.state_ns += dt_ns
 
     def _set_forcing(self, forcing, t_ns: int, cause: str) -> None:
         forcing = tuple(forcing)
@@ -419,6 +488,8 @@ class DynamicsTicker:
                 'stiffness_n_m': float(self.sim.spring_stiffness_n_m[i]),
                 'x_m': float(poses[i, 0]), 'y_m': float(poses[i, 1]),
                 'heading_rad': float(poses[i, 2]),
+                **self._noise_values(self.sim.robots[i].build,
+                                     float(np.nan_to_num(pr.speed_m_s[i]))),
             })
         return out
 
@@ -472,4 +543,14 @@ class DynamicsTicker:
             'last_rejection': self.last_rejection,
             'forcing_third_is': third_name(self.values),
             'forcing_timed_out': self.timed_out,
+            **self._noise_values(self.sim.robot, first.speed_m_s if first else 0.0),
         }
+
+    def _noise_values(self, robot: RobotParams, speed_m_s: float) -> dict[str, float]:
+        """``D_t``, ``D_r``, the Peclet number over one body length and the time after which
+        the drift dominates the diffusion, at the predicted speed (docs/noise.md sec. 5)."""
+        d = noise_diagnostics(robot, self.values.get('temperature_k', 0.0), speed_m_s)
+        return {'translational_diffusion_m2_s': d.translational_diffusion_m2_s,
+                'rotational_diffusion_rad2_s': d.rotational_diffusion_rad2_s,
+                'peclet_number': d.peclet_number,
+                'drift_dominates_after_s': d.drift_dominates_after_s}

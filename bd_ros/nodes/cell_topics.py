@@ -7,6 +7,8 @@
 ``NAME/twist``             ``geometry_msgs/TwistStamped`` (NAME/base)     out, every tick
 ``NAME/odom``              ``nav_msgs/Odometry`` (odom -> NAME/base)      out, every tick
 ``NAME/initialpose``       ``geometry_msgs/PoseWithCovarianceStamped``    in
+``NAME/tracked_pose``      ``geometry_msgs/PoseWithCovarianceStamped``    out, tracking_rate_hz
+                                                                          (stamp: capture)
 ``markers``                ``visualization_msgs/MarkerArray``             out, marker_rate_hz,
                                                                           namespace NAME
 ``/diagnostics``           one status per robot and one for the cell     out
@@ -54,6 +56,7 @@ class CellTopics:
         self.robot_topics = bool(values['robot_topics'])
         self._poses_pub = node.create_publisher(PoseArray, 'poses', 10, event_callbacks=quiet)
         self._pubs = []
+        self._tracked_pubs = []
         self._state_msgs = []
         if self.robot_topics:
             for i, name in enumerate(self.names):
@@ -61,6 +64,9 @@ class CellTopics:
                     node.create_publisher(t, f'{name}/{topic}', 10, event_callbacks=quiet)
                     for t, topic in ((PoseStamped, 'pose'), (TwistStamped, 'twist'),
                                      (Odometry, 'odom'))))
+                self._tracked_pubs.append(node.create_publisher(
+                    PoseWithCovarianceStamped, f'{name}/tracked_pose', 10,
+                    event_callbacks=quiet))
                 node.create_subscription(PoseWithCovarianceStamped, f'{name}/initialpose',
                                          lambda msg, i=i: on_initialpose(i, msg), 10)
         self.set_frames(values['odom_frame_id'], values['base_frame_id'])
@@ -81,6 +87,13 @@ class CellTopics:
         for i, (pubs, msgs) in enumerate(zip(self._pubs, self._state_msgs)):
             for pub, raw in zip(pubs, msgs.serialized(poses[i], twists[i], stamp_ns)):
                 pub.publish(raw)
+
+    def publish_tracked(self, frame, stamp_ns: int, covariance) -> None:
+        """A tracker frame: ``NAME/tracked_pose`` of every robot seen in it (with
+        ``robot_topics``)."""
+        for i in frame.seen.nonzero()[0] if self.robot_topics else ():
+            self._tracked_pubs[i].publish(conv.tracked_pose_to_msg(
+                frame.poses[i], covariance, stamp_ns, self._odom_frame))
 
     def markers(self, sim, stamp_ns: int) -> MarkerArray | None:
         """Every dumbbell, in a marker namespace named after its robot (``None`` without

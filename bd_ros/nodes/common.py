@@ -47,9 +47,10 @@ EXIT_BAD_PARAMETERS = 2
 
 _PARAM_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
                 bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
-                list: ParameterType.PARAMETER_STRING_ARRAY}
+                list: ParameterType.PARAMETER_STRING_ARRAY,
+                tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
 _TYPE_NAMES = {float: 'floating-point', int: 'integer', bool: 'true/false', str: 'string',
-               list: 'string-array'}
+               list: 'string-array', tuple: 'double-array'}
 _INT64 = (-2 ** 63, 2 ** 63 - 1)
 #: Wall seconds within which rclpy's signal thread shuts the context down after a signal.
 _SIGNAL_SHUTDOWN_GRACE_S = 1.0
@@ -95,12 +96,15 @@ def declare_from_schema(node: Node, schema: Iterable[ParamSpec]) -> dict[str, An
         declared = [node.get_parameter(spec.name) if node.has_parameter(spec.name)
                     else _declare_one(node, spec) for spec in specs]
     return {spec.name: (list(spec.default) if spec.type is list and p.value is None
-                        else p.value) for spec, p in zip(specs, declared)}
+                        else tuple(p.value) if spec.type is tuple else p.value)
+            for spec, p in zip(specs, declared)}
 
 
 def _declaration(spec: ParamSpec) -> tuple[str, Any, ParameterDescriptor]:
     """``(name, default, descriptor)`` of ``spec`` for ``declare_parameter(s)``."""
     default, descriptor = spec.default, parameter_descriptor(spec)
+    if spec.type is tuple:
+        default = [float(v) for v in default]
     if spec.type is list and not default:
         # rclpy takes an empty list for a byte array and would then refuse a string array
         # given at start; an unset parameter instead would empty every get_parameters
@@ -245,6 +249,8 @@ def schema_help(schema: Iterable[ParamSpec]) -> str:
             if s.type is bool else f'{s.default:g}' if s.type is float else str(s.default)
         if s.type is list:
             default = '[' + ', '.join(s.default) + ']'
+        elif s.type is tuple:
+            default = '[' + ', '.join(f'{v:g}' for v in s.default) + ']'
         units = f' {s.units}' if s.units else ''
         rng = f' {s.range_text}' if s.range_text else ''
         ro = ' (read-only)' if s.read_only else ''

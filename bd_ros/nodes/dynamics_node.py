@@ -14,6 +14,8 @@ first:
 ``odom``               ``nav_msgs/Odometry`` (odom -> base_link)         out, every tick
 ``forcing_applied``    ``geometry_msgs/Vector3Stamped`` (a, b, third)    out, each forcing
                                                                          taking effect
+``tracked_pose``       ``geometry_msgs/PoseWithCovarianceStamped``       out, tracking_rate_hz
+                                                                         (stamp: capture)
 ``markers``            ``visualization_msgs/MarkerArray``                out, marker_rate_hz
 ``path``               ``nav_msgs/Path`` (bounded)                       out, path_rate_hz
 ``/diagnostics``       ``diagnostic_msgs/DiagnosticArray``               out,
@@ -142,6 +144,8 @@ class DynamicsNode(Node):
             self._twist_pub = self.create_publisher(TwistStamped, 'twist', 10,
                                                     event_callbacks=quiet)
             self._odom_pub = self.create_publisher(Odometry, 'odom', 10, event_callbacks=quiet)
+            self._tracked_pub = self.create_publisher(PoseWithCovarianceStamped, 'tracked_pose',
+                                                      10, event_callbacks=quiet)
         self._applied_pub = self.create_publisher(Vector3Stamped, 'forcing_applied',
                                                   FORCING_APPLIED_QOS, event_callbacks=quiet)
         self._output_pubs = {
@@ -266,6 +270,7 @@ class DynamicsNode(Node):
                 self._pose_pub.publish(pose_msg)
                 self._twist_pub.publish(twist_msg)
                 self._odom_pub.publish(odom_msg)
+            self._publish_tracked(now)
             self._published_ticks += 1
             for name in self._outputs.due(now, v):
                 getattr(self, f'_publish_{name}')()
@@ -278,6 +283,20 @@ class DynamicsNode(Node):
             self._warnings.warn('lag', f'the {self.ticker.sim.model} model is slower than the '
                                        f'clock: the state lags it by {lag:.3g} s (stamps show '
                                        f'the state\'s time)')
+
+    def _publish_tracked(self, now: int) -> None:
+        """The tracker's frames due by ``now`` (captured earlier, delayed by the latency)."""
+        frames = self.ticker.take_tracked(now)
+        if not frames:
+            return
+        frame_id = self.params.values['odom_frame_id']
+        cov = self.ticker.tracker.settings.covariance
+        for stamp_ns, frame in frames:
+            if self._cell is not None:
+                self._cell.publish_tracked(frame, stamp_ns, cov)
+            else:
+                self._tracked_pub.publish(conv.tracked_pose_to_msg(frame.poses[0], cov,
+                                                                   stamp_ns, frame_id))
 
     def _apply(self, changed: set[str]) -> None:
         """Make accepted parameter changes current (at a tick, under the lock)."""
