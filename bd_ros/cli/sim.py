@@ -126,6 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
                      'radius (default 1.3; R1 + R2 = 2, the other follows if one is given)')
     dim.add_argument('--R2', type=_finite, help='radius of sphere 2 (default 0.7)')
     dim.add_argument('--k', type=_finite, help='spring stiffness k* (default 0.2)')
+    noise = ap.add_argument_group('thermal noise (SI mode; docs/noise.md)')
+    noise.add_argument('--temperature', type=_finite, metavar='K',
+                       help='temperature of the fluid [K] (default: the config\'s '
+                            'temperature_k; 0 = no noise)')
+    noise.add_argument('--seed', type=int, metavar='S',
+                       help='seed of the noise (default: the config\'s noise_seed)')
+    noise.add_argument('--runs', type=int, metavar='N',
+                       help='an ensemble of N independent runs (noise streams 0 .. N-1 of the '
+                            'seed); the summary adds displacement statistics and D_t fitted '
+                            'against the theory')
     rep = ap.add_argument_group('replay of a recorded run')
     rep.add_argument('--forcing-from', metavar='LOG',
                      help='re-simulate the forcing commands of a log (bag directory or .mcap '
@@ -157,6 +167,7 @@ class Case:
     robot: Any = None               # core.params.RobotParams (SI mode)
     config: str | None = None
     notes: list[str] = field(default_factory=list)   # warnings beyond the model's validity
+    noise: Any = None               # core.noise.NoiseSettings (SI mode)
     length_scale: float = 1.0       # m per L (1 in dimensionless mode)
     omega: float = 1.0              # rad/s (1 in dimensionless mode)
 
@@ -230,11 +241,20 @@ def _si_case(args) -> Case:
                 values[name] = specs[name].check(v)
             except ValueError as exc:
                 raise UsageError(f'--{flag.replace("_", "-")}: {exc}') from None
+    for flag, name in (('temperature', 'temperature_k'), ('seed', 'noise_seed')):
+        v = getattr(args, flag)
+        if v is not None:
+            try:
+                values[name] = specs[name].check(v)
+            except ValueError as exc:
+                raise UsageError(f'--{flag}: {exc}') from None
     try:
         robot = config.robot_from_values(values)
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
+    from bd_ros.core.ticker import noise_from_values
+    noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
                  if args.forcing_file else None)
     # The dynamics node's construction: same robot, forcing command and initial pose.
@@ -259,7 +279,8 @@ def _si_case(args) -> Case:
                 state0=(x_m / L, y_m / L, heading), tau_end=duration * robot.omega_rad_s,
                 elliptic=None if harmonics is not None else (values['forcing_a_m_s2'],
                                                              values['forcing_b_m_s2']),
-                robot=robot, config=args.config, length_scale=L, omega=robot.omega_rad_s)
+                robot=robot, config=args.config, length_scale=L, omega=robot.omega_rad_s,
+                noise=noise)
 
 
 def _dimensionless_case(args) -> Case:
@@ -269,6 +290,8 @@ def _dimensionless_case(args) -> Case:
     _reject(args, ('--config',), 'describes an SI robot: it cannot be combined with '
                                  '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)')
     _reject(args, ('--stiffness',), 'is in N/m: with --dimensionless give k* with --k')
+    _reject(args, ('--temperature', '--seed', '--runs'),
+            'needs an SI robot: the thermal noise is not available with --dimensionless')
     _reject(args, ('--rod-amplitude',), 'is in m: with --dimensionless the rod amplitude '
                                         'is --eps')
     kw: dict[str, Any] = {}
@@ -453,7 +476,7 @@ def compare(summaries: dict[str, dict[str, Any]], reference: str = 'full') -> di
 # --------------------------------------------------------------------------- replay
 _REPLAY_EXCLUSIVE = ('config', 'model', 'robot', 'a', 'b', 'forcing_file', 'stiffness',
                      'rod_amplitude', 'heading', 'x', 'y', 'duration', 'eps', 'delta', 'alpha',
-                     'R1', 'R2', 'k')
+                     'R1', 'R2', 'k', 'temperature', 'seed', 'runs')
 
 
 def _run_replay(args) -> int:
@@ -476,6 +499,39 @@ def _run_replay(args) -> int:
         print(json.dumps(json_safe(doc), indent=2, allow_nan=False))
     else:
         print(text_replay(doc))
+    return 0
+
+
+def _run_noisy(case: Case, desc: dict[str, Any], args) -> int:
+    """A run (or ``--runs N``) with thermal noise or a background flow: the summary of run 0
+    and, for an ensemble, its statistics (:mod:`bd_ros.cli.sim_ensemble`)."""
+    from bd_ros.cli.sim_ensemble import run_ensemble, text_ensemble
+    runs = 1 if args.runs is None else args.runs
+    if runs < 1:
+        raise UsageError(f'--runs must be >= 1, got {runs}')
+    if args.compare:
+        raise UsageError('--compare runs the deterministic models: it cannot be combined '
+                         'with thermal noise, a background flow or --runs')
+    if case.elliptic is None:
+        raise UsageError('--forcing-file cannot be combined with thermal noise, a background '
+                         'flow or --runs (noisy runs use the elliptic forcing --a/--b)')
+    ens, final = run_ensemble(case, runs)
+    L = case.length_scale
+    x, y, phi = final[0]
+    s = summarise(case, RunResult(case.model, x / L, y / L, phi,
+                                  None if case.model == 'full' else phi))
+    doc = {**desc, **s, 'noise': {k: ens[k] for k in ('temperature_k', 'seed', 'noise_step_s',
+                                                    'background_velocity_m_s')}}
+    if args.runs is not None:
+        doc['ensemble'] = {k: v for k, v in ens.items() if k != 'runs'}
+        doc['runs'] = ens['runs']
+    if args.json:
+        print(json.dumps(json_safe(doc), indent=2, allow_nan=False))
+    else:
+        lines = [text_single(case, desc, s)]
+        if args.runs is not None:
+            lines += text_ensemble(ens)
+        print('\n'.join(lines))
     return 0
 
 
@@ -507,6 +563,9 @@ def _run(argv: Sequence[str] | None) -> int:
     for msg in [str(w.message) for w in caught] + case.notes:
         print(f'{PROG}: warning: {" ".join(msg.split())}', file=sys.stderr)
     desc = describe(case)
+    if case.noise is not None and (case.noise.thermal or case.noise.drifting
+                                   or args.runs is not None):
+        return _run_noisy(case, desc, args)
     if args.compare:
         runs = {m: summarise(case, run_model(case, m, _progress_for(case, args, m)))
                 for m in MODELS}
