@@ -58,3 +58,21 @@ def test_bad_noise_flags_are_one_line_errors():
                        (('--dimensionless', '--temperature', 293), 'needs an SI robot')):
         r = call(*args)
         assert r.returncode == 2 and text in r.stderr and len(r.stderr.splitlines()) == 1
+
+
+def test_bd_report_draws_the_msd_of_an_ensemble(tmp_path, capsys):
+    from bd_ros.cli.report import main as report
+    r = call('--temperature', 293, '--runs', 20, '--duration', 0.5, '--a', 0, '--b', 0,
+             '--json')
+    path = tmp_path / 'ens.json'
+    path.write_text(r.stdout)
+    assert report([str(path), '--out', str(tmp_path / 'rep')]) == 0
+    out = capsys.readouterr().out
+    assert 'ensemble of 20 runs' in out and 'D_t fitted' in out
+    png = tmp_path / 'rep' / 'msd.png'
+    assert png.stat().st_size > 10_000
+    single = tmp_path / 'single.json'
+    single.write_text(call('--duration', 1, '--json').stdout)
+    assert report([str(single)]) == 2
+    err = capsys.readouterr().err
+    assert 'no ensemble' in err and len(err.splitlines()) == 1

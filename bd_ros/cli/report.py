@@ -540,11 +540,15 @@ def default_out_dir(log: str) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``bd-report``; exit status 0, or 2 with a one-line error."""
     p = ArgumentParser(prog='bd-report', description=__doc__.splitlines()[0])
-    p.add_argument('log', help='bag directory or .mcap file')
+    p.add_argument('log', help='bag directory or .mcap file, or the JSON of bd-sim --runs N '
+                               '--json (an ensemble: msd.png)')
     p.add_argument('--out', help='directory for the plots (default <log>_report)')
     p.add_argument('--json', help='also write the numbers to this JSON file')
     p.add_argument('--no-plots', action='store_true', help='only the table')
     args = p.parse_args(argv)
+    from bd_ros.cli import report_ensemble
+    if report_ensemble.is_ensemble_file(args.log):
+        return _ensemble_main(args, report_ensemble)
     try:
         reader = logio.LogReader(args.log)
         result = analyse(reader)
@@ -565,6 +569,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             print('\nplots: ' + ', '.join(str(q) for q in paths))
     except OSError as exc:
         print(f'bd-report: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
+        return 2
+    return 0
+
+
+def _ensemble_main(args, report_ensemble) -> int:
+    """``bd-report ENSEMBLE.json``: the ensemble's numbers and ``msd.png``."""
+    try:
+        ens = report_ensemble.load_ensemble(args.log)
+        print(report_ensemble.format_ensemble(ens))
+        if args.json:
+            Path(args.json).write_text(json.dumps(ens, indent=2))
+        if not args.no_plots:
+            out = Path(args.out) if args.out else Path(args.log).with_suffix('').with_name(
+                Path(args.log).stem + '_report')
+            print(f'\nplots: {report_ensemble.plot_msd(ens, out)}')
+    except ValueError as exc:
+        print(f'bd-report: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f'bd-report: error: cannot access {exc.filename}: {exc.strerror}',
+              file=sys.stderr)
         return 2
     return 0
 
