@@ -299,6 +299,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               'along -sigma, 0 either; the heading fixes the side, so a heading whose side is '
               'not this one is reported infeasible (and still held)',
               '', -1, 1),
+    ParamSpec('pose_source', str, 'pose',
+              'pose: the dynamics node\'s exact pose; tracked_pose: the simulated tracker\'s '
+              '(noisy, delayed, stamped at capture)', choices=('pose', 'tracked_pose'),
+              read_only=True),
     ParamSpec('arrival_action', str, 'zero_forcing',
               'what to do on reaching goal_pose: zero_forcing stops the robot',
               choices=('zero_forcing', 'hold')),

@@ -11,6 +11,8 @@ node's, so a namespace steers one robot of several:
 ``course_goal``           ``std_msgs/Float64`` (rad: direction of travel)  in
 ``goal_pose``             ``geometry_msgs/PoseStamped`` (RViz 2D Goal)    in: go there, stop
 ``pose``                  ``geometry_msgs/PoseStamped``                   in (dynamics node)
+``tracked_pose``          ``geometry_msgs/PoseWithCovarianceStamped``     in instead, with
+                                                                          pose_source
 ``forcing``               ``std_msgs/Float64MultiArray`` ``[a, b, third]``  out, control_rate_hz
 ``~/status``              ``std_msgs/String`` (JSON)                      out, control_rate_hz
 ``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz node clock
@@ -36,7 +38,7 @@ import math
 from typing import Any, Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from bd_ros import conversions as conv
@@ -106,7 +108,11 @@ class HeadingControllerNode(Node):
         self.create_subscription(Float64, 'course_goal', self._on_course_goal, 10)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, 10)
         # Poses can arrive in bursts when the simulation runs faster than real time.
-        self.create_subscription(PoseStamped, 'pose', self._on_pose, 100)
+        if self.params.values['pose_source'] == 'tracked_pose':
+            self.create_subscription(PoseWithCovarianceStamped, 'tracked_pose',
+                                     self._on_tracked_pose, 100)
+        else:
+            self.create_subscription(PoseStamped, 'pose', self._on_pose, 100)
         self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
                                         self._on_timer)
         v = self.params.values
@@ -160,6 +166,16 @@ class HeadingControllerNode(Node):
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
         self.controller.add_pose(conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw)
+
+    def _on_tracked_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """A tracker's measurement, at its capture time (the stamp)."""
+        try:
+            stamp_ns, (x, y, yaw), _ = conv.tracked_pose_from_msg(msg)
+        except conv.InputError as exc:
+            self._warnings.warn('tracked_pose', f'ignored tracked_pose: {exc}')
+            return
+        self._pose_frame = msg.header.frame_id or self._pose_frame
+        self.controller.add_pose(stamp_ns * 1e-9, x, y, yaw)
 
     # ------------------------------------------------------------------ the loop
     def _apply_parameters(self) -> None:
