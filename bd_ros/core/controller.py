@@ -151,6 +151,11 @@ class HeadingController:
     MAX_TURN_PER_PERIOD_RAD = 0.16
     #: Largest heading trim (rad) the measured course may ask for.
     COURSE_TRIM_MAX_RAD = math.radians(5.0)
+    #: Largest course offset (rad) for a background flow across the course: up to half the
+    #: speed (asin 0.5). The offset integrates course errors beyond DRIFT_DEADBAND of the
+    #: course tolerance, leaving smaller ones to the heading trim.
+    DRIFT_OFFSET_MAX_RAD = math.asin(0.5)
+    DRIFT_DEADBAND = 0.5
     #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
     #: tacking (see _pose_course).
     NO_GO_RAD = math.radians(5.0)
@@ -199,6 +204,7 @@ class HeadingController:
         self._solution: SteeringSolution | None = None
         self._solution_key = None
         self._tack: tuple[float, int] | None = None   # goal pose: (degenerate course, side)
+        self._drift_offset = 0.0    # course steered minus course wanted over ground
 
     def set_heading_goal(self, heading_rad: float) -> None:
         """New heading goal; raises ``ValueError`` (goal unchanged) if not finite."""
@@ -318,6 +324,7 @@ class HeadingController:
             if kind == 'pose':
                 x, y = self._samples.last[1:3]
                 c = self._pose_course(math.atan2(value[1] - y, value[0] - x), phi)
+            c = wrap_angle(c + self._drift_offset)
             key = ('course', round(c, 6))
             if key != self._solution_key:
                 self._solution = self.steering.for_course(c, phi)
@@ -402,8 +409,9 @@ class HeadingController:
             forcing = sol.forcing
         forcing = self.steering.safe(forcing)
         self.last_forcing = forcing
-        course_goal = (self.goal_value if self.goal_kind == 'course'
-                       else sol.goal_rad if self.goal_kind == 'pose' else sol.course_rad)
+        course_goal = self._ground_course_goal(sol)
+        if self.feedback:
+            self._update_drift(meas, course_goal, t_s, dt, course_span)
         status.update({
             'forcing': list(forcing), 'phi0': target, 'heading_error_rad': e,
             'heading_trim_rad': self._trim,
@@ -416,6 +424,30 @@ class HeadingController:
             status['heading_error_rad'] = wrap_angle(phi - self.goal_value)
         status['settled'] = self._settled(status)
         return ControlOutput(forcing, status)
+
+    def _ground_course_goal(self, sol: SteeringSolution) -> float | None:
+        """The course wanted over ground: the goal, a goal pose's (tacking) course, or the
+        heading goal's course."""
+        if self.goal_kind == 'course':
+            return self.goal_value
+        if self.goal_kind == 'pose':
+            return wrap_angle(sol.goal_rad - self._drift_offset)
+        return sol.course_rad
+
+    def _update_drift(self, meas, course_goal, t_s: float, dt: float, span: float) -> None:
+        """Course and pose goals: steer off the wanted course by the angle a background flow
+        turns the travel over ground (docs/noise.md section 6), integrating the measured course
+        error from settled windows."""
+        if (self.goal_kind not in ('course', 'pose') or meas is None or dt <= 0
+                or course_goal is None or not math.isfinite(course_goal)
+                or self._settled_since is None or t_s - self._settled_since < span):
+            return
+        error = wrap_angle(meas[0] - course_goal)
+        if abs(error) <= self.DRIFT_DEADBAND * self.course_tol:
+            return
+        self._drift_offset -= error * min(1.0, dt / span)
+        lim = self.DRIFT_OFFSET_MAX_RAD
+        self._drift_offset = min(max(self._drift_offset, -lim), lim)
 
     def _arrival(self, status: dict[str, Any]) -> ControlOutput:
         """At the goal pose: zero forcing (or the last one held) from now on."""

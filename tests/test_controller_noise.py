@@ -1,0 +1,77 @@
+"""The heading controller on a tracked pose, with thermal noise and a background flow.
+
+Closed loop in-process, as the nodes run it: the core's Simulator (room temperature, seeded) is
+the plant, the tracker model (1 um, 30 Hz, 50 ms latency) the measurement, and the
+HeadingController built from the node's parameters steers at 10 Hz. The course held is the
+direction of the displacement over ground in a 100 s window after the loop has settled.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from bd_ros.config import CONTROLLER_PARAMS, validate_values
+from bd_ros.core.noise import NoiseSettings
+from bd_ros.core.params import RobotParams
+from bd_ros.core.simulator import Simulator
+from bd_ros.core.tracker import PoseTracker, TrackerSettings
+from bd_ros.nodes.heading_controller_node import make_controller
+
+FAST = dict(excess_mass_kg=8e-11)       # tens of um/s: 100 s of travel is mm, so the 1 um
+FRAME_S, LATENCY_S = 1 / 30, 0.05       # Brownian spread (D_t) is far below 1 degree of it
+COURSE = math.radians(30.0)
+
+
+def closed_loop(goal, duration_s, drift_fraction=0.0, goal_tolerance_m=5e-6):
+    ctl = make_controller(validate_values(CONTROLLER_PARAMS,
+                                          dict(FAST, goal_tolerance_m=goal_tolerance_m)))
+    speed = ctl.steering.for_course(COURSE).speed_m_s
+    flow = (-math.sin(COURSE) * drift_fraction * speed, math.cos(COURSE) * drift_fraction * speed)
+    sim = Simulator(RobotParams(**FAST), 'averaged', (0.0, 0.0, None),
+                    noise=NoiseSettings(293.0, 1, 5e-3, flow))
+    tracker = PoseTracker(TrackerSettings(1 / FRAME_S, 1e-6, 0.0, LATENCY_S, 0.0), 1)
+    if goal == 'course':
+        ctl.set_course_goal(COURSE)
+    else:
+        ctl.set_goal_pose(*goal)
+    frames, path = [], []
+    for k in range(1, int(duration_s / FRAME_S) + 1):
+        sim.advance(FRAME_S)
+        t = k * FRAME_S
+        frames.append((t, tracker.capture(k, [sim.pose]).poses[0]))
+        while frames and frames[0][0] + LATENCY_S <= t + 1e-9:
+            ctl.add_pose(frames[0][0], *frames.pop(0)[1])
+        if k % 3 == 0:
+            out = ctl.update(t)
+            if out.forcing is not None:
+                sim.set_forcing(*out.forcing)
+        path.append((t, *sim.pose))
+    return np.array(path), ctl
+
+
+def window_course_error(path, t0, t1):
+    a, b = path[np.searchsorted(path[:, 0], t0)], path[np.searchsorted(path[:, 0], t1) - 1]
+    course = math.atan2(b[2] - a[2], b[1] - a[1])
+    return abs(math.remainder(course - COURSE, 2 * math.pi))
+
+
+@pytest.mark.parametrize('drift_fraction', [0.0, 0.2])
+def test_course_held_within_one_degree_over_100_s(drift_fraction):
+    path, _ = closed_loop('course', 150.0, drift_fraction)
+    assert window_course_error(path, 50.0, 150.0) < math.radians(1.0)
+
+
+def test_before_the_correction_the_drift_turns_the_travel():
+    # Until the correction has learnt the flow (settled windows), the flow turns the travel
+    # by atan(0.2) = 11 degrees: the check above can fail.
+    path, ctl = closed_loop('course', 30.0, 0.2)
+    assert window_course_error(path, 0.0, 10.0) > math.radians(5.0)
+
+
+def test_goal_point_reached_within_goal_tolerance_with_drift():
+    goal = (1e-3 * math.cos(COURSE), 1e-3 * math.sin(COURSE))
+    path, ctl = closed_loop(goal, 60.0, 0.2)
+    assert ctl.arrived
+    # Where it stopped (the arrival zeroes the forcing; the flow carries it on).
+    t_arrival = next(t for t, x, y, _ in path if math.hypot(x - goal[0], y - goal[1]) <= 5e-6)
+    assert t_arrival < 60.0
