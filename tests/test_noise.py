@@ -174,3 +174,17 @@ def test_grid_normals_depend_on_seed_robot_and_cell_only():
 def test_bad_settings_raise_a_named_error(kwargs, word):
     with pytest.raises(ValueError, match=word):
         NoiseSettings(**kwargs)
+
+
+def test_the_small_example_robot_is_noise_dominated_yet_valid():
+    from pathlib import Path
+
+    from bd_ros import config
+    from bd_ros.core.ticker import make_simulator
+    path = Path(__file__).resolve().parent.parent / 'config' / 'small_robot.yaml'
+    values = config.load_params_file(str(path))
+    sim = make_simulator(values)
+    pred = sim.prediction()
+    assert pred.validity_problems == () and pred.regime == 'straight'
+    d = noise_diagnostics(sim.robot, values['temperature_k'], pred.stable_states[0].speed_m_s)
+    assert 1 < d.peclet_number < 100
