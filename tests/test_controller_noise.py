@@ -14,6 +14,7 @@ from bd_ros.config import CONTROLLER_PARAMS, validate_values
 from bd_ros.core.noise import NoiseSettings
 from bd_ros.core.params import RobotParams
 from bd_ros.core.simulator import Simulator
+from bd_ros.core.tracked_loop import run_tracked_loop
 from bd_ros.core.tracker import PoseTracker, TrackerSettings
 from bd_ros.nodes.heading_controller_node import make_controller
 
@@ -34,19 +35,7 @@ def closed_loop(goal, duration_s, drift_fraction=0.0, goal_tolerance_m=5e-6):
         ctl.set_course_goal(COURSE)
     else:
         ctl.set_goal_pose(*goal)
-    frames, path = [], []
-    for k in range(1, int(duration_s / FRAME_S) + 1):
-        sim.advance(FRAME_S)
-        t = k * FRAME_S
-        frames.append((t, tracker.capture(k, [sim.pose]).poses[0]))
-        while frames and frames[0][0] + LATENCY_S <= t + 1e-9:
-            ctl.add_pose(frames[0][0], *frames.pop(0)[1])
-        if k % 3 == 0:
-            out = ctl.update(t)
-            if out.forcing is not None:
-                sim.set_forcing(*out.forcing)
-        path.append((t, *sim.pose))
-    return np.array(path), ctl
+    return run_tracked_loop(ctl, sim, tracker, duration_s), ctl
 
 
 def window_course_error(path, t0, t1):
