@@ -64,3 +64,26 @@ def test_goal_point_reached_within_goal_tolerance_with_drift():
     # Where it stopped (the arrival zeroes the forcing; the flow carries it on).
     t_arrival = next(t for t, x, y, _ in path if math.hypot(x - goal[0], y - goal[1]) <= 5e-6)
     assert t_arrival < 60.0
+
+
+def test_poses_at_three_halves_of_the_forcing_frequency_are_fitted():
+    # 30 Hz poses of a 20 Hz forcing, stamped in integer ns as the nodes do: the phases cycle
+    # through three values, so the two wobble harmonics alias onto each other; the fit must
+    # drop that direction (before, the measured heading was off by radians).
+    ctl = make_controller(validate_values(CONTROLLER_PARAMS, FAST))
+    sim = Simulator(RobotParams(**FAST), 'averaged', (0.0, 0.0, None))
+    ctl.set_course_goal(COURSE)
+    start = path = None
+    for k in range(1, 30 * 40):
+        t = round(k * 1e9 / 30) * 1e-9
+        sim.advance(t - sim.time_s)
+        ctl.add_pose(t, *sim.pose)
+        if k % 3 == 0:
+            out = ctl.update(t)
+            if out.forcing is not None:
+                sim.set_forcing(*out.forcing)
+        if k == 30 * 20:
+            start = sim.pose
+        path = sim.pose
+    course = math.atan2(path[1] - start[1], path[0] - start[0])
+    assert abs(math.remainder(course - COURSE, 2 * math.pi)) < math.radians(1.0)

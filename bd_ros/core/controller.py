@@ -25,6 +25,8 @@ ARRIVAL_ACTIONS = ('zero_forcing', 'hold')
 #: the sample phases (1: all in step) at which a harmonic is still fitted.
 _WOBBLE_MIN_SAMPLES = 10
 _WOBBLE_PHASE_SPREAD = 0.7
+#: Singular values of the wobble fit below this fraction of the largest are dropped.
+_WOBBLE_RCOND = 1e-9
 
 
 class _PoseBuffer:
@@ -92,7 +94,10 @@ def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
             if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
                 cols += [ph.real, ph.imag]
     A = np.column_stack(cols)
-    coef, *_ = np.linalg.lstsq(A, values, rcond=None)
+    # Sample times in a short cycle of the forcing phase (e.g. 30 Hz poses of a 20 Hz forcing)
+    # alias the second harmonic onto the first: their columns are dependent up to the
+    # rounding of the stamps, and that direction must be dropped, not fitted.
+    coef, *_ = np.linalg.lstsq(A, values, rcond=_WOBBLE_RCOND)
     return coef[0], coef[1]
 
 
