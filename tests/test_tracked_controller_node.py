@@ -18,7 +18,7 @@ from test_heading_controller_node import System
 
 FAST = {'excess_mass_kg': 8e-11}
 COURSE = math.radians(30.0)
-GOAL_TOL = 5e-6
+GOAL_TOL = 20e-6           # the default goal_tolerance_m
 
 
 def test_course_and_goal_point_on_a_tracked_pose_with_noise_and_a_cross_flow(tmp_path):
