@@ -39,7 +39,8 @@ __all__ = [
     'yaw_to_msg', 'yaw_from_msg', 'stamp_to_msg', 'stamp_from_msg',
     'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg', 'pose_stamped_from_msg',
     'pose_array_to_msg', 'pose_array_from_msg',
-    'initialpose_to_msg', 'initialpose_from_msg', 'twist_stamped_to_msg',
+    'initialpose_to_msg', 'initialpose_from_msg', 'tracked_pose_to_msg',
+    'tracked_pose_from_msg', 'twist_stamped_to_msg',
     'twist_stamped_from_msg', 'odometry_to_msg', 'odometry_from_msg',
     'forcing_to_msg', 'forcing_from_msg', 'forcing_applied_to_msg', 'forcing_applied_from_msg',
     'dumbbell_to_msg', 'path_to_msg', 'diagnostic_status_to_msg', 'diagnostic_array_to_msg',
@@ -148,6 +149,25 @@ def initialpose_to_msg(pose: Sequence[float], stamp, frame_id: str
     msg.header.frame_id = frame_id
     msg.pose.pose = pose_to_msg(pose)
     return msg
+
+
+def tracked_pose_to_msg(pose: Sequence[float], covariance: Sequence[float], stamp,
+                        frame_id: str) -> PoseWithCovarianceStamped:
+    """A tracker's measurement: planar pose, row-major 6x6 covariance of ``(x, y, z, roll,
+    pitch, yaw)``, stamped with the capture time."""
+    msg = initialpose_to_msg(pose, stamp, frame_id)
+    msg.pose.covariance = [float(c) for c in covariance]
+    return msg
+
+
+def tracked_pose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str | None = None
+                          ) -> tuple[int, tuple[float, float, float], tuple[float, ...]]:
+    """``(stamp_ns, (x_m, y_m, heading_rad), covariance)`` of a tracker's measurement;
+    :class:`InputError` if non-finite or not in ``expected_frame``."""
+    if expected_frame is not None:
+        _check_frame('tracked_pose', msg.header.frame_id, expected_frame)
+    return (stamp_from_msg(msg.header.stamp), pose_from_msg(msg.pose.pose),
+            tuple(float(c) for c in msg.pose.covariance))
 
 
 def initialpose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str
