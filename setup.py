@@ -32,6 +32,7 @@ setup(
         'console_scripts': [
             'dynamics_node = bd_ros.nodes.dynamics_node:main',
             'heading_controller_node = bd_ros.nodes.heading_controller_node:main',
+            'cell_controller_node = bd_ros.nodes.cell_controller_node:main',
             'recorder_node = bd_ros.nodes.recorder_node:main',
             'replay_node = bd_ros.nodes.replay_node:main',
             'bd-sim = bd_ros.cli.sim:main',

@@ -23,10 +23,10 @@ import yaml
 
 __all__ = [
     'ParamSpec', 'ROBOT_PARAMS', 'DYNAMICS_PARAMS', 'CONTROLLER_PARAMS', 'RECORDER_PARAMS',
-    'NODE_SCHEMAS',
+    'CELL_CONTROLLER_PARAMS', 'NODE_SCHEMAS',
     'defaults', 'validate_values', 'read_yaml', 'load_params_file', 'robot_from_values',
-    'CELL_ROBOT_FIELDS', 'check_robot_names', 'cell_robot_params', 'cell_params',
-    'cell_values', 'check_nested_names',
+    'CELL_ROBOT_FIELDS', 'CELL_MODEL_FIELDS', 'NESTED_FIELDS', 'check_robot_names',
+    'cell_robot_params', 'cell_params', 'cell_values', 'check_nested_names',
 ]
 
 
@@ -191,6 +191,9 @@ ROBOT_NAME_PATTERN = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 CELL_ROBOT_FIELDS = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
                      'stiffness_scale', 'rod_amplitude_m', 'initial_x_m', 'initial_y_m',
                      'initial_heading_rad')
+#: The nested parameters of a controller's model of each robot of a cell (its build only).
+CELL_MODEL_FIELDS = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
+                     'stiffness_scale')
 _STIFFNESS_SCALE = _f('stiffness_scale', 1.0,
                       'the spring\'s stiffness relative to the commanded one (spring robot)',
                       '', 0.0, 1e6)
@@ -222,14 +225,15 @@ def check_nested_names(robots: Iterable[str], keys: Iterable[str]) -> None:
                              f'{", ".join(names) or "none"})')
 
 
-def cell_robot_params(name: str, values: Mapping[str, Any]) -> tuple[ParamSpec, ...]:
-    """The nested parameters ``name.field`` of one robot of a cell, with the type, units and
-    range of the top-level parameter of that field and its value in ``values`` as default
-    (``stiffness_scale``: 1)."""
+def cell_robot_params(name: str, values: Mapping[str, Any],
+                      fields: tuple[str, ...] = CELL_ROBOT_FIELDS) -> tuple[ParamSpec, ...]:
+    """The nested parameters ``name.field`` (each of ``fields``) of one robot of a cell, with
+    the type, units and range of the top-level parameter of that field and its value in
+    ``values`` as default (``stiffness_scale``: 1)."""
     specs = {p.name: p for p in DYNAMICS_PARAMS}
     specs['stiffness_scale'] = _STIFFNESS_SCALE
     out = []
-    for field in CELL_ROBOT_FIELDS:
+    for field in fields:
         spec = specs[field]
         default = spec.default if field == 'stiffness_scale' else values[field]
         out.append(dataclasses.replace(spec, name=f'{name}.{field}', default=default,
@@ -237,10 +241,12 @@ def cell_robot_params(name: str, values: Mapping[str, Any]) -> tuple[ParamSpec, 
     return tuple(out)
 
 
-def cell_params(values: Mapping[str, Any]) -> tuple[ParamSpec, ...]:
-    """The nested parameters of every robot in ``values['robots']`` (empty: none)."""
+def cell_params(values: Mapping[str, Any],
+                fields: tuple[str, ...] = CELL_ROBOT_FIELDS) -> tuple[ParamSpec, ...]:
+    """The nested parameters (each of ``fields``) of every robot in ``values['robots']``
+    (empty: none)."""
     return tuple(spec for name in check_robot_names(values.get('robots', ()))
-                 for spec in cell_robot_params(name, values))
+                 for spec in cell_robot_params(name, values, fields))
 
 CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('max_amplitude_m_s2', 300.0, 'bound on |a| and |b| of commanded forcings', 'm/s^2',
@@ -306,10 +312,50 @@ RECORDER_PARAMS: tuple[ParamSpec, ...] = (
               'nodes whose parameters are asked for and stored in the log', read_only=True),
 )
 
+_CONTROLLER_SPECS = {p.name: p for p in CONTROLLER_PARAMS}
+_ROBOTS = next(p for p in DYNAMICS_PARAMS if p.name == 'robots')
+
+#: The cell controller: the top-level robot (the default of every robot's nested build
+#: parameters NAME.radius1_m etc., CELL_MODEL_FIELDS, declared from ``robots`` at start), the
+#: heading controller's bounds and tolerances, and the planner's settings.
+CELL_CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
+    dataclasses.replace(
+        _ROBOTS, default=(),
+        description='names of the robots of the cell, in the dynamics node\'s order; the '
+                    'controller\'s model of each is built by the nested parameters '
+                    'NAME.radius1_m, NAME.stiffness_scale etc. (defaults: the top-level '
+                    'values), spring robots only'),
+    ParamSpec('pose_source', str, 'poses',
+              'poses: the cell\'s poses (PoseArray, robots in order); pose: each robot\'s '
+              'NAME/pose', choices=('poses', 'pose'), read_only=True),
+    _CONTROLLER_SPECS['max_amplitude_m_s2'],
+    dataclasses.replace(_CONTROLLER_SPECS['min_stiffness_n_m'], default=1e-7),
+    dataclasses.replace(_CONTROLLER_SPECS['max_stiffness_n_m'], default=1e-4),
+    dataclasses.replace(_CONTROLLER_SPECS['control_rate_hz'], default=0.5, high=100.0),
+    dataclasses.replace(
+        _CONTROLLER_SPECS['goal_tolerance_m'], default=5e-6, low=1e-9,
+        description='a robot counts as at its NAME/goal_pose within this distance; the '
+                    'forcing is zero once every robot with a goal is'),
+    _f('planning_budget_s', 0.5,
+       'wall time after which a fresh plan stops refining further candidates (the best one '
+       'is always refined)', 's', 0.0, 60.0),
+    _f('full_replan_interval_s', 10.0,
+       'least time between two fresh plans while the plan under way is predicted to miss '
+       '(in between it is only refined)', 's', 0.0, 1e6),
+    ParamSpec('planner_seed', int, 0, 'seed of the planner\'s random candidate plans', '',
+              0, 2 ** 31 - 1),
+)
+
 NODE_SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
     'dynamics_node': DYNAMICS_PARAMS,
     'heading_controller_node': CONTROLLER_PARAMS,
+    'cell_controller_node': CELL_CONTROLLER_PARAMS,
     'recorder_node': RECORDER_PARAMS,
+}
+#: The nested parameters of each robot, per node with a ``robots`` parameter.
+NESTED_FIELDS: dict[str, tuple[str, ...]] = {
+    'dynamics_node': CELL_ROBOT_FIELDS,
+    'cell_controller_node': CELL_MODEL_FIELDS,
 }
 
 
@@ -380,9 +426,9 @@ def load_params_file(path: str, node_name: str = 'dynamics_node') -> dict[str, A
     # Parameters a node does not declare (e.g. use_sim_time) are not ours to validate.
     ours = {k: v for k, v in merged.items() if k in known}
     values = validate_values(schema, ours)
-    if node_name == 'dynamics_node':
+    if node_name in NESTED_FIELDS:
         try:
-            values.update(cell_values(merged, values))
+            values.update(cell_values(merged, values, NESTED_FIELDS[node_name]))
         except ValueError as exc:
             raise ValueError(f'{path}: {exc}') from None
     return values
@@ -400,11 +446,13 @@ def _flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
-def cell_values(params: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
-    """The validated nested parameters (``NAME.field``) of the robots in ``values['robots']``
-    among ``params`` (dotted names); ``ValueError`` naming an unknown robot or a bad value."""
+def cell_values(params: Mapping[str, Any], values: Mapping[str, Any],
+                fields: tuple[str, ...] = CELL_ROBOT_FIELDS) -> dict[str, Any]:
+    """The validated nested parameters (``NAME.field``, each of ``fields``) of the robots in
+    ``values['robots']`` among ``params`` (dotted names); ``ValueError`` naming an unknown
+    robot or a bad value."""
     check_nested_names(values['robots'], params)
-    schema = cell_params(values)
+    schema = cell_params(values, fields)
     known = {p.name for p in schema}
     return validate_values(schema, {k: v for k, v in params.items() if k in known})
 

@@ -140,9 +140,10 @@ def cell_robots_from_values(values: Mapping[str, Any]) -> list[CellRobot]:
         try:
             build = RobotParams(**{f: (get(f) if f in _CELL_BUILD_NAMES else values[f])
                                    for f in _ROBOT_NAMES})
+            # A controller's model of a robot has no start pose: (0, 0, 0) then.
             out.append(CellRobot(name, build, get('stiffness_scale', 1.0),
-                                 (get('initial_x_m'), get('initial_y_m'),
-                                  get('initial_heading_rad'))))
+                                 (get('initial_x_m', 0.0), get('initial_y_m', 0.0),
+                                  get('initial_heading_rad', 0.0))))
         except ValueError as exc:
             text = str(exc)     # CellRobot's own messages name the robot already
             raise ValueError(text if text.startswith(f'robot {name}: ')
