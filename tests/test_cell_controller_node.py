@@ -1,0 +1,367 @@
+"""The cell controller node in closed loop with the real dynamics node simulating a fluid cell.
+
+Both nodes run as their own processes through the installed console scripts, on a leased
+``ROS_DOMAIN_ID`` with loopback discovery. The dynamics node owns ``/clock``
+(``publish_clock``) and runs far faster than real time (a slow tick rate keeps the ticks per
+wall second, what costs, low); the controller runs with ``use_sim_time``. A client node in
+the pytest process publishes the goals and records the cell's ``poses``: every distance is
+measured from those poses (the plant's), never taken from the controller's status. Each
+system is shared by two cases: between them the robots are sent back with the dynamics
+node's ``~/reset`` (after changing their builds or start poses where the case needs it) and
+the controller gets a new model (which restarts its planner).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PoseArray, PoseStamped  # noqa: E402
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from bd_ros import conversions as conv  # noqa: E402
+from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
+
+UM = 1e-6
+STARTUP = 40.0         # s wall: imports and discovery on a loaded 2-core machine
+WAIT = 15.0            # s wall: anything once the graph is up
+#: The dynamics node: one tick per simulated second, 60 simulated seconds per wall second
+#: (the owned clock steps once per tick: 60 steps a wall second).
+UPDATE_HZ = 1.0
+RTF = 60.0
+#: Control period 4 s: a few updates per time constant of the robots (~10 s).
+CONTROL_HZ = 0.25
+#: Simulated time within which every case must end (the planner needs 1,000 to 2,000 s).
+T_MAX_S = 4000.0
+
+#: The builds of the robots (nested parameters) and where they start.
+TWO = {'r1': {'stiffness_scale': 1.0}, 'r2': {'stiffness_scale': 2.0}}
+TWO_STARTS = {'r1': (0.0, 0.0, 0.3), 'r2': (50 * UM, 0.0, 0.3)}
+# 200 um apart, in different directions from the starts.
+TWO_GOALS = {'r1': (60 * UM, 120 * UM), 'r2': (-40 * UM, -55 * UM)}
+THREE = {'r1': {'stiffness_scale': 1.0},
+         'r2': {'radius1_m': 24e-6, 'radius2_m': 16e-6, 'stiffness_scale': 2.0},
+         'r3': {'radius1_m': 28e-6, 'radius2_m': 12e-6, 'stiffness_scale': 0.5}}
+THREE_STARTS = {'r1': (0.0, 0.0, 0.3), 'r2': (50 * UM, 0.0, 1.0), 'r3': (0.0, 50 * UM, -0.5)}
+THREE_GOALS = {'r1': (120 * UM, 0.0), 'r2': (-60 * UM, 80 * UM), 'r3': (20 * UM, -100 * UM)}
+
+
+def _exe(name: str) -> str:
+    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
+    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
+    return exe
+
+
+def _nested(builds: dict, starts: dict | None = None) -> dict:
+    out = {}
+    for name, build in builds.items():
+        out.update({f'{name}.{k}': v for k, v in build.items()})
+        if starts is not None:
+            x, y, h = starts[name]
+            out.update({f'{name}.initial_x_m': x, f'{name}.initial_y_m': y,
+                        f'{name}.initial_heading_rad': h})
+    return out
+
+
+def write_params(path: Path, sections: dict) -> Path:
+    """A ``--params-file`` with a section per node (nested names written dotted: ROS reads
+    ``r1.radius1_m: x`` as the nested parameter)."""
+    lines = []
+    for node, params in sections.items():
+        lines += [f'{node}:', '  ros__parameters:']
+        for k, v in params.items():
+            if isinstance(v, bool):
+                text = 'true' if v else 'false'
+            elif isinstance(v, (list, tuple)):
+                text = '[' + ', '.join(v) + ']'
+            else:
+                text = repr(v)
+            lines.append(f'    {k}: {text}')
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+class Client:
+    """A node in the pytest process: records the cell's poses and the controller's status,
+    publishes goals."""
+
+    def __init__(self, domain_id: int):
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ.pop('ROS_LOCALHOST_ONLY', None)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('test_cell_client', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.lock = threading.Lock()
+        self.poses: tuple[float, np.ndarray] | None = None   # latest (t_s, (N, 3))
+        self.status: list[dict] = []
+        self.node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
+        self.node.create_subscription(String, 'cell_controller_node/status',
+                                      self._on_status, 1000)
+        self._pubs = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - the context is shut down at the end
+            pass
+
+    def _on_poses(self, msg):
+        poses = np.array(conv.pose_array_from_msg(msg))
+        with self.lock:
+            self.poses = (conv.stamp_from_msg(msg.header.stamp) * 1e-9, poses)
+
+    def _on_status(self, msg):
+        with self.lock:
+            self.status.append(json.loads(msg.data))
+
+    def publish(self, topic: str, msg) -> None:
+        with self.lock:
+            if topic not in self._pubs:
+                self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
+            pub = self._pubs[topic]
+        wait_for(lambda: pub.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
+        pub.publish(msg)
+
+    def goal(self, name: str, x: float, y: float, frame: str = 'odom') -> None:
+        self.publish(f'{name}/goal_pose', conv.pose_stamped_to_msg((x, y, 0.0), 0, frame))
+
+    def wait_status(self, pred, timeout: float, since: int = 0, procs=(),
+                    what: str = 'status') -> dict:
+        def find():
+            for p in procs:
+                if p.popen.poll() is not None:
+                    raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
+            with self.lock:
+                for s in self.status[since:]:
+                    if pred(s):
+                        return s
+            return None
+        return wait_for(find, timeout, interval=0.05, what=what)
+
+    def call(self, srv_type, name: str, request):
+        return call_service(self.node, srv_type, name, request, WAIT, lock=self.lock)
+
+    def set_params(self, node: str, params: dict) -> None:
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                for k, v in params.items()])
+        results = self.call(SetParameters, f'/{node}/set_parameters', req).results
+        assert all(r.successful for r in results), [r.reason for r in results]
+
+    def close(self):
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(5.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+class System:
+    """A cell in the dynamics node, the cell controller and a client on one leased domain."""
+
+    def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float):
+        self.names = list(builds)
+        dyn = {'robots': self.names, 'update_rate_hz': UPDATE_HZ, 'publish_clock': True,
+               'real_time_factor': RTF, 'marker_rate_hz': 0.0, 'robot_topics': False,
+               'diagnostics_rate_hz': 0.0, **_nested(builds, starts)}
+        ctl = {'use_sim_time': True, 'robots': self.names, 'control_rate_hz': CONTROL_HZ,
+               'goal_tolerance_m': tolerance_m, **_nested(builds)}
+        params = write_params(tmp / 'params.yaml', {'dynamics_node': dyn,
+                                                    'cell_controller_node': ctl})
+        self._lease = domain_id_lease()
+        self.domain = self._lease.__enter__()
+        env = ros_env(self.domain)
+        args = ['--ros-args', '--params-file', str(params)]
+        self.dynamics = Proc([_exe('dynamics_node'), *args], env=env)
+        self.controller = Proc([_exe('cell_controller_node'), *args], env=env)
+        self.client = Client(self.domain)
+        try:
+            wait_for(lambda: self.client.poses is not None and len(self.client.status) > 1,
+                     STARTUP, what='poses and controller status')
+        except AssertionError:
+            self.close()
+            raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
+                                 + '\ncontroller:\n' + self.controller.describe()) from None
+
+    @property
+    def procs(self):
+        return (self.dynamics, self.controller)
+
+    def poses(self) -> np.ndarray:
+        with self.client.lock:
+            return self.client.poses[1].copy()
+
+    def restart(self, dynamics: dict, controller: dict) -> None:
+        """New builds or start poses for the plant, a new model for the controller (which
+        plans afresh), and the robots back at their start poses."""
+        if dynamics:
+            self.client.set_params('dynamics_node', dynamics)
+            # Applied at the dynamics node's next tick: wait for poses from after it.
+            t = self.client.poses[0]
+            wait_for(lambda: self.client.poses[0] > t + 2.0 / UPDATE_HZ, WAIT,
+                     what='a tick with the new parameters')
+        assert self.client.call(Trigger, '/dynamics_node/reset', Trigger.Request()).success
+        n = len(self.client.status)
+        self.client.set_params('cell_controller_node', controller)
+        self.client.wait_status(lambda s: s.get('mode') in ('idle', 'planning'), WAIT, n,
+                                self.procs, 'the controller after the restart')
+
+    def drive(self, goals: dict, modes=('reached',)) -> tuple[dict, np.ndarray]:
+        """Send every goal; return the first status whose mode is one of ``modes`` after
+        all goals were taken, and the poses then."""
+        n = len(self.client.status)
+        for name, (x, y) in goals.items():
+            self.client.goal(name, x, y)
+        want = [list(goals[name]) for name in self.names]
+        started = self.client.wait_status(
+            lambda s: [r.get('goal') for r in s.get('robots', [])] == want, WAIT, n,
+            self.procs, 'the controller taking the goals')
+        t0 = started['stamp_s']
+        st = self.client.wait_status(
+            lambda s: s['mode'] in modes or s['stamp_s'] > t0 + T_MAX_S,
+            30.0 + 3.0 * T_MAX_S / RTF, n, self.procs, f'mode {modes}')
+        return st, self.poses()
+
+    def failure(self, st: dict, poses, goals) -> str:
+        return (f'status: {json.dumps(st)[:2000]}\nposes: {poses.tolist()}\ngoals: {goals}\n'
+                f'controller stderr:\n{self.controller.stderr[-3000:]}')
+
+    def close(self):
+        self.client.close()
+        for p in self.procs:
+            p.send_signal(signal.SIGINT)
+        for p in self.procs:
+            try:
+                p.wait(10.0)
+            finally:
+                p.__exit__()
+        self._lease.__exit__(None, None, None)
+
+
+def distances(poses: np.ndarray, goals: dict, names) -> np.ndarray:
+    g = np.array([goals[name] for name in names])
+    return np.hypot(*(poses[:, :2] - g).T)
+
+
+def off_by_10_percent(builds: dict, what: str) -> dict:
+    """The controller's model: every robot's size (both radii) or spring 10% off, alternately
+    too large and too small."""
+    base = {'radius1_m': 26e-6, 'radius2_m': 14e-6}
+    out = {}
+    for i, (name, build) in enumerate(builds.items()):
+        f = 1.1 if i % 2 == 0 else 0.9
+        if what == 'radii':
+            out.update({f'{name}.{k}': build.get(k, base[k]) * f for k in base})
+        else:
+            out[f'{name}.stiffness_scale'] = build['stiffness_scale'] * f
+    return out
+
+
+@pytest.fixture(scope='module')
+def two_robots(tmp_path_factory):
+    sys_ = System(tmp_path_factory.mktemp('two'), TWO, TWO_STARTS, tolerance_m=2 * UM)
+    yield sys_
+    sys_.close()
+
+
+@pytest.fixture(scope='module')
+def three_robots(tmp_path_factory):
+    sys_ = System(tmp_path_factory.mktemp('three'), THREE, THREE_STARTS, tolerance_m=4 * UM)
+    yield sys_
+    sys_.close()
+
+
+# --------------------------------------------------------------------------- tests
+
+def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
+    assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(200 * UM, rel=0.02)
+    st, poses = two_robots.drive(TWO_GOALS)
+    d = distances(poses, TWO_GOALS, two_robots.names)
+    assert st['mode'] == 'reached' and np.all(d < 5 * UM), \
+        two_robots.failure(st, poses, TWO_GOALS)
+    assert all(r['reached'] for r in st['robots'])
+    assert 'reached' in two_robots.controller.stderr
+
+
+def test_bad_goals_are_rejected_and_change_nothing(two_robots):
+    sysm = two_robots
+    n = len(sysm.client.status)
+    sysm.client.goal('r1', math.nan, 0.0)
+    sysm.client.goal('r2', 10 * UM, 0.0, frame='map')
+    wait_for(lambda: 'rejected r1/goal_pose' in sysm.controller.stderr
+             and 'rejected r2/goal_pose' in sysm.controller.stderr, WAIT,
+             what='the rejection warnings')
+    assert "in frame 'map'" in sysm.controller.stderr
+    st = sysm.client.wait_status(lambda s: s.get('robots'), WAIT, n, sysm.procs)
+    assert [r['goal'] for r in st['robots']] == [list(TWO_GOALS[name]) for name in sysm.names]
+
+
+def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two_robots):
+    """Twins move as one: reported infeasible with the reason; the best effort (least total
+    squared distance) is their goals' midpoint, so both end nearer it than they started."""
+    sysm = two_robots
+    start = (0.0, 0.0, 0.3)
+    sysm.restart({'r2.stiffness_scale': 1.0, 'r2.initial_x_m': 0.0},
+                 {'r2.stiffness_scale': 1.0})
+    goals = {'r1': (60 * UM, 80 * UM), 'r2': (-40 * UM, 20 * UM)}
+    st, poses = sysm.drive(goals, modes=('best_effort',))
+    assert st['mode'] == 'best_effort' and st['feasible'] is False, \
+        sysm.failure(st, poses, goals)
+    assert 'same steering ratio' in st['reason']
+    assert all(not r['feasible'] and r['reason'] for r in st['robots'])
+    midpoint = np.mean(list(goals.values()), axis=0)
+    start_d = math.dist(start[:2], midpoint)
+    end_d = np.hypot(*(poses[:, :2] - midpoint).T)
+    assert np.all(end_d < 0.2 * start_d), sysm.failure(st, poses, goals)
+
+
+def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_robots):
+    st, poses = three_robots.drive(THREE_GOALS)
+    d = distances(poses, THREE_GOALS, three_robots.names)
+    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+        three_robots.failure(st, poses, THREE_GOALS)
+
+
+def test_a_model_10_percent_off_still_reaches_the_goals(three_robots):
+    sysm = three_robots
+    sysm.restart({}, off_by_10_percent(THREE, 'stiffness'))
+    st, poses = sysm.drive(THREE_GOALS)
+    d = distances(poses, THREE_GOALS, sysm.names)
+    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+        sysm.failure(st, poses, THREE_GOALS)
+
+
+def test_help_needs_no_ros_graph():
+    out = subprocess.run([_exe('cell_controller_node'), '--help'], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0
+    for name in ('robots', 'pose_source', 'goal_tolerance_m', 'planning_budget_s'):
+        assert name in out.stdout
+
+
+def test_a_rod_robot_in_the_model_is_a_one_line_error():
+    with domain_id_lease() as domain:
+        with Proc([_exe('cell_controller_node'), '--ros-args', '-p', 'robots:=[r1, r2]',
+                   '-p', 'r2.robot_type:=rod'], env=ros_env(domain)) as p:
+            assert p.wait(60) == 2, p.describe()
+            assert 'robot r2: ensemble planning models spring robots only' in p.stderr
+            assert 'Traceback' not in p.stderr
