@@ -22,7 +22,7 @@ from scipy.optimize import least_squares, nnls
 
 from .angles import wrap_angle
 from .ensemble_response import CellResponse, CellRobot
-from .params import finite_number
+from .params import G_SCALE, finite_number
 from .steering import SteeringBounds
 
 __all__ = ['EnsembleCommand', 'EnsemblePlanner']
@@ -62,8 +62,8 @@ class EnsemblePlanner:
         Time between calls [s] when known (0: unknown). Segment durations are then whole
         numbers of periods, so that the plan switches forcing exactly when it is executed.
     planning_budget_s : float
-        Wall time [s] after which a fresh plan stops refining further candidates (the best
-        candidate is always refined, so a call can take somewhat longer).
+        Wall time [s] per call after which a fresh plan stops refining further candidates
+        (the best candidate is always refined, so a call can take somewhat longer).
     seed : int
         Seed of the random candidates of the final approach. Plans are reproducible when
         no fresh plan reaches the budget (``math.inf``: never).
@@ -107,6 +107,8 @@ class EnsemblePlanner:
     #: Least improvement of the total squared distance (in squared tolerances) a plan must
     #: promise; below it the planner stops (best effort).
     MIN_GAIN = 0.05
+    #: Fresh plans in a row that must fail before the planner settles for its best effort.
+    BEST_EFFORT_TRIES = 3
     #: A plan still ending where it was predicted to is kept this long without a full
     #: re-plan even if that misses the goals (simulated seconds).
     ON_COURSE_MAX_S = 60.0
@@ -137,6 +139,7 @@ class EnsemblePlanner:
             raise ValueError('planning_budget_s must be a number >= 0 (inf: no budget), '
                              f'got {planning_budget_s!r}')
         self.budget = float(planning_budget_s)
+        self._deadline = math.inf
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
         self.A = A
@@ -152,6 +155,7 @@ class EnsemblePlanner:
         self._reset_plan()
         self.arrived = False
         self.plans_made = 0
+        self._failures = 0
 
     # ------------------------------------------------------------------ forcings
     def forcing_of(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,6 +224,7 @@ class EnsemblePlanner:
                 self.anchors[i] = poses[i, :2]
         self.goals = new
         self.arrived = False
+        self._failures = 0
         self._reset_plan()
 
     def _check_poses(self, poses) -> np.ndarray:
@@ -283,7 +288,8 @@ class EnsemblePlanner:
         """Total straight-line path of all robots over plans ``z`` [m] (``B``): speed
         ``eps^2 mu gamma |ab| / 2`` per robot (physics.md sec. 4) times the durations."""
         a, b, _ = self.forcing_of(z)
-        return np.sum(np.abs(a * b) * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
+        ab = np.abs(a * b) / G_SCALE ** 2
+        return np.sum(ab * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
 
     def _refine(self, z0: np.ndarray, state, targets, max_nfev: int,
                 fixed_durations: bool = False) -> tuple[np.ndarray, float]:
@@ -430,22 +436,24 @@ class EnsemblePlanner:
         return [z[i] for i in np.argsort(cost)[:self.N_REFINE]]
 
     def _full_plan(self, state, targets, warm: np.ndarray | None):
-        """A fresh plan: every candidate refined, best first, while the planning budget
-        lasts (at least one); the plan under way (``warm``) is kept unless the fresh one
-        costs less than 1 / SWITCH_GAIN of it."""
-        start = time.perf_counter()
+        """A fresh plan: every candidate refined, best first, while the call's planning
+        budget lasts (at least one); the plan under way (``warm``, refined if the budget
+        allows) is kept unless the fresh one costs less than 1 / SWITCH_GAIN of it."""
         cands = self._timeshare_plans(state, targets) + self._random_plans(state, targets)
         costs = [float(self._cost(z[None], state, targets)[0][0]) for z in cands]
         best = None
         for k in np.argsort(costs):
-            if best is not None and time.perf_counter() - start > self.budget:
+            if best is not None and time.perf_counter() > self._deadline:
                 break
             z, c = self._refine(cands[k], state, targets, max_nfev=30)
             if best is None or c < best[1]:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
             # Switching between near-equal plans is how a receding-horizon planner dithers.
-            z, c = self._refine(warm, state, targets, max_nfev=30)
+            if time.perf_counter() > self._deadline:
+                z, c = warm, float(self._cost(warm[None], state, targets)[0][0])
+            else:
+                z, c = self._refine(warm, state, targets, max_nfev=30)
             if c <= self.SWITCH_GAIN * best[1]:
                 best = (z, c)
         self.plans_made += 1
@@ -468,7 +476,8 @@ class EnsemblePlanner:
         Returns
         -------
         EnsembleCommand
-            Status keys: ``mode`` (``idle``, ``planning``, ``reached``, ``best_effort``),
+            Status keys: ``mode`` (``idle``, ``planning``, ``reached``, ``waiting``: no plan
+            found this call, zero forcing and a fresh try next call, ``best_effort``),
             ``feasible``, ``reason``, ``plan_step``, ``plan_steps``, ``plan_remaining_s``,
             ``planning_time_s``, ``plans_made``, and ``robots``: per robot ``has_goal``,
             ``distance_to_goal_m`` (to its goal, or to its hold point), ``reached``,
@@ -477,6 +486,7 @@ class EnsemblePlanner:
             ``regime`` and ``feasible``/``reason``.
         """
         wall0 = time.perf_counter()
+        self._deadline = wall0 + self.budget
         t_s = finite_number('t_s', t_s)
         poses = self._check_poses(poses)
         if goals is not None:
@@ -508,11 +518,16 @@ class EnsemblePlanner:
             if not self._gains(z, predicted, targets, dist):
                 z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist,
                                                        full=True)
-            # Best effort: no plan found brings the robots nearer (in total squared distance).
+            # Best effort: no plan found brings the robots nearer (in total squared distance),
+            # on BEST_EFFORT_TRIES calls in a row (the robots wait between them, and every
+            # fresh plan draws new random candidates).
             if not self._gains(z, predicted, targets, dist):
-                mode = 'best_effort'
+                self._failures += 1
+                mode = 'best_effort' if self._failures >= self.BEST_EFFORT_TRIES else 'waiting'
                 self._reset_plan()
                 predicted = np.stack([state[0], state[1]], -1)
+            else:
+                self._failures = 0
         if mode == 'planning':
             forcing = self._forcing_tuple(self.plan[0])
         else:
@@ -673,7 +688,7 @@ class EnsemblePlanner:
                 w = wrap_angle(float(h[i]))
                 stable = w if -0.5 * math.pi < w <= 0.5 * math.pi else wrap_angle(w - math.pi)
                 copy = 0 if abs(wrap_angle(w - stable)) < 1e-6 else 1
-            planner_miss = (mode in ('planning', 'best_effort') and has_goal[i]
+            planner_miss = (mode in ('planning', 'waiting', 'best_effort') and has_goal[i]
                             and err[i] > self.tol and i not in reasons)
             reason = reasons.get(i, '')
             if planner_miss:
