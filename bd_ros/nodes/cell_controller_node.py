@@ -107,6 +107,7 @@ class CellControllerNode(Node):
         self._poses: list[tuple[float, float, float] | None] = [None] * n
         self._pose_frame: str | None = None
         self._commanding = False        # a goal has been given: the forcing is ours
+        self._last_forcing: tuple[float, float, float] | None = None
         self._last_diag_ns: int | None = None
         self._last_mode: str | None = None
         self._last_feasible: bool | None = None
@@ -183,6 +184,7 @@ class CellControllerNode(Node):
             return
         # A new model or new bounds: plan afresh (the goals are handed over at each update).
         self.planner = make_planner(self._all_values())
+        self._last_forcing = None
         if 'control_rate_hz' in changed:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
@@ -194,12 +196,17 @@ class CellControllerNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         missing = [name for name, p in zip(self.names, self._poses) if p is None]
         if missing:
-            status = {'mode': 'waiting', 'feasible': None,
+            status = {'mode': 'no_poses', 'feasible': None,
                       'reason': f'no pose yet of {", ".join(missing)}'}
         else:
             cmd = self.planner.update(now_ns * 1e-9, self._poses, self._goals)
             if self._commanding:
                 self._forcing_pub.publish(conv.forcing_to_msg(*cmd.forcing))
+                if cmd.forcing != self._last_forcing:
+                    # A new forcing takes effect when it goes out, after the planning time
+                    # (many simulated seconds when simulated time runs fast).
+                    self.planner.command_sent(self.get_clock().now().nanoseconds * 1e-9)
+                self._last_forcing = cmd.forcing
             status = json_safe(cmd.status)
             for name, goal, robot in zip(self.names, self._goals, status['robots']):
                 robot['name'] = name
@@ -226,14 +233,15 @@ class CellControllerNode(Node):
         self._last_mode = mode
 
     def _publish_diagnostics(self, status: dict, now_ns: int) -> None:
-        mode = status.get('mode', 'waiting')
+        mode = status.get('mode', 'no_poses')
         if status.get('feasible') is False:
             level, message = 'warn', f'{mode}, infeasible: {status.get("reason")}'
-        elif mode == 'waiting':
+        elif mode == 'no_poses':
             level, message = 'ok', status.get('reason', '')
         else:
             level, message = 'ok', {'idle': 'no goal', 'planning': 'steering to the goals',
                                     'reached': 'every goal reached',
+                                    'waiting': 'no plan found this update, trying again',
                                     'best_effort': 'best effort reached'}.get(mode, mode)
         values: dict[str, Any] = {}
         for k, v in status.items():
