@@ -1,14 +1,20 @@
 """The cell controller node in closed loop with the real dynamics node simulating a fluid cell.
 
 Both nodes run as their own processes through the installed console scripts, on a leased
-``ROS_DOMAIN_ID`` with loopback discovery. The dynamics node owns ``/clock``
-(``publish_clock``) and runs far faster than real time (a slow tick rate keeps the ticks per
-wall second, what costs, low); the controller runs with ``use_sim_time``. A client node in
-the pytest process publishes the goals and records the cell's ``poses``: every distance is
-measured from those poses (the plant's), never taken from the controller's status. Each
-system is shared by two cases: between them the robots are sent back with the dynamics
-node's ``~/reset`` (after changing their builds or start poses where the case needs it) and
-the controller gets a new model (which restarts its planner).
+``ROS_DOMAIN_ID`` with loopback discovery, both with ``use_sim_time``. A client node in the
+pytest process owns ``/clock`` and runs simulated time as fast as the nodes follow it, in
+lockstep: it advances the clock by one dynamics tick only once the dynamics node has published
+the poses of the last tick due and the controller the status of its last update due. A fresh
+plan takes the planner a large fraction of a wall second on a loaded machine; with the
+dynamics node's own clock (``publish_clock``) at a high real-time factor, that would be tens of
+simulated seconds of the old forcing on every fresh plan, and the closed loop would test the
+machine's load. In lockstep the loop's delays are those of a real-time run.
+
+The client publishes the goals and records the cell's ``poses``: every distance is measured
+from those poses (the plant's), never taken from the controller's status. Each system is shared
+by two cases: between them the robots are sent back with the dynamics node's ``~/reset`` (after
+changing their builds or start poses where the case needs it) and the controller gets a new
+model (which restarts its planner).
 """
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +34,9 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import PoseArray, PoseStamped  # noqa: E402
+from geometry_msgs.msg import PoseArray  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
@@ -41,14 +49,11 @@ from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  
 UM = 1e-6
 STARTUP = 40.0         # s wall: imports and discovery on a loaded 2-core machine
 WAIT = 15.0            # s wall: anything once the graph is up
-#: The dynamics node: one tick per simulated second, 60 simulated seconds per wall second
-#: (the owned clock steps once per tick: 60 steps a wall second).
+#: The dynamics node ticks once per simulated second; the clock steps by one tick.
 UPDATE_HZ = 1.0
-RTF = 60.0
+TICK_S = 1.0 / UPDATE_HZ
 #: Control period 4 s: a few updates per time constant of the robots (~10 s).
 CONTROL_HZ = 0.25
-#: Simulated time within which every case must end (the planner needs 1,000 to 2,000 s).
-T_MAX_S = 4000.0
 
 #: The builds of the robots (nested parameters) and where they start.
 TWO = {'r1': {'stiffness_scale': 1.0}, 'r2': {'stiffness_scale': 2.0}}
@@ -111,6 +116,9 @@ class Client:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.lock = threading.Lock()
+        self.changed = threading.Condition(self.lock)      # notified on poses and status
+        self.clock_s = 0.0
+        self._clock_pub = self.node.create_publisher(Clock, '/clock', 10)
         self.poses: tuple[float, np.ndarray] | None = None   # latest (t_s, (N, 3))
         self.status: list[dict] = []
         self.node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
@@ -130,10 +138,45 @@ class Client:
         poses = np.array(conv.pose_array_from_msg(msg))
         with self.lock:
             self.poses = (conv.stamp_from_msg(msg.header.stamp) * 1e-9, poses)
+            self.changed.notify_all()
 
     def _on_status(self, msg):
         with self.lock:
             self.status.append(json.loads(msg.data))
+            self.changed.notify_all()
+
+    def tick_clock(self) -> None:
+        """Advance ``/clock`` by one dynamics tick."""
+        self.clock_s += TICK_S
+        ns = int(round(self.clock_s * 1e9))
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 10 ** 9)
+        self._clock_pub.publish(msg)
+
+    def step(self, procs=()) -> None:
+        """One lockstep: the clock one tick on, then wait until the dynamics node has
+        published the poses of its last tick due and the controller the status of its last
+        update due (each is due within a period before the clock)."""
+        self.tick_clock()
+        t = self.clock_s
+        period = 1.0 / CONTROL_HZ
+        deadline = time.monotonic() + WAIT
+
+        def caught_up():
+            return (self.poses is not None and self.poses[0] > t - TICK_S - 1e-9
+                    and self.status and self.status[-1]['stamp_s'] > t - period - 1e-9)
+        with self.changed:
+            while not caught_up():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.changed.wait(min(left, 0.5))
+            ok = caught_up()
+        if not ok:
+            for p in procs:
+                if p.popen.poll() is not None:
+                    raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
+            raise AssertionError(f'the nodes did not follow the clock to {t:g} s')
 
     def publish(self, topic: str, msg) -> None:
         with self.lock:
@@ -146,18 +189,18 @@ class Client:
     def goal(self, name: str, x: float, y: float, frame: str = 'odom') -> None:
         self.publish(f'{name}/goal_pose', conv.pose_stamped_to_msg((x, y, 0.0), 0, frame))
 
-    def wait_status(self, pred, timeout: float, since: int = 0, procs=(),
-                    what: str = 'status') -> dict:
-        def find():
-            for p in procs:
-                if p.popen.poll() is not None:
-                    raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
+    def run_until(self, pred, t_max_s: float, since: int = 0, procs=()) -> dict | None:
+        """Step the clock until a status (from index ``since``) satisfies ``pred``; return it,
+        or None once the clock passes ``t_max_s``."""
+        while True:
             with self.lock:
                 for s in self.status[since:]:
                     if pred(s):
                         return s
-            return None
-        return wait_for(find, timeout, interval=0.05, what=what)
+                since = len(self.status)
+            if self.clock_s >= t_max_s:
+                return None
+            self.step(procs)
 
     def call(self, srv_type, name: str, request):
         return call_service(self.node, srv_type, name, request, WAIT, lock=self.lock)
@@ -180,8 +223,9 @@ class System:
 
     def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float):
         self.names = list(builds)
-        dyn = {'robots': self.names, 'update_rate_hz': UPDATE_HZ, 'publish_clock': True,
-               'real_time_factor': RTF, 'marker_rate_hz': 0.0, 'robot_topics': False,
+        self.goals_sent = 0
+        dyn = {'use_sim_time': True, 'robots': self.names, 'update_rate_hz': UPDATE_HZ,
+               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0, 'robot_topics': False,
                'diagnostics_rate_hz': 0.0, **_nested(builds, starts)}
         ctl = {'use_sim_time': True, 'robots': self.names, 'control_rate_hz': CONTROL_HZ,
                'goal_tolerance_m': tolerance_m, **_nested(builds)}
@@ -195,8 +239,11 @@ class System:
         self.controller = Proc([_exe('cell_controller_node'), *args], env=env)
         self.client = Client(self.domain)
         try:
-            wait_for(lambda: self.client.poses is not None and len(self.client.status) > 1,
-                     STARTUP, what='poses and controller status')
+            # Until both nodes are up, the clock moves on at a few ticks per wall second.
+            def started():
+                self.client.tick_clock()
+                return self.client.poses is not None and len(self.client.status) > 1
+            wait_for(started, STARTUP, interval=0.1, what='poses and controller status')
         except AssertionError:
             self.close()
             raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
@@ -215,30 +262,36 @@ class System:
         plans afresh), and the robots back at their start poses."""
         if dynamics:
             self.client.set_params('dynamics_node', dynamics)
-            # Applied at the dynamics node's next tick: wait for poses from after it.
-            t = self.client.poses[0]
-            wait_for(lambda: self.client.poses[0] > t + 2.0 / UPDATE_HZ, WAIT,
-                     what='a tick with the new parameters')
+            for _ in range(2):          # applied at the dynamics node's next tick
+                self.client.step(self.procs)
         assert self.client.call(Trigger, '/dynamics_node/reset', Trigger.Request()).success
         n = len(self.client.status)
         self.client.set_params('cell_controller_node', controller)
-        self.client.wait_status(lambda s: s.get('mode') in ('idle', 'planning'), WAIT, n,
-                                self.procs, 'the controller after the restart')
+        assert self.client.run_until(lambda s: 'parameters applied' in self.controller.stderr
+                                     and s.get('mode') in ('idle', 'planning'),
+                                     self.client.clock_s + 60.0, n, self.procs), \
+            'the controller after the restart\n' + self.controller.describe()
+        self.controller_log_from = len(self.controller.stderr)
 
-    def drive(self, goals: dict, modes=('reached',)) -> tuple[dict, np.ndarray]:
-        """Send every goal; return the first status whose mode is one of ``modes`` after
-        all goals were taken, and the poses then."""
+    def drive(self, goals: dict, t_max_s: float, modes=('reached',)) -> tuple[dict, np.ndarray]:
+        """Send every goal; return the first status whose mode is one of ``modes`` after all
+        goals were taken (or the last one, ``t_max_s`` simulated seconds on), and the
+        poses then."""
         n = len(self.client.status)
         for name, (x, y) in goals.items():
             self.client.goal(name, x, y)
         want = [list(goals[name]) for name in self.names]
-        started = self.client.wait_status(
-            lambda s: [r.get('goal') for r in s.get('robots', [])] == want, WAIT, n,
-            self.procs, 'the controller taking the goals')
-        t0 = started['stamp_s']
-        st = self.client.wait_status(
-            lambda s: s['mode'] in modes or s['stamp_s'] > t0 + T_MAX_S,
-            30.0 + 3.0 * T_MAX_S / RTF, n, self.procs, f'mode {modes}')
+        wait_for(lambda: self.controller.stderr.count('new goal for') >= self.goals_sent
+                 + len(goals), WAIT, what='the controller taking the goals')
+        self.goals_sent += len(goals)
+        started = self.client.run_until(
+            lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
+            self.client.clock_s + 60.0, n, self.procs)
+        assert started is not None, 'the controller did not take the goals'
+        t_end = started['stamp_s'] + t_max_s
+        st = self.client.run_until(lambda s: s['mode'] in modes, t_end, n, self.procs)
+        if st is None:
+            st = self.client.status[-1]
         return st, self.poses()
 
     def failure(self, st: dict, poses, goals) -> str:
@@ -294,7 +347,7 @@ def three_robots(tmp_path_factory):
 
 def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
     assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(200 * UM, rel=0.02)
-    st, poses = two_robots.drive(TWO_GOALS)
+    st, poses = two_robots.drive(TWO_GOALS, t_max_s=3000.0)
     d = distances(poses, TWO_GOALS, two_robots.names)
     assert st['mode'] == 'reached' and np.all(d < 5 * UM), \
         two_robots.failure(st, poses, TWO_GOALS)
@@ -311,7 +364,8 @@ def test_bad_goals_are_rejected_and_change_nothing(two_robots):
              and 'rejected r2/goal_pose' in sysm.controller.stderr, WAIT,
              what='the rejection warnings')
     assert "in frame 'map'" in sysm.controller.stderr
-    st = sysm.client.wait_status(lambda s: s.get('robots'), WAIT, n, sysm.procs)
+    st = sysm.client.run_until(lambda s: s.get('robots'), sysm.client.clock_s + 20.0, n,
+                               sysm.procs)
     assert [r['goal'] for r in st['robots']] == [list(TWO_GOALS[name]) for name in sysm.names]
 
 
@@ -323,7 +377,7 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
     sysm.restart({'r2.stiffness_scale': 1.0, 'r2.initial_x_m': 0.0},
                  {'r2.stiffness_scale': 1.0})
     goals = {'r1': (60 * UM, 80 * UM), 'r2': (-40 * UM, 20 * UM)}
-    st, poses = sysm.drive(goals, modes=('best_effort',))
+    st, poses = sysm.drive(goals, t_max_s=3000.0, modes=('best_effort',))
     assert st['mode'] == 'best_effort' and st['feasible'] is False, \
         sysm.failure(st, poses, goals)
     assert 'same steering ratio' in st['reason']
@@ -335,7 +389,7 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
 
 
 def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_robots):
-    st, poses = three_robots.drive(THREE_GOALS)
+    st, poses = three_robots.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, three_robots.names)
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         three_robots.failure(st, poses, THREE_GOALS)
@@ -344,7 +398,7 @@ def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_r
 def test_a_model_10_percent_off_still_reaches_the_goals(three_robots):
     sysm = three_robots
     sysm.restart({}, off_by_10_percent(THREE, 'stiffness'))
-    st, poses = sysm.drive(THREE_GOALS)
+    st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
