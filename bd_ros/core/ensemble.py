@@ -536,15 +536,6 @@ class EnsemblePlanner:
                               reasons, time.perf_counter() - wall0)
         return EnsembleCommand(forcing, status)
 
-    def command_sent(self, t_s: float) -> None:
-        """Time the plan's current segment from ``t_s`` [s]: when the forcing of the last
-        :meth:`update` actually went out, if that was later than the time it was given (a
-        long update under fast simulated time). The robots' motion in between, under the
-        previous forcing, is corrected like any other mismatch by the next update."""
-        t_s = finite_number('t_s', t_s)
-        if self._plan_t0 is not None and t_s > self._plan_t0:
-            self._plan_t0 = t_s
-
     def _time_cap(self, dist) -> float:
         """Plan duration [s] beyond which time costs: three times what the slowest robot
         would need at its fastest straight-line speed, plus settling."""

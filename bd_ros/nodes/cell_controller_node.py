@@ -107,7 +107,6 @@ class CellControllerNode(Node):
         self._poses: list[tuple[float, float, float] | None] = [None] * n
         self._pose_frame: str | None = None
         self._commanding = False        # a goal has been given: the forcing is ours
-        self._last_forcing: tuple[float, float, float] | None = None
         self._last_diag_ns: int | None = None
         self._last_mode: str | None = None
         self._last_feasible: bool | None = None
@@ -184,7 +183,6 @@ class CellControllerNode(Node):
             return
         # A new model or new bounds: plan afresh (the goals are handed over at each update).
         self.planner = make_planner(self._all_values())
-        self._last_forcing = None
         if 'control_rate_hz' in changed:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
@@ -202,11 +200,6 @@ class CellControllerNode(Node):
             cmd = self.planner.update(now_ns * 1e-9, self._poses, self._goals)
             if self._commanding:
                 self._forcing_pub.publish(conv.forcing_to_msg(*cmd.forcing))
-                if cmd.forcing != self._last_forcing:
-                    # A new forcing takes effect when it goes out, after the planning time
-                    # (many simulated seconds when simulated time runs fast).
-                    self.planner.command_sent(self.get_clock().now().nanoseconds * 1e-9)
-                self._last_forcing = cmd.forcing
             status = json_safe(cmd.status)
             for name, goal, robot in zip(self.names, self._goals, status['robots']):
                 robot['name'] = name
