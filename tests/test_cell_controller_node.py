@@ -288,7 +288,8 @@ class System:
             lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
             self.client.clock_s + 60.0, n, self.procs)
         assert started is not None, 'the controller did not take the goals'
-        t_end = started['stamp_s'] + t_max_s
+        self.t_goals = started['stamp_s']
+        t_end = self.t_goals + t_max_s
         st = self.client.run_until(lambda s: s['mode'] in modes, t_end, n, self.procs)
         if st is None:
             st = self.client.status[-1]
@@ -352,7 +353,9 @@ def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
     assert st['mode'] == 'reached' and np.all(d < 5 * UM), \
         two_robots.failure(st, poses, TWO_GOALS)
     assert all(r['reached'] for r in st['robots'])
-    assert 'reached' in two_robots.controller.stderr
+    print(f'two robots: {st["stamp_s"] - two_robots.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
+    wait_for(lambda: 'reached: every robot with a goal within' in two_robots.controller.stderr,
+             WAIT, what='the arrival in the log')
 
 
 def test_bad_goals_are_rejected_and_change_nothing(two_robots):
@@ -385,12 +388,14 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
     midpoint = np.mean(list(goals.values()), axis=0)
     start_d = math.dist(start[:2], midpoint)
     end_d = np.hypot(*(poses[:, :2] - midpoint).T)
+    print(f'twins: best effort, {np.round(end_d / UM, 2)} um from the midpoint')
     assert np.all(end_d < 0.2 * start_d), sysm.failure(st, poses, goals)
 
 
 def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_robots):
     st, poses = three_robots.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, three_robots.names)
+    print(f'three robots: {st["stamp_s"] - three_robots.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         three_robots.failure(st, poses, THREE_GOALS)
 
@@ -400,6 +405,7 @@ def test_a_model_10_percent_off_still_reaches_the_goals(three_robots):
     sysm.restart({}, off_by_10_percent(THREE, 'stiffness'))
     st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
+    print(f'model 10% off: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
 
@@ -419,3 +425,18 @@ def test_a_rod_robot_in_the_model_is_a_one_line_error():
             assert p.wait(60) == 2, p.describe()
             assert 'robot r2: ensemble planning models spring robots only' in p.stderr
             assert 'Traceback' not in p.stderr
+
+
+def test_a_params_file_gives_the_controller_its_nested_model(tmp_path):
+    """The shared schema reads the controller's section (nested names and all) like the
+    dynamics node's: the recorder and the demo read run configurations this way."""
+    from bd_ros.config import load_params_file
+    path = write_params(tmp_path / 'p.yaml', {'cell_controller_node': {
+        'robots': ['r1', 'r2'], 'radius1_m': 25e-6, 'r2.stiffness_scale': 2.0}})
+    values = load_params_file(str(path), 'cell_controller_node')
+    assert values['r1.radius1_m'] == 25e-6 and values['r2.stiffness_scale'] == 2.0
+    assert values['r1.stiffness_scale'] == 1.0
+    bad = write_params(tmp_path / 'bad.yaml', {'cell_controller_node': {
+        'robots': ['r1'], 'r9.radius1_m': 25e-6}})
+    with pytest.raises(ValueError, match="unknown robot 'r9'"):
+        load_params_file(str(bad), 'cell_controller_node')
