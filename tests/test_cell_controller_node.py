@@ -353,7 +353,8 @@ def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
     assert st['mode'] == 'reached' and np.all(d < 5 * UM), \
         two_robots.failure(st, poses, TWO_GOALS)
     assert all(r['reached'] for r in st['robots'])
-    print(f'two robots: {st["stamp_s"] - two_robots.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
+    print(f'two robots: {st["stamp_s"] - two_robots.t_goals:.0f} s simulated, '
+          f'distances {np.round(d / UM, 2)} um')
     wait_for(lambda: 'reached: every robot with a goal within' in two_robots.controller.stderr,
              WAIT, what='the arrival in the log')
 
@@ -395,7 +396,8 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
 def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_robots):
     st, poses = three_robots.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, three_robots.names)
-    print(f'three robots: {st["stamp_s"] - three_robots.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
+    print(f'three robots: {st["stamp_s"] - three_robots.t_goals:.0f} s simulated, '
+          f'distances {np.round(d / UM, 2)} um')
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         three_robots.failure(st, poses, THREE_GOALS)
 
@@ -405,7 +407,8 @@ def test_a_model_10_percent_off_still_reaches_the_goals(three_robots):
     sysm.restart({}, off_by_10_percent(THREE, 'stiffness'))
     st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
-    print(f'model 10% off: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, distances {np.round(d / UM, 2)} um')
+    print(f'model 10% off: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, '
+          f'distances {np.round(d / UM, 2)} um')
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
 
