@@ -39,7 +39,7 @@ from bd_ros.conversions import (InputError, pose_array_from_msg, pose_stamped_to
                                 stamp_from_msg, stamp_to_msg)
 from bd_ros.demo import GoalResult, NodeProcesses, find_config, print_table, write_report
 
-__all__ = ['TRIANGLE_GOALS_M', 'CellDemoClient', 'run_cell_scenario']
+__all__ = ['TRIANGLE_GOALS_M', 'caught_up', 'CellDemoClient', 'run_cell_scenario']
 
 #: Each robot's goal: the corners of a near-equilateral triangle (sides ~170 um) around the
 #: robots' starts (r1 at the origin, r2 50 um along x, r3 50 um along y).
@@ -53,6 +53,17 @@ CELL_TOPICS = ('poses', 'forcing', 'forcing_applied', '/diagnostics', '/clock',
                'cell_controller_node/status')
 #: Wall seconds the nodes may take to follow one step of the clock (a fresh plan included).
 STEP_TIMEOUT_S = 20.0
+
+
+def caught_up(clock_s: float, poses_stamp_s: float | None, status_stamp_s: float | None,
+              tick_s: float, control_period_s: float) -> bool:
+    """Whether the nodes have followed ``/clock`` to ``clock_s``: the latest poses are of the
+    dynamics node's last tick due (within a tick before it) and the latest status of the
+    controller's last update due (within a control period before it). Times in simulated
+    seconds; ``None``: nothing received yet."""
+    return (poses_stamp_s is not None and status_stamp_s is not None
+            and poses_stamp_s > clock_s - tick_s - 1e-9
+            and status_stamp_s > clock_s - control_period_s - 1e-9)
 
 
 class CellDemoClient:
@@ -132,9 +143,8 @@ class CellDemoClient:
         self._clock_pub.publish(Clock(clock=stamp_to_msg(int(round(self.clock_s * 1e9)))))
 
     def _caught_up(self) -> bool:
-        t = self.clock_s
-        return (bool(self.samples) and self.samples[-1][0] > t - self.tick_s - 1e-9
-                and self.status.get('stamp_s', -math.inf) > t - self.control_period_s - 1e-9)
+        return caught_up(self.clock_s, self.samples[-1][0] if self.samples else None,
+                         self.status.get('stamp_s'), self.tick_s, self.control_period_s)
 
     def step(self) -> None:
         """One lockstep: the clock one tick on, then wait for both nodes to follow."""

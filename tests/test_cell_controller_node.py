@@ -34,6 +34,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseArray  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -44,6 +45,7 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
+from bd_ros.demo_cell import caught_up  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 UM = 1e-6
@@ -121,7 +123,9 @@ class Client:
         self._clock_pub = self.node.create_publisher(Clock, '/clock', 10)
         self.poses: tuple[float, np.ndarray] | None = None   # latest (t_s, (N, 3))
         self.status: list[dict] = []
+        self.diagnostics: list = []         # the cell controller's statuses
         self.node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self.node.create_subscription(String, 'cell_controller_node/status',
                                       self._on_status, 1000)
         self._pubs = {}
@@ -145,6 +149,10 @@ class Client:
             self.status.append(json.loads(msg.data))
             self.changed.notify_all()
 
+    def _on_diag(self, msg):
+        with self.lock:
+            self.diagnostics += [st for st in msg.status if st.name.endswith('cell controller')]
+
     def tick_clock(self) -> None:
         """Advance ``/clock`` by one dynamics tick."""
         self.clock_s += TICK_S
@@ -162,16 +170,17 @@ class Client:
         period = 1.0 / CONTROL_HZ
         deadline = time.monotonic() + WAIT
 
-        def caught_up():
-            return (self.poses is not None and self.poses[0] > t - TICK_S - 1e-9
-                    and self.status and self.status[-1]['stamp_s'] > t - period - 1e-9)
+        def followed():
+            return caught_up(t, self.poses[0] if self.poses else None,
+                             self.status[-1]['stamp_s'] if self.status else None,
+                             TICK_S, period)
         with self.changed:
-            while not caught_up():
+            while not followed():
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
                 self.changed.wait(min(left, 0.5))
-            ok = caught_up()
+            ok = followed()
         if not ok:
             for p in procs:
                 if p.popen.poll() is not None:
@@ -221,14 +230,17 @@ class Client:
 class System:
     """A cell in the dynamics node, the cell controller and a client on one leased domain."""
 
-    def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float):
+    def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float,
+                 pose_source: str = 'poses'):
         self.names = list(builds)
         self.goals_sent = 0
         dyn = {'use_sim_time': True, 'robots': self.names, 'update_rate_hz': UPDATE_HZ,
-               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0, 'robot_topics': False,
+               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
+               'robot_topics': pose_source == 'pose',
                'diagnostics_rate_hz': 0.0, **_nested(builds, starts)}
         ctl = {'use_sim_time': True, 'robots': self.names, 'control_rate_hz': CONTROL_HZ,
-               'goal_tolerance_m': tolerance_m, **_nested(builds)}
+               'goal_tolerance_m': tolerance_m, 'pose_source': pose_source,
+               **_nested(builds)}
         params = write_params(tmp / 'params.yaml', {'dynamics_node': dyn,
                                                     'cell_controller_node': ctl})
         self._lease = domain_id_lease()
@@ -339,7 +351,9 @@ def two_robots(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def three_robots(tmp_path_factory):
-    sys_ = System(tmp_path_factory.mktemp('three'), THREE, THREE_STARTS, tolerance_m=4 * UM)
+    # The controller reads each robot's NAME/pose here (the two-robot system: the poses).
+    sys_ = System(tmp_path_factory.mktemp('three'), THREE, THREE_STARTS, tolerance_m=4 * UM,
+                  pose_source='pose')
     yield sys_
     sys_.close()
 
@@ -386,6 +400,10 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
         sysm.failure(st, poses, goals)
     assert 'same steering ratio' in st['reason']
     assert all(not r['feasible'] and r['reason'] for r in st['robots'])
+    with sysm.client.lock:
+        diag = [d for d in sysm.client.diagnostics if 'infeasible' in d.message]
+    assert diag and diag[-1].level == DiagnosticStatus.WARN
+    assert 'same steering ratio' in diag[-1].message
     midpoint = np.mean(list(goals.values()), axis=0)
     start_d = math.dist(start[:2], midpoint)
     end_d = np.hypot(*(poses[:, :2] - midpoint).T)
