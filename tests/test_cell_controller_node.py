@@ -54,8 +54,10 @@ WAIT = 15.0            # s wall: anything once the graph is up
 #: The dynamics node ticks once per simulated second; the clock steps by one tick.
 UPDATE_HZ = 1.0
 TICK_S = 1.0 / UPDATE_HZ
-#: Control period 4 s: a few updates per time constant of the robots (~10 s).
-CONTROL_HZ = 0.25
+#: One control update per tick (about ten per time constant of the robots): the clock steps
+#: only once the controller has updated, so it never plans on poses more than a tick old
+#: (the timer and the poses of one tick are ready together; the timer may go first).
+CONTROL_HZ = 1.0
 
 #: The builds of the robots (nested parameters) and where they start.
 TWO = {'r1': {'stiffness_scale': 1.0}, 'r2': {'stiffness_scale': 2.0}}
@@ -308,7 +310,14 @@ class System:
         return st, self.poses()
 
     def failure(self, st: dict, poses, goals) -> str:
-        return (f'status: {json.dumps(st)[:2000]}\nposes: {poses.tolist()}\ngoals: {goals}\n'
+        with self.client.lock:
+            recent = [(s['stamp_s'], s['mode'], s.get('forcing'),
+                       [round(r['distance_to_goal_m'] * 1e6, 2) for r in s.get('robots', [])])
+                      for s in self.client.status[-6:]]
+            t_poses = self.client.poses[0]
+        return (f'status: {json.dumps(st)[:2000]}\nposes at {t_poses:g} s: {poses.tolist()}\n'
+                f'goals: {goals}\nclock {self.client.clock_s:g} s; recent statuses (t, mode, '
+                f'forcing, distances um): {recent}\n'
                 f'controller stderr:\n{self.controller.stderr[-3000:]}')
 
     def close(self):
@@ -344,7 +353,9 @@ def off_by_10_percent(builds: dict, what: str) -> dict:
 
 @pytest.fixture(scope='module')
 def two_robots(tmp_path_factory):
-    sys_ = System(tmp_path_factory.mktemp('two'), TWO, TWO_STARTS, tolerance_m=2 * UM)
+    # The robots stop a tick or so after the controller sees them within its tolerance:
+    # 1.5 um keeps that inside the 5 um the test asks for.
+    sys_ = System(tmp_path_factory.mktemp('two'), TWO, TWO_STARTS, tolerance_m=1.5 * UM)
     yield sys_
     sys_.close()
 
