@@ -44,6 +44,10 @@ __all__ = ['TRIANGLE_GOALS_M', 'caught_up', 'CellDemoClient', 'run_cell_scenario
 #: Each robot's goal: the corners of a near-equilateral triangle (sides ~170 um) around the
 #: robots' starts (r1 at the origin, r2 50 um along x, r3 50 um along y).
 TRIANGLE_GOALS_M = {'r1': (100e-6, -35e-6), 'r2': (15e-6, 115e-6), 'r3': (-70e-6, -35e-6)}
+#: A robot is at its corner within this distance, measured from the poses once the forcing
+#: is zero (the controller stops at its goal_tolerance_m; the robots then stop a tick later):
+#: the bound tests/test_cell_controller_node.py holds three robots to.
+CORNER_OK_M = 10e-6
 #: Simulated seconds the robots have to reach the corners (about 1,500 are needed).
 CELL_TIMEOUT_S = 5000.0
 #: The nodes of the scenario, in the order they start (the recorder first).
@@ -210,18 +214,20 @@ def _commands(config: Path, log_path: Path) -> dict[str, list[str]]:
 
 def run_cell_scenario(run_dir: Path, env, say: Callable[..., None] = print,
                       config: Path | None = None) -> int:
-    """Run the cell scenario in ``run_dir`` (its log in ``cell_log``, plots in
-    ``cell_report``) with the nodes' environment ``env``; print its table and verdict; return
-    the exit status (1 if a robot missed its corner, a node exited badly or the report
+    """Run the cell scenario in ``run_dir/cell`` (the nodes' output, the log in ``log``,
+    the plots in ``report``) with the nodes' environment ``env``; print its table and verdict;
+    return the exit status (1 if a robot missed its corner, a node exited badly or the report
     failed)."""
     config = config or find_config('cell_steering.yaml')
     dyn = load_params_file(str(config), 'dynamics_node')
     ctl = load_params_file(str(config), 'cell_controller_node')
-    names, tolerance = ctl['robots'], ctl['goal_tolerance_m']
-    log_path = Path(run_dir) / 'cell_log'
+    names = ctl['robots']
+    cell_dir = Path(run_dir) / 'cell'
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    log_path = cell_dir / 'log'
     say(f'[demo] cell: {len(names)} robots ({", ".join(names)}) in one fluid, one forcing; '
         'sent to the corners of a triangle')
-    nodes = NodeProcesses(_commands(config, log_path), Path(run_dir), env)
+    nodes = NodeProcesses(_commands(config, log_path), cell_dir, env)
     results: list[GoalResult] = []
     wall0 = time.monotonic()
     with nodes, CellDemoClient(names, 1.0 / dyn['update_rate_hz'],
@@ -235,11 +241,11 @@ def run_cell_scenario(run_dir: Path, env, say: Callable[..., None] = print,
             gx, gy = TRIANGLE_GOALS_M[name]
             d = math.hypot(x - gx, y - gy)
             results.append(GoalResult(f'cell {name}', f'({gx * 1e6:.0f}, {gy * 1e6:.0f}) um',
-                                      f'{d * 1e6:.1f} um away', reached and d <= tolerance,
+                                      f'{d * 1e6:.1f} um away', reached and d <= CORNER_OK_M,
                                       settle_s=t_end - t0))
         say(f'[demo]   {client.status.get("mode")} after {t_end - t0:.0f} simulated s '
             f'({time.monotonic() - wall0:.0f} s wall)')
-    report_dir = Path(run_dir) / 'cell_report'
+    report_dir = cell_dir / 'report'
     report = write_report(log_path, report_dir)
     print_table(results)
     print(f'log:     {log_path}')

@@ -30,7 +30,7 @@
 /**/cell_controller_node:
   ros__parameters:
     robots: [r1, r2, r3]
-    control_rate_hz: 0.25
+    control_rate_hz: 1.0      # one update per dynamics tick
     goal_tolerance_m: 4.0e-6
     r2:
       radius1_m: 24.0e-6
