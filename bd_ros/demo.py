@@ -74,7 +74,7 @@ def find_config(name: str = 'bd_ros.yaml') -> Path:
         p = Path(get_package_share_directory('bd_ros')) / 'config' / name
         if p.is_file():
             return p
-    except PackageNotFoundError:  # not in an ament index (e.g. a pip editable install)
+    except (PackageNotFoundError, OSError):  # no ament index (a pip install, no AMENT_PREFIX_PATH)
         pass
     p = Path(__file__).resolve().parent.parent / 'config' / name
     if not p.is_file():
@@ -524,7 +524,9 @@ def run(args) -> int:
             f'(asked: {args.real_time_factor:g}x)')
     report_dir = run_dir / 'report'
     report = write_report(log_path, report_dir)
-    return print_summary(results, log_path, report_dir, report, nodes.exit_codes)
+    status = print_summary(results, log_path, report_dir, report, nodes.exit_codes)
+    from bd_ros.demo_cell import run_cell_scenario      # imported here: it imports this module
+    return max(status, run_cell_scenario(run_dir, ros_environment(), say))
 
 
 def main(argv=None) -> int:
