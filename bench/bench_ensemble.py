@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from bd_ros.config import load_params_file, robot_from_values  # noqa: E402
 from bd_ros.core.controller import HeadingController  # noqa: E402
 from bd_ros.core.ensemble import EnsemblePlanner  # noqa: E402
-from bd_ros.core.ensemble_response import CellRobot  # noqa: E402
+from bd_ros.core.ensemble_response import ModelRobot  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
 from bd_ros.core.steering import Steering, SteeringBounds  # noqa: E402
 
@@ -44,9 +44,9 @@ BUILDS = [(26, 14, 1.0), (24, 16, 2.0), (28, 12, 0.5), (25, 15, 1.4), (27, 13, 0
 T_MAX_S = 8000.0
 
 
-def cell(n: int) -> list[CellRobot]:
+def cell(n: int) -> list[ModelRobot]:
     base = robot_from_values(load_params_file(str(ROOT / 'config' / 'bd_ros.yaml')))
-    return [CellRobot(dataclasses.replace(base, radius1_m=r1 * UM, radius2_m=r2 * UM), k)
+    return [ModelRobot(dataclasses.replace(base, radius1_m=r1 * UM, radius2_m=r2 * UM), k)
             for r1, r2, k in BUILDS[:n]]
 
 

@@ -17,7 +17,7 @@ from bd_ros.config import load_params_file, robot_from_values
 from bd_ros.core.angles import angle_difference
 from bd_ros.core.averaged import MeanRates, spring_elliptic_headings
 from bd_ros.core.ensemble import EnsemblePlanner
-from bd_ros.core.ensemble_response import CellResponse, CellRobot
+from bd_ros.core.ensemble_response import CellResponse, ModelRobot
 from bd_ros.core.forcing import Forcing
 from bd_ros.core.params import RobotParams
 from bd_ros.core.simulator import Simulator
@@ -36,12 +36,12 @@ def build(r1_m: float, r2_m: float) -> RobotParams:
     return dataclasses.replace(BASE, radius1_m=r1_m, radius2_m=r2_m)
 
 
-TWO = [CellRobot(BASE, 1.0), CellRobot(BASE, 2.0)]
+TWO = [ModelRobot(BASE, 1.0), ModelRobot(BASE, 2.0)]
 TWO_STARTS = [(0.0, 0.0, 0.3), (50 * UM, 0.0, 0.3)]
 # 200 um apart, in different directions from the starts.
 TWO_GOALS = [(60 * UM, 120 * UM), (-40 * UM, -55 * UM)]
-THREE = [CellRobot(BASE, 1.0), CellRobot(build(24e-6, 16e-6), 2.0),
-         CellRobot(build(28e-6, 12e-6), 0.5)]
+THREE = [ModelRobot(BASE, 1.0), ModelRobot(build(24e-6, 16e-6), 2.0),
+         ModelRobot(build(28e-6, 12e-6), 0.5)]
 THREE_STARTS = [(0.0, 0.0, 0.3), (50 * UM, 0.0, 1.0), (0.0, 50 * UM, -0.5)]
 THREE_GOALS = [(120 * UM, 0.0), (-60 * UM, 80 * UM), (20 * UM, -100 * UM)]
 
@@ -82,11 +82,11 @@ def off_by_10_percent(robots, what):
         f = 1.1 if i % 2 == 0 else 0.9
         if what == 'radii':
             p = r.params
-            out.append(CellRobot(dataclasses.replace(p, radius1_m=p.radius1_m * f,
+            out.append(ModelRobot(dataclasses.replace(p, radius1_m=p.radius1_m * f,
                                                      radius2_m=p.radius2_m * f),
                                  r.stiffness_scale))
         else:
-            out.append(CellRobot(r.params, r.stiffness_scale * f))
+            out.append(ModelRobot(r.params, r.stiffness_scale * f))
     return out
 
 
@@ -169,7 +169,7 @@ def test_a_model_10_percent_off_still_reaches_the_goals(robots, starts, goals, w
 def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
     """Two identical robots at one point move as one: the least total squared distance to
     two goals is at their midpoint."""
-    twins = [CellRobot(BASE, 1.0), CellRobot(BASE, 1.0)]
+    twins = [ModelRobot(BASE, 1.0), ModelRobot(BASE, 1.0)]
     starts = [(0.0, 0.0, 0.3)] * 2
     goals = [(60 * UM, 80 * UM), (-40 * UM, 20 * UM)]
     poses, cmd, _ = closed_loop(twins, twins, starts, goals, tolerance_m=2 * UM)
@@ -192,7 +192,7 @@ def test_a_robot_without_a_goal_stays_near_where_it_is():
 
 def test_a_robot_without_a_straight_course_is_reported():
     """A spring of zero stiffness gives no preferred heading: no forcing steers it."""
-    robots = [CellRobot(BASE, 1.0), CellRobot(BASE, 0.0)]
+    robots = [ModelRobot(BASE, 1.0), ModelRobot(BASE, 0.0)]
     cmd = EnsemblePlanner(robots, BOUNDS).update(0.0, TWO_STARTS, TWO_GOALS)
     assert cmd.status['feasible'] is False
     assert 'no straight course' not in cmd.status['robots'][0]['reason']
@@ -211,9 +211,9 @@ def test_bad_input_is_a_one_line_error_and_changes_nothing():
         planner.update(0.0, TWO_STARTS, [None])
     assert np.all(np.isnan(planner.goals))
     with pytest.raises(ValueError, match='spring robots only'):
-        CellRobot(dataclasses.replace(BASE, robot_type='rod'))
+        ModelRobot(dataclasses.replace(BASE, robot_type='rod'))
     with pytest.raises(ValueError, match='stiffness_scale'):
-        CellRobot(BASE, -1.0)
+        ModelRobot(BASE, -1.0)
 
 
 def test_without_goals_the_forcing_is_zero():

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 
 from .angles import wrap_angle
-from .ensemble_response import CellResponse, CellRobot
+from .ensemble_response import CellResponse, ModelRobot
 from .params import G_SCALE, finite_number
 from .steering import SteeringBounds
 
@@ -45,7 +45,7 @@ class EnsemblePlanner:
 
     Parameters
     ----------
-    robots : sequence of CellRobot
+    robots : sequence of ModelRobot
         The planner's model of each robot (it may differ from the real ones: the plan is
         re-checked against the measured poses every call).
     bounds : SteeringBounds
@@ -115,7 +115,7 @@ class EnsemblePlanner:
     #: Longest segment a refinement may make, in typical time constants.
     MAX_SEGMENT_TAUS = 2000.0
 
-    def __init__(self, robots: Sequence[CellRobot], bounds: SteeringBounds,
+    def __init__(self, robots: Sequence[ModelRobot], bounds: SteeringBounds,
                  goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
                  control_period_s: float = 0.0, planning_budget_s: float = 0.5,
                  seed: int = 0):

@@ -23,7 +23,7 @@ import numpy as np
 
 from .params import G_SCALE, RobotParams, finite_number
 
-__all__ = ['CellRobot', 'CellResponse']
+__all__ = ['ModelRobot', 'CellResponse']
 
 #: Heading deviations below ``exp(-SETTLE_LOG)`` of the initial one count as settled: the
 #: rest of a segment is travelled at the stable state's velocity.
@@ -46,7 +46,7 @@ _QN, _QW = _unit_rule()
 
 
 @dataclass(frozen=True)
-class CellRobot:
+class ModelRobot:
     """One robot of a cell as a planner models it.
 
     Parameters
@@ -78,17 +78,17 @@ class CellResponse:
 
     Parameters
     ----------
-    robots : sequence of CellRobot
+    robots : sequence of ModelRobot
         All in one fluid: equal ``omega_rad_s``.
     """
 
-    def __init__(self, robots: Sequence[CellRobot]):
+    def __init__(self, robots: Sequence[ModelRobot]):
         robots = list(robots)
         if not robots:
             raise ValueError('robots must not be empty')
         for i, r in enumerate(robots):
-            if not isinstance(r, CellRobot):
-                raise ValueError(f'robots[{i}] must be a CellRobot, got {type(r).__name__}')
+            if not isinstance(r, ModelRobot):
+                raise ValueError(f'robots[{i}] must be a ModelRobot, got {type(r).__name__}')
         omega = robots[0].params.omega_rad_s
         if any(abs(r.params.omega_rad_s - omega) > 1e-9 * omega for r in robots):
             raise ValueError('robots of one cell share the forcing: omega_rad_s must be equal')

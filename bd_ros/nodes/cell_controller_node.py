@@ -43,7 +43,7 @@ from bd_ros.cli.common import json_safe
 from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params, \
     check_nested_names
 from bd_ros.core.ensemble import EnsemblePlanner
-from bd_ros.core.ensemble_response import CellRobot as ModelRobot
+from bd_ros.core.ensemble_response import ModelRobot
 from bd_ros.core.steering import SteeringBounds
 from bd_ros.core.ticker import cell_robots_from_values
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
