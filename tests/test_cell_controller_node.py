@@ -442,6 +442,22 @@ def test_a_model_10_percent_off_still_reaches_the_goals(three_robots):
         sysm.failure(st, poses, THREE_GOALS)
 
 
+def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(three_robots):
+    """Room-temperature thermal noise in the plant (about 4 um of diffusion over the run) and
+    the controller's model of every robot's size 10% off: re-planning from the measured poses
+    still brings every robot within 10 um."""
+    sysm = three_robots
+    # A 50 ms noise grid: far below the robots' turning times, and cheap for the plant.
+    sysm.restart({'temperature_k': 293.0, 'noise_seed': 7, 'noise_step_s': 0.05},
+                 off_by_10_percent(THREE, 'radii'))
+    st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
+    d = distances(poses, THREE_GOALS, sysm.names)
+    print(f'noise and model 10% off: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, '
+          f'distances {np.round(d / UM, 2)} um')
+    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+        sysm.failure(st, poses, THREE_GOALS)
+
+
 def test_help_needs_no_ros_graph():
     out = subprocess.run([_exe('cell_controller_node'), '--help'], capture_output=True,
                          text=True, timeout=60)
