@@ -165,6 +165,19 @@ def _trig_projection(n: int) -> np.ndarray:
                       (2.0 / n) * np.cos(2 * t), (2.0 / n) * np.sin(2 * t)])
 
 
+def _rk4(f, x: float, y: float, phi: float, h: float, n: int) -> tuple[float, float, float]:
+    """``n`` classical RK4 steps of ``h`` of ``(x, y, phi)' = f(phi)``."""
+    for _ in range(n):
+        k1 = f(phi)
+        k2 = f(phi + 0.5 * h * k1[2])
+        k3 = f(phi + 0.5 * h * k2[2])
+        k4 = f(phi + h * k3[2])
+        x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+    return x, y, phi
+
+
 class MeanRates:
     """Exact, cheap evaluation of the averaged rates for one robot and forcing.
 
@@ -245,15 +258,7 @@ class MeanRates:
         n = max(1, math.ceil(abs(dt) * max(self.rate_bound, self.slope_bound) / max_turn))
         h = dt / n
         f = self.rhs
-        for _ in range(n):
-            k1 = f(phi)
-            k2 = f(phi + 0.5 * h * k1[2])
-            k3 = f(phi + 0.5 * h * k2[2])
-            k4 = f(phi + h * k3[2])
-            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        return x, y, phi
+        return _rk4(f, x, y, phi, h, n)
 
     def _step_extra(self, x, y, phi, dt, max_turn, extra):
         ex, ey, ep = extra
@@ -269,15 +274,7 @@ class MeanRates:
         def f(p):
             vx, vy, w = rhs(p)
             return vx + ex, vy + ey, w + ep
-        for _ in range(n):
-            k1 = f(phi)
-            k2 = f(phi + 0.5 * h * k1[2])
-            k3 = f(phi + 0.5 * h * k2[2])
-            k4 = f(phi + h * k3[2])
-            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        return x, y, phi
+        return _rk4(f, x, y, phi, h, n)
 
     def rectilinear_states(self) -> list[RectilinearState]:
         """All headings with ``dphi/dt = 0`` in ``(-pi, pi]``, sorted by heading."""
