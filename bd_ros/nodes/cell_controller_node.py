@@ -46,7 +46,8 @@ from bd_ros.core.ensemble import EnsemblePlanner
 from bd_ros.core.ensemble_response import ModelRobot
 from bd_ros.core.steering import SteeringBounds
 from bd_ros.core.ticker import cell_robots_from_values
-from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
+                                 run_node)
 
 __all__ = ['CellControllerNode', 'make_planner', 'main']
 
@@ -78,14 +79,6 @@ def make_planner(values: Mapping[str, Any]) -> EnsemblePlanner:
                            seed=values['planner_seed'])
 
 
-def _check(values: Mapping[str, Any]) -> str | None:
-    try:
-        make_planner(values)
-    except ValueError as exc:
-        return str(exc)
-    return None
-
-
 class CellControllerNode(Node):
     """The ROS side of :class:`~bd_ros.core.ensemble.EnsemblePlanner`."""
 
@@ -93,13 +86,15 @@ class CellControllerNode(Node):
         super().__init__(node_name, **kwargs)
         self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
         self.params = SchemaParameters(self, CELL_CONTROLLER_PARAMS,
-                                       extra_check=lambda v: _check(self._all_values(top=v)))
+                                       extra_check=lambda v: construction_problem(
+                                           make_planner, self._all_values(top=v)))
         v = self.params.values
         # rclpy keeps the start-up overrides (command line, params file) here.
         check_nested_names(v['robots'], getattr(self, '_parameter_overrides', {}))
         self.cell_params = SchemaParameters(
             self, cell_params(v, CELL_MODEL_FIELDS),
-            extra_check=lambda n: _check(self._all_values(self.params.latest, n)))
+            extra_check=lambda n: construction_problem(
+                make_planner, self._all_values(self.params.latest, n)))
         self.names = list(v['robots'])
         self.planner = make_planner(self._all_values())
         n = len(self.names)

@@ -144,6 +144,17 @@ def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
     return out
 
 
+def construction_problem(make: Callable[[Mapping[str, Any]], Any],
+                         values: Mapping[str, Any]) -> str | None:
+    """The reason ``make(values)`` refuses a parameter set (its ``ValueError``), or None: the
+    whole-set check a node hands :class:`SchemaParameters` as ``extra_check``."""
+    try:
+        make(values)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 class SchemaParameters:
     """A node's parameters: declared from ``schema``, validated as a whole, applied at one point.
 

@@ -55,7 +55,8 @@ from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
 from bd_ros.cli.common import json_safe
 from bd_ros.core.controller import HeadingController
 from bd_ros.core.steering import Steering, SteeringBounds
-from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
+                                 run_node)
 from bd_ros.nodes.tick_scheduler import RateMeter
 
 from rclpy.node import Node
@@ -95,21 +96,15 @@ def make_controller(values: Mapping[str, Any]) -> HeadingController:
         arrival_action=values['arrival_action'])
 
 
-def _check_values(values: Mapping[str, Any]) -> str | None:
-    try:
-        make_controller(values)
-    except ValueError as exc:
-        return str(exc)
-    return None
-
-
 class HeadingControllerNode(Node):
     """The ROS side of :class:`~bd_ros.core.controller.HeadingController`."""
 
     def __init__(self, node_name: str = 'heading_controller_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self._warnings = ThrottledWarnings(self.get_logger(), period_s=1.0)
-        self.params = SchemaParameters(self, CONTROLLER_PARAMS, extra_check=_check_values)
+        self.params = SchemaParameters(
+            self, CONTROLLER_PARAMS,
+            extra_check=lambda v: construction_problem(make_controller, v))
         self.controller = make_controller(self.params.values)
         self._pose_frame: str | None = None
         self._last_diag_ns: int | None = None
