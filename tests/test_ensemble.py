@@ -19,6 +19,7 @@ from bd_ros.core.averaged import MeanRates, spring_elliptic_headings
 from bd_ros.core.ensemble import EnsemblePlanner
 from bd_ros.core.ensemble_response import CellResponse, ModelRobot
 from bd_ros.core.forcing import Forcing
+from bd_ros.core.noise import NoiseSettings
 from bd_ros.core.params import RobotParams
 from bd_ros.core.simulator import Simulator
 from bd_ros.core.steering import SteeringBounds
@@ -46,15 +47,18 @@ THREE_STARTS = [(0.0, 0.0, 0.3), (50 * UM, 0.0, 1.0), (0.0, 50 * UM, -0.5)]
 THREE_GOALS = [(120 * UM, 0.0), (-60 * UM, 80 * UM), (20 * UM, -100 * UM)]
 
 
-def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0):
+def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0,
+                budget_s=math.inf, noise=None):
     """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
     stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
-    last status and the time."""
-    # No wall-time budget: the plans, and so the test, do not depend on the machine's load.
+    last status and the time. ``noise``: one NoiseSettings per plant robot."""
+    # No wall-time budget by default: the plans, and so the test, do not depend on the
+    # machine's load (a budget of 0 is load-independent too: one candidate refined per plan).
     planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m,
-                              control_period_s=CONTROL_PERIOD_S, planning_budget_s=math.inf)
-    sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p)
-            for r, p in zip(plant, starts)]
+                              control_period_s=CONTROL_PERIOD_S, planning_budget_s=budget_s)
+    sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p,
+                      noise=None if noise is None else noise[i])
+            for i, (r, p) in enumerate(zip(plant, starts))]
     t = 0.0
     while True:
         cmd = planner.update(t, [s.pose for s in sims], goals)
@@ -164,6 +168,20 @@ def test_a_model_10_percent_off_still_reaches_the_goals(robots, starts, goals, w
     poses, cmd, _ = closed_loop(model, robots, starts, goals, tolerance_m=0.4 * within)
     assert cmd.status['mode'] == 'reached'
     assert np.all(distances(poses, goals) < within)
+
+
+def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
+    """What a loaded machine gets (planning_budget_s 0: only the best candidate of each fresh
+    plan refined), with the model's sizes 10% off and room-temperature noise: the first plan
+    here is a long detour, and refining it from the measured poses kept extending the segment
+    under way (the robots drifted hundreds of um away, never arriving). A plan whose end slips
+    is re-made from fresh candidates instead."""
+    noise = [NoiseSettings(293.0, 4 + i, 0.05, (0.0, 0.0)) for i in range(3)]
+    poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
+                                THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0,
+                                budget_s=0.0, noise=noise)
+    assert cmd.status['mode'] == 'reached', (t, cmd.status)
+    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
 
 
 def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():

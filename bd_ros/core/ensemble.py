@@ -114,6 +114,12 @@ class EnsemblePlanner:
     ON_COURSE_MAX_S = 60.0
     #: Longest segment a refinement may make, in typical time constants.
     MAX_SEGMENT_TAUS = 2000.0
+    #: A refinement may put the plan's end later than the end planned by at most this fraction
+    #: of the planned duration (or SLIP_TAUS typical time constants, if more); beyond it the
+    #: plan is re-made from fresh candidates only. A model that is wrong about a long detour
+    #: otherwise keeps extending the segment under way and never arrives.
+    SLIP_FRACTION = 0.25
+    SLIP_TAUS = 2.0
 
     def __init__(self, robots: Sequence[ModelRobot], bounds: SteeringBounds,
                  goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
@@ -200,6 +206,8 @@ class EnsemblePlanner:
         self._last_full_t = -math.inf
         self._step_offset = 0
         self._plan_X0 = None
+        self._plan_end = math.inf       # when the last fresh plan was to end [s]
+        self._plan_length = 0.0         # and its duration then [s]
         self._t_cap = self._path_cap = math.inf
 
     def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
@@ -605,10 +613,13 @@ class EnsemblePlanner:
             z, c = self._refine(z, state, targets, max_nfev=10)
             z = self._quantize(z, state, targets)
             cost, X = self._cost(z[None], state, targets)
-            if (self._keeps(X[0], targets, has_goal, dist, loose=True)
-                    or t_s - self._last_full_t < self.full_interval):
+            slipped = self._slipped(z, t_s)
+            if not slipped and (self._keeps(X[0], targets, has_goal, dist, loose=True)
+                                or t_s - self._last_full_t < self.full_interval):
                 self._set_plan(z, t_s, float(cost[0]), new=False)
                 return z, float(cost[0]), X[0]
+            if slipped:
+                z = self.plan[:0]           # not offered as the warm start either
         self._t_cap = self._time_cap(dist)
         self._path_cap = self.PATH_FACTOR * float(np.sum(dist)) + 10 * self.n * self.tol
         z, c = self._full_plan(state, targets, z if z.shape[0] else None)
@@ -628,9 +639,17 @@ class EnsemblePlanner:
         return bool(np.all(drift <= np.maximum(self.KEEP_TOL_FRACTION * self.tol,
                                                self.KEEP_DIST_FRACTION * dist)))
 
+    def _slipped(self, z, t_s) -> bool:
+        """Whether plan ``z`` from ``t_s`` ends too much later than the last fresh plan was
+        to (see SLIP_FRACTION)."""
+        slack = max(self.SLIP_FRACTION * self._plan_length, self.SLIP_TAUS * self.tau_ref)
+        return t_s + float(np.sum(z[:, 2])) > self._plan_end + slack
+
     def _set_plan(self, z, t_s, cost, new: bool, X=None):
         if new:
             self._plan_X0 = X
+            self._plan_length = float(np.sum(np.asarray(z, float)[:, 2])) if len(z) else 0.0
+            self._plan_end = t_s + self._plan_length
         self.plan = np.array(z, float)
         self._plan_t0 = t_s
         if new:
