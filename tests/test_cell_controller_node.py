@@ -386,6 +386,12 @@ def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
 
 def test_bad_goals_are_rejected_and_change_nothing(two_robots):
     sysm = two_robots
+    # Good goals first (the same as the case before, if it ran: then they are unchanged).
+    for name, (x, y) in TWO_GOALS.items():
+        sysm.client.goal(name, x, y)
+    want = [list(TWO_GOALS[name]) for name in sysm.names]
+    assert sysm.client.run_until(lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
+                                 sysm.client.clock_s + 60.0, 0, sysm.procs) is not None
     n = len(sysm.client.status)
     sysm.client.goal('r1', math.nan, 0.0)
     sysm.client.goal('r2', 10 * UM, 0.0, frame='map')
