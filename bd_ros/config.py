@@ -333,7 +333,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
 #: controller publish and subscribe, and /clock when a node owns time.
 RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_applied', 'pose', 'twist', 'odom', 'poses',
                            'heading_goal', 'course_goal', 'goal_pose', '/diagnostics',
-                           'heading_controller_node/status', '/clock')
+                           'heading_controller_node/status', 'cell_controller_node/status',
+                           'tracked_pose', '/clock')
 #: The nodes whose parameters the recorder asks for and stores in the log by default.
 RECORDER_DEFAULT_QUERY_NODES = ('dynamics_node', 'heading_controller_node')
 
