@@ -169,7 +169,39 @@ class NodeProcesses:
 
 # --------------------------------------------------------------------------- the demo's node
 
-class DemoClient:
+class ClientNode:
+    """A node of the demo's own in its own rclpy context, spun by a single-threaded executor.
+
+    A context manager: entering creates the context and the node (:meth:`_create_node`, with
+    its endpoints); leaving destroys both.
+    """
+
+    _context = _node = _executor = None
+
+    def _create_node(self, context) -> Node:
+        raise NotImplementedError
+
+    def __enter__(self):
+        self._context = rclpy.Context()
+        self._context.init()
+        try:
+            self._node = self._create_node(self._context)
+            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(self._node)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._executor is not None:
+            self._executor.shutdown()
+        if self._node is not None:
+            self._node.destroy_node()
+        self._context.try_shutdown()
+
+
+class DemoClient(ClientNode):
     """The demo's own node: sends goals to the heading controller, reads what the nodes publish.
 
     A context manager: entering creates an rclpy context and the node ``bd_demo`` (simulated
@@ -195,34 +227,16 @@ class DemoClient:
         self.forcing: tuple[float, float, float] | None = None
         self.status: dict | None = None
         self._first_wall = self._last_wall = None      # (wall s, simulated s) of a pose
-        self._context = self._node = self._executor = None
 
-    def __enter__(self) -> DemoClient:
-        self._context = rclpy.Context()
-        self._context.init()
-        try:
-            node = Node('bd_demo', context=self._context,
-                        parameter_overrides=[Parameter('use_sim_time', value=True)])
-            self._node = node
-            node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
-            node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
-            node.create_subscription(String, 'heading_controller_node/status', self._on_status,
-                                     10)
-            self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
-            self._goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
-            self._executor = SingleThreadedExecutor(context=self._context)
-            self._executor.add_node(node)
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-        if self._node is not None:
-            self._node.destroy_node()
-        self._context.try_shutdown()
+    def _create_node(self, context) -> Node:
+        node = Node('bd_demo', context=context,
+                    parameter_overrides=[Parameter('use_sim_time', value=True)])
+        node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
+        node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
+        node.create_subscription(String, 'heading_controller_node/status', self._on_status, 10)
+        self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
+        self._goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
+        return node
 
     # ---- what the nodes publish
     def _on_pose(self, msg: PoseStamped) -> None:

@@ -27,9 +27,7 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
@@ -37,7 +35,7 @@ from std_msgs.msg import String
 from bd_ros.config import load_params_file
 from bd_ros.conversions import (InputError, pose_array_from_msg, pose_stamped_to_msg,
                                 stamp_from_msg, stamp_to_msg)
-from bd_ros.demo import GoalResult, NodeProcesses, find_config, print_table, write_report
+from bd_ros.demo import ClientNode, GoalResult, NodeProcesses, find_config, print_table, write_report
 
 __all__ = ['TRIANGLE_GOALS_M', 'caught_up', 'CellDemoClient', 'run_cell_scenario']
 
@@ -70,7 +68,7 @@ def caught_up(clock_s: float, poses_stamp_s: float | None, status_stamp_s: float
             and status_stamp_s > clock_s - control_period_s - 1e-9)
 
 
-class CellDemoClient:
+class CellDemoClient(ClientNode):
     """The scenario's own node: owns ``/clock`` (lockstep), sends goals, reads the cell's
     ``poses`` and the controller's status. A context manager, like
     :class:`~bd_ros.demo.DemoClient`.
@@ -94,33 +92,15 @@ class CellDemoClient:
         #: Every received ``poses``: (simulated time s, [(x_m, y_m), ...] in robot order).
         self.samples: list[tuple[float, list[tuple[float, float]]]] = []
         self.statuses: list[dict] = []
-        self._context = self._node = self._executor = None
 
-    def __enter__(self) -> CellDemoClient:
-        self._context = rclpy.Context()
-        self._context.init()
-        try:
-            node = Node('bd_cell_demo', context=self._context)
-            self._node = node
-            node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
-            node.create_subscription(String, 'cell_controller_node/status', self._on_status,
-                                     100)
-            self._clock_pub = node.create_publisher(Clock, '/clock', 10)
-            self._goal_pubs = {n: node.create_publisher(PoseStamped, f'{n}/goal_pose', 10)
-                               for n in self.names}
-            self._executor = SingleThreadedExecutor(context=self._context)
-            self._executor.add_node(node)
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-        if self._node is not None:
-            self._node.destroy_node()
-        self._context.try_shutdown()
+    def _create_node(self, context) -> Node:
+        node = Node('bd_cell_demo', context=context)
+        node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
+        node.create_subscription(String, 'cell_controller_node/status', self._on_status, 100)
+        self._clock_pub = node.create_publisher(Clock, '/clock', 10)
+        self._goal_pubs = {n: node.create_publisher(PoseStamped, f'{n}/goal_pose', 10)
+                           for n in self.names}
+        return node
 
     def _on_poses(self, msg: PoseArray) -> None:
         try:

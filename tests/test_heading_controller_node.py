@@ -457,6 +457,28 @@ def test_infeasible_bounds_report_and_command_the_nearest(averaged_system):
         assert all(r.successful for r in res), res
 
 
+def test_control_rate_changed_at_run_time_takes_effect(averaged_system):
+    """A new control_rate_hz set on the running node: its statuses (one per update) come at
+    the new rate in simulated time, and at the old one again once restored."""
+    sysm = averaged_system
+
+    def status_rate(rate_hz: float) -> float:
+        res = sysm.client.set_params('/heading_controller_node', control_rate_hz=rate_hz)
+        assert all(r.successful for r in res), res
+        wait_for(lambda: 'parameters applied: control_rate_hz' in sysm.controller.stderr,
+                 WAIT, what='the applied parameter in the log')
+        t0 = sysm.client.sim_now() + 1.0
+        sysm.run_for(t0 + 10.0)
+        with sysm.client._lock:
+            stamps = [x['stamp_s'] for x in sysm.client.status if t0 <= x['stamp_s']]
+        return (len(stamps) - 1) / (stamps[-1] - stamps[0])
+
+    try:
+        assert status_rate(CONTROL_HZ / 2) == pytest.approx(CONTROL_HZ / 2, rel=0.1)
+    finally:
+        assert status_rate(CONTROL_HZ) == pytest.approx(CONTROL_HZ, rel=0.1)
+
+
 def test_goal_pose_arrives_and_stops(averaged_system):
     sysm = averaged_system
     t, x, y, _ = sysm.client.poses[-1]

@@ -47,7 +47,7 @@ from bd_ros.core.ensemble_response import ModelRobot
 from bd_ros.core.steering import SteeringBounds
 from bd_ros.core.ticker import cell_robots_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
-                                 run_node)
+                                 rearm_control_timer, run_node)
 
 __all__ = ['CellControllerNode', 'make_planner', 'main']
 
@@ -178,11 +178,8 @@ class CellControllerNode(Node):
             return
         # A new model or new bounds: plan afresh (the goals are handed over at each update).
         self.planner = make_planner(self._all_values())
-        if 'control_rate_hz' in changed:
-            self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
-                                            self._on_timer)
-        self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+        self._timer = rearm_control_timer(self, self._timer, changed,
+                                          self.params.values['control_rate_hz'], self._on_timer)
 
     def _on_timer(self) -> None:
         self._apply_parameters()

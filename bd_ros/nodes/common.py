@@ -38,6 +38,7 @@ from bd_ros.config import ParamSpec, robot_from_values, validate_values
 
 __all__ = ['parameter_descriptor', 'declare_from_schema', 'check_values',
            'SchemaParameters', 'ThrottledWarnings', 'schema_help', 'make_arg_parser',
+           'rearm_control_timer',
            'run_node', 'EXIT_OK', 'EXIT_BAD_PARAMETERS']
 
 #: Exit status of a node stopped by SIGINT/SIGTERM or a normal shutdown.
@@ -142,6 +143,17 @@ def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
         if reason:
             raise ValueError(reason)
     return out
+
+
+def rearm_control_timer(node: Node, timer, changed: set, rate_hz: float,
+                        callback: Callable[[], None]):
+    """After a run-time parameter update of a controller node: the control timer re-created
+    if ``control_rate_hz`` changed (returned; else ``timer``), and the applied names logged."""
+    if 'control_rate_hz' in changed:
+        node.destroy_timer(timer)
+        timer = node.create_timer(1.0 / rate_hz, callback)
+    node.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+    return timer
 
 
 def construction_problem(make: Callable[[Mapping[str, Any]], Any],

@@ -56,7 +56,7 @@ from bd_ros.cli.common import json_safe
 from bd_ros.core.controller import HeadingController
 from bd_ros.core.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
-                                 run_node)
+                                 rearm_control_timer, run_node)
 from bd_ros.nodes.tick_scheduler import RateMeter
 
 from rclpy.node import Node
@@ -201,11 +201,8 @@ class HeadingControllerNode(Node):
         old = self.controller
         self.controller = make_controller(self.params.values)
         self.controller.carry_over(old)
-        if 'control_rate_hz' in changed:
-            self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / self.params.values['control_rate_hz'],
-                                            self._on_timer)
-        self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+        self._timer = rearm_control_timer(self, self._timer, changed,
+                                          self.params.values['control_rate_hz'], self._on_timer)
 
     def _on_timer(self) -> None:
         self._apply_parameters()
