@@ -232,3 +232,29 @@ def test_a_cell_parameter_change_rebuilds_it_keeping_the_poses():
     ticker.apply_values(dict(ticker.values, **{'q.radius1_m': 20e-6}), {'q.radius1_m'})
     np.testing.assert_allclose(ticker.sim.poses, before, rtol=1e-15)
     assert ticker.sim.robots[1].build.radius1_m == 20e-6
+
+
+@pytest.mark.parametrize('robots', [False, True], ids=['robot', 'cell'])
+def test_a_robot_parameter_change_keeps_the_noise_going(robots):
+    """Pure diffusion (no forcing) with a change of the excess mass half-way: the mass sets
+    only the drift, so the trajectory is the one without the change (the noise is a function
+    of simulated time; a rebuilt robot must not draw its first noise cells again)."""
+    noise = dict(temperature_k=293.0, noise_seed=3, noise_step_s=0.05)
+    if robots:
+        base = cell_values(p={}, q={'initial_x_m': 5e-3})
+        change = {'q.excess_mass_kg': 4e-11}
+    else:
+        base = core_values(**FAST)
+        change = {'excess_mass_kg': 4e-11}
+    runs = []
+    for changed in (False, True):
+        ticker = DynamicsTicker(dict(base, **noise))
+        start = np.array(ticker.sim.poses if robots else [ticker.sim.pose])
+        for k in range(1, 201):
+            if changed and k == 101:
+                ticker.apply_values(dict(ticker.values, **change), set(change))
+            ticker.tick(k * 10**8)
+        runs.append(np.array(ticker.sim.poses if robots else [ticker.sim.pose]))
+    moved = np.hypot(*(runs[0][:, :2] - start[:, :2]).T)
+    assert np.all(moved > 1e-8)                 # it diffused (about 0.5 um in 20 s)
+    np.testing.assert_allclose(runs[1], runs[0], rtol=0, atol=1e-18)

@@ -303,8 +303,18 @@ class DynamicsTicker:
         """Make a validated parameter set current (at a tick boundary)."""
         self._set_values(values)
         if changed & ROBOT_FIELDS or any('.' in name for name in changed):
-            pose = self.sim.poses if self.is_cell else self.sim.pose
-            self.sim = make_simulator(self.values, self.sim.forcing_command, pose)
+            old = self.sim
+            pose = old.poses if self.is_cell else old.pose
+            sim = make_simulator(self.values, old.forcing_command, pose)
+            # The rebuilt robots carry on at the same simulated time: their noise (a function
+            # of simulated time) goes on instead of starting again, and the full model's
+            # forcing phase with it (placing them again restarts the full model there).
+            sim.tau = old.tau
+            if self.is_cell:
+                sim.set_poses(pose)
+            else:
+                sim.set_pose(*pose)
+            self.sim = sim
             self._prediction = None
         elif changed & NOISE_FIELDS:
             self.sim.set_noise(noise_from_values(self.values))
