@@ -1,4 +1,5 @@
-"""Compiled kernels of the full model: closed-form rates and a DOP853 integrator.
+"""Compiled kernels: the full model's closed-form rates and DOP853 integrator, and the averaged
+model's RK4 across many noise cells.
 
 The full model's right-hand side costs a few dozen floating-point operations, so in Python the
 interpreter, not the arithmetic, is the cost. These kernels are compiled with numba when it is
@@ -10,6 +11,12 @@ kernels.
 The integrator is DOP853 exactly as ``scipy.integrate.solve_ivp(method='DOP853')`` does it
 (Hairer's tableau from scipy, the same error norm and step-size control), without dense output:
 steps are shortened to land on the requested output times.
+
+:func:`averaged_pieces` advances the averaged model through a run of pieces of time (the noise
+cells a tick covers), each with its own constant extra rate, with exactly the arithmetic of
+``MeanRates.step(..., extra=...)`` called piece by piece (the same sub-step counts, the same
+RK4 in the same order): one call per tick instead of one Python call per noise cell.
+:func:`grid_pieces` cuts a tick at the noise grid exactly as ``noise.grid_segments`` does.
 """
 from __future__ import annotations
 
@@ -29,7 +36,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
             return args[0]
         return lambda f: f
 
-__all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate_dop853']
+__all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate_dop853',
+           'averaged_pieces', 'advance_averaged', 'grid_pieces']
 
 _NS = _dop.N_STAGES                      # 12 stages, plus the FSAL stage used by the error norm
 _A = np.ascontiguousarray(_dop.A[:_NS, :_NS])
@@ -210,3 +218,139 @@ def integrate_dop853(y0, t0, t_out, c, h, rtol, atol, h_abs):
         for i in range(n):
             Y[k_out, i] = y[i]
     return Y, h_abs, nfev, True
+
+
+@njit(cache=True)
+def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, dts, E):
+    """Advance robots of the averaged model through consecutive pieces of time, in place.
+
+    Robot ``i`` has the state ``x[i], y[i], phi[i]``, the coefficients ``W[i]`` of ``dphi/dt``
+    and ``V[i]`` of the velocity along ``sigma`` (``[c0, a1, b1, a2, b2]``, as
+    ``MeanRates._wt``, ``_vt``), the bounds ``rate_bound[i]``, ``slope_bound[i]`` and
+    ``moving[i]`` (False where all its coefficients are zero). Piece ``k`` lasts ``dts[k]``
+    (dimensionless) with the constant extra rates ``E[k][i] = (ex, ey, ephi)`` added.
+
+    Each piece is ``MeanRates.step(x, y, phi, dts[k], max_turn, extra=E[k][i])``, operation
+    for operation. Indexing is ``A[i][j]`` so that the plain-Python fallback can be given
+    lists (float arithmetic, faster there than numpy scalars).
+    """
+    for i in range(len(x)):
+        xi = x[i]
+        yi = y[i]
+        ph = phi[i]
+        Wi = W[i]
+        Vi = V[i]
+        w0, w1, w2, w3, w4 = Wi[0], Wi[1], Wi[2], Wi[3], Wi[4]
+        v0, v1, v2, v3, v4 = Vi[0], Vi[1], Vi[2], Vi[3], Vi[4]
+        rb = rate_bound[i]
+        sb = slope_bound[i]
+        mv = moving[i]
+        for k in range(len(dts)):
+            dt = dts[k]
+            if dt == 0.0:
+                continue
+            e = E[k][i]
+            ex, ey, ep = e[0], e[1], e[2]
+            if not mv:
+                xi = xi + ex * dt
+                yi = yi + ey * dt
+                ph = ph + ep * dt
+                continue
+            n = max(1, math.ceil(abs(dt) * max(rb + abs(ep), sb) / max_turn))
+            h = dt / n
+            for _ in range(n):
+                # k1 .. k4 of MeanRates.rhs plus the extra rates (MeanRates._step_extra).
+                cs, sn = math.cos(ph), math.sin(ph)
+                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+                k1x = -vs * sn + ex
+                k1y = vs * cs + ey
+                k1p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
+                p = ph + 0.5 * h * k1p
+                cs, sn = math.cos(p), math.sin(p)
+                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+                k2x = -vs * sn + ex
+                k2y = vs * cs + ey
+                k2p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
+                p = ph + 0.5 * h * k2p
+                cs, sn = math.cos(p), math.sin(p)
+                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+                k3x = -vs * sn + ex
+                k3y = vs * cs + ey
+                k3p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
+                p = ph + h * k3p
+                cs, sn = math.cos(p), math.sin(p)
+                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+                k4x = -vs * sn + ex
+                k4y = vs * cs + ey
+                k4p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
+                xi += h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+                yi += h / 6 * (k1y + 2 * k2y + 2 * k3y + k4y)
+                ph += h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
+        x[i] = xi
+        y[i] = yi
+        phi[i] = ph
+
+
+@njit(cache=True)
+def grid_pieces(t0, t1, h):
+    """``(cells, ends)``: the pieces of ``[t0, t1]`` cut at the grid ``j h``, as arrays, the
+    same as ``noise.grid_segments`` yields (the same arithmetic)."""
+    m = max(1, int(math.ceil((t1 - t0) / h)) + 2)
+    js = np.empty(m, dtype=np.int64)
+    ends = np.empty(m)
+    t = t0
+    k = 0
+    while t1 - t > 1e-9 * h:
+        j = math.floor(t / h)
+        if (j + 1) * h - t <= 1e-9 * h:
+            j += 1
+        end = min((j + 1) * h, t1)
+        if t1 - end <= 1e-9 * h:
+            end = t1
+        if k == m:   # never expected: grow rather than fail
+            js = np.concatenate((js, np.empty(m, dtype=np.int64)))
+            ends = np.concatenate((ends, np.empty(m)))
+            m *= 2
+        js[k] = max(j, 0)
+        ends[k] = end
+        t = end
+        k += 1
+    return js[:k], ends[:k]
+
+
+def advance_averaged(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, dts, E):
+    """:func:`averaged_pieces` on new float arrays ``(x, y, phi)`` returned (the inputs are not
+    changed). ``W``, ``V``: shape ``(n, 5)``; ``rate_bound``, ``slope_bound``, ``moving``:
+    ``(n,)``; ``dts``: ``(m,)``; ``E``: ``(m, n, 3)``. Without numba the plain-Python kernel
+    is given lists (the same values)."""
+    x = np.array(x, dtype=float)
+    y = np.array(y, dtype=float)
+    phi = np.array(phi, dtype=float)
+    if HAVE_NUMBA:
+        averaged_pieces(x, y, phi, np.ascontiguousarray(W, dtype=float),
+                        np.ascontiguousarray(V, dtype=float),
+                        np.ascontiguousarray(rate_bound, dtype=float),
+                        np.ascontiguousarray(slope_bound, dtype=float),
+                        np.ascontiguousarray(moving, dtype=np.bool_), float(max_turn),
+                        np.ascontiguousarray(dts, dtype=float),
+                        np.ascontiguousarray(E, dtype=float))
+        return x, y, phi
+    return _advance_averaged_python(x, y, phi, W, V, rate_bound, slope_bound, moving,
+                                    max_turn, dts, E)
+
+
+def _advance_averaged_python(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, dts,
+                             E):
+    """The plain-Python :func:`averaged_pieces` on lists (what runs without numba)."""
+    xs, ys, ps = x.tolist(), y.tolist(), phi.tolist()
+    kernel = getattr(averaged_pieces, 'py_func', averaged_pieces)
+    kernel(xs, ys, ps, np.asarray(W, dtype=float).tolist(), np.asarray(V, dtype=float).tolist(),
+           np.asarray(rate_bound, dtype=float).tolist(),
+           np.asarray(slope_bound, dtype=float).tolist(), np.asarray(moving, dtype=bool).tolist(),
+           float(max_turn), np.asarray(dts, dtype=float).tolist(),
+           np.asarray(E, dtype=float).tolist())
+    return np.array(xs), np.array(ys), np.array(ps)

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from ._kernels import advance_averaged
 from .angles import wrap_angle
 from .forcing import Forcing, correlations
 from .params import Dimensionless
@@ -203,6 +204,10 @@ class MeanRates:
         # Bounds on |dphi/dt| and |d2phi/dt dphi|, to choose integration steps.
         self.rate_bound = float(np.sum(np.abs(self._w)))
         self.slope_bound = float(np.abs(self._w[1:3]).sum() + 2 * np.abs(self._w[3:5]).sum())
+        # The same, packed for the compiled kernel (one robot).
+        self._W = np.array([self._wt])
+        self._V = np.array([self._vt])
+        self._bounds = (np.array([self.rate_bound]), np.array([self.slope_bound]))
 
     #: Rows project N equally spaced samples onto 1, cos, sin, cos 2, sin 2 (the real DFT).
     _PROJECTION = _trig_projection(_N)
@@ -275,6 +280,24 @@ class MeanRates:
             vx, vy, w = rhs(p)
             return vx + ex, vy + ey, w + ep
         return _rk4(f, x, y, phi, h, n)
+
+    def step_pieces(self, x: float, y: float, phi: float, dts, extras,
+                    max_turn: float = 0.01) -> tuple[float, float, float]:
+        """:meth:`step` through consecutive pieces: piece ``k`` lasts ``dts[k]`` with the
+        constant extra rate ``extras[k] = (dx/dt, dy/dt, dphi/dt)``.
+
+        The same result as calling ``step(..., dts[k], max_turn, extra=extras[k])`` piece by
+        piece (the same sub-steps and arithmetic), in one call to the compiled kernel
+        (:func:`~bd_ros.core._kernels.averaged_pieces`): what the thermal noise, constant over
+        each cell of its grid, costs per cell is then a few RK4 steps, not a Python call.
+        """
+        dts = np.asarray(dts, dtype=float)
+        if dts.size == 0:
+            return x, y, phi
+        E = np.asarray(extras, dtype=float).reshape(dts.size, 1, 3)
+        X, Y, P = advance_averaged([x], [y], [phi], self._W, self._V, self._bounds[0],
+                                   self._bounds[1], [not self.is_zero], max_turn, dts, E)
+        return float(X[0]), float(Y[0]), float(P[0])
 
     def rectilinear_states(self) -> list[RectilinearState]:
         """All headings with ``dphi/dt = 0`` in ``(-pi, pi]``, sorted by heading."""

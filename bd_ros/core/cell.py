@@ -26,6 +26,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._kernels import HAVE_NUMBA, advance_averaged, grid_pieces
 from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, motion_regime
 from .forcing import Forcing
@@ -372,7 +373,36 @@ class Cell:
         for j, end in grid_segments(self.tau, self.tau + dtau, h):
             yield self._normals.cell(j) * self._amplitudes, end
 
+    def _pieces(self, dtau: float):
+        """The averaged models' pieces of the next ``dtau``, as arrays: durations ``(m,)`` and
+        constant extra rates ``(m, n, 3)`` per piece and robot (background plus thermal term),
+        the noise cells of :meth:`_segments` (the same cuts and values)."""
+        bg = self._background
+        end = self.tau + dtau
+        if self._normals is None:
+            extras = np.zeros((1, self.n, 3))
+            extras[0, :, :2] = bg
+            return np.array([end - self.tau]), extras
+        h = self.noise.step_s * self.omega_rad_s
+        js, ends = grid_pieces(self.tau, end, h)
+        if js.size == 0:
+            return ends, np.empty((0, self.n, 3))
+        xi = self._normals.cells(js[0], js[-1] + 1)[js - js[0]] * self._amplitudes
+        extras = np.empty((js.size, self.n, 3))
+        extras[:, :, 0] = bg[:, 0] + xi[:, :, 0]
+        extras[:, :, 1] = bg[:, 1] + xi[:, :, 1]
+        extras[:, :, 2] = xi[:, :, 2]
+        return np.diff(ends, prepend=self.tau), extras
+
     def _advance_noisy(self, dtau: float) -> None:
+        if self.model != 'full' and HAVE_NUMBA:
+            # All robots through all the noise cells in one compiled call; without numba the
+            # numpy loop below (vectorized over robots, cell by cell) is the faster one.
+            dts, extras = self._pieces(dtau)
+            self._x, self._y, self._phi = advance_averaged(
+                self._x, self._y, self._phi, self._w, self._v, self._rate_bound,
+                self._slope_bound, self._moving, _MAX_TURN, dts, extras)
+            return
         t = self.tau
         bg = self._background
         for xi, end in self._segments(dtau):

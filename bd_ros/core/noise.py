@@ -121,12 +121,32 @@ class GridNormals:
             out[:, k, :] = np.random.Generator(bits).standard_normal((_BLOCK, self.width))
         return out
 
+    def _get_block(self, b: int) -> np.ndarray:
+        if b != self._block_index:
+            self._block, self._block_index = self._draw_block(b), b
+        return self._block
+
     def cell(self, j: int) -> np.ndarray:
         """Shape ``(n_robots, width)``: the normals of grid cell ``j >= 0``."""
         b, r = divmod(int(j), _BLOCK)
-        if b != self._block_index:
-            self._block, self._block_index = self._draw_block(b), b
-        return self._block[r]
+        return self._get_block(b)[r]
+
+    def cells(self, j0: int, j1: int) -> np.ndarray:
+        """Shape ``(j1 - j0, n_robots, width)``: the normals of the grid cells ``j0 .. j1 - 1``
+        (``0 <= j0 <= j1``), row ``j - j0`` equal to :meth:`cell` ``(j)``. Do not modify it (it
+        may be a view of the cached block)."""
+        j0, j1 = int(j0), int(j1)
+        if j1 <= j0:
+            return np.empty((0, self.robots.size, self.width))
+        b0, b1 = j0 // _BLOCK, (j1 - 1) // _BLOCK
+        if b0 == b1:
+            return self._get_block(b0)[j0 - b0 * _BLOCK:j1 - b0 * _BLOCK]
+        parts = []
+        for b in range(b0, b1 + 1):
+            lo = max(j0, b * _BLOCK) - b * _BLOCK
+            hi = min(j1, (b + 1) * _BLOCK) - b * _BLOCK
+            parts.append(self._get_block(b)[lo:hi])
+        return np.concatenate(parts)
 
 
 def grid_segments(t0: float, t1: float, h: float):

@@ -17,6 +17,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from ._kernels import grid_pieces
 from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
 from .forcing import Forcing
@@ -214,9 +217,8 @@ class Simulator:
             yield self._normals.cell(j)[0] * self._amplitudes, end
 
     def _advance_noisy(self, dtau: float) -> None:
-        ux, uy = self._background
-        t = self.tau
         if self.model == 'full':
+            ux, uy = self._background
             r = self._integrator
             for xi, end in self._segments(dtau):
                 self._full.set_external((ux, uy), xi)
@@ -224,12 +226,28 @@ class Simulator:
             self._full.set_external((ux, uy) if self.noise.drifting else None)
             self._x, self._y, self._phi = float(r.y[0]), float(r.y[1]), float(r.y[2])
         else:
-            x, y, phi = self._x, self._y, self._phi
-            for xi, end in self._segments(dtau):
-                extra = (ux, uy, 0.0) if xi is None else (ux + xi[0], uy + xi[1], xi[2])
-                x, y, phi = self._rates.step(x, y, phi, end - t, extra=extra)
-                t = end
-            self._x, self._y, self._phi = x, y, phi
+            dts, extras = self._pieces(dtau)
+            self._x, self._y, self._phi = self._rates.step_pieces(self._x, self._y, self._phi,
+                                                                  dts, extras)
+
+    def _pieces(self, dtau: float):
+        """The averaged models' pieces of the next ``dtau``, as arrays: durations ``(m,)`` and
+        constant extra rates ``(m, 3)`` (background plus thermal term), the noise cells of
+        :meth:`_segments` (the same cuts and values)."""
+        ux, uy = self._background
+        end = self.tau + dtau
+        if self._normals is None:
+            return np.array([end - self.tau]), np.array([[ux, uy, 0.0]])
+        h = self.noise.step_s * self.robot.omega_rad_s
+        js, ends = grid_pieces(self.tau, end, h)
+        if js.size == 0:
+            return ends, np.empty((0, 3))
+        xi = self._normals.cells(js[0], js[-1] + 1)[js - js[0], 0] * self._amplitudes
+        extras = np.empty((js.size, 3))
+        extras[:, 0] = ux + xi[:, 0]
+        extras[:, 1] = uy + xi[:, 1]
+        extras[:, 2] = xi[:, 2]
+        return np.diff(ends, prepend=self.tau), extras
 
     # ------------------------------------------------------------------ outputs
     @property
