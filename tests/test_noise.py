@@ -188,3 +188,134 @@ def test_the_small_example_robot_is_noise_dominated_yet_valid():
     assert pred.validity_problems == () and pred.regime == 'straight'
     d = noise_diagnostics(sim.robot, values['temperature_k'], pred.stable_states[0].speed_m_s)
     assert 1 < d.peclet_number < 100
+
+
+def test_batched_normals_of_cells_j0_to_j1_are_those_of_cell_j():
+    # Ranges inside one block of 128 cells, across block boundaries, and empty.
+    for j0, j1 in ((5, 9), (120, 300), (0, 128), (127, 129), (40, 40), (1000, 1001)):
+        batch = GridNormals(7, [0, 3], 3).cells(j0, j1)
+        one = GridNormals(7, [0, 3], 3)
+        expected = np.array([one.cell(j) for j in range(j0, j1)]).reshape(j1 - j0, 2, 3)
+        assert batch.shape == (j1 - j0, 2, 3)
+        assert np.array_equal(batch, expected)
+
+
+def _per_cell(sim, dt_s, ticks):
+    """The state after each tick, integrated cell by cell with MeanRates.step (the reference
+    the compiled batch must reproduce): grid_segments, GridNormals.cell, the same extra rate."""
+    x, y, phi, tau = sim._x, sim._y, sim._phi, sim.tau
+    ux, uy = sim._background
+    h = sim.noise.step_s * sim.robot.omega_rad_s
+    normals = GridNormals(sim.noise.seed, [sim.robot_index], 3)
+    out = []
+    for _ in range(ticks):
+        dtau = dt_s * sim.robot.omega_rad_s
+        t = tau
+        for j, end in grid_segments(tau, tau + dtau, h):
+            xi = normals.cell(j)[0] * sim._amplitudes
+            x, y, phi = sim._rates.step(x, y, phi, end - t,
+                                        extra=(ux + xi[0], uy + xi[1], xi[2]))
+            t = end
+        tau += dtau
+        out.append((x, y, phi))
+    return np.array(out)
+
+
+@pytest.mark.parametrize('model, forcing', [('averaged', FORCING), ('printed', FORCING),
+                                            ('averaged', (0.0, 0.0, None))])
+@pytest.mark.parametrize('step_s, tick_s', [(1e-3, 0.02), (0.05, 0.02), (0.0137, 0.0613),
+                                            (0.05, 0.3)])
+def test_batched_noisy_step_reproduces_the_per_cell_path(model, forcing, step_s, tick_s):
+    # Ticks shorter and longer than a cell, not commensurate with it; a drifting fluid; the
+    # zero forcing exercises the robot without mean rates (moved by the extra rates alone).
+    noise = NoiseSettings(T_ROOM, 4, step_s, (1e-7, -2e-7))
+    sim = Simulator(ROBOT, model, forcing, pose=(1e-4, -2e-4, 0.3), noise=noise)
+    expected = _per_cell(Simulator(ROBOT, model, forcing, pose=(1e-4, -2e-4, 0.3),
+                                   noise=noise), tick_s, 60)
+    got = []
+    for _ in range(60):
+        sim.advance(tick_s)
+        got.append((sim._x, sim._y, sim._phi))
+    got = np.array(got)
+    # Equal to rounding: 1e-12 of the size of the values (the states are O(0.1 .. 1)).
+    assert np.all(np.abs(got - expected) <= 1e-12 * np.abs(expected).max(axis=0))
+
+
+def test_plain_python_kernel_gives_what_the_compiled_one_gives():
+    from bd_ros.core import _kernels
+    rng = np.random.default_rng(0)
+    sim = Simulator(ROBOT, 'averaged', FORCING)
+    r = sim._rates
+    n, m = 3, 50
+    W = np.vstack([r._W, r._W * 0.5, np.zeros((1, 5))])
+    V = np.vstack([r._V, r._V * 2.0, np.zeros((1, 5))])
+    rb, sb = np.abs(W).sum(axis=1), np.abs(W).sum(axis=1) * 1.5
+    moving = np.array([True, True, False])
+    dts = rng.uniform(0.0, 20.0, m)
+    E = rng.normal(0.0, 1e-3, (m, n, 3))
+    start = (rng.normal(size=n), rng.normal(size=n), rng.normal(size=n))
+    compiled = _kernels.advance_averaged(*start, W, V, rb, sb, moving, 0.01, dts, E)
+    plain = _kernels._advance_averaged_python(*start, W, V, rb, sb, moving, 0.01, dts, E)
+    for a, b in zip(compiled, plain):
+        assert np.all(np.abs(a - b) <= 1e-12 * np.abs(b).max())
+    # grid_pieces cuts as grid_segments, including ends within 1e-9 h of a grid point.
+    for t0, t1, h in ((0.1, 57.3, 0.37), (0.0, 0.35, 0.1), (0.3, 0.6 + 1e-12, 0.1),
+                      (2.0, 2.0 + 1e-13, 0.1)):
+        js, ends = _kernels.grid_pieces(t0, t1, h)
+        segs = list(grid_segments(t0, t1, h))
+        assert js.tolist() == [j for j, _ in segs] and ends.tolist() == [e for _, e in segs]
+
+
+def test_cell_batched_noisy_step_moves_each_robot_as_the_per_cell_path():
+    # Robots of different build, one of them not moved by the forcing (zero excess mass).
+    builds = [ROBOT, RobotParams(radius1_m=30e-6, excess_mass_kg=1.2e-11),
+              RobotParams(excess_mass_kg=0.0)]
+    noise = NoiseSettings(T_ROOM, 9, 0.05, (0.0, 1e-7))
+    cell = Cell([CellRobot(f'r{i}', b) for i, b in enumerate(builds)], 'averaged', FORCING,
+                noise=noise)
+    for _ in range(40):
+        cell.advance(0.07)
+    for i, b in enumerate(builds):
+        ref = _per_cell(Simulator(b, 'averaged', FORCING, noise=noise, robot_index=i), 0.07,
+                        40)[-1]
+        got = np.array([cell._x[i], cell._y[i], cell._phi[i]])
+        assert np.all(np.abs(got - ref) <= 1e-12 * max(1.0, np.abs(ref).max()))
+
+
+def test_averaged_heading_variance_under_forcing_at_a_forcing_period_noise_step():
+    # With the forcing on, the heading relaxes to the stable one at the rate |s| (slope of
+    # dphi/dt there, 1/s): linearised, an Ornstein-Uhlenbeck process, whose variance from a
+    # start on the stable heading is D_r / |s| (1 - exp(-2 |s| t)). Cells of one forcing
+    # period (50 ms), 2000 robots: standard error var sqrt(2 / N).
+    n, step = 2000, 2 * math.pi / ROBOT.omega_rad_s
+    state = Simulator(ROBOT, 'averaged', FORCING).prediction().stable_states[0]
+    start = (0.0, 0.0, state.heading_rad)
+    cell = Cell([CellRobot(f'r{i}', ROBOT, initial_pose=start) for i in range(n)],
+                'averaged', FORCING, noise=NoiseSettings(T_ROOM, 12, step))
+    t = 2 * state.time_constant_s
+    for _ in range(20):
+        cell.advance(t / 20)
+    _, dr = diffusion_coefficients(ROBOT, T_ROOM)
+    s = 1.0 / state.time_constant_s
+    expected = dr / s * (1 - math.exp(-2 * s * t))
+    dev = cell.continuous_headings - state.heading_rad
+    var = np.mean(dev ** 2)
+    assert abs(var - expected) < 4 * expected * math.sqrt(2 / n)
+    # The spread about the noise-free position: the diffusion 4 D_t t plus what the heading's
+    # wander adds through the velocity's dependence on it, |dv/dphi|^2 Var(int dphi dt), with
+    # Var(int_0^t dphi) = 2 D_r / s^2 [t - 2 (1 - e^-st) / s + (1 - e^-2st) / (2 s)] for the
+    # same process (small here). Standard error of a 2D mean squared displacement: its value
+    # / sqrt(N) (chi^2 with 2 degrees of freedom).
+    free = Simulator(ROBOT, 'averaged', FORCING, pose=start)
+    free.advance(t)
+    dt, _ = diffusion_coefficients(ROBOT, T_ROOM)
+    e = 1e-6
+    v_plus, v_minus = (np.array(Simulator(ROBOT, 'averaged', FORCING,
+                                          pose=(0.0, 0.0, state.heading_rad + d)).velocity[:2])
+                       for d in (e, -e))
+    dv2 = np.sum(((v_plus - v_minus) / (2 * e)) ** 2)
+    var_int = 2 * dr / s ** 2 * (t - 2 * (1 - math.exp(-s * t)) / s
+                                 + (1 - math.exp(-2 * s * t)) / (2 * s))
+    expected = 4 * dt * t + dv2 * var_int
+    spread = np.mean(np.sum((cell.poses[:, :2] - np.array(free.pose[:2])) ** 2, axis=1))
+    assert abs(spread - expected) < 4 * expected / math.sqrt(n)
