@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """Cost of the thermal noise, and the heading controller under noise and tracking.
 
-1. Cost per robot-tick (50 Hz ticks of simulated time, the node's) of the averaged model (a
-   cell of 1 and 100 robots) and of the full model (1 robot), with the noise off and on
-   (293 K, 1 ms noise grid), measured alternately in the same run; the ratio on/off is the
-   figure.
+1. Cost of the noise: simulated seconds per wall second (and wall us per robot-tick) of the
+   averaged model (1 robot, the compiled path and the plain-Python fallback; a cell of 100)
+   and of the full model (1 robot), the noise off and on (293 K, noise grids of 1, 20 and
+   50 ms; 1 ms only for the full model), in ticks of 0.02 s (50 Hz) and of 20 s (the dynamics
+   node's tick at 10000x real time, 500 ticks per wall second), measured alternately in the
+   same run, best of the repeats.
 2. The heading controller closed on a tracked pose (core.tracked_loop; a robot at tens of
    um/s, room temperature unless said): the course error of the displacement over a 100 s
    window after 50 s of settling, and the time to reach a goal point 1 mm away, against the
@@ -15,6 +17,7 @@ Usage: ``python bench/bench_noise.py [--quick] [--json]``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -37,36 +40,81 @@ TICK_S = 0.02
 FORCING = (200.0, 80.0, None)
 NOISE = NoiseSettings(293.0, 0, 1e-3)
 FAST = dict(excess_mass_kg=8e-11)
+COST_TICKS_S = (0.02, 20.0)           # 50 Hz; the node's tick at 10000x, 500 ticks a second
+COST_STEPS_S = (1e-3, 0.02, 0.05)     # noise grids measured (the full model: the first)
 
 
-def _time_ticks(make, ticks: int) -> float:
+def _time_ticks(make, tick_s: float, wall_s: float) -> float:
+    """Wall seconds per tick of ``tick_s``, over about ``wall_s`` wall seconds."""
     sim = make()
-    sim.advance(TICK_S)                 # first-call costs (compiled kernels) out of the timing
-    t = time.perf_counter()
-    for _ in range(ticks):
-        sim.advance(TICK_S)
-    return (time.perf_counter() - t) / ticks
+    sim.advance(tick_s)                 # first-call costs (compiled kernels) out of the timing
+    ticks, t0 = 0, time.perf_counter()
+    while True:
+        sim.advance(tick_s)
+        ticks += 1
+        el = time.perf_counter() - t0
+        if el >= wall_s:
+            return el / ticks
 
 
-def cost(repeat: int, ticks: int) -> list[dict]:
+@contextlib.contextmanager
+def _plain_python():
+    """The averaged noisy path as it runs without numba (the kernels' plain-Python code)."""
+    from bd_ros.core import _kernels, cell, simulator
+    saved = (_kernels.HAVE_NUMBA, cell.HAVE_NUMBA, simulator.grid_pieces, cell.grid_pieces)
+    plain = getattr(_kernels.grid_pieces, 'py_func', _kernels.grid_pieces)
+    _kernels.HAVE_NUMBA = cell.HAVE_NUMBA = False
+    simulator.grid_pieces = cell.grid_pieces = plain
+    try:
+        yield
+    finally:
+        (_kernels.HAVE_NUMBA, cell.HAVE_NUMBA, simulator.grid_pieces,
+         cell.grid_pieces) = saved
+
+
+def cost(repeat: int, wall_s: float) -> list[dict]:
     robot = RobotParams()
+    plain = _plain_python
+    compiled = contextlib.nullcontext
     cases = {
-        'averaged, 1 robot': (1, lambda n: Simulator(robot, 'averaged', FORCING, noise=n)),
-        'averaged, cell of 100': (100, lambda n: Cell(
+        'averaged, 1 robot': (1, compiled, COST_STEPS_S,
+                              lambda n: Simulator(robot, 'averaged', FORCING, noise=n)),
+        'averaged, 1, plain Python': (1, plain, COST_STEPS_S,
+                                      lambda n: Simulator(robot, 'averaged', FORCING, noise=n)),
+        'averaged, cell of 100': (100, compiled, COST_STEPS_S, lambda n: Cell(
             [CellRobot(f'r{i}', robot) for i in range(100)], 'averaged', FORCING, noise=n)),
-        'full, 1 robot': (1, lambda n: Simulator(robot, 'full', FORCING, noise=n)),
+        'full, 1 robot': (1, compiled, COST_STEPS_S[:1],
+                          lambda n: Simulator(robot, 'full', FORCING, noise=n)),
     }
     rows = []
-    for name, (n_robots, make) in cases.items():
-        off, on = [], []
-        for _ in range(repeat):         # alternate, best of each
-            off.append(_time_ticks(lambda: make(None), ticks))
-            on.append(_time_ticks(lambda: make(NOISE), ticks))
-        rows.append({'case': name, 'robots': n_robots,
-                     'off_us_per_robot_tick': 1e6 * min(off) / n_robots,
-                     'on_us_per_robot_tick': 1e6 * min(on) / n_robots,
-                     'ratio': min(on) / min(off)})
+    for name, (n_robots, mode, steps, make) in cases.items():
+        ticks = COST_TICKS_S[:1] if name.startswith('full') else COST_TICKS_S
+        for tick_s in ticks:
+            noises = [None] + [NoiseSettings(293.0, 0, h) for h in steps]
+            best = [math.inf] * len(noises)
+            with mode():
+                for _ in range(repeat):         # alternate, best of each
+                    for k, noise in enumerate(noises):
+                        best[k] = min(best[k], _time_ticks(lambda: make(noise), tick_s,
+                                                           wall_s))
+            for noise, per_tick in zip(noises, best):
+                rows.append({'case': name, 'robots': n_robots, 'tick_s': tick_s,
+                             'noise_step_s': None if noise is None else noise.step_s,
+                             'us_per_robot_tick': 1e6 * per_tick / n_robots,
+                             'sim_s_per_wall_s': tick_s / per_tick,
+                             'on_off_ratio': per_tick / best[0]})
     return rows
+
+
+def print_cost(rows: list[dict]) -> None:
+    print('cost of the thermal noise (293 K): simulated s per wall s of the whole case, and wall '
+          'us per robot-tick')
+    print(f'  {"case":<27}{"tick s":>7}{"noise grid":>11}{"sim s/wall s":>14}'
+          f'{"us/robot-tick":>15}{"on/off":>8}')
+    for r in rows:
+        grid = 'off' if r['noise_step_s'] is None else f'{r["noise_step_s"] * 1e3:g} ms'
+        print(f'  {r["case"]:<27}{r["tick_s"]:>7g}{grid:>11}{r["sim_s_per_wall_s"]:>14.4g}'
+              f'{r["us_per_robot_tick"]:>15.4g}{r["on_off_ratio"]:>8.2f}')
 
 
 def controller(position_noise_m: float, rate_hz: float, temperature_k: float = 293.0,
@@ -104,7 +152,7 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true', help='fewer ticks and cases')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
-    rows = cost(repeat=2 if args.quick else 3, ticks=100 if args.quick else 500)
+    rows = cost(repeat=2 if args.quick else 3, wall_s=0.2 if args.quick else 1.0)
     settings = [(1e-6, 30.0), (1e-6, 10.0), (5e-6, 30.0)] if args.quick else [
         (0.0, 30.0), (1e-6, 30.0), (1e-6, 10.0), (1e-6, 100.0), (5e-6, 30.0), (2e-5, 30.0)]
     loops = [controller(s, r) for s, r in settings]
@@ -112,11 +160,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps({'cost': rows, 'controller': loops}, indent=2))
         return 0
-    print('cost of the thermal noise per robot-tick (50 Hz ticks, 1 ms noise grid, 293 K)')
-    print(f'  {"case":<24}{"off us":>10}{"on us":>10}{"on/off":>9}')
-    for r in rows:
-        print(f'  {r["case"]:<24}{r["off_us_per_robot_tick"]:>10.1f}'
-              f'{r["on_us_per_robot_tick"]:>10.1f}{r["ratio"]:>9.2f}')
+    print_cost(rows)
     print('\nheading controller on a tracked pose (course 30 deg, 50 ms latency)')
     print(f'  {"noise um":>9}{"rate Hz":>9}{"drift":>7}{"course err deg":>16}'
           f'{"to goal s":>11}')

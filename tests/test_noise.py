@@ -190,6 +190,20 @@ def test_the_small_example_robot_is_noise_dominated_yet_valid():
     assert 1 < d.peclet_number < 100
 
 
+def test_grid_normals_are_the_draws_of_philox_keyed_by_seed_stream_robot_block_counter():
+    # docs/noise.md sec. 3: key (seed, stream << 32 | robot), counter [0, block, 0, 0], cells
+    # of a block drawn in order; computed here with a new generator per block, independently
+    # of how GridNormals keeps its generators.
+    normals = GridNormals(7, [0, 3], 3, stream=1)
+    for j in (0, 5, 127, 128, 300, 5, 1000):
+        b, r = divmod(j, 128)
+        for k, robot in enumerate((0, 3)):
+            key = np.array([7, (1 << 32) | robot], dtype=np.uint64)
+            bits = np.random.Philox(key=key, counter=np.array([0, b, 0, 0], dtype=np.uint64))
+            block = np.random.Generator(bits).standard_normal((128, 3))
+            assert np.array_equal(normals.cell(j)[k], block[r])
+
+
 def test_batched_normals_of_cells_j0_to_j1_are_those_of_cell_j():
     # Ranges inside one block of 128 cells, across block boundaries, and empty.
     for j0, j1 in ((5, 9), (120, 300), (0, 128), (127, 129), (40, 40), (1000, 1001)):

@@ -111,14 +111,24 @@ class GridNormals:
         self.robots = np.asarray(robots, dtype=np.uint64).ravel()
         self._block_index = None
         self._block = None
+        # One generator per robot, its state set to the start of each block drawn: the draws
+        # of a freshly made Philox(key, counter [0, b, 0, 0]), without the cost of making one.
+        self._keys = [np.array([self.seed, (self.stream << 32) | int(r)], dtype=np.uint64)
+                      for r in self.robots]
+        self._bits = [np.random.Philox(key=k) for k in self._keys]
+        self._generators = [np.random.Generator(b) for b in self._bits]
 
     def _draw_block(self, b: int) -> np.ndarray:
         out = np.empty((_BLOCK, self.robots.size, self.width))
-        for k, r in enumerate(self.robots):
-            key = np.array([self.seed, (self.stream << 32) | int(r)], dtype=np.uint64)
-            # The block number is the second counter word; draws advance the first.
-            bits = np.random.Philox(key=key, counter=np.array([0, b, 0, 0], dtype=np.uint64))
-            out[:, k, :] = np.random.Generator(bits).standard_normal((_BLOCK, self.width))
+        for k, (key, bits, gen) in enumerate(zip(self._keys, self._bits, self._generators)):
+            # The block number is the second counter word; draws advance the first. No
+            # buffered bits: the state of a new generator.
+            bits.state = {'bit_generator': 'Philox',
+                          'state': {'counter': np.array([0, b, 0, 0], dtype=np.uint64),
+                                    'key': key},
+                          'buffer': np.zeros(4, dtype=np.uint64), 'buffer_pos': 4,
+                          'has_uint32': 0, 'uinteger': 0}
+            out[:, k, :] = gen.standard_normal((_BLOCK, self.width))
         return out
 
     def _get_block(self, b: int) -> np.ndarray:
