@@ -272,12 +272,15 @@ def test_plain_python_kernel_gives_what_the_compiled_one_gives():
     plain = _kernels._advance_averaged_python(*start, W, V, rb, sb, moving, 0.01, dts, E)
     for a, b in zip(compiled, plain):
         assert np.all(np.abs(a - b) <= 1e-12 * np.abs(b).max())
-    # grid_pieces cuts as grid_segments, including ends within 1e-9 h of a grid point.
+    # grid_pieces cuts as grid_segments, including ends within 1e-9 h of a grid point (and
+    # a tick shorter than that: no piece).
     for t0, t1, h in ((0.1, 57.3, 0.37), (0.0, 0.35, 0.1), (0.3, 0.6 + 1e-12, 0.1),
                       (2.0, 2.0 + 1e-13, 0.1)):
-        js, ends = _kernels.grid_pieces(t0, t1, h)
+        js, dts = _kernels.grid_pieces(t0, t1, h)
         segs = list(grid_segments(t0, t1, h))
-        assert js.tolist() == [j for j, _ in segs] and ends.tolist() == [e for _, e in segs]
+        starts = [t0] + [e for _, e in segs[:-1]]
+        assert js.tolist() == [j for j, _ in segs]
+        assert dts.tolist() == [e - t for (_, e), t in zip(segs, starts)]
 
 
 def test_cell_batched_noisy_step_moves_each_robot_as_the_per_cell_path():

@@ -297,11 +297,12 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
 
 @njit(cache=True)
 def grid_pieces(t0, t1, h):
-    """``(cells, ends)``: the pieces of ``[t0, t1]`` cut at the grid ``j h``, as arrays, the
-    same as ``noise.grid_segments`` yields (the same arithmetic)."""
+    """``(cells, durations)``: the pieces of ``[t0, t1]`` cut at the grid ``j h``, as arrays:
+    the cells ``j`` that ``noise.grid_segments`` yields and the durations ``end - start`` of
+    its pieces (the same arithmetic: each start is the previous end)."""
     m = max(1, int(math.ceil((t1 - t0) / h)) + 2)
     js = np.empty(m, dtype=np.int64)
-    ends = np.empty(m)
+    dts = np.empty(m)
     t = t0
     k = 0
     while t1 - t > 1e-9 * h:
@@ -313,31 +314,26 @@ def grid_pieces(t0, t1, h):
             end = t1
         if k == m:   # never expected: grow rather than fail
             js = np.concatenate((js, np.empty(m, dtype=np.int64)))
-            ends = np.concatenate((ends, np.empty(m)))
+            dts = np.concatenate((dts, np.empty(m)))
             m *= 2
         js[k] = max(j, 0)
-        ends[k] = end
+        dts[k] = end - t
         t = end
         k += 1
-    return js[:k], ends[:k]
+    return js[:k], dts[:k]
 
 
 def advance_averaged(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, dts, E):
     """:func:`averaged_pieces` on new float arrays ``(x, y, phi)`` returned (the inputs are not
-    changed). ``W``, ``V``: shape ``(n, 5)``; ``rate_bound``, ``slope_bound``, ``moving``:
-    ``(n,)``; ``dts``: ``(m,)``; ``E``: ``(m, n, 3)``. Without numba the plain-Python kernel
-    is given lists (the same values)."""
+    changed). ``W``, ``V``: float arrays of shape ``(n, 5)``; ``rate_bound``, ``slope_bound``:
+    ``(n,)`` floats, ``moving`` ``(n,)`` bools; ``dts``: ``(m,)``; ``E``: ``(m, n, 3)`` (all
+    C-contiguous). Without numba the plain-Python kernel is given lists (the same values)."""
     x = np.array(x, dtype=float)
     y = np.array(y, dtype=float)
     phi = np.array(phi, dtype=float)
     if HAVE_NUMBA:
-        averaged_pieces(x, y, phi, np.ascontiguousarray(W, dtype=float),
-                        np.ascontiguousarray(V, dtype=float),
-                        np.ascontiguousarray(rate_bound, dtype=float),
-                        np.ascontiguousarray(slope_bound, dtype=float),
-                        np.ascontiguousarray(moving, dtype=np.bool_), float(max_turn),
-                        np.ascontiguousarray(dts, dtype=float),
-                        np.ascontiguousarray(E, dtype=float))
+        averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, float(max_turn), dts,
+                        E)
         return x, y, phi
     return _advance_averaged_python(x, y, phi, W, V, rate_bound, slope_bound, moving,
                                     max_turn, dts, E)

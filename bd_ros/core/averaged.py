@@ -208,6 +208,7 @@ class MeanRates:
         self._W = np.array([self._wt])
         self._V = np.array([self._vt])
         self._bounds = (np.array([self.rate_bound]), np.array([self.slope_bound]))
+        self._moving = np.array([not self.is_zero])
 
     #: Rows project N equally spaced samples onto 1, cos, sin, cos 2, sin 2 (the real DFT).
     _PROJECTION = _trig_projection(_N)
@@ -291,12 +292,12 @@ class MeanRates:
         (:func:`~bd_ros.core._kernels.averaged_pieces`): what the thermal noise, constant over
         each cell of its grid, costs per cell is then a few RK4 steps, not a Python call.
         """
-        dts = np.asarray(dts, dtype=float)
+        dts = np.ascontiguousarray(dts, dtype=float)
         if dts.size == 0:
             return x, y, phi
-        E = np.asarray(extras, dtype=float).reshape(dts.size, 1, 3)
-        X, Y, P = advance_averaged([x], [y], [phi], self._W, self._V, self._bounds[0],
-                                   self._bounds[1], [not self.is_zero], max_turn, dts, E)
+        E = np.ascontiguousarray(extras, dtype=float).reshape(dts.size, 1, 3)
+        X, Y, P = advance_averaged((x,), (y,), (phi,), self._W, self._V, self._bounds[0],
+                                   self._bounds[1], self._moving, max_turn, dts, E)
         return float(X[0]), float(Y[0]), float(P[0])
 
     def rectilinear_states(self) -> list[RectilinearState]:

@@ -384,15 +384,13 @@ class Cell:
             extras[0, :, :2] = bg
             return np.array([end - self.tau]), extras
         h = self.noise.step_s * self.omega_rad_s
-        js, ends = grid_pieces(self.tau, end, h)
+        js, dts = grid_pieces(self.tau, end, h)
         if js.size == 0:
-            return ends, np.empty((0, self.n, 3))
-        xi = self._normals.cells(js[0], js[-1] + 1)[js - js[0]] * self._amplitudes
-        extras = np.empty((js.size, self.n, 3))
-        extras[:, :, 0] = bg[:, 0] + xi[:, :, 0]
-        extras[:, :, 1] = bg[:, 1] + xi[:, :, 1]
-        extras[:, :, 2] = xi[:, :, 2]
-        return np.diff(ends, prepend=self.tau), extras
+            return dts, np.empty((0, self.n, 3))
+        # The cells of one tick are consecutive: js[k] = js[0] + k.
+        xi = self._normals.cells(js[0], js[-1] + 1) * self._amplitudes
+        xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
+        return dts, xi
 
     def _advance_noisy(self, dtau: float) -> None:
         if self.model != 'full' and HAVE_NUMBA:

@@ -239,15 +239,14 @@ class Simulator:
         if self._normals is None:
             return np.array([end - self.tau]), np.array([[ux, uy, 0.0]])
         h = self.noise.step_s * self.robot.omega_rad_s
-        js, ends = grid_pieces(self.tau, end, h)
+        js, dts = grid_pieces(self.tau, end, h)
         if js.size == 0:
-            return ends, np.empty((0, 3))
-        xi = self._normals.cells(js[0], js[-1] + 1)[js - js[0], 0] * self._amplitudes
-        extras = np.empty((js.size, 3))
-        extras[:, 0] = ux + xi[:, 0]
-        extras[:, 1] = uy + xi[:, 1]
-        extras[:, 2] = xi[:, 2]
-        return np.diff(ends, prepend=self.tau), extras
+            return dts, np.empty((0, 3))
+        # The cells of one tick are consecutive: js[k] = js[0] + k.
+        xi = self._normals.cells(js[0], js[-1] + 1)[:, 0] * self._amplitudes
+        xi[:, 0] += ux      # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
+        xi[:, 1] += uy
+        return dts, xi
 
     # ------------------------------------------------------------------ outputs
     @property
