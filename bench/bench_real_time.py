@@ -87,10 +87,18 @@ def main(argv=None) -> int:
                         'until the controller says settled)')
     p.add_argument('--max-tick-rate', type=float, default=None,
                    help="the dynamics node's max_tick_rate_hz (default: its default)")
+    p.add_argument('--temperature', type=float, default=None,
+                   help="the dynamics node's temperature_k (default: the configuration's)")
+    p.add_argument('--noise-step', type=float, default=None,
+                   help="the dynamics node's noise_step_s (default: the configuration's)")
     args = p.parse_args(argv)
     dyn = {} if args.max_tick_rate is None else {'max_tick_rate_hz': args.max_tick_rate}
+    for name, value in (('temperature_k', args.temperature), ('noise_step_s', args.noise_step)):
+        if value is not None:
+            dyn[name] = value
     print(f'closed loop (dynamics node + heading controller + recorder), course goal 60 deg; '
-          f'max_tick_rate_hz {args.max_tick_rate or "default"}')
+          f'max_tick_rate_hz {args.max_tick_rate or "default"}'
+          + ''.join(f'; {k} {v:g}' for k, v in dyn.items() if k != 'max_tick_rate_hz'))
     print_row(HEADER)
     held, failed = [], []
     with tempfile.TemporaryDirectory(prefix='bench_real_time_') as tmp:
