@@ -336,3 +336,43 @@ def test_averaged_heading_variance_under_forcing_at_a_forcing_period_noise_step(
     expected = 4 * dt * t + dv2 * var_int
     spread = np.mean(np.sum((cell.poses[:, :2] - np.array(free.pose[:2])) ** 2, axis=1))
     assert abs(spread - expected) < 4 * expected / math.sqrt(n)
+
+
+_NOISY_RUN = '''
+import json, sys
+if sys.argv[1] == 'without':
+    sys.modules['numba'] = None          # "import numba" now raises ImportError
+from bd_ros.core import _kernels
+from bd_ros.core.cell import Cell, CellRobot
+from bd_ros.core.noise import NoiseSettings
+from bd_ros.core.params import RobotParams
+from bd_ros.core.simulator import Simulator
+noise = NoiseSettings(293.0, 5, 0.05, (1e-7, 0.0))
+sim = Simulator(RobotParams(), 'averaged', (200.0, 80.0, None), noise=noise)
+cell = Cell([CellRobot(f'r{i}', RobotParams()) for i in range(3)], 'averaged',
+            (200.0, 80.0, None), noise=noise)
+for _ in range(30):
+    sim.advance(0.37)
+    cell.advance(0.37)
+print(json.dumps({'numba': _kernels.HAVE_NUMBA, 'sim': [sim._x, sim._y, sim._phi],
+                  'cell': [cell._x.tolist(), cell._y.tolist(), cell._phi.tolist()]}))
+'''
+
+
+def test_the_noisy_averaged_model_runs_the_same_without_numba():
+    import json
+    import subprocess
+    import sys
+    runs = {}
+    for mode in ('with', 'without'):
+        r = subprocess.run([sys.executable, '-c', _NOISY_RUN, mode], capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, f'{mode} numba:\n{r.stderr[-3000:]}'
+        runs[mode] = json.loads(r.stdout.splitlines()[-1])
+    assert runs['without']['numba'] is False
+    for what in ('sim', 'cell'):
+        a, b = np.array(runs['with'][what]), np.array(runs['without'][what])
+        assert np.all(np.abs(a - b) <= 1e-12 * np.abs(b).max())
+    # Robot 0 of the cell is the single robot (index 0), either way.
+    assert np.allclose(np.array(runs['without']['cell'])[:, 0], runs['without']['sim'],
+                       rtol=0, atol=1e-12)

@@ -11,8 +11,11 @@ the rotation rate and of the velocity along ``sigma`` (trigonometric polynomials
 in the heading, as in :class:`~bd_ros.core.averaged.MeanRates`) are computed for all robots at
 once from their closed forms (docs/cell.md section 1), and a step is classical RK4 on arrays
 with each robot's own sub-step count (the one :class:`~bd_ros.core.simulator.Simulator` would
-use), so a robot of a cell moves exactly as that robot alone. The full model runs each robot
-through the compiled kernels of :mod:`bd_ros.core.full`.
+use), so a robot of a cell moves exactly as that robot alone. With thermal noise or a
+background flow, all robots go through all the noise cells of a tick in one call of the
+compiled kernel :func:`~bd_ros.core._kernels.averaged_pieces` (the same arithmetic; without
+numba, numpy over robots, cell by cell). The full model runs each robot through the compiled
+kernels of :mod:`bd_ros.core.full`.
 
 Dilute cells only: no hydrodynamic interaction or contact between robots is modelled;
 :meth:`Cell.close_pairs` finds the pairs for which that assumption fails.

@@ -5,7 +5,8 @@ stiffness in N/m, or the rod amplitude in m for the rod robot) and the state, an
 with the chosen model:
 
 * ``averaged`` / ``printed``: the mean state ``(X, phi)`` with the exact :class:`MeanRates`,
-  sub-stepped RK4 (accurate however long a tick is);
+  sub-stepped RK4 (accurate however long a tick is); with thermal noise or a background flow,
+  all the noise cells of a tick in one compiled call (:meth:`MeanRates.step_pieces`);
 * ``full``: the full equations with DOP853, resolving every forcing period; the pose then shows
   the fast oscillation.
 
