@@ -376,3 +376,23 @@ def test_the_noisy_averaged_model_runs_the_same_without_numba():
     # Robot 0 of the cell is the single robot (index 0), either way.
     assert np.allclose(np.array(runs['without']['cell'])[:, 0], runs['without']['sim'],
                        rtol=0, atol=1e-12)
+
+
+def test_a_tick_of_many_chunks_of_cells_is_the_per_cell_path(monkeypatch):
+    # A tick longer than a chunk of cells (made small here) goes to the kernel in pieces.
+    from bd_ros.core import cell as cell_module
+    from bd_ros.core import simulator as simulator_module
+    monkeypatch.setattr(simulator_module, 'CHUNK_CELLS', 7)
+    monkeypatch.setattr(cell_module, 'CHUNK_CELLS', 7)
+    noise = NoiseSettings(T_ROOM, 6, 0.01, (1e-7, 0.0))
+    sim = Simulator(ROBOT, 'averaged', FORCING, noise=noise, robot_index=1)
+    expected = _per_cell(Simulator(ROBOT, 'averaged', FORCING, noise=noise, robot_index=1),
+                         1.713, 3)
+    cell = Cell([CellRobot('a', ROBOT), CellRobot('b', ROBOT)], 'averaged', FORCING,
+                noise=noise)
+    for k in range(3):
+        sim.advance(1.713)
+        cell.advance(1.713)
+        for got in ((sim._x, sim._y, sim._phi), (cell._x[1], cell._y[1], cell._phi[1])):
+            assert np.all(np.abs(np.array(got) - expected[k])
+                          <= 1e-12 * np.abs(expected[k]).max())

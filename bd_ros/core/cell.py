@@ -37,7 +37,7 @@ from .full import FullModel
 from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
                     sphere_force_amplitudes)
 from .params import G_SCALE, RobotParams, finite_number
-from .simulator import MODELS, Prediction
+from .simulator import CHUNK_CELLS, MODELS, Prediction
 
 __all__ = ['CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
 
@@ -377,32 +377,34 @@ class Cell:
             yield self._normals.cell(j) * self._amplitudes, end
 
     def _pieces(self, dtau: float):
-        """The averaged models' pieces of the next ``dtau``, as arrays: durations ``(m,)`` and
-        constant extra rates ``(m, n, 3)`` per piece and robot (background plus thermal term),
-        the noise cells of :meth:`_segments` (the same cuts and values)."""
+        """The averaged models' pieces of the next ``dtau``, as arrays, in chunks: durations
+        ``(m,)`` and constant extra rates ``(m, n, 3)`` per piece and robot (background plus
+        thermal term), the noise cells of :meth:`_segments` (the same cuts and values)."""
         bg = self._background
         end = self.tau + dtau
         if self._normals is None:
             extras = np.zeros((1, self.n, 3))
             extras[0, :, :2] = bg
-            return np.array([end - self.tau]), extras
+            yield np.array([end - self.tau]), extras
+            return
         h = self.noise.step_s * self.omega_rad_s
         js, dts = grid_pieces(self.tau, end, h)
-        if js.size == 0:
-            return dts, np.empty((0, self.n, 3))
-        # The cells of one tick are consecutive: js[k] = js[0] + k.
-        xi = self._normals.cells(js[0], js[-1] + 1) * self._amplitudes
-        xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
-        return dts, xi
+        chunk = max(1, CHUNK_CELLS // self.n)       # as many robot-cells as a robot's chunk
+        for a in range(0, js.size, chunk):
+            b = min(a + chunk, js.size)
+            # The cells of one tick are consecutive: js[k] = js[0] + k.
+            xi = self._normals.cells(js[a], js[b - 1] + 1) * self._amplitudes
+            xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
+            yield dts[a:b], xi
 
     def _advance_noisy(self, dtau: float) -> None:
         if self.model != 'full' and HAVE_NUMBA:
             # All robots through all the noise cells in one compiled call; without numba the
             # numpy loop below (vectorized over robots, cell by cell) is the faster one.
-            dts, extras = self._pieces(dtau)
-            self._x, self._y, self._phi = advance_averaged(
-                self._x, self._y, self._phi, self._w, self._v, self._rate_bound,
-                self._slope_bound, self._moving, _MAX_TURN, dts, extras)
+            for dts, extras in self._pieces(dtau):
+                self._x, self._y, self._phi = advance_averaged(
+                    self._x, self._y, self._phi, self._w, self._v, self._rate_bound,
+                    self._slope_bound, self._moving, _MAX_TURN, dts, extras)
             return
         t = self.tau
         bg = self._background

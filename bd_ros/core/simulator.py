@@ -33,6 +33,9 @@ __all__ = ['MODELS', 'Simulator', 'Prediction', 'mean_rates_si']
 
 #: The models a simulation can run: the averaged variants and the full equations.
 MODELS = VARIANTS + ('full',)
+#: Most noise cells per robot handed to the compiled kernel at once (a long tick on a fine
+#: grid goes in chunks, so its normals need not all be held at once).
+CHUNK_CELLS = 4096
 
 
 @dataclass(frozen=True)
@@ -227,27 +230,29 @@ class Simulator:
             self._full.set_external((ux, uy) if self.noise.drifting else None)
             self._x, self._y, self._phi = float(r.y[0]), float(r.y[1]), float(r.y[2])
         else:
-            dts, extras = self._pieces(dtau)
-            self._x, self._y, self._phi = self._rates.step_pieces(self._x, self._y, self._phi,
-                                                                  dts, extras)
+            x, y, phi = self._x, self._y, self._phi
+            for dts, extras in self._pieces(dtau):
+                x, y, phi = self._rates.step_pieces(x, y, phi, dts, extras)
+            self._x, self._y, self._phi = x, y, phi
 
     def _pieces(self, dtau: float):
-        """The averaged models' pieces of the next ``dtau``, as arrays: durations ``(m,)`` and
-        constant extra rates ``(m, 3)`` (background plus thermal term), the noise cells of
-        :meth:`_segments` (the same cuts and values)."""
+        """The averaged models' pieces of the next ``dtau``, as arrays, in chunks of at most
+        :data:`CHUNK_CELLS`: durations ``(m,)`` and constant extra rates ``(m, 3)`` (background
+        plus thermal term), the noise cells of :meth:`_segments` (the same cuts and values)."""
         ux, uy = self._background
         end = self.tau + dtau
         if self._normals is None:
-            return np.array([end - self.tau]), np.array([[ux, uy, 0.0]])
+            yield np.array([end - self.tau]), np.array([[ux, uy, 0.0]])
+            return
         h = self.noise.step_s * self.robot.omega_rad_s
         js, dts = grid_pieces(self.tau, end, h)
-        if js.size == 0:
-            return dts, np.empty((0, 3))
-        # The cells of one tick are consecutive: js[k] = js[0] + k.
-        xi = self._normals.cells(js[0], js[-1] + 1)[:, 0] * self._amplitudes
-        xi[:, 0] += ux      # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
-        xi[:, 1] += uy
-        return dts, xi
+        for a in range(0, js.size, CHUNK_CELLS):
+            b = min(a + CHUNK_CELLS, js.size)
+            # The cells of one tick are consecutive: js[k] = js[0] + k.
+            xi = self._normals.cells(js[a], js[b - 1] + 1)[:, 0] * self._amplitudes
+            xi[:, 0] += ux      # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
+            xi[:, 1] += uy
+            yield dts[a:b], xi
 
     # ------------------------------------------------------------------ outputs
     @property
