@@ -390,10 +390,13 @@ class Cell:
         h = self.noise.step_s * self.omega_rad_s
         js, dts = grid_pieces(self.tau, end, h)
         chunk = max(1, CHUNK_CELLS // self.n)       # as many robot-cells as a robot's chunk
-        for a in range(0, js.size, chunk):
-            b = min(a + chunk, js.size)
-            # The cells of one tick are consecutive: js[k] = js[0] + k.
-            xi = self._normals.cells(js[a], js[b - 1] + 1) * self._amplitudes
+        m = js.size
+        if m == 0:
+            return
+        j0 = int(js[0])             # the cells of one tick are consecutive: js[k] = j0 + k
+        for a in range(0, m, chunk):
+            b = min(a + chunk, m)
+            xi = self._normals.cells(j0 + a, j0 + b) * self._amplitudes
             xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
             yield dts[a:b], xi
 

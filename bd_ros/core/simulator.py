@@ -246,13 +246,16 @@ class Simulator:
             return
         h = self.noise.step_s * self.robot.omega_rad_s
         js, dts = grid_pieces(self.tau, end, h)
-        for a in range(0, js.size, CHUNK_CELLS):
-            b = min(a + CHUNK_CELLS, js.size)
-            # The cells of one tick are consecutive: js[k] = js[0] + k.
-            xi = self._normals.cells(js[a], js[b - 1] + 1)[:, 0] * self._amplitudes
-            xi[:, 0] += ux      # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
-            xi[:, 1] += uy
-            yield dts[a:b], xi
+        m = js.size
+        if m == 0:
+            return
+        j0 = int(js[0])             # the cells of one tick are consecutive: js[k] = j0 + k
+        bg = np.array(self._background)
+        for a in range(0, m, CHUNK_CELLS):
+            b = min(a + CHUNK_CELLS, m)
+            xi = self._normals.cells(j0 + a, j0 + b)[:, 0] * self._amplitudes
+            xi[:, :2] += bg     # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
+            yield (dts if b - a == m else dts[a:b]), xi
 
     # ------------------------------------------------------------------ outputs
     @property
