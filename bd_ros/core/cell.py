@@ -11,8 +11,11 @@ the rotation rate and of the velocity along ``sigma`` (trigonometric polynomials
 in the heading, as in :class:`~bd_ros.core.averaged.MeanRates`) are computed for all robots at
 once from their closed forms (docs/cell.md section 1), and a step is classical RK4 on arrays
 with each robot's own sub-step count (the one :class:`~bd_ros.core.simulator.Simulator` would
-use), so a robot of a cell moves exactly as that robot alone. The full model runs each robot
-through the compiled kernels of :mod:`bd_ros.core.full`.
+use), so a robot of a cell moves exactly as that robot alone. With thermal noise or a
+background flow, all robots go through all the noise cells of a tick in one call of the
+compiled kernel :func:`~bd_ros.core._kernels.averaged_pieces` (the same arithmetic; without
+numba, numpy over robots, cell by cell). The full model runs each robot through the compiled
+kernels of :mod:`bd_ros.core.full`.
 
 Dilute cells only: no hydrodynamic interaction or contact between robots is modelled;
 :meth:`Cell.close_pairs` finds the pairs for which that assumption fails.
@@ -26,6 +29,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._kernels import HAVE_NUMBA, advance_averaged, grid_pieces
 from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, motion_regime
 from .forcing import Forcing
@@ -33,7 +37,7 @@ from .full import FullModel
 from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
                     sphere_force_amplitudes)
 from .params import G_SCALE, RobotParams, finite_number
-from .simulator import MODELS, Prediction
+from .simulator import CHUNK_CELLS, MODELS, Prediction
 
 __all__ = ['CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
 
@@ -372,7 +376,39 @@ class Cell:
         for j, end in grid_segments(self.tau, self.tau + dtau, h):
             yield self._normals.cell(j) * self._amplitudes, end
 
+    def _pieces(self, dtau: float):
+        """The averaged models' pieces of the next ``dtau``, as arrays, in chunks: durations
+        ``(m,)`` and constant extra rates ``(m, n, 3)`` per piece and robot (background plus
+        thermal term), the noise cells of :meth:`_segments` (the same cuts and values)."""
+        bg = self._background
+        end = self.tau + dtau
+        if self._normals is None:
+            extras = np.zeros((1, self.n, 3))
+            extras[0, :, :2] = bg
+            yield np.array([end - self.tau]), extras
+            return
+        h = self.noise.step_s * self.omega_rad_s
+        js, dts = grid_pieces(self.tau, end, h)
+        chunk = max(1, CHUNK_CELLS // self.n)       # as many robot-cells as a robot's chunk
+        m = js.size
+        if m == 0:
+            return
+        j0 = int(js[0])             # the cells of one tick are consecutive: js[k] = j0 + k
+        for a in range(0, m, chunk):
+            b = min(a + chunk, m)
+            xi = self._normals.cells(j0 + a, j0 + b) * self._amplitudes
+            xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
+            yield dts[a:b], xi
+
     def _advance_noisy(self, dtau: float) -> None:
+        if self.model != 'full' and HAVE_NUMBA:
+            # All robots through all the noise cells in one compiled call; without numba the
+            # numpy loop below (vectorized over robots, cell by cell) is the faster one.
+            for dts, extras in self._pieces(dtau):
+                self._x, self._y, self._phi = advance_averaged(
+                    self._x, self._y, self._phi, self._w, self._v, self._rate_bound,
+                    self._slope_bound, self._moving, _MAX_TURN, dts, extras)
+            return
         t = self.tau
         bg = self._background
         for xi, end in self._segments(dtau):

@@ -111,22 +111,52 @@ class GridNormals:
         self.robots = np.asarray(robots, dtype=np.uint64).ravel()
         self._block_index = None
         self._block = None
+        # One generator per robot, its state set to the start of each block drawn: the draws
+        # of a freshly made Philox(key, counter [0, b, 0, 0]), without the cost of making one.
+        self._keys = [np.array([self.seed, (self.stream << 32) | int(r)], dtype=np.uint64)
+                      for r in self.robots]
+        self._bits = [np.random.Philox(key=k) for k in self._keys]
+        self._generators = [np.random.Generator(b) for b in self._bits]
 
     def _draw_block(self, b: int) -> np.ndarray:
         out = np.empty((_BLOCK, self.robots.size, self.width))
-        for k, r in enumerate(self.robots):
-            key = np.array([self.seed, (self.stream << 32) | int(r)], dtype=np.uint64)
-            # The block number is the second counter word; draws advance the first.
-            bits = np.random.Philox(key=key, counter=np.array([0, b, 0, 0], dtype=np.uint64))
-            out[:, k, :] = np.random.Generator(bits).standard_normal((_BLOCK, self.width))
+        for k, (key, bits, gen) in enumerate(zip(self._keys, self._bits, self._generators)):
+            # The block number is the second counter word; draws advance the first. No
+            # buffered bits: the state of a new generator.
+            bits.state = {'bit_generator': 'Philox',
+                          'state': {'counter': np.array([0, b, 0, 0], dtype=np.uint64),
+                                    'key': key},
+                          'buffer': np.zeros(4, dtype=np.uint64), 'buffer_pos': 4,
+                          'has_uint32': 0, 'uinteger': 0}
+            out[:, k, :] = gen.standard_normal((_BLOCK, self.width))
         return out
+
+    def _get_block(self, b: int) -> np.ndarray:
+        if b != self._block_index:
+            self._block, self._block_index = self._draw_block(b), b
+        return self._block
 
     def cell(self, j: int) -> np.ndarray:
         """Shape ``(n_robots, width)``: the normals of grid cell ``j >= 0``."""
         b, r = divmod(int(j), _BLOCK)
-        if b != self._block_index:
-            self._block, self._block_index = self._draw_block(b), b
-        return self._block[r]
+        return self._get_block(b)[r]
+
+    def cells(self, j0: int, j1: int) -> np.ndarray:
+        """Shape ``(j1 - j0, n_robots, width)``: the normals of the grid cells ``j0 .. j1 - 1``
+        (``0 <= j0 <= j1``), row ``j - j0`` equal to :meth:`cell` ``(j)``. Do not modify it (it
+        may be a view of the cached block)."""
+        j0, j1 = int(j0), int(j1)
+        if j1 <= j0:
+            return np.empty((0, self.robots.size, self.width))
+        b0, b1 = j0 // _BLOCK, (j1 - 1) // _BLOCK
+        if b0 == b1:
+            return self._get_block(b0)[j0 - b0 * _BLOCK:j1 - b0 * _BLOCK]
+        parts = []
+        for b in range(b0, b1 + 1):
+            lo = max(j0, b * _BLOCK) - b * _BLOCK
+            hi = min(j1, (b + 1) * _BLOCK) - b * _BLOCK
+            parts.append(self._get_block(b)[lo:hi])
+        return np.concatenate(parts)
 
 
 def grid_segments(t0: float, t1: float, h: float):

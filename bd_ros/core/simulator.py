@@ -5,7 +5,8 @@ stiffness in N/m, or the rod amplitude in m for the rod robot) and the state, an
 with the chosen model:
 
 * ``averaged`` / ``printed``: the mean state ``(X, phi)`` with the exact :class:`MeanRates`,
-  sub-stepped RK4 (accurate however long a tick is);
+  sub-stepped RK4 (accurate however long a tick is); with thermal noise or a background flow,
+  all the noise cells of a tick in one compiled call (:meth:`MeanRates.step_pieces`);
 * ``full``: the full equations with DOP853, resolving every forcing period; the pose then shows
   the fast oscillation.
 
@@ -17,6 +18,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from ._kernels import grid_pieces
 from .angles import wrap_angle
 from .averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
 from .forcing import Forcing
@@ -29,6 +33,9 @@ __all__ = ['MODELS', 'Simulator', 'Prediction', 'mean_rates_si']
 
 #: The models a simulation can run: the averaged variants and the full equations.
 MODELS = VARIANTS + ('full',)
+#: Most noise cells per robot handed to the compiled kernel at once (a long tick on a fine
+#: grid goes in chunks, so its normals need not all be held at once).
+CHUNK_CELLS = 4096
 
 
 @dataclass(frozen=True)
@@ -214,9 +221,8 @@ class Simulator:
             yield self._normals.cell(j)[0] * self._amplitudes, end
 
     def _advance_noisy(self, dtau: float) -> None:
-        ux, uy = self._background
-        t = self.tau
         if self.model == 'full':
+            ux, uy = self._background
             r = self._integrator
             for xi, end in self._segments(dtau):
                 self._full.set_external((ux, uy), xi)
@@ -225,11 +231,31 @@ class Simulator:
             self._x, self._y, self._phi = float(r.y[0]), float(r.y[1]), float(r.y[2])
         else:
             x, y, phi = self._x, self._y, self._phi
-            for xi, end in self._segments(dtau):
-                extra = (ux, uy, 0.0) if xi is None else (ux + xi[0], uy + xi[1], xi[2])
-                x, y, phi = self._rates.step(x, y, phi, end - t, extra=extra)
-                t = end
+            for dts, extras in self._pieces(dtau):
+                x, y, phi = self._rates.step_pieces(x, y, phi, dts, extras)
             self._x, self._y, self._phi = x, y, phi
+
+    def _pieces(self, dtau: float):
+        """The averaged models' pieces of the next ``dtau``, as arrays, in chunks of at most
+        :data:`CHUNK_CELLS`: durations ``(m,)`` and constant extra rates ``(m, 3)`` (background
+        plus thermal term), the noise cells of :meth:`_segments` (the same cuts and values)."""
+        ux, uy = self._background
+        end = self.tau + dtau
+        if self._normals is None:
+            yield np.array([end - self.tau]), np.array([[ux, uy, 0.0]])
+            return
+        h = self.noise.step_s * self.robot.omega_rad_s
+        js, dts = grid_pieces(self.tau, end, h)
+        m = js.size
+        if m == 0:
+            return
+        j0 = int(js[0])             # the cells of one tick are consecutive: js[k] = j0 + k
+        bg = np.array(self._background)
+        for a in range(0, m, CHUNK_CELLS):
+            b = min(a + CHUNK_CELLS, m)
+            xi = self._normals.cells(j0 + a, j0 + b)[:, 0] * self._amplitudes
+            xi[:, :2] += bg     # (ux + xi_x, uy + xi_y, xi_phi), as _segments' pieces
+            yield (dts if b - a == m else dts[a:b]), xi
 
     # ------------------------------------------------------------------ outputs
     @property
