@@ -48,9 +48,11 @@ COURSES_DEG = (60.0, 240.0, 150.0)
 #: A course goal is reached when the measured course is this close to it (degrees).
 COURSE_TOLERANCE_DEG = 1.0
 #: Simulated seconds given to each course goal, and the window over which the travel direction
-#: is measured (several linear time constants of the default robot, ~25 s).
+#: is measured: 100 s, long against the robot's turning (time constants of a few to ~25 s) and
+#: against its thermal diffusion at room temperature (about 1 um in 100 s, across some 65 um
+#: of travel).
 COURSE_TIME_S = 450.0
-WINDOW_S = 40.0
+WINDOW_S = 100.0
 #: The goal point: this far from the robot, at this angle (CCW) from its course at the time.
 GOAL_DISTANCE_M = 100e-6
 GOAL_BEARING_FROM_COURSE_RAD = 0.6

@@ -1,7 +1,7 @@
 """The closed loop in simulated time, run and measured as a user would: for tests and benches.
 
-:func:`run_closed_loop` starts the recorder, the dynamics node (``config/bd_ros.yaml``, owning
-``/clock`` at a real-time factor) and the heading controller (``use_sim_time``) as separate
+:func:`run_closed_loop` starts the recorder, the dynamics node (``config/bd_ros.yaml`` without
+thermal noise, owning ``/clock`` at a real-time factor) and the heading controller (``use_sim_time``) as separate
 processes, sends one course goal, lets it settle (at least a given simulated time, and until
 the controller's status says ``settled``), measures for a while and stops them. What it returns
 (:class:`LoopRun`) is measured outside the nodes:
@@ -27,9 +27,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ros_helpers import REPO_ROOT, Proc, python_module, ros_env, wait_for
+from ros_helpers import Proc, python_module, ros_env, wait_for
+from shipped import NOISE_FREE_CONFIG
 
-CONFIG = REPO_ROOT / 'config' / 'bd_ros.yaml'
+# The shipped configuration without thermal noise: the loop's timing and replay are compared
+# with the core exactly (the controller under noise: test_controller_noise.py).
+CONFIG = NOISE_FREE_CONFIG
 #: Simulated seconds over which the direction of travel is measured (the default robot turns
 #: with a time constant of about 23 s; its heading wobbles much faster than that only in the
 #: full model).

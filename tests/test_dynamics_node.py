@@ -272,6 +272,21 @@ def test_bad_startup_parameters_exit_with_the_reason(domain):
         assert 'rest_length_m must exceed radius1_m + radius2_m' in proc.stderr
 
 
+def test_a_noise_grid_too_coarse_for_the_full_model_is_logged(domain, client):
+    """The full model at room temperature with 50 ms noise cells (the averaged model's shipped
+    grid): the node runs, and says once what grid the full model needs."""
+    params = {'model': 'full', 'temperature_k': 293.0, 'noise_step_s': 0.05,
+              'update_rate_hz': 10.0}
+    client.sub('/coarse/pose', PoseStamped)
+    with Proc([_exe(), *_ros_args(params, '/coarse')], env=ros_env(domain)) as proc:
+        client.wait_msgs('/coarse/pose', 2, timeout=TIMEOUT)
+        wait_for(lambda: 'too coarse for the full model' in proc.stderr, WAIT,
+                 what='the noise grid warning')
+        assert proc.stderr.count('too coarse for the full model') == 1
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0, proc.describe()
+
+
 BAD_FORCING = [
     ([1.0, 2.0], 'must have 3 values'),
     ([math.nan, 2.0, 9.5e-6], 'forcing a is nan'),

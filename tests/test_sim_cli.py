@@ -19,10 +19,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from shipped import NOISE_FREE_CONFIG
+
 from ros_helpers import bd_sim_in_process
 
 REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / 'config' / 'bd_ros.yaml'
+# The shipped robot and forcing without thermal noise: these cases compare with closed forms
+# and the core (the shipped noise is tested in test_sim_noise.py).
+CONFIG = NOISE_FREE_CONFIG
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
 TWO_PI = 2 * math.pi
 TIMEOUT = 120

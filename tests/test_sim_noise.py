@@ -52,6 +52,32 @@ def test_run_zero_is_the_simulator_with_the_same_seed():
     assert doc['noise']['seed'] == 9 and doc['noise']['temperature_k'] == 293.0
 
 
+def test_the_shipped_configuration_runs_at_room_temperature():
+    """bd-sim --config config/bd_ros.yaml, as shipped: noisy (293 K, the file's seed and noise
+    grid), the same trajectory as the core's Simulator built with those settings; and
+    --temperature 0 gives the deterministic run."""
+    from bd_ros.config import load_params_file
+    from bd_ros.core.ticker import make_simulator
+    from shipped import CONFIG
+    values = load_params_file(str(CONFIG), 'dynamics_node')
+    assert values['temperature_k'] == 293.0
+    doc = call_json('--config', str(CONFIG), '--duration', 20)
+    assert doc['noise']['temperature_k'] == 293.0
+    assert doc['noise']['seed'] == values['noise_seed']
+    sim = make_simulator(values)
+    for _ in range(1000):                                   # the node's 50 Hz ticks
+        sim.advance(0.02)
+    got = doc['final']
+    assert abs(got['x'] - sim.pose[0]) < 1e-15 and abs(got['y'] - sim.pose[1]) < 1e-15
+    quiet = call_json('--config', str(CONFIG), '--duration', 20, '--temperature', 0)
+    plain = make_simulator(dict(values, temperature_k=0.0))
+    for _ in range(1000):
+        plain.advance(0.02)
+    assert abs(quiet['final']['x'] - plain.pose[0]) < 1e-9 * abs(plain.pose[0])
+    # The noise moved it: about sqrt(4 D_t 20 s) = 0.6 um, far above rounding.
+    assert math.hypot(got['x'] - quiet['final']['x'], got['y'] - quiet['final']['y']) > 1e-8
+
+
 def test_bad_noise_flags_are_one_line_errors():
     for args, text in ((('--runs', 0), '--runs must be >= 1'),
                        (('--temperature', -3), '--temperature'),
@@ -76,3 +102,27 @@ def test_bd_report_draws_the_msd_of_an_ensemble(tmp_path, capsys):
     assert report([str(single)]) == 2
     err = capsys.readouterr().err
     assert 'no ensemble' in err and len(err.splitlines()) == 1
+
+
+def test_a_noise_grid_too_coarse_for_the_full_model_is_a_warning(tmp_path):
+    """The full model resolves the spring's relaxation: k (1/zeta1 + 1/zeta2), by hand from
+    the shipped robot (18 ms); 50 ms cells are reported, 1 ms cells and the averaged model not."""
+    import yaml
+    from shipped import CONFIG
+    doc = yaml.safe_load(CONFIG.read_text())
+    v = doc['/**/dynamics_node']['ros__parameters']
+    zeta1, zeta2 = (6 * math.pi * v['viscosity_pa_s'] * v[r] for r in ('radius1_m', 'radius2_m'))
+    relax_s = 1.0 / (v['stiffness_n_m'] * (1 / zeta1 + 1 / zeta2))
+
+    def run(model, step):
+        v.update(model=model, noise_step_s=step)
+        path = tmp_path / f'{model}_{step}.yaml'
+        path.write_text(yaml.safe_dump(doc))
+        r = call('--config', str(path), '--duration', 0.2)
+        assert r.returncode == 0, r.stderr
+        return r.stderr
+
+    err = run('full', 0.05)
+    assert 'noise_step_s = 0.05 s is too coarse for the full model' in err
+    assert f'spring relaxation time is {relax_s:.3g} s' in err
+    assert 'too coarse' not in run('full', 1e-3) + run('averaged', 0.05)

@@ -253,6 +253,7 @@ def _si_case(args) -> Case:
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
+    from bd_ros.core.noise import noise_step_problem
     from bd_ros.core.ticker import noise_from_values
     noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
@@ -275,6 +276,9 @@ def _si_case(args) -> Case:
             if abs(values[name]) > values[limit]:
                 notes.append(f'the dynamics node would refuse this forcing: |{name}| = '
                              f'{abs(values[name]):g} > {limit} = {values[limit]:g}')
+    problem = noise_step_problem(robot, values['model'], noise)
+    if problem:
+        notes.append(problem)
     return Case(mode='si', model=values['model'], p=sim.params, forcing=sim.forcing, notes=notes,
                 state0=(x_m / L, y_m / L, heading), tau_end=duration * robot.omega_rad_s,
                 elliptic=None if harmonics is not None else (values['forcing_a_m_s2'],

@@ -29,7 +29,7 @@ from .params import RobotParams, finite_number
 __all__ = ['BOLTZMANN_J_K', 'DEFAULT_NOISE_STEP_S', 'NOISE_STREAM', 'TRACKER_STREAM',
            'NoiseSettings', 'GridNormals', 'grid_segments', 'diffusion_coefficients',
            'NoiseDiagnostics', 'noise_diagnostics', 'averaged_amplitudes',
-           'sphere_force_amplitudes']
+           'sphere_force_amplitudes', 'noise_step_problem']
 
 #: Boltzmann constant [J/K] (exact, SI 2019).
 BOLTZMANN_J_K = 1.380649e-23
@@ -239,3 +239,27 @@ def sphere_force_amplitudes(robot: RobotParams, settings: NoiseSettings) -> np.n
     f1 = math.sqrt(2 * kT * drag * robot.radius1_m / h) / F
     f2 = math.sqrt(2 * kT * drag * robot.radius2_m / h) / F
     return np.array([f1, f1, f2, f2])
+
+
+#: The full model's thermal term must be held over at most this fraction of a forcing period
+#: and of the spring's relaxation time (both of which it resolves).
+FULL_MODEL_CELL_FRACTION = 0.1
+
+
+def noise_step_problem(robot: RobotParams, model: str, settings: NoiseSettings) -> str:
+    """Why the noise grid is too coarse for ``model`` (``''`` if it is not). The averaged
+    models move on the scale of many forcing periods and their noise is additive: any cell up
+    to a forcing period is fine there. The full model resolves every period and the spring's
+    relaxation (rate ``K`` in units of ``omega``), so its cells must be small against both."""
+    if model != 'full' or not settings.thermal:
+        return ''
+    times = {'forcing period': 2 * math.pi / robot.omega_rad_s}
+    if robot.robot_type == 'spring':
+        K = robot.dimensionless().K
+        if K > 0:
+            times['spring relaxation time'] = 1.0 / (K * robot.omega_rad_s)
+    name, shortest = min(times.items(), key=lambda kv: kv[1])
+    if settings.step_s <= FULL_MODEL_CELL_FRACTION * shortest:
+        return ''
+    return (f'noise_step_s = {settings.step_s:g} s is too coarse for the full model: its '
+            f'{name} is {shortest:.3g} s (use at most {FULL_MODEL_CELL_FRACTION * shortest:.2g} s)')

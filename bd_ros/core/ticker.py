@@ -37,7 +37,7 @@ import numpy as np
 
 from .averaged import REGIMES
 from .cell import Cell, CellRobot
-from .noise import NoiseSettings, noise_diagnostics
+from .noise import NoiseSettings, noise_diagnostics, noise_step_problem
 from .params import RobotParams, finite_number
 from .simulator import Simulator
 from .tracker import PoseTracker, TrackedFrame, TrackerSettings
@@ -320,6 +320,18 @@ class DynamicsTicker:
             self.sim.set_noise(noise_from_values(self.values))
         if changed & TRACKER_FIELDS or 'noise_seed' in changed:
             self._make_tracker()
+
+    def noise_step_problems(self) -> list[str]:
+        """Why the noise grid is too coarse for the model, per robot (empty: it is not)."""
+        noise = noise_from_values(self.values)
+        robots = ([(r.name, r.build) for r in self.sim.robots] if self.is_cell
+                  else [(None, self.sim.robot)])
+        out = []
+        for name, robot in robots:
+            problem = noise_step_problem(robot, self.values['model'], noise)
+            if problem:
+                out.append(problem if name is None else f'robot {name}: {problem}')
+        return out
 
     def _make_tracker(self) -> None:
         settings = tracker_from_values(self.values)

@@ -124,6 +124,8 @@ class DynamicsNode(Node):
         self.params = SchemaParameters(self, DYNAMICS_PARAMS, extra_check=self._check_values)
         self.cell_params = self._declare_cell(self.params.values)
         self.ticker = DynamicsTicker(self._all_values())
+        self._noise_problems: list[str] = []
+        self._warn_noise_step()
         v = self.params.values
 
         self._publish_clock = v['publish_clock']
@@ -373,7 +375,16 @@ class DynamicsNode(Node):
         for name, param in _OUTPUT_RATES.items():
             if param in changed:
                 self._outputs.restart(name)     # due now, then at the new rate
+        self._warn_noise_step()
         self.get_logger().info(f'parameters applied: {", ".join(sorted(changed))}')
+
+    def _warn_noise_step(self) -> None:
+        """Log (once per change) a noise grid too coarse for the model."""
+        problems = self.ticker.noise_step_problems()
+        for problem in problems:
+            if problem not in self._noise_problems:
+                self.get_logger().warning(problem)
+        self._noise_problems = problems
 
     # ------------------------------------------------------------------ parameters
     def _declare_cell(self, values) -> SchemaParameters | None:
