@@ -13,7 +13,7 @@ import math
 import sys
 from typing import Any
 
-__all__ = ['ArgumentParser', 'one_line', 'json_safe', 'progress_bar']
+__all__ = ['ArgumentParser', 'one_line', 'json_safe', 'progress_bar', 'override_values']
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -52,3 +52,19 @@ def progress_bar(total: float, desc: str, disable: bool = False, unit: str = 'it
 
     return tqdm(total=total, desc=desc, disable=disable, unit=unit, file=sys.stderr,
                 mininterval=0.5 if sys.stderr.isatty() else 5.0, leave=False, dynamic_ncols=True)
+
+
+def override_values(values: dict[str, Any], args: argparse.Namespace, flags: dict[str, str],
+                    error: type[ValueError] = ValueError) -> None:
+    """Put the value of each command-line flag given (``flags``: attribute of ``args`` ->
+    dynamics_node parameter) into ``values``, checked by the parameter's declaration; a bad one
+    raises ``error`` naming the flag (``values`` then holds the flags before it)."""
+    from bd_ros import config
+    specs = {s.name: s for s in config.DYNAMICS_PARAMS}
+    for flag, name in flags.items():
+        v = getattr(args, flag)
+        if v is not None:
+            try:
+                values[name] = specs[name].check(v)
+            except ValueError as exc:
+                raise error(f'--{flag.replace("_", "-")}: {exc}') from None

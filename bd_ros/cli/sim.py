@@ -33,7 +33,8 @@ import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
-from bd_ros.cli.common import ArgumentParser, json_safe, one_line, progress_bar
+from bd_ros.cli.common import (ArgumentParser, json_safe, one_line, override_values,
+                               progress_bar)
 from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
 from bd_ros.core.angles import wrap_angle
 from bd_ros.core.params import finite_number
@@ -229,25 +230,11 @@ def _si_case(args) -> Case:
                              else f'{args.config}: {msg}') from None
     else:
         values = config.defaults(config.DYNAMICS_PARAMS)
-    specs = {s.name: s for s in config.DYNAMICS_PARAMS}
-    overrides = (('model', 'model'), ('robot', 'robot_type'), ('a', 'forcing_a_m_s2'),
-                 ('b', 'forcing_b_m_s2'), ('stiffness', 'stiffness_n_m'),
-                 ('rod_amplitude', 'rod_amplitude_m'), ('x', 'initial_x_m'),
-                 ('y', 'initial_y_m'), ('heading', 'initial_heading_rad'))
-    for flag, name in overrides:
-        v = getattr(args, flag)
-        if v is not None:
-            try:
-                values[name] = specs[name].check(v)
-            except ValueError as exc:
-                raise UsageError(f'--{flag.replace("_", "-")}: {exc}') from None
-    for flag, name in (('temperature', 'temperature_k'), ('seed', 'noise_seed')):
-        v = getattr(args, flag)
-        if v is not None:
-            try:
-                values[name] = specs[name].check(v)
-            except ValueError as exc:
-                raise UsageError(f'--{flag}: {exc}') from None
+    override_values(values, args, {
+        'model': 'model', 'robot': 'robot_type', 'a': 'forcing_a_m_s2', 'b': 'forcing_b_m_s2',
+        'stiffness': 'stiffness_n_m', 'rod_amplitude': 'rod_amplitude_m', 'x': 'initial_x_m',
+        'y': 'initial_y_m', 'heading': 'initial_heading_rad', 'temperature': 'temperature_k',
+        'seed': 'noise_seed'}, UsageError)
     try:
         robot = config.robot_from_values(values)
     except ValueError as exc:

@@ -15,7 +15,7 @@ import math
 from dataclasses import asdict
 from typing import Any
 
-from bd_ros.cli.common import json_safe
+from bd_ros.cli.common import json_safe, override_values
 
 __all__ = ['is_cell_config', 'run_cell', 'text_cell', 'CELL_FLAGS']
 
@@ -44,14 +44,7 @@ def _values(args) -> dict[str, Any]:
         if getattr(args, flag):
             raise ValueError(f'--{flag} cannot be combined with a cell ({args.config})')
     values = config.load_params_file(args.config, 'dynamics_node')
-    specs = {s.name: s for s in config.DYNAMICS_PARAMS}
-    for flag, name in CELL_FLAGS.items():
-        v = getattr(args, flag)
-        if v is not None:
-            try:
-                values[name] = specs[name].check(v)
-            except ValueError as exc:
-                raise ValueError(f'--{flag}: {exc}') from None
+    override_values(values, args, CELL_FLAGS)
     return values
 
 
