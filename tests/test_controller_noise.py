@@ -3,14 +3,19 @@
 Closed loop in-process, as the nodes run it: the core's Simulator (room temperature, seeded) is
 the plant, the tracker model (1 um, 30 Hz, 50 ms latency) the measurement, and the
 HeadingController built from the node's parameters steers at 10 Hz. The course held is the
-direction of the displacement over ground in a 100 s window after the loop has settled.
+direction of the true displacement over ground in a 100 s window after the loop has settled.
+
+Two robots: the shipped one (config/bd_ros.yaml, 0.66 um/s on a 30 degree course), whose
+Brownian spread across the course over 100 s (about 1 um) is a degree of its travel, and one
+ten times heavier (FAST, 6.5 um/s), for which the diffusion is negligible.
 """
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bd_ros.config import CONTROLLER_PARAMS, validate_values
+from bd_ros.config import CONTROLLER_PARAMS, load_params_file, robot_from_values, validate_values
 from bd_ros.core.noise import NoiseSettings
 from bd_ros.core.params import RobotParams
 from bd_ros.core.simulator import Simulator
@@ -87,3 +92,65 @@ def test_poses_at_three_halves_of_the_forcing_frequency_are_fitted():
         path = sim.pose
     course = math.atan2(path[1] - start[1], path[0] - start[0])
     assert abs(math.remainder(course - COURSE, 2 * math.pi)) < math.radians(1.0)
+
+
+# --------------------------------------------------------------------------- shipped robot
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'bd_ros.yaml'
+SHIPPED = load_params_file(str(CONFIG), 'heading_controller_node')
+SEEDS = (1, 2, 3, 4, 5)
+
+
+def shipped_loop(goal, duration_s, seed, drift_fraction=0.0, on_update=None):
+    """The shipped robot as a user configures it (the controller from config/bd_ros.yaml's
+    heading_controller_node section, the plant the same robot at 293 K)."""
+    ctl = make_controller(SHIPPED)
+    speed = ctl.steering.for_course(COURSE).speed_m_s
+    flow = (-math.sin(COURSE) * drift_fraction * speed, math.cos(COURSE) * drift_fraction * speed)
+    sim = Simulator(robot_from_values(SHIPPED), 'averaged', (0.0, 0.0, None),
+                    noise=NoiseSettings(293.0, seed, 5e-3, flow))
+    tracker = PoseTracker(TrackerSettings(1 / FRAME_S, 1e-6, 0.0, LATENCY_S, 0.0), seed)
+    if goal == 'course':
+        ctl.set_course_goal(COURSE)
+    else:
+        ctl.set_goal_pose(*goal)
+    return run_tracked_loop(ctl, sim, tracker, duration_s, on_update=on_update), ctl
+
+
+def test_shipped_robot_is_slow_enough_for_the_diffusion_to_matter():
+    # What makes these tests hard: 1 um of Brownian spread across the course in 100 s
+    # (sqrt(2 D_t T)) is 0.9 degree of the 66 um travelled.
+    ctl = make_controller(SHIPPED)
+    v = ctl.steering.for_course(COURSE).speed_m_s
+    d_t = 1.380649e-23 * 293.0 / (6 * math.pi * SHIPPED['viscosity_pa_s']
+                                  * (SHIPPED['radius1_m'] + SHIPPED['radius2_m']))
+    assert math.degrees(math.sqrt(2 * d_t * 100.0) / (v * 100.0)) > 0.8
+
+
+# The guidance holds the cross-track error to about sqrt(D_t / lateral rate) ~ 0.25 um
+# (docs/noise.md, sec. 6): about 0.3 degree (1 sigma) of course over 100 s, so each seed's
+# 1 degree is some 3 sigma; a controller of the course alone (no position feedback) would
+# leave the 0.9 degree 1-sigma spread above.
+@pytest.mark.parametrize('drift_fraction', [0.0, -0.2])
+def test_shipped_robot_holds_the_course_within_one_degree_for_every_seed(drift_fraction):
+    errors = []
+    for seed in SEEDS:
+        path, _ = shipped_loop('course', 150.0, seed, drift_fraction)
+        errors.append(math.degrees(window_course_error(path, 50.0, 150.0)))
+    assert max(errors) < 1.0, errors
+
+
+def test_shipped_robot_reaches_a_goal_point_within_goal_tolerance():
+    goal = (150e-6 * math.cos(COURSE), 150e-6 * math.sin(COURSE))
+    arrival = []
+
+    def on_update(t, out):
+        if out.status['arrived'] and not arrival:
+            arrival.append(t)
+    for seed in SEEDS[:3]:
+        arrival.clear()
+        path, ctl = shipped_loop(goal, 300.0, seed, on_update=on_update)
+        assert arrival, f'seed {seed}: not arrived'
+        # The true distance when it said arrived (then it stops and only diffuses).
+        x, y = path[np.searchsorted(path[:, 0], arrival[0] - 1e-9), 1:3]
+        assert math.hypot(x - goal[0], y - goal[1]) <= SHIPPED['goal_tolerance_m'], seed

@@ -62,7 +62,9 @@ class _PoseBuffer:
         """The last ``n`` rows (fewer if there are not so many), shape ``(m, 4)``."""
         return np.array(self.rows[max(self.head, len(self.rows) - n):], dtype=float)
 
-    def rows_since(self, t_start: float) -> np.ndarray:
+    def rows_since(self, t_start: float, max_rows: int | None = None) -> np.ndarray:
+        """Rows from ``t_start`` on; evenly thinned to at most about ``2 max_rows`` (ending
+        with the last) when ``max_rows`` is given."""
         lo, hi = self.head, len(self.rows)
         while lo < hi:                          # bisect on time
             mid = (lo + hi) // 2
@@ -70,7 +72,10 @@ class _PoseBuffer:
                 lo = mid + 1
             else:
                 hi = mid
-        return np.array(self.rows[lo:], dtype=float)
+        n = len(self.rows) - lo
+        stride = max(1, n // max_rows) if max_rows else 1
+        return np.array(self.rows[len(self.rows) - 1 - (n - 1) // stride * stride::stride],
+                        dtype=float)
 
 
 def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
@@ -99,6 +104,34 @@ def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
     # rounding of the stamps, and that direction must be dropped, not fitted.
     coef, *_ = np.linalg.lstsq(A, values, rcond=_WOBBLE_RCOND)
     return coef[0], coef[1]
+
+
+def _position_fit(t: np.ndarray, xy: np.ndarray, omega: float
+                  ) -> tuple[float, float, float] | None:
+    """Filtered position: the trend of the positions ``xy`` (shape ``(m, 2)``) sampled at
+    times ``t``, fitted as in :func:`_wobble_fit`, at the last sample. Returns ``(x, y, se)``
+    with ``se`` the standard error of each coordinate there, from the fit's residuals (0 when
+    there are too few samples to tell), or ``None`` with fewer than two samples."""
+    m = len(t)
+    if m < 2 or t[-1] - t[0] <= 0:
+        return None
+    tt = t - t[-1]
+    cols = [np.ones(m), tt]
+    if m >= _WOBBLE_MIN_SAMPLES:
+        for j in (1, 2):
+            ph = np.exp(1j * j * omega * t)
+            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
+                cols += [ph.real, ph.imag]
+    A = np.column_stack(cols)
+    coef, _, rank, _ = np.linalg.lstsq(A, xy, rcond=_WOBBLE_RCOND)
+    se = 0.0
+    if m > rank + 1:
+        resid = xy - A @ coef
+        var = float((resid ** 2).sum()) / (2 * (m - rank))     # per coordinate
+        # Variance of the intercept (the value at the last sample): var (A^T A)^+_00.
+        se = math.sqrt(max(var * float(np.linalg.pinv(A.T @ A, rcond=_WOBBLE_RCOND)[0, 0]),
+                           0.0))
+    return float(coef[0, 0]), float(coef[0, 1]), se
 
 
 @dataclass(frozen=True)
@@ -145,22 +178,40 @@ class HeadingController:
     #: heading_window_samples).
     HEADING_WINDOW_PERIODS = 2
     HEADING_WINDOW_SAMPLES = 3
-    #: Course window, in closed-loop time constants (clamped to [COURSE_WINDOW_MIN_PERIODS
-    #: forcing periods, COURSE_WINDOW_MAX_S]).
-    COURSE_WINDOW_TAU = 1.0
+    #: Course window (the measured course of the status), in units of 1/k: four lookahead
+    #: times of the guidance, over which it holds the course (clamped to
+    #: [COURSE_WINDOW_MIN_PERIODS forcing periods, COURSE_WINDOW_MAX_S]).
+    COURSE_WINDOW_TAU = 16.0
     COURSE_WINDOW_MIN_PERIODS = 40
     COURSE_WINDOW_MAX_S = 60.0
+    #: At most about twice this many poses are fitted for the course (evenly thinned).
+    COURSE_FIT_ROWS = 200
+    #: Position window: the filtered position is the trend of the positions over this span,
+    #: in units of 1/k (at least POSITION_WINDOW_MIN_SAMPLES poses and the heading window).
+    POSITION_WINDOW_TAU = 0.3
+    POSITION_WINDOW_MIN_SAMPLES = 10
+    #: Line-of-sight guidance (course and goal-point goals): lookahead time and integral time
+    #: in units of 1/k (critical damping of the cross-track loop at a lookahead of 4/k), and
+    #: the heading error (rad) within which the track is laid and the integral runs.
+    LOS_LOOKAHEAD_TAU = 4.0
+    LOS_INTEGRAL_TAU = 16.0
+    LOS_ALIGN_RAD = math.radians(5.0)
+    #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch).
+    LOS_TABLE_POINTS = 91
+    #: ... and on either side only as far as the cross-track speed still grows at this
+    #: fraction of its rate at the track's course (near its maximum a small change of the
+    #: wanted cross-track speed would swing the course, and the heading loop, widely).
+    LOS_MIN_SLOPE = 0.0
+    #: Goal pose: arrived when the filtered distance is within the tolerance less this many
+    #: standard errors of the filtered position (so the true distance is within it).
+    ARRIVAL_SIGMAS = 3.0
     #: Beyond this heading error (rad) a turn keeps its direction (see _heading_error).
     TURN_COMMIT_RAD = math.radians(150.0)
     #: Largest heading change commanded per control period (rad).
     MAX_TURN_PER_PERIOD_RAD = 0.16
-    #: Largest heading trim (rad) the measured course may ask for.
-    COURSE_TRIM_MAX_RAD = math.radians(5.0)
-    #: Largest course offset (rad) for a background flow across the course: up to half the
-    #: speed (asin 0.5). The offset integrates course errors beyond DRIFT_DEADBAND of the
-    #: course tolerance, leaving smaller ones to the heading trim.
+    #: Largest course offset (rad) the guidance's integral may steer: a background flow across
+    #: the course of up to half the speed (asin 0.5), or a bias of the model.
     DRIFT_OFFSET_MAX_RAD = math.asin(0.5)
-    DRIFT_DEADBAND = 0.5
     #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
     #: tacking (see _pose_course).
     NO_GO_RAD = math.radians(5.0)
@@ -202,14 +253,19 @@ class HeadingController:
     def _reset_loop(self):
         self._z = 0.0
         self._turn_sign: int | None = None
-        self._settled_since: float | None = None
-        self._trim = 0.0
+        self._guidance_dt = 0.0
         self._t_prev: float | None = None
         self.arrived = False
         self._solution: SteeringSolution | None = None
         self._solution_key = None
         self._tack: tuple[float, int] | None = None   # goal pose: (degenerate course, side)
-        self._drift_offset = 0.0    # course steered minus course wanted over ground
+        # Line-of-sight guidance: the track (origin x, y, course, the steering solution of
+        # that course, and its _lateral_branch), the integral, the last cross-track error.
+        self._track: tuple | None = None
+        self._offset = 0.0          # integral: cross-track velocity to cancel [m/s]
+        self._cross_track: float | None = None
+        self._heading_err_prev: float | None = None
+        self._position: tuple[float, float, float] | None = None
 
     def set_heading_goal(self, heading_rad: float) -> None:
         """New heading goal; raises ``ValueError`` (goal unchanged) if not finite."""
@@ -303,19 +359,11 @@ class HeadingController:
         buf = self._samples
         if not len(buf):
             return None
-        rows = buf.rows_since(buf.last[0] - span_s)
+        rows = buf.rows_since(buf.last[0] - span_s, self.COURSE_FIT_ROWS)
         if len(rows) < 3 or rows[-1, 0] - rows[0, 0] < 0.8 * span_s:
             return None
         t_mid = 0.5 * (rows[0, 0] + rows[-1, 0])
         return _wobble_fit(rows[:, 0], rows[:, 1:4], self._omega, t_mid)
-
-    def measured_course_bias(self, span_s: float, side: int) -> float | None:
-        """Measured course minus (mean yaw + side * pi/2) over the same window."""
-        fit = self._course_fit(span_s)
-        if fit is None or (fit[1][0] == 0.0 and fit[1][1] == 0.0):
-            return None
-        course = math.atan2(fit[1][1], fit[1][0])
-        return wrap_angle(course - fit[0][2] - side * math.pi / 2)
 
     # ------------------------------------------------------------------ the loop
     def _solve(self, phi: float | None) -> SteeringSolution:
@@ -325,16 +373,85 @@ class HeadingController:
             if key != self._solution_key:
                 self._solution = self.steering.for_heading(value, self.travel_side, phi)
         else:
-            c = value if kind == 'course' else None
-            if kind == 'pose':
-                x, y = self._samples.last[1:3]
-                c = self._pose_course(math.atan2(value[1] - y, value[0] - x), phi)
-            c = wrap_angle(c + self._drift_offset)
+            c = self._guided_course(phi)
             key = ('course', round(c, 6))
             if key != self._solution_key:
                 self._solution = self.steering.for_course(c, phi)
         self._solution_key = key
         return self._solution
+
+    def _guided_course(self, phi: float | None) -> float:
+        """The course to steer for a course or goal-pose goal: line-of-sight guidance along
+        the track once it is laid, else the goal course, or straight at (or tacking to) the
+        goal pose (docs/model.md, sec. 7; docs/noise.md, sec. 6)."""
+        self._cross_track = None
+        px, py, _ = self._position
+        if self.goal_kind == 'course':
+            c_line = self.goal_value
+        else:
+            gx, gy = self.goal_value
+            if self._track is not None:
+                c_line = self._track[2]
+                if ((gx - px) * math.cos(c_line) + (gy - py) * math.sin(c_line)) <= 0.0:
+                    self._track = None          # passed the goal without arriving: aim again
+            if self._track is None:
+                c_line = self._pose_course(math.atan2(gy - py, gx - px), phi)
+                if self._tack is not None:
+                    return c_line
+        if self._track is None:
+            if not self.feedback or phi is None:
+                return c_line
+            line = self.steering.for_course(c_line, phi)
+            # Lay the track once the heading is on it; a course the forcing cannot give
+            # (degenerate) is steered as the nearest one the inversion offers.
+            if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
+                    or abs(wrap_angle(phi - line.heading_rad)) > self.LOS_ALIGN_RAD):
+                return c_line
+            self._track = (px, py, c_line, line, *self._lateral_branch(c_line, phi))
+        ox, oy, c_line, line, rel, lat = self._track
+        k = self._gain(line)
+        if k <= 0:
+            return c_line
+        v = line.speed_m_s
+        delta = v * self.LOS_LOOKAHEAD_TAU / k
+        t_i = self.LOS_INTEGRAL_TAU / k
+        e = -math.sin(c_line) * (px - ox) + math.cos(c_line) * (py - oy)
+        self._cross_track = e
+        # Cross-track velocity wanted of the robot's own motion: line of sight to a point
+        # delta ahead on the track, less the integral (the cross flow and any bias).
+        u = e / delta
+        w = -v * u / math.sqrt(1.0 + u * u) - self._offset
+        dt, he = self._guidance_dt, self._heading_err_prev
+        if dt > 0 and he is not None and abs(he) <= self.LOS_ALIGN_RAD and abs(e) < delta:
+            # Anti-windup: the integral alone asks for no more than the robot can give.
+            lim = v * math.sin(self.DRIFT_OFFSET_MAX_RAD)
+            self._offset = min(max(self._offset + v * e / (delta * t_i) * dt,
+                                   -lim, -lat[-1]), lim, -lat[0])
+        return wrap_angle(c_line + float(np.interp(w, lat, rel)))
+
+    def _lateral_branch(self, c_line: float, phi: float) -> tuple[np.ndarray, np.ndarray]:
+        """The courses (relative to ``c_line``) the guidance may steer and the cross-track
+        speed each gives, ``speed(c) sin(c - c_line)`` from the steering, increasing: within
+        the sector of ``c_line`` (across a degenerate course the heading would jump by half a
+        turn) and on either side only as far as the cross-track speed still grows (beyond,
+        turning further would slow the robot more than it turns the travel)."""
+        step = math.pi / 2 if self.steering.is_rod else math.pi / 4
+        m = self.steering.bounds.margin_rad + 1e-6
+        base = step * math.floor(c_line / step)
+        rel = np.union1d(np.linspace(base + m, base + step - m, self.LOS_TABLE_POINTS)
+                         - c_line, [0.0])
+        lat = np.array([self.steering.for_course(c_line + r, phi).speed_m_s * math.sin(r)
+                        for r in rel])
+        i0 = int(np.searchsorted(rel, 0.0))
+        slope = np.diff(lat) / np.diff(rel)
+        s_min = self.LOS_MIN_SLOPE * slope[min(i0, len(slope) - 1)]
+        hi = i0
+        while hi + 1 < len(rel) and slope[hi] > s_min:
+            hi += 1
+        lo = i0
+        while lo > 0 and slope[lo - 1] > s_min:
+            lo -= 1
+        return rel[lo:hi + 1], lat[lo:hi + 1]
 
     def _pose_course(self, bearing: float, phi: float | None) -> float:
         """The course to steer for a goal pose at ``bearing`` from the robot: straight at
@@ -357,6 +474,27 @@ class HeadingController:
                 abs(wrap_angle(line + sd * 0.5 * step - bearing))))
         self._tack = (line, options[0])
         return wrap_angle(line + options[0] * 0.5 * step)
+
+    def position_window_s(self, sol: SteeringSolution | None) -> float:
+        """Span of the position trend (see POSITION_WINDOW_TAU)."""
+        k = self._gain(sol) if sol is not None else 0.0
+        return self.POSITION_WINDOW_TAU / k if k > 0 else self.period_s
+
+    def filtered_position(self, span_s: float) -> tuple[float, float, float] | None:
+        """``(x, y, se)``: the trend of the positions over the last ``span_s`` (at least
+        POSITION_WINDOW_MIN_SAMPLES and the heading window's poses) at the last pose, and the
+        standard error of each coordinate (see :func:`_position_fit`)."""
+        buf = self._samples
+        if not len(buf):
+            return None
+        rows = buf.rows_since(buf.last[0] - span_s)
+        n = max(self.POSITION_WINDOW_MIN_SAMPLES, self.heading_window_samples())
+        if len(rows) < n:
+            rows = buf.last_rows(n)
+        fit = _position_fit(rows[:, 0], rows[:, 1:3], self._omega)
+        if fit is None:
+            return float(rows[-1, 1]), float(rows[-1, 2]), 0.0
+        return fit
 
     def course_window_s(self, sol: SteeringSolution) -> float:
         k = self._gain(sol)
@@ -389,37 +527,48 @@ class HeadingController:
         if dt > 0:
             self._dt_measured += (dt - self._dt_measured) * 0.1
         status['heading_rad'] = wrap_angle(phi)
+        if self.goal_kind in ('course', 'pose'):
+            ref = self._track[3] if self._track is not None else self._solution
+            self._position = self.filtered_position(self.position_window_s(ref))
+            status['position_se_m'] = self._position[2]
         if self.goal_kind == 'pose':
-            x, y = self._samples.last[1:3]
+            x, y, se = self._position
             dist = math.hypot(self.goal_value[0] - x, self.goal_value[1] - y)
             status['distance_to_goal_m'] = dist
             status['tacking'] = False
-            if self.arrived or dist <= self.goal_tol:
+            # The filtered position is uncertain by se per coordinate: arrive only when the
+            # true distance is within the tolerance with that margin (the margin at most half
+            # the tolerance, for a tracker too noisy to tell).
+            if self.arrived or dist <= max(self.goal_tol - self.ARRIVAL_SIGMAS * se,
+                                           0.5 * self.goal_tol):
                 return self._arrival(status)
+        self._guidance_dt = dt
         sol = self._solve(phi)
         status.update(sol.as_dict())
         if self.goal_kind == 'pose':
             status['tacking'] = self._tack is not None
+        if self.goal_kind in ('course', 'pose'):
+            status.update({'cross_track_error_m': self._cross_track,
+                           'cross_flow_m_s': self._offset,
+                           'track_course_rad': None if self._track is None
+                           else self._track[2]})
         if sol.speed_m_s == 0.0 and sol.forcing[0] == 0.0 and sol.forcing[1] == 0.0:
             self.last_forcing = sol.forcing
             return ControlOutput(sol.forcing, status)
-        target = wrap_angle(sol.heading_rad + self._trim)
+        target = sol.heading_rad
         e = self._heading_error(phi, target)
+        self._heading_err_prev = e
         course_span = self.course_window_s(sol)
         meas = self.measured_course(course_span)
         if self.feedback:
             forcing = self._feedback_forcing(sol, phi, e, rate_measured, dt)
-            self._update_trim(sol, e, t_s, dt, meas, course_span)
         else:
             forcing = sol.forcing
         forcing = self.steering.safe(forcing)
         self.last_forcing = forcing
         course_goal = self._ground_course_goal(sol)
-        if self.feedback:
-            self._update_drift(meas, course_goal, t_s, dt, course_span)
         status.update({
             'forcing': list(forcing), 'phi0': target, 'heading_error_rad': e,
-            'heading_trim_rad': self._trim,
             'course_measured_rad': None if meas is None else meas[0],
             'speed_measured_m_s': None if meas is None else meas[1],
             'course_error_rad': None if meas is None or course_goal is None
@@ -431,28 +580,13 @@ class HeadingController:
         return ControlOutput(forcing, status)
 
     def _ground_course_goal(self, sol: SteeringSolution) -> float | None:
-        """The course wanted over ground: the goal, a goal pose's (tacking) course, or the
-        heading goal's course."""
+        """The course wanted over ground: the goal, a goal pose's track (or, before it is
+        laid, the course steered for it), or the heading goal's course."""
         if self.goal_kind == 'course':
             return self.goal_value
         if self.goal_kind == 'pose':
-            return wrap_angle(sol.goal_rad - self._drift_offset)
+            return self._track[2] if self._track is not None else sol.goal_rad
         return sol.course_rad
-
-    def _update_drift(self, meas, course_goal, t_s: float, dt: float, span: float) -> None:
-        """Course and pose goals: steer off the wanted course by the angle a background flow
-        turns the travel over ground (docs/noise.md section 6), integrating the measured course
-        error from settled windows."""
-        if (self.goal_kind not in ('course', 'pose') or meas is None or dt <= 0
-                or course_goal is None or not math.isfinite(course_goal)
-                or self._settled_since is None or t_s - self._settled_since < span):
-            return
-        error = wrap_angle(meas[0] - course_goal)
-        if abs(error) <= self.DRIFT_DEADBAND * self.course_tol:
-            return
-        self._drift_offset -= error * min(1.0, dt / span)
-        lim = self.DRIFT_OFFSET_MAX_RAD
-        self._drift_offset = min(max(self._drift_offset, -lim), lim)
 
     def _arrival(self, status: dict[str, Any]) -> ControlOutput:
         """At the goal pose: zero forcing (or the last one held) from now on."""
@@ -493,25 +627,6 @@ class HeadingController:
         rate = min(max(rate, -rate_max), rate_max)
         forcing, _ = self.steering.rate_forcing(sol, phi, rate)
         return forcing
-
-    def _update_trim(self, sol: SteeringSolution, e: float, t_s: float, dt: float,
-                     meas: tuple[float, float] | None, course_span: float) -> None:
-        """Course goals: trim the heading target by the measured angle between the direction
-        of travel and the mean axis, from settled windows only (docs/model.md, sec. 7)."""
-        if abs(e) <= self.heading_tol:
-            if self._settled_since is None:
-                self._settled_since = t_s
-        else:
-            self._settled_since = None
-        if (self.goal_kind in ('course', 'pose') and dt > 0 and sol.travel_side
-                and meas is not None and self._settled_since is not None
-                and t_s - self._settled_since >= course_span
-                and 0.5 * sol.speed_m_s <= meas[1] <= 2.0 * sol.speed_m_s):
-            bias = self.measured_course_bias(course_span, sol.travel_side)
-            if bias is not None and abs(bias) < self.COURSE_TRIM_MAX_RAD:
-                self._trim += (-bias - self._trim) * min(1.0, dt / course_span)
-                self._trim = min(max(self._trim, -self.COURSE_TRIM_MAX_RAD),
-                                 self.COURSE_TRIM_MAX_RAD)
 
     def _heading_error(self, phi: float, target: float) -> float:
         """``phi - target`` wrapped, except near half a turn: there the turn keeps the

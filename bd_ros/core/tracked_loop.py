@@ -9,9 +9,11 @@ Used by tests and benchmarks of the controller under noise.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
-from .controller import HeadingController
+from .controller import ControlOutput, HeadingController
 from .simulator import Simulator
 from .tracker import PoseTracker
 
@@ -19,9 +21,11 @@ __all__ = ['run_tracked_loop']
 
 
 def run_tracked_loop(controller: HeadingController, sim: Simulator, tracker: PoseTracker,
-                     duration_s: float, control_every: int = 3) -> np.ndarray:
+                     duration_s: float, control_every: int = 3,
+                     on_update: Callable[[float, ControlOutput], None] | None = None
+                     ) -> np.ndarray:
     """Run the loop for ``duration_s``; return the true path, rows ``(t_s, x_m, y_m,
-    heading_rad)`` at every frame."""
+    heading_rad)`` at every frame. ``on_update(t_s, output)`` sees each control update."""
     s = tracker.settings
     frame_s = 1.0 / s.rate_hz
     pending: list = []
@@ -38,6 +42,8 @@ def run_tracked_loop(controller: HeadingController, sim: Simulator, tracker: Pos
             controller.add_pose(tc, *pose)
         if k % control_every == 0:
             out = controller.update(t)
+            if on_update is not None:
+                on_update(t, out)
             if out.forcing is not None:
                 sim.set_forcing(*out.forcing)
         path.append((t, *sim.pose))
