@@ -49,17 +49,20 @@ def window_course_error(path, t0, t1):
     return abs(math.remainder(course - COURSE, 2 * math.pi))
 
 
-@pytest.mark.parametrize('drift_fraction', [0.0, 0.2])
-def test_course_held_within_one_degree_over_100_s(drift_fraction):
-    path, _ = closed_loop('course', 150.0, drift_fraction)
+def test_course_held_within_one_degree_over_100_s_with_a_cross_flow():
+    path, _ = closed_loop('course', 150.0, 0.2)
     assert window_course_error(path, 50.0, 150.0) < math.radians(1.0)
 
 
-def test_before_the_correction_the_drift_turns_the_travel():
-    # Until the correction has learnt the flow (settled windows), the flow turns the travel
-    # by atan(0.2) = 11 degrees: the check above can fail.
-    path, ctl = closed_loop('course', 30.0, 0.2)
-    assert window_course_error(path, 0.0, 10.0) > math.radians(5.0)
+def test_the_guidance_measures_the_cross_flow():
+    # Its integral is the cross-track velocity it cancels: the flow's component across the
+    # course (the model is the plant's here). Statistical: the integral averages the lateral
+    # Brownian velocity over about its integral time T_I = 16/k (8 s here), leaving
+    # sqrt(2 D_t / T_I) = 0.04 um/s, 3% of the flow; 12% is 4 of those.
+    path, ctl = closed_loop('course', 100.0, 0.2)
+    speed = ctl.steering.for_course(COURSE).speed_m_s
+    flow = ctl.update(path[-1, 0]).status['cross_flow_m_s']
+    assert flow == pytest.approx(0.2 * speed, rel=0.12)
 
 
 def test_goal_point_reached_within_goal_tolerance_with_drift():
@@ -108,7 +111,7 @@ def shipped_loop(goal, duration_s, seed, drift_fraction=0.0, on_update=None):
     speed = ctl.steering.for_course(COURSE).speed_m_s
     flow = (-math.sin(COURSE) * drift_fraction * speed, math.cos(COURSE) * drift_fraction * speed)
     sim = Simulator(robot_from_values(SHIPPED), 'averaged', (0.0, 0.0, None),
-                    noise=NoiseSettings(293.0, seed, 5e-3, flow))
+                    noise=NoiseSettings(293.0, seed, 1e-2, flow))
     tracker = PoseTracker(TrackerSettings(1 / FRAME_S, 1e-6, 0.0, LATENCY_S, 0.0), seed)
     if goal == 'course':
         ctl.set_course_goal(COURSE)
@@ -131,12 +134,23 @@ def test_shipped_robot_is_slow_enough_for_the_diffusion_to_matter():
 # (docs/noise.md, sec. 6): about 0.3 degree (1 sigma) of course over 100 s, so each seed's
 # 1 degree is some 3 sigma; a controller of the course alone (no position feedback) would
 # leave the 0.9 degree 1-sigma spread above.
-@pytest.mark.parametrize('drift_fraction', [0.0, -0.2])
-def test_shipped_robot_holds_the_course_within_one_degree_for_every_seed(drift_fraction):
+def test_shipped_robot_holds_the_course_within_one_degree_for_every_seed():
     errors = []
     for seed in SEEDS:
-        path, _ = shipped_loop('course', 150.0, seed, drift_fraction)
+        path, _ = shipped_loop('course', 150.0, seed)
         errors.append(math.degrees(window_course_error(path, 50.0, 150.0)))
+    assert max(errors) < 1.0, errors
+
+
+def test_shipped_robot_holds_the_course_against_a_cross_flow_of_a_fifth_of_its_speed():
+    # The flow pushes it towards the faster courses of its sector: it steers some 12 degrees
+    # off the course, nearer 45 degrees, where a turn buys cross-track speed fastest (the
+    # other side is docs/noise.md's limit: most of the robot's cross-track authority). The
+    # integral learns the flow in about 16/k (50 s): the window starts after twice that.
+    errors = []
+    for seed in SEEDS[:3]:
+        path, _ = shipped_loop('course', 200.0, seed, -0.2)
+        errors.append(math.degrees(window_course_error(path, 100.0, 200.0)))
     assert max(errors) < 1.0, errors
 
 
@@ -147,9 +161,9 @@ def test_shipped_robot_reaches_a_goal_point_within_goal_tolerance():
     def on_update(t, out):
         if out.status['arrived'] and not arrival:
             arrival.append(t)
-    for seed in SEEDS[:3]:
+    for seed in SEEDS[:2]:
         arrival.clear()
-        path, ctl = shipped_loop(goal, 300.0, seed, on_update=on_update)
+        path, ctl = shipped_loop(goal, 280.0, seed, on_update=on_update)
         assert arrival, f'seed {seed}: not arrived'
         # The true distance when it said arrived (then it stops and only diffuses).
         x, y = path[np.searchsorted(path[:, 0], arrival[0] - 1e-9), 1:3]

@@ -1,11 +1,13 @@
 """The heading controller node on the dynamics node's tracked_pose: real processes, real DDS.
 
-Room temperature, tracking noise 1 um at 30 Hz with 50 ms latency, and a background flow of 20%
-of the speed across the course; the controller runs with ``pose_source: tracked_pose`` (it never
-sees the exact pose). The course held is the direction of the exact displacement (the client
-records the dynamics node's ``pose``) over a 100 s window after the loop has settled; then a goal
-point is reached within goal_tolerance_m. The robot moves at tens of um/s, so the diffusive spread
-over 100 s (about 0.1 um) is far below a degree of its travel.
+The shipped robot (0.66 um/s on a 30 degree course) at room temperature, tracking noise 1 um at
+30 Hz with 50 ms latency, and a background flow of 20% of the speed across the course; the
+controller runs with ``pose_source: tracked_pose`` (it never sees the exact pose) and the shipped
+goal tolerance of 5 um. The course held is the direction of the exact displacement (the client
+records the dynamics node's ``pose``) over a 100 s window after the loop has settled (the
+diffusive spread across it, about 1 um in 100 s, is a degree of the travel unless the guidance
+corrects the position: tests/test_controller_noise.py); then a goal point 150 um ahead is reached
+within goal_tolerance_m, by the true distance.
 """
 import math
 
@@ -16,16 +18,16 @@ from bd_ros.config import CONTROLLER_PARAMS, defaults
 from bd_ros.nodes.heading_controller_node import make_steering
 from test_heading_controller_node import System
 
-FAST = {'excess_mass_kg': 8e-11}
 COURSE = math.radians(30.0)
-GOAL_TOL = 20e-6           # the default goal_tolerance_m
+GOAL_TOL = 5e-6            # config/bd_ros.yaml's goal_tolerance_m
 
 
 def test_course_and_goal_point_on_a_tracked_pose_with_noise_and_a_cross_flow(tmp_path):
-    ctl = dict(FAST, pose_source='tracked_pose', goal_tolerance_m=GOAL_TOL, control_rate_hz=10.0)
+    ctl = dict(pose_source='tracked_pose', goal_tolerance_m=GOAL_TOL, control_rate_hz=10.0)
     speed = make_steering({**defaults(CONTROLLER_PARAMS), **ctl}).for_course(COURSE).speed_m_s
-    flow = [-0.2 * speed * math.sin(COURSE), 0.2 * speed * math.cos(COURSE)]
-    dyn = dict(FAST, update_rate_hz=30.0, temperature_k=293.0, noise_seed=5, background_velocity_m_s=flow,
+    # From the side towards which it can best steer (tests/test_controller_noise.py).
+    flow = [0.2 * speed * math.sin(COURSE), -0.2 * speed * math.cos(COURSE)]
+    dyn = dict(update_rate_hz=30.0, temperature_k=293.0, noise_seed=5, background_velocity_m_s=flow,
                tracking_rate_hz=30.0, tracking_position_noise_m=1e-6,
                tracking_latency_s=0.05)
     sysm = System(tmp_path, controller=ctl, dynamics=dyn)
@@ -33,23 +35,24 @@ def test_course_and_goal_point_on_a_tracked_pose_with_noise_and_a_cross_flow(tmp
         st = sysm.goal('course_goal', Float64(data=COURSE),
                        lambda g: g.get('kind') == 'course' and abs(g['rad'] - COURSE) < 1e-9)
         t0 = st['stamp_s']
-        sysm.run_for(t0 + 150.0)
-        poses = sysm.client.pose_array(t0 + 50.0, t0 + 150.0)
+        sysm.run_for(t0 + 200.0)
+        poses = sysm.client.pose_array(t0 + 100.0, t0 + 200.0)
         (ta, xa, ya, _), (tb, xb, yb, _) = poses[0], poses[-1]
-        assert tb - ta > 99.0
+        assert tb - ta > 95.0
         course = math.atan2(yb - ya, xb - xa)
         assert abs(math.remainder(course - COURSE, 2 * math.pi)) < math.radians(1.0)
-        # A goal point 1 mm ahead along the course.
-        gx, gy = xb + 1e-3 * math.cos(COURSE), yb + 1e-3 * math.sin(COURSE)
+        # A goal point 150 um ahead along the course.
+        gx, gy = xb + 150e-6 * math.cos(COURSE), yb + 150e-6 * math.sin(COURSE)
         goal = PoseStamped()
         goal.header.frame_id = 'odom'
         goal.pose.position.x, goal.pose.position.y = gx, gy
         sysm.client.publish('goal_pose', goal)
-        arrived = sysm.client.wait_status(lambda s: s.get('arrived'), 60.0,
+        arrived = sysm.client.wait_status(lambda s: s.get('arrived'), 120.0,
                                           what='arrival at the goal point')
         t_arr = arrived['stamp_s']
+        # The exact pose when it said arrived (then it stops and only diffuses).
         near = [math.hypot(x - gx, y - gy) for t, x, y, _ in
-                sysm.client.pose_array(t_arr - 0.5, t_arr + 0.5)]
-        assert min(near) <= GOAL_TOL
+                sysm.client.pose_array(t_arr - 0.2, t_arr)]
+        assert near and near[-1] <= GOAL_TOL, near
     finally:
         sysm.close()

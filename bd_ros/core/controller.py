@@ -194,7 +194,7 @@ class HeadingController:
     #: in units of 1/k (critical damping of the cross-track loop at a lookahead of 4/k), and
     #: the heading error (rad) within which the track is laid and the integral runs.
     LOS_LOOKAHEAD_TAU = 4.0
-    LOS_INTEGRAL_TAU = 16.0
+    LOS_OBSERVER_TAU = 4.0
     LOS_ALIGN_RAD = math.radians(5.0)
     #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch).
     LOS_TABLE_POINTS = 91
@@ -262,7 +262,8 @@ class HeadingController:
         # Line-of-sight guidance: the track (origin x, y, course, the steering solution of
         # that course, and its _lateral_branch), the integral, the last cross-track error.
         self._track: tuple | None = None
-        self._offset = 0.0          # integral: cross-track velocity to cancel [m/s]
+        self._offset = 0.0          # cross-flow estimate: cross-track velocity to cancel [m/s]
+        self._e_hat = 0.0           # the observer's cross-track error [m]
         self._cross_track: float | None = None
         self._heading_err_prev: float | None = None
         self._position: tuple[float, float, float] | None = None
@@ -408,25 +409,34 @@ class HeadingController:
                     or abs(wrap_angle(phi - line.heading_rad)) > self.LOS_ALIGN_RAD):
                 return c_line
             self._track = (px, py, c_line, line, *self._lateral_branch(c_line, phi))
+            self._e_hat = 0.0
         ox, oy, c_line, line, rel, lat = self._track
         k = self._gain(line)
         if k <= 0:
             return c_line
         v = line.speed_m_s
         delta = v * self.LOS_LOOKAHEAD_TAU / k
-        t_i = self.LOS_INTEGRAL_TAU / k
         e = -math.sin(c_line) * (px - ox) + math.cos(c_line) * (py - oy)
         self._cross_track = e
+        # Cross-flow observer: the cross-track error predicted from the robot's own travel
+        # (the measured heading, the commanded state's speed) plus the flow estimate, both
+        # corrected by the measured error (double pole at the rate 1/LOS_OBSERVER_TAU k).
+        # The estimate is everything the model does not predict: a background flow across
+        # the track and any bias of the model; saturation does not wind it up.
+        prev, dt = self._solution, self._guidance_dt
+        if dt > 0 and prev is not None and prev.speed_m_s > 0 and phi is not None:
+            own = prev.speed_m_s * math.sin(phi + prev.course_rad - prev.heading_rad - c_line)
+            w_o = k / self.LOS_OBSERVER_TAU
+            r = e - self._e_hat
+            self._e_hat += (own + self._offset + 2.0 * w_o * r) * dt
+            he = self._heading_err_prev
+            if he is not None and abs(he) <= self.LOS_ALIGN_RAD:
+                lim = v * math.sin(self.DRIFT_OFFSET_MAX_RAD)
+                self._offset = min(max(self._offset + w_o * w_o * r * dt, -lim), lim)
         # Cross-track velocity wanted of the robot's own motion: line of sight to a point
-        # delta ahead on the track, less the integral (the cross flow and any bias).
-        u = e / delta
+        # delta ahead on the track, less the flow estimate.
+        u = self._e_hat / delta
         w = -v * u / math.sqrt(1.0 + u * u) - self._offset
-        dt, he = self._guidance_dt, self._heading_err_prev
-        if dt > 0 and he is not None and abs(he) <= self.LOS_ALIGN_RAD and abs(e) < delta:
-            # Anti-windup: the integral alone asks for no more than the robot can give.
-            lim = v * math.sin(self.DRIFT_OFFSET_MAX_RAD)
-            self._offset = min(max(self._offset + v * e / (delta * t_i) * dt,
-                                   -lim, -lat[-1]), lim, -lat[0])
         return wrap_angle(c_line + float(np.interp(w, lat, rel)))
 
     def _lateral_branch(self, c_line: float, phi: float) -> tuple[np.ndarray, np.ndarray]:
