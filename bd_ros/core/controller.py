@@ -264,6 +264,8 @@ class HeadingController:
         self._track: tuple | None = None
         self._offset = 0.0          # cross-flow estimate: cross-track velocity to cancel [m/s]
         self._e_hat = 0.0           # the observer's cross-track error [m]
+        self._flow = (0.0, 0.0)     # flow estimate of a previous track of the goal [m/s]
+        self._rate_prev: float | None = None
         self._cross_track: float | None = None
         self._heading_err_prev: float | None = None
         self._position: tuple[float, float, float] | None = None
@@ -394,7 +396,10 @@ class HeadingController:
             if self._track is not None:
                 c_line = self._track[2]
                 if ((gx - px) * math.cos(c_line) + (gy - py) * math.sin(c_line)) <= 0.0:
-                    self._track = None          # passed the goal without arriving: aim again
+                    # Passed the goal without arriving: aim again (keeping the flow).
+                    self._flow = (-math.sin(c_line) * self._offset,
+                                  math.cos(c_line) * self._offset)
+                    self._track = None
             if self._track is None:
                 c_line = self._pose_course(math.atan2(gy - py, gx - px), phi)
                 if self._tack is not None:
@@ -403,13 +408,20 @@ class HeadingController:
             if not self.feedback or phi is None:
                 return c_line
             line = self.steering.for_course(c_line, phi)
-            # Lay the track once the heading is on it; a course the forcing cannot give
-            # (degenerate) is steered as the nearest one the inversion offers.
-            if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
-                    or abs(wrap_angle(phi - line.heading_rad)) > self.LOS_ALIGN_RAD):
+            if not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0:
+                # A course the forcing cannot give (degenerate) is steered as the nearest one
+                # the inversion offers.
                 return c_line
+            flow = -math.sin(c_line) * self._flow[0] + math.cos(c_line) * self._flow[1]
+            rate = self._rate_prev
+            # Lay the track once the heading is on it and no longer turning fast.
+            if (abs(wrap_angle(phi - line.heading_rad)) > self.LOS_ALIGN_RAD
+                    or rate is None or abs(rate) > self._gain(line) * self.LOS_ALIGN_RAD):
+                # Meanwhile steer off the line's course against the flow known so far.
+                return wrap_angle(c_line - math.asin(min(max(flow / line.speed_m_s, -0.5),
+                                                         0.5)))
             self._track = (px, py, c_line, line, *self._lateral_branch(c_line, phi))
-            self._e_hat = 0.0
+            self._e_hat, self._offset = 0.0, flow
         ox, oy, c_line, line, rel, lat = self._track
         k = self._gain(line)
         if k <= 0:
@@ -552,7 +564,7 @@ class HeadingController:
             if self.arrived or dist <= max(self.goal_tol - self.ARRIVAL_SIGMAS * se,
                                            0.5 * self.goal_tol):
                 return self._arrival(status)
-        self._guidance_dt = dt
+        self._guidance_dt, self._rate_prev = dt, rate_measured
         sol = self._solve(phi)
         status.update(sol.as_dict())
         if self.goal_kind == 'pose':
