@@ -5,10 +5,13 @@
    cell of 1 and 100 robots) and of the full model (1 robot), with the noise off and on
    (293 K, 1 ms noise grid), measured alternately in the same run; the ratio on/off is the
    figure.
-2. The heading controller closed on a tracked pose (core.tracked_loop; a robot at tens of
-   um/s, room temperature unless said): the course error of the displacement over a 100 s
-   window after 50 s of settling, and the time to reach a goal point 1 mm away, against the
-   tracker's position noise and frame rate (50 ms latency).
+2. The heading controller closed on a tracked pose (core.tracked_loop; room temperature
+   unless said), for the shipped robot (config/bd_ros.yaml's heading_controller_node
+   section, 0.66 um/s) and one ten times heavier (6.5 um/s): the course error of the true
+   displacement over a 100 s window after 50 s of settling (100 s with a cross flow), and
+   the time to reach a goal point (150 um away for the shipped robot, 1 mm for the heavy
+   one) with the true distance when it said arrived, against the tracker's position noise
+   and frame rate (50 ms latency), for a few seeds.
 
 Usage: ``python bench/bench_noise.py [--quick] [--json]``
 """
@@ -24,7 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from bd_ros.config import CONTROLLER_PARAMS, validate_values  # noqa: E402
+from bd_ros.config import (CONTROLLER_PARAMS, load_params_file,  # noqa: E402
+                           robot_from_values, validate_values)
 from bd_ros.core.cell import Cell, CellRobot  # noqa: E402
 from bd_ros.core.noise import NoiseSettings  # noqa: E402
 from bd_ros.core.params import RobotParams  # noqa: E402
@@ -37,6 +41,10 @@ TICK_S = 0.02
 FORCING = (200.0, 80.0, None)
 NOISE = NoiseSettings(293.0, 0, 1e-3)
 FAST = dict(excess_mass_kg=8e-11)
+SHIPPED = load_params_file(str(REPO / 'config' / 'bd_ros.yaml'), 'heading_controller_node')
+ROBOTS = {'shipped': (SHIPPED, 150e-6),
+          'heavy': (validate_values(CONTROLLER_PARAMS, dict(FAST, goal_tolerance_m=5e-6)),
+                    1e-3)}
 
 
 def _time_ticks(make, ticks: int) -> float:
@@ -69,33 +77,42 @@ def cost(repeat: int, ticks: int) -> list[dict]:
     return rows
 
 
-def controller(position_noise_m: float, rate_hz: float, temperature_k: float = 293.0,
-               drift_fraction: float = 0.0) -> dict:
+def controller(robot: str, position_noise_m: float, rate_hz: float, seed: int,
+               temperature_k: float = 293.0, drift_fraction: float = 0.0) -> dict:
+    values, goal_m = ROBOTS[robot]
     course = math.radians(30.0)
-    out = {'position_noise_m': position_noise_m, 'tracking_rate_hz': rate_hz,
-           'temperature_k': temperature_k, 'drift_fraction': drift_fraction}
+    out = {'robot': robot, 'position_noise_m': position_noise_m, 'tracking_rate_hz': rate_hz,
+           'temperature_k': temperature_k, 'drift_fraction': drift_fraction, 'seed': seed}
+    settle = 100.0 if drift_fraction else 50.0
     for goal in ('course', 'pose'):
-        ctl = make_controller(validate_values(CONTROLLER_PARAMS, dict(FAST,
-                                                                      goal_tolerance_m=5e-6)))
+        ctl = make_controller(values)
         speed = ctl.steering.for_course(course).speed_m_s
         flow = (-math.sin(course) * drift_fraction * speed,
                 math.cos(course) * drift_fraction * speed)
-        sim = Simulator(RobotParams(**FAST), 'averaged', (0.0, 0.0, None),
-                        noise=NoiseSettings(temperature_k, 1, 5e-3, flow))
-        tracker = PoseTracker(TrackerSettings(rate_hz, position_noise_m, 0.0, 0.05, 0.0), 1)
+        sim = Simulator(robot_from_values(values), 'averaged', (0.0, 0.0, None),
+                        noise=NoiseSettings(temperature_k, seed, 1e-2, flow))
+        tracker = PoseTracker(TrackerSettings(rate_hz, position_noise_m, 0.0, 0.05, 0.0), seed)
+        every = max(1, round(rate_hz / 10))
         if goal == 'course':
             ctl.set_course_goal(course)
-            path = run_tracked_loop(ctl, sim, tracker, 150.0, max(1, round(rate_hz / 10)))
-            a, b = path[path[:, 0].searchsorted(50.0)], path[-1]
+            path = run_tracked_loop(ctl, sim, tracker, settle + 100.0, every)
+            a, b = path[path[:, 0].searchsorted(settle)], path[-1]
             c = math.atan2(b[2] - a[2], b[1] - a[1])
-            out['course_error_deg'] = abs(math.degrees(math.remainder(c - course, 2 * math.pi)))
+            out['course_error_deg'] = math.degrees(math.remainder(c - course, 2 * math.pi))
         else:
-            gx, gy = 1e-3 * math.cos(course), 1e-3 * math.sin(course)
+            gx, gy = goal_m * math.cos(course), goal_m * math.sin(course)
             ctl.set_goal_pose(gx, gy)
-            path = run_tracked_loop(ctl, sim, tracker, 120.0, max(1, round(rate_hz / 10)))
-            d = ((path[:, 1] - gx) ** 2 + (path[:, 2] - gy) ** 2) ** 0.5
-            hit = (d <= 5e-6).nonzero()[0]
-            out['time_to_goal_s'] = float(path[hit[0], 0]) if hit.size else math.inf
+            arrival: list[float] = []
+            path = run_tracked_loop(
+                ctl, sim, tracker, 1.6 * goal_m / speed + 40.0, every,
+                on_update=lambda t, o: arrival.append(t)
+                if o.status['arrived'] and not arrival else None)
+            if arrival:
+                i = path[:, 0].searchsorted(arrival[0] - 1e-9)
+                out['time_to_goal_s'] = arrival[0]
+                out['distance_at_arrival_m'] = math.hypot(path[i, 1] - gx, path[i, 2] - gy)
+            else:
+                out['time_to_goal_s'] = out['distance_at_arrival_m'] = math.inf
     return out
 
 
@@ -105,10 +122,14 @@ def main(argv=None) -> int:
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
     rows = cost(repeat=2 if args.quick else 3, ticks=100 if args.quick else 500)
-    settings = [(1e-6, 30.0), (1e-6, 10.0), (5e-6, 30.0)] if args.quick else [
-        (0.0, 30.0), (1e-6, 30.0), (1e-6, 10.0), (1e-6, 100.0), (5e-6, 30.0), (2e-5, 30.0)]
-    loops = [controller(s, r) for s, r in settings]
-    loops.append(controller(1e-6, 30.0, drift_fraction=0.2))
+    settings = [(1e-6, 30.0, 0.0), (1e-6, 30.0, -0.2)] if args.quick else [
+        (0.0, 30.0, 0.0), (1e-6, 30.0, 0.0), (1e-6, 10.0, 0.0), (1e-6, 100.0, 0.0),
+        (5e-6, 30.0, 0.0), (1e-6, 30.0, 0.2), (1e-6, 30.0, -0.2)]
+    seeds = (1, 2) if args.quick else (1, 2, 3)
+    loops = [controller('shipped', s, r, seed, drift_fraction=f)
+             for s, r, f in settings for seed in seeds]
+    loops += [controller('heavy', 1e-6, 30.0, seed, drift_fraction=f)
+              for f in (0.0, 0.2) for seed in seeds[:1]]
     if args.json:
         print(json.dumps({'cost': rows, 'controller': loops}, indent=2))
         return 0
@@ -117,13 +138,14 @@ def main(argv=None) -> int:
     for r in rows:
         print(f'  {r["case"]:<24}{r["off_us_per_robot_tick"]:>10.1f}'
               f'{r["on_us_per_robot_tick"]:>10.1f}{r["ratio"]:>9.2f}')
-    print('\nheading controller on a tracked pose (course 30 deg, 50 ms latency)')
-    print(f'  {"noise um":>9}{"rate Hz":>9}{"drift":>7}{"course err deg":>16}'
-          f'{"to goal s":>11}')
+    print('\nheading controller on a tracked pose (course 30 deg, 50 ms latency, 293 K)')
+    print(f'  {"robot":<9}{"noise um":>9}{"rate Hz":>9}{"flow":>7}{"seed":>6}'
+          f'{"course err deg":>16}{"to goal s":>11}{"at arrival um":>15}')
     for c in loops:
-        print(f'  {c["position_noise_m"] * 1e6:>9.3g}{c["tracking_rate_hz"]:>9.3g}'
-              f'{c["drift_fraction"]:>7.2f}{c["course_error_deg"]:>16.3f}'
-              f'{c["time_to_goal_s"]:>11.1f}')
+        print(f'  {c["robot"]:<9}{c["position_noise_m"] * 1e6:>9.3g}'
+              f'{c["tracking_rate_hz"]:>9.3g}{c["drift_fraction"]:>7.2f}{c["seed"]:>6}'
+              f'{c["course_error_deg"]:>16.3f}{c["time_to_goal_s"]:>11.1f}'
+              f'{c["distance_at_arrival_m"] * 1e6:>15.2f}')
     return 0
 
 

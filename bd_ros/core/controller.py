@@ -147,8 +147,10 @@ class HeadingController:
 
     Each :meth:`update` returns the forcing for the current goal: the rate command
     ``dphi/dt = -k (e + z / T_i)`` on the heading error ``e`` and its integral ``z``, realised
-    with :meth:`Steering.rate_forcing`, with the heading and course measured by trend fits over
-    recent poses (docs/model.md, sec. 7). Poses come in through :meth:`add_pose`, goals through
+    with :meth:`Steering.rate_forcing`, with the heading and position measured by trend fits
+    over recent poses (docs/model.md, sec. 7). Course and goal-point goals steer the heading
+    by line-of-sight guidance on the filtered position, with an observer of the cross flow
+    (docs/noise.md, sec. 6). Poses come in through :meth:`add_pose`, goals through
     the ``set_*`` methods (a new goal restarts the loop).
 
     Parameters
@@ -190,17 +192,18 @@ class HeadingController:
     #: in units of 1/k (at least POSITION_WINDOW_MIN_SAMPLES poses and the heading window).
     POSITION_WINDOW_TAU = 0.3
     POSITION_WINDOW_MIN_SAMPLES = 10
-    #: Line-of-sight guidance (course and goal-point goals): lookahead time and integral time
-    #: in units of 1/k (critical damping of the cross-track loop at a lookahead of 4/k), and
-    #: the heading error (rad) within which the track is laid and the integral runs.
+    #: Line-of-sight guidance (course and goal-point goals; docs/noise.md, sec. 6): lookahead
+    #: time and the cross-flow observer's time constant in units of 1/k (the cross-track loop
+    #: is critically damped at a lookahead of 4/k), and the heading error (rad) within which
+    #: the track is laid and the flow estimated.
     LOS_LOOKAHEAD_TAU = 4.0
     LOS_OBSERVER_TAU = 4.0
     LOS_ALIGN_RAD = math.radians(5.0)
-    #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch).
+    #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
+    #: on either side of the track's course the table ends where the cross-track speed grows
+    #: at less than this fraction of its rate at the track's course (0: where it stops
+    #: growing).
     LOS_TABLE_POINTS = 91
-    #: ... and on either side only as far as the cross-track speed still grows at this
-    #: fraction of its rate at the track's course (near its maximum a small change of the
-    #: wanted cross-track speed would swing the course, and the heading loop, widely).
     LOS_MIN_SLOPE = 0.0
     #: Goal pose: arrived when the filtered distance is within the tolerance less this many
     #: standard errors of the filtered position (so the true distance is within it).
@@ -209,8 +212,8 @@ class HeadingController:
     TURN_COMMIT_RAD = math.radians(150.0)
     #: Largest heading change commanded per control period (rad).
     MAX_TURN_PER_PERIOD_RAD = 0.16
-    #: Largest course offset (rad) the guidance's integral may steer: a background flow across
-    #: the course of up to half the speed (asin 0.5), or a bias of the model.
+    #: Largest cross flow the guidance's estimate may take, as the course offset (rad) that
+    #: cancels it: up to half the speed (asin 0.5), a background flow or a bias of the model.
     DRIFT_OFFSET_MAX_RAD = math.asin(0.5)
     #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
     #: tacking (see _pose_course).

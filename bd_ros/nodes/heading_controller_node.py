@@ -22,8 +22,12 @@ node's, so a namespace steers one robot of several:
 The status JSON holds ``mode`` (idle, heading, course, pose, arrived), ``goal``, the chosen
 straight-line state (``phi0``, ``Phi``, ``course_rad``, ``predicted_speed_m_s``,
 ``time_constant_s``, ``travel_side``), the measured ``heading_rad``, ``heading_error_rad``,
-``course_measured_rad``, ``course_error_rad``, ``distance_to_goal_m``, ``tacking`` (a goal pose
-along a course the forcing cannot give, reached round it), ``feasible`` with ``reason``,
+``course_measured_rad``, ``course_error_rad`` (over a window of some 16 heading-loop time
+constants), ``distance_to_goal_m`` (from the filtered position), ``tacking`` (a goal pose
+along a course the forcing cannot give, reached round it), for course and goal-pose goals the
+guidance's ``cross_track_error_m``, ``cross_flow_m_s`` (its estimate of the flow across the
+track), ``track_course_rad`` and ``position_se_m`` (the filtered position's standard error;
+docs/noise.md, sec. 6), ``feasible`` with ``reason``,
 ``settled``, ``arrived`` and the commanded ``forcing``, and ``achieved_control_rate_hz``: the
 control updates per second of the node clock over the last two wall-clock seconds. Before the
 first goal nothing is commanded (the dynamics node keeps its own forcing).
