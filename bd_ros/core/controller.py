@@ -189,9 +189,8 @@ class HeadingController:
     #: At most about twice this many poses are fitted for the course (evenly thinned).
     COURSE_FIT_ROWS = 200
     #: Position window: the filtered position is the trend of the positions over this span,
-    #: in units of 1/k (at least POSITION_WINDOW_MIN_SAMPLES poses and the heading window).
+    #: in units of 1/k (at least the heading window's poses).
     POSITION_WINDOW_TAU = 0.3
-    POSITION_WINDOW_MIN_SAMPLES = 10
     #: Line-of-sight guidance (course and goal-point goals; docs/noise.md, sec. 6): lookahead
     #: time and the cross-flow observer's time constant in units of 1/k (the cross-track loop
     #: is critically damped at a lookahead of 4/k), and the heading error (rad) within which
@@ -199,6 +198,9 @@ class HeadingController:
     LOS_LOOKAHEAD_TAU = 4.0
     LOS_OBSERVER_TAU = 4.0
     LOS_ALIGN_RAD = math.radians(5.0)
+    #: No guidance while the control period holds the gain below 1/LOS_SLOW_UPDATES of the
+    #: designed one (see _gain): the robot's own turning is then faster than the loop.
+    LOS_SLOW_UPDATES = 4.0
     #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
     #: on either side of the track's course the table ends where the cross-track speed grows
     #: at less than this fraction of its rate at the track's course (0: where it stops
@@ -411,15 +413,20 @@ class HeadingController:
             if not self.feedback or phi is None:
                 return c_line
             line = self.steering.for_course(c_line, phi)
-            if not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0:
+            if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
+                    or self._gain(line) * self.LOS_SLOW_UPDATES
+                    < self.GAIN * max(line.slope_rad_s, line.authority_rad_s)):
                 # A course the forcing cannot give (degenerate) is steered as the nearest one
-                # the inversion offers.
+                # the inversion offers; with updates too sparse for the designed gain (the
+                # robot turns faster than the loop) the course is left to the heading loop.
                 return c_line
             flow = -math.sin(c_line) * self._flow[0] + math.cos(c_line) * self._flow[1]
             rate = self._rate_prev
-            # Lay the track once the heading is on it and no longer turning fast.
-            if (abs(wrap_angle(phi - line.heading_rad)) > self.LOS_ALIGN_RAD
-                    or rate is None or abs(rate) > self._gain(line) * self.LOS_ALIGN_RAD):
+            # Lay the track once the heading is on it (within the heading tolerance, at most
+            # LOS_ALIGN_RAD) and no longer turning faster than the loop would for that error.
+            align = min(self.LOS_ALIGN_RAD, max(self.heading_tol, 1e-3))
+            if (abs(wrap_angle(phi - line.heading_rad)) > align
+                    or rate is None or abs(rate) > self._gain(line) * align):
                 # Meanwhile steer off the line's course against the flow known so far.
                 return wrap_angle(c_line - math.asin(min(max(flow / line.speed_m_s, -0.5),
                                                          0.5)))
@@ -427,7 +434,9 @@ class HeadingController:
             self._e_hat, self._offset = 0.0, flow
         ox, oy, c_line, line, rel, lat = self._track
         k = self._gain(line)
-        if k <= 0:
+        if k <= 0 or k * self.LOS_SLOW_UPDATES < self.GAIN * max(line.slope_rad_s,
+                                                                 line.authority_rad_s):
+            self._track = None
             return c_line
         v = line.speed_m_s
         delta = v * self.LOS_LOOKAHEAD_TAU / k
@@ -450,7 +459,7 @@ class HeadingController:
                 self._offset = min(max(self._offset + w_o * w_o * r * dt, -lim), lim)
         # Cross-track velocity wanted of the robot's own motion: line of sight to a point
         # delta ahead on the track, less the flow estimate.
-        u = self._e_hat / delta
+        u = e / delta
         w = -v * u / math.sqrt(1.0 + u * u) - self._offset
         return wrap_angle(c_line + float(np.interp(w, lat, rel)))
 
@@ -506,14 +515,14 @@ class HeadingController:
         return self.POSITION_WINDOW_TAU / k if k > 0 else self.period_s
 
     def filtered_position(self, span_s: float) -> tuple[float, float, float] | None:
-        """``(x, y, se)``: the trend of the positions over the last ``span_s`` (at least
-        POSITION_WINDOW_MIN_SAMPLES and the heading window's poses) at the last pose, and the
-        standard error of each coordinate (see :func:`_position_fit`)."""
+        """``(x, y, se)``: the trend of the positions over the last ``span_s`` (at least the
+        heading window's poses) at the last pose, and the standard error of each coordinate
+        (see :func:`_position_fit`)."""
         buf = self._samples
         if not len(buf):
             return None
         rows = buf.rows_since(buf.last[0] - span_s)
-        n = max(self.POSITION_WINDOW_MIN_SAMPLES, self.heading_window_samples())
+        n = self.heading_window_samples()
         if len(rows) < n:
             rows = buf.last_rows(n)
         fit = _position_fit(rows[:, 0], rows[:, 1:3], self._omega)
