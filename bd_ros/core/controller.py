@@ -198,9 +198,9 @@ class HeadingController:
     LOS_LOOKAHEAD_TAU = 4.0
     LOS_OBSERVER_TAU = 4.0
     LOS_ALIGN_RAD = math.radians(5.0)
-    #: No guidance while the control period holds the gain below 1/LOS_SLOW_UPDATES of the
-    #: designed one (see _gain): the robot's own turning is then faster than the loop.
-    LOS_SLOW_UPDATES = 4.0
+    #: No guidance with fewer control periods than this per time constant of the track's
+    #: state: the robot's own turning is then faster than the loop.
+    LOS_MIN_PERIODS = 5.0
     #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
     #: on either side of the track's course the table ends where the cross-track speed grows
     #: at less than this fraction of its rate at the track's course (0: where it stops
@@ -414,11 +414,10 @@ class HeadingController:
                 return c_line
             line = self.steering.for_course(c_line, phi)
             if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
-                    or self._gain(line) * self.LOS_SLOW_UPDATES
-                    < self.GAIN * max(line.slope_rad_s, line.authority_rad_s)):
+                    or line.time_constant_s < self.LOS_MIN_PERIODS * self.control_period_s):
                 # A course the forcing cannot give (degenerate) is steered as the nearest one
-                # the inversion offers; with updates too sparse for the designed gain (the
-                # robot turns faster than the loop) the course is left to the heading loop.
+                # the inversion offers; with updates too sparse (the robot turns faster than
+                # the loop sees) the course is left to the heading loop.
                 return c_line
             flow = -math.sin(c_line) * self._flow[0] + math.cos(c_line) * self._flow[1]
             rate = self._rate_prev
@@ -434,8 +433,7 @@ class HeadingController:
             self._e_hat, self._offset = 0.0, flow
         ox, oy, c_line, line, rel, lat = self._track
         k = self._gain(line)
-        if k <= 0 or k * self.LOS_SLOW_UPDATES < self.GAIN * max(line.slope_rad_s,
-                                                                 line.authority_rad_s):
+        if k <= 0 or line.time_constant_s < self.LOS_MIN_PERIODS * self.control_period_s:
             self._track = None
             return c_line
         v = line.speed_m_s
