@@ -198,9 +198,9 @@ class HeadingController:
     LOS_LOOKAHEAD_TAU = 4.0
     LOS_OBSERVER_TAU = 4.0
     LOS_ALIGN_RAD = math.radians(5.0)
-    #: No guidance with fewer poses than this per time constant of the track's state: the
-    #: robot then turns faster than its position can be followed.
-    LOS_MIN_POSES = 3.0
+    #: No guidance while the updates come more than this many times the configured control
+    #: period apart (a simulation faster than the controller: see control_period_s).
+    LOS_SLOW_UPDATES = 2.0
     #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
     #: on either side of the track's course the table ends where the cross-track speed grows
     #: at less than this fraction of its rate at the track's course (0: where it stops
@@ -414,10 +414,10 @@ class HeadingController:
                 return c_line
             line = self.steering.for_course(c_line, phi)
             if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
-                    or not self._poses_resolve(line)):
+                    or not self._updates_keep_up()):
                 # A course the forcing cannot give (degenerate) is steered as the nearest one
-                # the inversion offers; with poses too sparse for the robot's turning the
-                # course is left to the heading loop.
+                # the inversion offers; with updates far sparser than configured the course
+                # is left to the heading loop.
                 return c_line
             flow = -math.sin(c_line) * self._flow[0] + math.cos(c_line) * self._flow[1]
             rate = self._rate_prev
@@ -433,7 +433,7 @@ class HeadingController:
             self._e_hat, self._offset = 0.0, flow
         ox, oy, c_line, line, rel, lat = self._track
         k = self._gain(line)
-        if k <= 0 or not self._poses_resolve(line):
+        if k <= 0 or not self._updates_keep_up():
             self._track = None
             return c_line
         v = line.speed_m_s
@@ -461,10 +461,9 @@ class HeadingController:
         w = -v * u / math.sqrt(1.0 + u * u) - self._offset
         return wrap_angle(c_line + float(np.interp(w, lat, rel)))
 
-    def _poses_resolve(self, line: SteeringSolution) -> bool:
-        """Whether the poses come often enough for the guidance (see LOS_MIN_POSES)."""
-        interval = self._sample_interval()
-        return interval is None or interval * self.LOS_MIN_POSES <= line.time_constant_s
+    def _updates_keep_up(self) -> bool:
+        """Whether the updates come at about the configured period (see LOS_SLOW_UPDATES)."""
+        return self.control_period_s <= self.LOS_SLOW_UPDATES * self.dt
 
     def _lateral_branch(self, c_line: float, phi: float) -> tuple[np.ndarray, np.ndarray]:
         """The courses (relative to ``c_line``) the guidance may steer and the cross-track
