@@ -200,7 +200,7 @@ class HeadingController:
     LOS_ALIGN_RAD = math.radians(5.0)
     #: No guidance while the updates come more than this many times the configured control
     #: period apart (a simulation faster than the controller: see control_period_s).
-    LOS_SLOW_UPDATES = 2.0
+    LOS_SLOW_UPDATES = 10.0
     #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
     #: on either side of the track's course the table ends where the cross-track speed grows
     #: at less than this fraction of its rate at the track's course (0: where it stops
