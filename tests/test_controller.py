@@ -122,6 +122,38 @@ def test_closed_loop_reverses_course(mismatch):
     assert abs(wrap_angle(course - math.radians(200))) < 1 * DEG
 
 
+def test_course_reversed_with_updates_far_apart():
+    """Simulated time faster than the controller (the node at 1000x and more): poses every
+    2 s, but updates only every 12 s, a large part of the plant's time constant, while the
+    controller is configured for 10 Hz: it steps through stable states (status 'stepping'),
+    reverses the course and holds it."""
+    plant = RobotParams()
+    bounds = SteeringBounds(300.0, 1e-8, 1e-3)
+    steer = Steering(plant, bounds)
+    first = steer.for_course(math.radians(20))
+    ctl = HeadingController(steer, 0.1)
+    goal = math.radians(200)
+    ctl.set_course_goal(goal)
+    tau = plant_time_constant(plant, bounds, 'course', goal)
+    assert 12.0 > 0.5 * tau
+    sim = Simulator(plant, forcing=first.forcing, pose=(0.0, 0.0, first.heading_rad))
+    log = []
+    while sim.time_s < 20 * tau:
+        ctl.add_pose(sim.time_s, *sim.pose)
+        if round(sim.time_s) % 12 == 0:
+            out = ctl.update(sim.time_s)
+            if out.forcing is not None:
+                sim.set_forcing(*out.forcing)
+                stepping = out.status['stepping']
+        log.append((sim.time_s, *sim.pose))
+        sim.advance(2.0)
+    t, x, y = (np.array([r[i] for r in log]) for i in range(3))
+    sel = t > t[-1] - 2 * tau
+    course = math.atan2(np.polyfit(t[sel], y[sel], 1)[0], np.polyfit(t[sel], x[sel], 1)[0])
+    assert abs(wrap_angle(course - goal)) < 1 * DEG
+    assert stepping
+
+
 def test_goal_pose_arrives_and_stops():
     plant = RobotParams()
     steer = Steering(plant, SteeringBounds(300.0, 1e-8, 1e-3))

@@ -214,6 +214,15 @@ class HeadingController:
     TURN_COMMIT_RAD = math.radians(150.0)
     #: Largest heading change commanded per control period (rad).
     MAX_TURN_PER_PERIOD_RAD = 0.16
+    #: Updates further apart than this fraction of the robot's time constant at the target
+    #: (1 / slope): a rate command held that long carries the heading far past what it asked
+    #: (the robot relaxes toward the commanded forcing's own stable state meanwhile), so the
+    #: loop steps through stable states instead: the target's forcing itself once the heading
+    #: is within SLOW_STEP_RAD of it, else the forcing whose stable heading lies SLOW_STEP_RAD
+    #: from the current one toward the target (well inside its basin: the robot settles there
+    #: however long the update takes).
+    SLOW_PERIOD_TAU = 0.3
+    SLOW_STEP_RAD = math.radians(60.0)
     #: Largest cross flow the guidance's estimate may take, as the course offset (rad) that
     #: cancels it: up to half the speed (asin 0.5), a background flow or a bias of the model.
     DRIFT_OFFSET_MAX_RAD = math.asin(0.5)
@@ -596,7 +605,11 @@ class HeadingController:
         self._heading_err_prev = e
         course_span = self.course_window_s(sol)
         meas = self.measured_course(course_span)
-        if self.feedback:
+        slow = self.feedback and self._updates_too_slow(sol)
+        status['stepping'] = slow
+        if slow:
+            forcing = self._stepping_forcing(sol, phi, e)
+        elif self.feedback:
             forcing = self._feedback_forcing(sol, phi, e, rate_measured, dt)
         else:
             forcing = sol.forcing
@@ -640,6 +653,19 @@ class HeadingController:
                        'heading_error_rad': None, 'course_error_rad': None,
                        'settled': True})
         return ControlOutput(self.last_forcing, status)
+
+    def _updates_too_slow(self, sol: SteeringSolution) -> bool:
+        """Whether the updates come too far apart for the rate loop (SLOW_PERIOD_TAU)."""
+        return sol.slope_rad_s * self.control_period_s > self.SLOW_PERIOD_TAU
+
+    def _stepping_forcing(self, sol: SteeringSolution, phi: float, e: float
+                          ) -> tuple[float, float, float]:
+        """The forcing of slow updates: a stable state at most SLOW_STEP_RAD from ``phi``
+        toward the target (``e = phi - target``, its sign kept through a half turn)."""
+        if abs(e) <= self.SLOW_STEP_RAD:
+            return sol.forcing
+        waypoint = wrap_angle(phi - math.copysign(self.SLOW_STEP_RAD, e))
+        return self.steering.for_heading(waypoint, 0, phi).forcing
 
     def _feedback_forcing(self, sol: SteeringSolution, phi: float, e: float,
                           rate_measured: float | None, dt: float
