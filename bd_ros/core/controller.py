@@ -78,6 +78,19 @@ class _PoseBuffer:
                         dtype=float)
 
 
+def _trend_design(t: np.ndarray, t_ref: float, omega: float) -> np.ndarray:
+    """Columns of a trend fit at sample times ``t``: ``1``, ``t - t_ref`` and, with enough
+    samples whose phases spread over the forcing period, the first two harmonics of
+    ``omega`` (see :func:`_wobble_fit`)."""
+    cols = [np.ones(len(t)), t - t_ref]
+    if len(t) >= _WOBBLE_MIN_SAMPLES:
+        for j in (1, 2):
+            ph = np.exp(1j * j * omega * t)
+            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
+                cols += [ph.real, ph.imag]
+    return np.column_stack(cols)
+
+
 def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
                 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Mean trend of ``values`` (shape ``(m, k)``) sampled at times ``t``: least squares on
@@ -91,14 +104,7 @@ def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
     m = len(t)
     if m < 2 or t[-1] - t[0] <= 0:
         return None
-    tt = t - t_eval
-    cols = [np.ones(m), tt]
-    if m >= _WOBBLE_MIN_SAMPLES:
-        for j in (1, 2):
-            ph = np.exp(1j * j * omega * t)
-            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
-                cols += [ph.real, ph.imag]
-    A = np.column_stack(cols)
+    A = _trend_design(t, t_eval, omega)
     # Sample times in a short cycle of the forcing phase (e.g. 30 Hz poses of a 20 Hz forcing)
     # alias the second harmonic onto the first: their columns are dependent up to the
     # rounding of the stamps, and that direction must be dropped, not fitted.
@@ -115,14 +121,7 @@ def _position_fit(t: np.ndarray, xy: np.ndarray, omega: float
     m = len(t)
     if m < 2 or t[-1] - t[0] <= 0:
         return None
-    tt = t - t[-1]
-    cols = [np.ones(m), tt]
-    if m >= _WOBBLE_MIN_SAMPLES:
-        for j in (1, 2):
-            ph = np.exp(1j * j * omega * t)
-            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
-                cols += [ph.real, ph.imag]
-    A = np.column_stack(cols)
+    A = _trend_design(t, t[-1], omega)
     coef, _, rank, _ = np.linalg.lstsq(A, xy, rcond=_WOBBLE_RCOND)
     se = 0.0
     if m > rank + 1:
