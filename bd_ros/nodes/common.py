@@ -290,6 +290,10 @@ def make_arg_parser(prog: str, description: str,
         formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
+#: Longest wait of the executor between two checks that the context is still up (s).
+_SPIN_WAKE_S = 0.25
+
+
 def run_node(make_node: Callable[[], Node], prog: str, description: str,
              schema: Iterable[ParamSpec] = (), args: Sequence[str] | None = None) -> int:
     """Run one node until SIGINT/SIGTERM or shutdown; return the exit status.
@@ -326,7 +330,10 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
-            executor.spin()
+            # Waits of at most _SPIN_WAKE_S: a signal whose wake-up of an endless wait is lost
+            # (seen rarely on a loaded machine: the node never exited) then costs that long.
+            while context.ok():
+                executor.spin_once(timeout_sec=_SPIN_WAKE_S)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except Exception:
