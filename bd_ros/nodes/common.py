@@ -330,8 +330,9 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
-            # Waits of at most _SPIN_WAKE_S: a signal whose wake-up of an endless wait is lost
-            # (seen rarely on a loaded machine: the node never exited) then costs that long.
+            # Waits of at most _SPIN_WAKE_S, not one endless wait: if a shutdown's wake-up of
+            # the wait is ever lost, the node still exits, that much later (a cell node once
+            # stayed in its wait after SIGINT, started by a shell that ignored SIGINT).
             while context.ok():
                 executor.spin_once(timeout_sec=_SPIN_WAKE_S)
         except (KeyboardInterrupt, ExternalShutdownException):
