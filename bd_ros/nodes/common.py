@@ -292,6 +292,9 @@ def make_arg_parser(prog: str, description: str,
 
 #: Longest wait of the executor between two checks that the context is still up (s).
 _SPIN_WAKE_S = 0.25
+#: Run as the program, a node whose context has shut down (SIGINT, SIGTERM) ends the process
+#: this long after it at the latest, whatever its teardown still waits for (s).
+_EXIT_DEADLINE_S = 4.0
 
 
 def run_node(make_node: Callable[[], Node], prog: str, description: str,
@@ -329,6 +332,8 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
             return status
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        if fast_exit:
+            context.on_shutdown(lambda: _arm_exit_deadline(node))
         try:
             # Waits of at most _SPIN_WAKE_S, not one endless wait: if a shutdown's wake-up of
             # the wait is ever lost, the node still exits, that much later (a cell node once
@@ -369,6 +374,18 @@ def run_node(make_node: Callable[[], Node], prog: str, description: str,
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(status)
+
+
+def _arm_exit_deadline(node) -> None:
+    """End the process _EXIT_DEADLINE_S from now with the node's exit status, unless it
+    has ended by then (a teardown stuck in the middleware must not keep a stopped node)."""
+    def deadline():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(getattr(node, 'exit_status', EXIT_OK))
+    timer = threading.Timer(_EXIT_DEADLINE_S, deadline)
+    timer.daemon = True
+    timer.start()
 
 
 def _shut_down_within(context, timeout_s: float) -> bool:
