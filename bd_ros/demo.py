@@ -51,7 +51,7 @@ COURSE_TOLERANCE_DEG = 1.0
 #: is measured: 100 s, long against the robot's turning (time constants of a few to ~25 s) and
 #: against its thermal diffusion at room temperature (about 1 um in 100 s, across some 65 um
 #: of travel).
-COURSE_TIME_S = 450.0
+COURSE_TIME_S = 750.0
 WINDOW_S = 100.0
 #: The goal point: this far from the robot, at this angle (CCW) from its course at the time.
 GOAL_DISTANCE_M = 100e-6

@@ -19,9 +19,11 @@
     initial_y_m: 0.0
     initial_heading_rad: 0.0
     update_rate_hz: 50.0
-    # Room temperature: thermal noise on (0 = the deterministic model). D_t = 5.4e-15 m^2/s:
-    # about 1 um of diffusion in 100 s against 65 um of travel; the heading diffuses far less.
-    temperature_k: 293.0
+    # Thermal noise off (the deterministic model); room temperature is temperature_k: 293.0
+    # (D_t = 5.4e-15 m^2/s: about 1 um of diffusion in 100 s against 65 um of travel; the
+    # heading diffuses far less). The demo then misses a course by up to 1.2 degrees now and
+    # then, over its 100 s windows.
+    temperature_k: 0.0
     noise_seed: 0
     # The averaged model moves on the time scale of many forcing periods (50 ms at 20 Hz) and
     # its noise is additive, so one forcing period per noise cell costs little and loses

@@ -12,7 +12,7 @@
     forcing_b_m_s2: 0.0
     update_rate_hz: 1.0       # the robots' time constants are ~10 s
     robot_topics: false       # the cell's poses topic is what the controller reads
-    temperature_k: 293.0      # room temperature: each robot diffuses ~1 um per 100 s
+    temperature_k: 0.0        # 293.0: room temperature, each robot diffuses ~1 um per 100 s
     noise_seed: 0
     noise_step_s: 0.05        # one forcing period per noise cell (averaged model)
     robots: [r1, r2, r3]

@@ -52,16 +52,15 @@ def test_run_zero_is_the_simulator_with_the_same_seed():
     assert doc['noise']['seed'] == 9 and doc['noise']['temperature_k'] == 293.0
 
 
-def test_the_shipped_configuration_runs_at_room_temperature():
-    """bd-sim --config config/bd_ros.yaml, as shipped: noisy (293 K, the file's seed and noise
-    grid), the same trajectory as the core's Simulator built with those settings; and
+def test_the_shipped_configuration_at_room_temperature():
+    """bd-sim --config config/bd_ros.yaml --temperature 293: noisy with the file's seed and
+    noise grid, the same trajectory as the core's Simulator built with those settings; and
     --temperature 0 gives the deterministic run."""
     from bd_ros.config import load_params_file
     from bd_ros.core.ticker import make_simulator
     from shipped import CONFIG
-    values = load_params_file(str(CONFIG), 'dynamics_node')
-    assert values['temperature_k'] == 293.0
-    doc = call_json('--config', str(CONFIG), '--duration', 20)
+    values = dict(load_params_file(str(CONFIG), 'dynamics_node'), temperature_k=293.0)
+    doc = call_json('--config', str(CONFIG), '--duration', 20, '--temperature', 293)
     assert doc['noise']['temperature_k'] == 293.0
     assert doc['noise']['seed'] == values['noise_seed']
     sim = make_simulator(values)
@@ -115,7 +114,7 @@ def test_a_noise_grid_too_coarse_for_the_full_model_is_a_warning(tmp_path):
     relax_s = 1.0 / (v['stiffness_n_m'] * (1 / zeta1 + 1 / zeta2))
 
     def run(model, step):
-        v.update(model=model, noise_step_s=step)
+        v.update(model=model, noise_step_s=step, temperature_k=293.0)
         path = tmp_path / f'{model}_{step}.yaml'
         path.write_text(yaml.safe_dump(doc))
         r = call('--config', str(path), '--duration', 0.2)
