@@ -221,6 +221,15 @@ def integrate_dop853(y0, t0, t_out, c, h, rtol, atol, h_abs):
 
 
 @njit(cache=True)
+def _mean_rates(p, w0, w1, w2, w3, w4, v0, v1, v2, v3, v4, ex, ey, ep):
+    """``MeanRates.rhs`` at heading ``p`` (the same arithmetic) plus the extra rates."""
+    cs, sn = math.cos(p), math.sin(p)
+    c2, s2 = cs * cs - sn * sn, 2 * sn * cs
+    vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
+    return (-vs * sn + ex, vs * cs + ey, w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep)
+
+
+@njit(cache=True)
 def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, dts, E):
     """Advance robots of the averaged model through consecutive pieces of time, in place.
 
@@ -260,33 +269,14 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
             h = dt / n
             for _ in range(n):
                 # k1 .. k4 of MeanRates.rhs plus the extra rates (MeanRates._step_extra).
-                cs, sn = math.cos(ph), math.sin(ph)
-                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-                k1x = -vs * sn + ex
-                k1y = vs * cs + ey
-                k1p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
-                p = ph + 0.5 * h * k1p
-                cs, sn = math.cos(p), math.sin(p)
-                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-                k2x = -vs * sn + ex
-                k2y = vs * cs + ey
-                k2p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
-                p = ph + 0.5 * h * k2p
-                cs, sn = math.cos(p), math.sin(p)
-                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-                k3x = -vs * sn + ex
-                k3y = vs * cs + ey
-                k3p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
-                p = ph + h * k3p
-                cs, sn = math.cos(p), math.sin(p)
-                c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-                vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-                k4x = -vs * sn + ex
-                k4y = vs * cs + ey
-                k4p = w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep
+                k1x, k1y, k1p = _mean_rates(ph, w0, w1, w2, w3, w4, v0, v1, v2, v3, v4,
+                                            ex, ey, ep)
+                k2x, k2y, k2p = _mean_rates(ph + 0.5 * h * k1p, w0, w1, w2, w3, w4,
+                                            v0, v1, v2, v3, v4, ex, ey, ep)
+                k3x, k3y, k3p = _mean_rates(ph + 0.5 * h * k2p, w0, w1, w2, w3, w4,
+                                            v0, v1, v2, v3, v4, ex, ey, ep)
+                k4x, k4y, k4p = _mean_rates(ph + h * k3p, w0, w1, w2, w3, w4,
+                                            v0, v1, v2, v3, v4, ex, ey, ep)
                 xi += h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
                 yi += h / 6 * (k1y + 2 * k2y + 2 * k3y + k4y)
                 ph += h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
