@@ -184,6 +184,19 @@ def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
     assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
 
 
+def test_detours_are_costed_by_the_model_error_they_would_accumulate():
+    """The model's sizes 10% off and room-temperature noise, every candidate refined (no
+    budget: the run does not depend on the machine). The most accurate plan on the model was
+    a detour several times the distance; run on the real robots it ended further from the
+    goals than it started (here 570 to 890 um off after 4000 s, never arriving). Each plan's
+    cost now counts the miss a model a tenth off would make over its path."""
+    noise = [NoiseSettings(293.0, 10 + i, 0.05, (0.0, 0.0)) for i in range(3)]
+    poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
+                                THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0, noise=noise)
+    assert cmd.status['mode'] == 'reached', (t, cmd.status)
+    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
+
+
 def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
     """Two identical robots at one point move as one: the least total squared distance to
     two goals is at their midpoint."""

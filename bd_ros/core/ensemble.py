@@ -96,10 +96,12 @@ class EnsemblePlanner:
     #: Plans longer than ``t_cap`` (a few times the time the fastest straight lines would
     #: take, see :meth:`_time_cap`) cost this many tolerances per fraction of it over.
     OVERTIME_WEIGHT = 10.0
-    #: A plan whose robots travel PATH_FACTOR times their total distance to the goals costs
-    #: one squared tolerance (more as the square of the ratio): time-sharing that detours far
-    #: is ill-conditioned, and a model error grows with the path.
-    PATH_FACTOR = 3.0
+    #: Relative error assumed of the model's straight-line displacements: a robot travelling a
+    #: path of length L ends, in expectation, PATH_ERROR_FRACTION * L off its prediction, and
+    #: each plan's cost counts that error as if it were a predicted miss. Time-sharing that
+    #: detours far is ill-conditioned: a detour several times the distance, on a model a tenth
+    #: off, ends further from the goals than it started, and re-planning from there diverges.
+    PATH_ERROR_FRACTION = 0.1
     #: Segments starting a robot within MARGIN_RAD of an unstable heading cost up to
     #: MARGIN_WEIGHT^2 squared tolerances.
     MARGIN_RAD = 0.2
@@ -153,7 +155,6 @@ class EnsemblePlanner:
         s_lo = bounds.min_stiffness_n_m if bounds.min_stiffness_n_m > 0 else 1e-3 * s_hi
         self.s_lo, self.s_hi = s_lo, s_hi
         self.steerable = A > 0 and s_hi > 0
-        self._speed_sum = float(self.model.speed_per_ab.sum())
         self._ls = (math.log(s_lo), math.log(s_hi)) if self.steerable else (0.0, 0.0)
         self._build_dictionary()
         self.goals = np.full((self.n, 2), np.nan)
@@ -208,7 +209,7 @@ class EnsemblePlanner:
         self._plan_X0 = None
         self._plan_end = math.inf       # when the last fresh plan was to end [s]
         self._plan_length = 0.0         # and its duration then [s]
-        self._t_cap = self._path_cap = math.inf
+        self._t_cap = math.inf
 
     def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
         """Set every robot's goal ``(x_m, y_m)`` or ``None`` (hold near its current position,
@@ -265,8 +266,8 @@ class EnsemblePlanner:
         err = np.sum((X - targets) ** 2, axis=(-1, -2)) / self.tol ** 2
         total = np.sum(z[..., 2], axis=-1)
         over = self.OVERTIME_WEIGHT * np.maximum(total / self._t_cap - 1.0, 0.0)
-        path = self._path(z) / self._path_cap if z.shape[-2] else 0.0
-        return err + self.TIME_WEIGHT * total + over ** 2 + path ** 2 + risk, X
+        path = (np.sum(self._path_residuals(z) ** 2, axis=-1) if z.shape[-2] else 0.0)
+        return err + self.TIME_WEIGHT * total + over ** 2 + path + risk, X
 
     # ------------------------------------------------------------------ local refinement
     def _residuals(self, z, state, targets) -> np.ndarray:
@@ -279,8 +280,7 @@ class EnsemblePlanner:
         total = np.maximum(np.sum(z[..., 2], axis=-1), 0.0)
         rt = np.sqrt(self.TIME_WEIGHT * total)
         rcap = self.OVERTIME_WEIGHT * np.maximum(total / self._t_cap - 1.0, 0.0)
-        rpath = self._path(z) / self._path_cap
-        return np.concatenate([r, rt[..., None], rcap[..., None], rpath[..., None], rm],
+        return np.concatenate([r, rt[..., None], rcap[..., None], self._path_residuals(z), rm],
                               axis=-1)
 
     def _margin_residuals(self, z, margin) -> np.ndarray:
@@ -292,12 +292,13 @@ class EnsemblePlanner:
         r = self.MARGIN_WEIGHT * near * weight[..., None]
         return r.reshape(r.shape[:-2] + (-1,))
 
-    def _path(self, z) -> np.ndarray:
-        """Total straight-line path of all robots over plans ``z`` [m] (``B``): speed
-        ``eps^2 mu gamma |ab| / 2`` per robot (physics.md sec. 4) times the durations."""
+    def _path_residuals(self, z) -> np.ndarray:
+        """``B + (N,)``: each robot's expected miss from model error, in tolerances:
+        PATH_ERROR_FRACTION times its straight-line path over plans ``z`` (speed
+        ``eps^2 mu gamma |ab| / 2``, physics.md sec. 4, times the durations)."""
         a, b, _ = self.forcing_of(z)
-        ab = np.abs(a * b) / G_SCALE ** 2
-        return np.sum(ab * np.asarray(z, float)[..., 2], axis=-1) * self._speed_sum
+        ab_t = np.sum(np.abs(a * b) / G_SCALE ** 2 * np.asarray(z, float)[..., 2], axis=-1)
+        return (self.PATH_ERROR_FRACTION / self.tol) * ab_t[..., None] * self.model.speed_per_ab
 
     def _refine(self, z0: np.ndarray, state, targets, max_nfev: int,
                 fixed_durations: bool = False) -> tuple[np.ndarray, float]:
@@ -358,18 +359,18 @@ class EnsemblePlanner:
 
     def _nnls(self, V, D):
         """Dwell times ``t >= 0`` minimising
-        ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + (tol path(t) / path_cap)^2`` (the last two
-        keep ill-conditioned time-sharing from long detours); and that value in squared
-        tolerances."""
-        speed = np.hypot(V[0::2], V[1::2]).sum(axis=0)
-        rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]),
-                          self.tol / self._path_cap * speed])
-        rhs = np.concatenate([D.ravel(), [0.0, 0.0]])
+        ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + sum_i (f path_i(t))^2`` (``f``:
+        PATH_ERROR_FRACTION; the last two keep ill-conditioned time-sharing from long
+        detours); and that value in squared tolerances."""
+        speed = self.PATH_ERROR_FRACTION * np.hypot(V[0::2], V[1::2])        # (N, J)
+        rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]), speed])
+        rhs = np.concatenate([D.ravel(), np.zeros(1 + self.n)])
         scale = np.maximum(np.abs(rows).max(axis=0), 1e-300)
         t, _ = nnls(rows / scale, rhs, maxiter=20 * rows.shape[1])
         t = t / scale
         resid = np.sum((V @ t - D.ravel()) ** 2) / self.tol ** 2
-        return t, resid + (t.sum() / self._t_cap) ** 2 + (speed @ t / self._path_cap) ** 2
+        return t, (resid + (t.sum() / self._t_cap) ** 2
+                   + np.sum((speed @ t) ** 2) / self.tol ** 2)
 
     def _entries(self, phi):
         """Entry sequences (one or two dictionary forcings from the current headings) and the
@@ -621,7 +622,6 @@ class EnsemblePlanner:
             if slipped:
                 z = self.plan[:0]           # not offered as the warm start either
         self._t_cap = self._time_cap(dist)
-        self._path_cap = self.PATH_FACTOR * float(np.sum(dist)) + 10 * self.n * self.tol
         z, c = self._full_plan(state, targets, z if z.shape[0] else None)
         self._last_full_t = t_s
         # Drop segments of (almost) no duration: they only cost a command.
