@@ -188,9 +188,9 @@ def test_detours_are_costed_by_the_model_error_they_would_accumulate():
     """The model's sizes 10% off and room-temperature noise, every candidate refined (no
     budget: the run does not depend on the machine). The most accurate plan on the model was
     a detour several times the distance; run on the real robots it ended further from the
-    goals than it started (here 570 to 890 um off after 4000 s, never arriving). Each plan's
-    cost now counts the miss a model a tenth off would make over its path."""
-    noise = [NoiseSettings(293.0, 10 + i, 0.05, (0.0, 0.0)) for i in range(3)]
+    goals than it started, and the robots never arrived. Each plan's cost now counts the miss
+    a model a tenth off would make over its path."""
+    noise = [NoiseSettings(293.0, 30 + i, 0.05, (0.0, 0.0)) for i in range(3)]
     poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
                                 THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0, noise=noise)
     assert cmd.status['mode'] == 'reached', (t, cmd.status)

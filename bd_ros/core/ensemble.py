@@ -102,6 +102,10 @@ class EnsemblePlanner:
     #: detours far is ill-conditioned: a detour several times the distance, on a model a tenth
     #: off, ends further from the goals than it started, and re-planning from there diverges.
     PATH_ERROR_FRACTION = 0.1
+    #: ... except when every robot with a goal is within this many tolerances of it: a last
+    #: correction may need a detour long against the miss it removes, and what it misses by
+    #: is re-planned from a few tolerances, not from far away.
+    PATH_ERROR_BEYOND_TOLS = 3.0
     #: Segments starting a robot within MARGIN_RAD of an unstable heading cost up to
     #: MARGIN_WEIGHT^2 squared tolerances.
     MARGIN_RAD = 0.2
@@ -148,6 +152,7 @@ class EnsemblePlanner:
                              f'got {planning_budget_s!r}')
         self.budget = float(planning_budget_s)
         self._deadline = math.inf
+        self._path_error = self.PATH_ERROR_FRACTION
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
         self.A = A
@@ -294,11 +299,12 @@ class EnsemblePlanner:
 
     def _path_residuals(self, z) -> np.ndarray:
         """``B + (N,)``: each robot's expected miss from model error, in tolerances:
-        PATH_ERROR_FRACTION times its straight-line path over plans ``z`` (speed
+        PATH_ERROR_FRACTION (0 near the goals, see PATH_ERROR_BEYOND_TOLS) times its
+        straight-line path over plans ``z`` (speed
         ``eps^2 mu gamma |ab| / 2``, physics.md sec. 4, times the durations)."""
         a, b, _ = self.forcing_of(z)
         ab_t = np.sum(np.abs(a * b) / G_SCALE ** 2 * np.asarray(z, float)[..., 2], axis=-1)
-        return (self.PATH_ERROR_FRACTION / self.tol) * ab_t[..., None] * self.model.speed_per_ab
+        return (self._path_error / self.tol) * ab_t[..., None] * self.model.speed_per_ab
 
     def _refine(self, z0: np.ndarray, state, targets, max_nfev: int,
                 fixed_durations: bool = False) -> tuple[np.ndarray, float]:
@@ -359,10 +365,10 @@ class EnsemblePlanner:
 
     def _nnls(self, V, D):
         """Dwell times ``t >= 0`` minimising
-        ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + sum_i (f path_i(t))^2`` (``f``:
-        PATH_ERROR_FRACTION; the last two keep ill-conditioned time-sharing from long
+        ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + sum_i (f path_i(t))^2`` (``f``: as in
+        :meth:`_path_residuals`; the last two keep ill-conditioned time-sharing from long
         detours); and that value in squared tolerances."""
-        speed = self.PATH_ERROR_FRACTION * np.hypot(V[0::2], V[1::2])        # (N, J)
+        speed = self._path_error * np.hypot(V[0::2], V[1::2])        # (N, J)
         rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]), speed])
         rhs = np.concatenate([D.ravel(), np.zeros(1 + self.n)])
         scale = np.maximum(np.abs(rows).max(axis=0), 1e-300)
@@ -522,6 +528,8 @@ class EnsemblePlanner:
                                'steers the robots')
         predicted = np.stack([state[0], state[1]], -1)
         if mode == 'planning':
+            near = np.all(dist[has_goal] <= self.PATH_ERROR_BEYOND_TOLS * self.tol)
+            self._path_error = 0.0 if near else self.PATH_ERROR_FRACTION
             self._advance_plan(t_s)
             z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist)
             if not self._gains(z, predicted, targets, dist):
