@@ -159,15 +159,14 @@ def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals():
     assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
 
 
-@pytest.mark.parametrize('robots, starts, goals, within, what', [
-    (TWO, TWO_STARTS, TWO_GOALS, 5 * UM, 'radii'),
-    (THREE, THREE_STARTS, THREE_GOALS, 10 * UM, 'stiffness'),
-])
-def test_a_model_10_percent_off_still_reaches_the_goals(robots, starts, goals, within, what):
-    model = off_by_10_percent(robots, what)
-    poses, cmd, _ = closed_loop(model, robots, starts, goals, tolerance_m=0.4 * within)
+def test_a_model_10_percent_off_still_reaches_the_goals():
+    """Two robots, the model's sizes 10% off (three robots with the springs 10% off run
+    through the real nodes in test_cell_controller_node.py; the sizes off with noise, in the
+    detour test below)."""
+    model = off_by_10_percent(TWO, 'radii')
+    poses, cmd, _ = closed_loop(model, TWO, TWO_STARTS, TWO_GOALS, tolerance_m=2 * UM)
     assert cmd.status['mode'] == 'reached'
-    assert np.all(distances(poses, goals) < within)
+    assert np.all(distances(poses, TWO_GOALS) < 5 * UM)
 
 
 def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
