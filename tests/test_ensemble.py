@@ -172,9 +172,10 @@ def test_a_model_10_percent_off_still_reaches_the_goals():
 def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
     """What a loaded machine gets (planning_budget_s 0: only the best candidate of each fresh
     plan refined), with the model's sizes 10% off and room-temperature noise: the first plan
-    here is a long detour, and refining it from the measured poses kept extending the segment
-    under way (the robots drifted hundreds of um away, never arriving). A plan whose end slips
-    is re-made from fresh candidates instead."""
+    here was a long detour, and refining it from the measured poses kept extending the segment
+    under way (the robots drifted hundreds of um away, never arriving). Two rules guard this
+    now: a plan whose end slips is re-made from fresh candidates, and a detour's path is
+    costed as an expected miss (either alone brings these robots in)."""
     noise = [NoiseSettings(293.0, 4 + i, 0.05, (0.0, 0.0)) for i in range(3)]
     poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
                                 THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0,
