@@ -337,17 +337,15 @@ def distances(poses: np.ndarray, goals: dict, names) -> np.ndarray:
     return np.hypot(*(poses[:, :2] - g).T)
 
 
-def off_by_10_percent(builds: dict, what: str) -> dict:
-    """The controller's model: every robot's size (both radii) or spring 10% off, alternately
-    too large and too small; the rest of each build as it is (whatever an earlier case of
-    the shared system set)."""
+def sizes_off_by_10_percent(builds: dict) -> dict:
+    """The controller's model: every robot's size (both radii) 10% off, alternately too large
+    and too small; its spring as it is."""
     base = {'radius1_m': 26e-6, 'radius2_m': 14e-6}
     out = {}
     for i, (name, build) in enumerate(builds.items()):
         f = 1.1 if i % 2 == 0 else 0.9
-        fr, fs = (f, 1.0) if what == 'radii' else (1.0, f)
-        out.update({f'{name}.{k}': build.get(k, base[k]) * fr for k in base})
-        out[f'{name}.stiffness_scale'] = build['stiffness_scale'] * fs
+        out.update({f'{name}.{k}': build.get(k, base[k]) * f for k in base})
+        out[f'{name}.stiffness_scale'] = build['stiffness_scale']
     return out
 
 
@@ -437,22 +435,18 @@ def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_r
         three_robots.failure(st, poses, THREE_GOALS)
 
 
-@pytest.mark.parametrize('plant, model_off', [
-    ({}, 'stiffness'),
-    # Room-temperature thermal noise in the plant (about 4 um of diffusion over the run) and
-    # every robot's size 10% off in the model; a 50 ms noise grid: far below the robots'
-    # turning times, and cheap for the plant.
-    ({'temperature_k': 293.0, 'noise_seed': 7, 'noise_step_s': 0.05}, 'radii'),
-], ids=['spring_off', 'noise_and_size_off'])
-def test_a_model_10_percent_off_still_reaches_the_goals(three_robots, plant, model_off):
-    """Re-planning from the measured poses brings every robot within 10 um although the
-    controller's model of each robot is 10% off (and, in one case, the plant is noisy)."""
+def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(three_robots):
+    """Re-planning from the measured poses brings every robot within 10 um although the plant
+    is at room temperature (about 4 um of diffusion over the run; a 50 ms noise grid, far
+    below the robots' turning times) and the controller's model of every robot's size is 10%
+    off (a spring 10% off is closed in-process in test_ensemble.py)."""
     sysm = three_robots
-    sysm.restart(plant, off_by_10_percent(THREE, model_off))
+    sysm.restart({'temperature_k': 293.0, 'noise_seed': 7, 'noise_step_s': 0.05},
+                 sizes_off_by_10_percent(THREE))
     st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
-    print(f'{model_off} 10% off, plant {plant}: {st["stamp_s"] - sysm.t_goals:.0f} s '
-          f'simulated, distances {np.round(d / UM, 2)} um')
+    print(f'sizes 10% off, 293 K: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, '
+          f'distances {np.round(d / UM, 2)} um')
     assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
 

@@ -160,10 +160,9 @@ def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals():
 
 
 def test_a_model_10_percent_off_still_reaches_the_goals():
-    """Two robots, the model's sizes 10% off (three robots with the springs 10% off run
-    through the real nodes in test_cell_controller_node.py; the sizes off with noise, in the
-    detour test below)."""
-    model = off_by_10_percent(TWO, 'radii')
+    """Two robots, the model's springs 10% off (the sizes 10% off with noise: the detour test
+    below, and three robots through the real nodes in test_cell_controller_node.py)."""
+    model = off_by_10_percent(TWO, 'stiffness')
     poses, cmd, _ = closed_loop(model, TWO, TWO_STARTS, TWO_GOALS, tolerance_m=2 * UM)
     assert cmd.status['mode'] == 'reached'
     assert np.all(distances(poses, TWO_GOALS) < 5 * UM)
