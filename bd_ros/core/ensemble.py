@@ -271,7 +271,7 @@ class EnsemblePlanner:
         err = np.sum((X - targets) ** 2, axis=(-1, -2)) / self.tol ** 2
         total = np.sum(z[..., 2], axis=-1)
         over = self.OVERTIME_WEIGHT * np.maximum(total / self._t_cap - 1.0, 0.0)
-        path = (np.sum(self._path_residuals(z) ** 2, axis=-1) if z.shape[-2] else 0.0)
+        path = np.sum(self._path_residuals(z) ** 2, axis=-1) if z.shape[-2] else 0.0
         return err + self.TIME_WEIGHT * total + over ** 2 + path + risk, X
 
     # ------------------------------------------------------------------ local refinement
@@ -368,15 +368,15 @@ class EnsemblePlanner:
         ``|V t - D|^2 + (tol sum(t) / t_cap)^2 + sum_i (f path_i(t))^2`` (``f``: as in
         :meth:`_path_residuals`; the last two keep ill-conditioned time-sharing from long
         detours); and that value in squared tolerances."""
-        speed = self._path_error * np.hypot(V[0::2], V[1::2])        # (N, J)
-        rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]), speed])
+        miss = self._path_error * np.hypot(V[0::2], V[1::2])   # (N, J): expected miss per s
+        rows = np.vstack([V, self.tol / self._t_cap * np.ones(V.shape[1]), miss])
         rhs = np.concatenate([D.ravel(), np.zeros(1 + self.n)])
         scale = np.maximum(np.abs(rows).max(axis=0), 1e-300)
         t, _ = nnls(rows / scale, rhs, maxiter=20 * rows.shape[1])
         t = t / scale
         resid = np.sum((V @ t - D.ravel()) ** 2) / self.tol ** 2
         return t, (resid + (t.sum() / self._t_cap) ** 2
-                   + np.sum((speed @ t) ** 2) / self.tol ** 2)
+                   + np.sum((miss @ t) ** 2) / self.tol ** 2)
 
     def _entries(self, phi):
         """Entry sequences (one or two dictionary forcings from the current headings) and the
