@@ -37,7 +37,7 @@ from bd_ros.conversions import (InputError, pose_array_from_msg, pose_stamped_to
                                 stamp_from_msg, stamp_to_msg)
 from bd_ros.demo import ClientNode, GoalResult, NodeProcesses, find_config, print_table, write_report
 
-__all__ = ['TRIANGLE_GOALS_M', 'caught_up', 'CellDemoClient', 'run_cell_scenario']
+__all__ = ['TRIANGLE_GOALS_M', 'caught_up', 'graph_up', 'CellDemoClient', 'run_cell_scenario']
 
 #: Each robot's goal: the corners of a near-equilateral triangle (sides ~170 um) around the
 #: robots' starts (r1 at the origin, r2 50 um along x, r3 50 um along y).
@@ -55,6 +55,12 @@ CELL_TOPICS = ('poses', 'forcing', 'forcing_applied', '/diagnostics', '/clock',
                'cell_controller_node/status')
 #: Wall seconds the nodes may take to follow one step of the clock (a fresh plan included).
 STEP_TIMEOUT_S = 20.0
+
+
+def graph_up(statuses: Sequence[dict]) -> bool:
+    """Whether the cell controller's statuses (oldest first) show it running on poses: a
+    status after its first whose mode is not ``no_poses``."""
+    return len(statuses) > 1 and statuses[-1].get('mode', 'no_poses') != 'no_poses'
 
 
 def caught_up(clock_s: float, poses_stamp_s: float | None, status_stamp_s: float | None,
@@ -141,10 +147,13 @@ class CellDemoClient(ClientNode):
             self._executor.spin_once(timeout_sec=0.05)
 
     def start(self, wall_timeout_s: float = 30.0) -> None:
-        """Move the clock on at a few ticks per wall second until both nodes answer."""
+        """Move the clock on at a few ticks per wall second until both nodes answer and the
+        controller sees every robot's pose. Until the controller has discovered the dynamics
+        node it reports ``no_poses``; lockstep then would not wait for it, and simulated time
+        would run on without control."""
         deadline = time.monotonic() + wall_timeout_s
         next_tick = 0.0
-        while not (self.samples and len(self.statuses) > 1):
+        while not (self.samples and graph_up(self.statuses)):
             self._check()
             now = time.monotonic()
             if now > deadline:

@@ -45,7 +45,7 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
-from bd_ros.demo_cell import caught_up  # noqa: E402
+from bd_ros.demo_cell import caught_up, graph_up  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 UM = 1e-6
@@ -253,11 +253,14 @@ class System:
         self.controller = Proc([_exe('cell_controller_node'), *args], env=env)
         self.client = Client(self.domain)
         try:
-            # Until both nodes are up, the clock moves on at a few ticks per wall second.
+            # Until both nodes are up and the controller sees the robots (it has discovered
+            # the dynamics node), the clock moves on at a few ticks per wall second.
             def started():
                 self.client.tick_clock()
-                return self.client.poses is not None and len(self.client.status) > 1
-            wait_for(started, STARTUP, interval=0.1, what='poses and controller status')
+                with self.client.lock:
+                    return self.client.poses is not None and graph_up(self.client.status)
+            wait_for(started, STARTUP, interval=0.1,
+                     what='poses and a controller status on poses')
         except AssertionError:
             self.close()
             raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
@@ -301,7 +304,8 @@ class System:
         started = self.client.run_until(
             lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
             self.client.clock_s + 60.0, n, self.procs)
-        assert started is not None, 'the controller did not take the goals'
+        assert started is not None, ('the controller did not take the goals; last status: '
+                                     + json.dumps(self.client.status[-1:])[:1000])
         self.t_goals = started['stamp_s']
         t_end = self.t_goals + t_max_s
         st = self.client.run_until(lambda s: s['mode'] in modes, t_end, n, self.procs)
