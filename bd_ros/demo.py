@@ -32,7 +32,6 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from bd_ros.cli.common import ArgumentParser
@@ -206,10 +205,10 @@ class ClientNode:
 class DemoClient(ClientNode):
     """The demo's own node: sends goals to the heading controller, reads what the nodes publish.
 
-    A context manager: entering creates an rclpy context and the node ``bd_demo`` (simulated
-    time, from ``/clock``); leaving destroys both. It subscribes to ``pose`` (kept as
-    :attr:`samples`), ``forcing`` (the latest command) and ``heading_controller_node/status``
-    (the latest status), and publishes ``course_goal`` and ``goal_pose``.
+    A context manager: entering creates an rclpy context and the node ``bd_demo``; leaving
+    destroys both. It subscribes to ``pose`` (kept as :attr:`samples`), ``forcing`` (the
+    latest command) and ``heading_controller_node/status`` (the latest status), and publishes
+    ``course_goal`` and ``goal_pose``.
 
     Parameters
     ----------
@@ -231,8 +230,9 @@ class DemoClient(ClientNode):
         self._first_wall = self._last_wall = None      # (wall s, simulated s) of a pose
 
     def _create_node(self, context) -> Node:
-        node = Node('bd_demo', context=context,
-                    parameter_overrides=[Parameter('use_sim_time', value=True)])
+        # Wall-clock time: everything the demo measures is stamped by the nodes, and a node
+        # on simulated time would also take every /clock step (hundreds a wall second).
+        node = Node('bd_demo', context=context)
         node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
         node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
         node.create_subscription(String, 'heading_controller_node/status', self._on_status, 10)

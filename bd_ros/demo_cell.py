@@ -55,6 +55,11 @@ CELL_TOPICS = ('poses', 'forcing', 'forcing_applied', '/diagnostics', '/clock',
                'cell_controller_node/status')
 #: Wall seconds the nodes may take to follow one step of the clock (a fresh plan included).
 STEP_TIMEOUT_S = 20.0
+#: The controller's planning budget in the scenario: the largest (every candidate of a fresh
+#: plan is refined). The lockstep waits for each plan, so this costs wall time only; with the
+#: shipped half second a loaded machine refines fewer candidates, the plans then depend on
+#: the load, and a run can wander between poor fresh plans instead of following one.
+LOCKSTEP_PLANNING_BUDGET_S = 60.0
 
 
 def graph_up(statuses: Sequence[dict]) -> bool:
@@ -196,7 +201,8 @@ def _commands(config: Path, log_path: Path) -> dict[str, list[str]]:
                           '-p', f'topics:=[{", ".join(CELL_TOPICS)}]',
                           '-p', 'query_nodes:=[dynamics_node, cell_controller_node]'],
         'dynamics_node': ['dynamics_node', '--ros-args', *params],
-        'cell_controller_node': ['cell_controller_node', '--ros-args', *params],
+        'cell_controller_node': ['cell_controller_node', '--ros-args', *params,
+                                 '-p', f'planning_budget_s:={LOCKSTEP_PLANNING_BUDGET_S}'],
     }
     return {name: commands[name] for name in CELL_NODE_NAMES}
 

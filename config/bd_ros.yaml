@@ -22,8 +22,8 @@
     # Thermal noise off (the deterministic model); room temperature is temperature_k: 293.0
     # (D_t = 5.4e-15 m^2/s: about 1 um of diffusion in 100 s against 65 um of travel; the
     # heading diffuses far less). The demo then misses a course by up to 1.2 degrees now and
-    # then, over its 100 s windows: at its 100x the controller cannot update often enough to
-    # correct the position, and the course wanders by 0.9 degree (docs/noise.md, sec. 8).
+    # then, over its 100 s windows: at its 100x the controller updates only one to two times
+    # a simulated second, too seldom to correct the position reliably (docs/noise.md, sec. 8).
     temperature_k: 0.0
     noise_seed: 0
     # The averaged model moves on the time scale of many forcing periods (50 ms at 20 Hz) and

@@ -45,7 +45,7 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
-from bd_ros.demo_cell import caught_up, graph_up  # noqa: E402
+from bd_ros.demo_cell import LOCKSTEP_PLANNING_BUDGET_S, caught_up, graph_up  # noqa: E402
 from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
 
 UM = 1e-6
@@ -235,14 +235,15 @@ class System:
     def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float,
                  pose_source: str = 'poses'):
         self.names = list(builds)
-        self.goals_sent = 0
         dyn = {'use_sim_time': True, 'robots': self.names, 'update_rate_hz': UPDATE_HZ,
                'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
                'robot_topics': pose_source == 'pose',
                'diagnostics_rate_hz': 0.0, **_nested(builds, starts)}
+        # Every candidate of a fresh plan refined, as in the cell demo: the lockstep waits for
+        # the plans, and they do not depend on the machine's load.
         ctl = {'use_sim_time': True, 'robots': self.names, 'control_rate_hz': CONTROL_HZ,
                'goal_tolerance_m': tolerance_m, 'pose_source': pose_source,
-               **_nested(builds)}
+               'planning_budget_s': LOCKSTEP_PLANNING_BUDGET_S, **_nested(builds)}
         params = write_params(tmp / 'params.yaml', {'dynamics_node': dyn,
                                                     'cell_controller_node': ctl})
         self._lease = domain_id_lease()
@@ -290,17 +291,30 @@ class System:
             'the controller after the restart\n' + self.controller.describe()
         self.controller_log_from = len(self.controller.stderr)
 
+    def send_goals(self, goals: dict) -> None:
+        """Publish the goals until the controller has logged taking each one: a message
+        published just after its publisher matched the subscription can be lost."""
+        log_from = len(self.controller.stderr)
+        deadline = time.monotonic() + WAIT
+        while True:
+            for name, (x, y) in goals.items():
+                self.client.goal(name, x, y)
+            try:
+                wait_for(lambda: all(f'new goal for {name}:' in self.controller.stderr[log_from:]
+                                     for name in goals), 1.0)
+                return
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise AssertionError('the controller did not take the goals\n'
+                                         + self.controller.describe()) from None
+
     def drive(self, goals: dict, t_max_s: float, modes=('reached',)) -> tuple[dict, np.ndarray]:
         """Send every goal; return the first status whose mode is one of ``modes`` after all
         goals were taken (or the last one, ``t_max_s`` simulated seconds on), and the
         poses then."""
         n = len(self.client.status)
-        for name, (x, y) in goals.items():
-            self.client.goal(name, x, y)
+        self.send_goals(goals)
         want = [list(goals[name]) for name in self.names]
-        wait_for(lambda: self.controller.stderr.count('new goal for') >= self.goals_sent
-                 + len(goals), WAIT, what='the controller taking the goals')
-        self.goals_sent += len(goals)
         started = self.client.run_until(
             lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
             self.client.clock_s + 60.0, n, self.procs)
@@ -389,8 +403,7 @@ def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
 def test_bad_goals_are_rejected_and_change_nothing(two_robots):
     sysm = two_robots
     # Good goals first (the same as the case before, if it ran: then they are unchanged).
-    for name, (x, y) in TWO_GOALS.items():
-        sysm.client.goal(name, x, y)
+    sysm.send_goals(TWO_GOALS)
     want = [list(TWO_GOALS[name]) for name in sysm.names]
     assert sysm.client.run_until(lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
                                  sysm.client.clock_s + 60.0, 0, sysm.procs) is not None

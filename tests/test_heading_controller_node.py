@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -225,13 +226,25 @@ class System:
     def procs(self):
         return (self.dynamics, self.controller)
 
+    #: Wall seconds between two sends of a goal the controller's status does not show yet.
+    GOAL_RESEND_S = 2.0
+
     def goal(self, topic: str, msg, match) -> dict:
-        """Publish a goal; return the first status of the controller that has taken it."""
+        """Publish a goal until the controller's status shows it (a message published just
+        after its publisher matched the subscription can be lost); return the first status
+        of the controller that has taken it."""
         n = len(self.client.status)
-        self.client.publish(topic, msg)
-        return self.client.wait_status(
-            lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None,
-            WAIT, what=f'controller taking the goal on {topic}', since=n)
+        deadline = time.monotonic() + WAIT
+        while True:
+            self.client.publish(topic, msg)
+            try:
+                return self.client.wait_status(
+                    lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None,
+                    min(self.GOAL_RESEND_S, max(deadline - time.monotonic(), 0.0)),
+                    what=f'controller taking the goal on {topic}', since=n)
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise
 
     def run_for(self, t_end: float) -> None:
         """Wait until the simulation reaches ``t_end`` (s, simulated)."""
