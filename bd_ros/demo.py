@@ -231,7 +231,7 @@ class DemoClient(ClientNode):
 
     def _create_node(self, context) -> Node:
         # Wall-clock time: everything the demo measures is stamped by the nodes, and a node
-        # on simulated time would also take every /clock step (hundreds a wall second).
+        # on simulated time would also take every /clock step (one per dynamics tick).
         node = Node('bd_demo', context=context)
         node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
         node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)

@@ -170,8 +170,13 @@ def test_a_topic_with_two_types_is_reported_not_fatal(domain, tmp_path):
         rh.wait_for_output(rec, 'recording to', timeout=15)
         with fake_system(domain, '--count', '20', '--topics', 'pose') as fake:
             assert fake.wait(timeout=40) == 0, fake.describe()
-        rh.wait_for(lambda: 'not recording /heading_goal' in rec.stderr, timeout=10,
-                    what='the warning about /heading_goal')
+        # The warning needs both publishers discovered (the recorder rescans the graph every
+        # rescan_period_s); on a loaded machine that can take longer than the poses.
+        try:
+            rh.wait_for(lambda: 'not recording /heading_goal' in rec.stderr, timeout=30,
+                        what='the warning about /heading_goal')
+        except AssertionError as exc:
+            raise AssertionError(f'{exc}\nrecorder:\n{rec.describe()}') from None
         rec.send_signal(signal.SIGINT)
         assert rec.wait(timeout=15) == 0, rec.describe()
     assert 'type' in rec_warning(rec) and 'Traceback' not in rec.stderr
