@@ -83,6 +83,22 @@ def wait_for(predicate: Callable[[], object], timeout: float = 10.0, interval: f
         time.sleep(interval)
 
 
+def send_until(send: Callable[[], None], taken: Callable[[], object], timeout: float,
+               resend_s: float, what: str = 'condition'):
+    """Call ``send()`` every ``resend_s`` until ``taken()`` returns a true value (returned)
+    or ``timeout`` s pass (``AssertionError``): a message published just after its publisher
+    matched the subscription can be lost, so idempotent messages are sent again."""
+    deadline = time.monotonic() + timeout
+    while True:
+        send()
+        try:
+            return wait_for(taken, min(resend_s, max(deadline - time.monotonic(), 0.0)),
+                            what=what)
+        except AssertionError:
+            if time.monotonic() >= deadline:
+                raise
+
+
 def bd_sim_in_process(*args) -> subprocess.CompletedProcess:
     """Run ``bd-sim``'s ``main`` in this process (no interpreter start-up, ~1.5 s less per run).
 

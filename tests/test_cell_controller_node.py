@@ -46,7 +46,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.demo_cell import LOCKSTEP_PLANNING_BUDGET_S, caught_up, graph_up  # noqa: E402
-from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import (Proc, call_service, domain_id_lease, ros_env, send_until,  # noqa: E402
+                         wait_for)
 
 UM = 1e-6
 STARTUP = 40.0         # s wall: imports and discovery on a loaded 2-core machine
@@ -295,18 +296,13 @@ class System:
         """Publish the goals until the controller has logged taking each one: a message
         published just after its publisher matched the subscription can be lost."""
         log_from = len(self.controller.stderr)
-        deadline = time.monotonic() + WAIT
-        while True:
-            for name, (x, y) in goals.items():
-                self.client.goal(name, x, y)
-            try:
-                wait_for(lambda: all(f'new goal for {name}:' in self.controller.stderr[log_from:]
-                                     for name in goals), 1.0)
-                return
-            except AssertionError:
-                if time.monotonic() > deadline:
-                    raise AssertionError('the controller did not take the goals\n'
-                                         + self.controller.describe()) from None
+        try:
+            send_until(lambda: [self.client.goal(name, x, y) for name, (x, y) in goals.items()],
+                       lambda: all(f'new goal for {name}:' in self.controller.stderr[log_from:]
+                                   for name in goals), WAIT, resend_s=1.0)
+        except AssertionError:
+            raise AssertionError('the controller did not take the goals\n'
+                                 + self.controller.describe()) from None
 
     def drive(self, goals: dict, t_max_s: float, modes=('reached',)) -> tuple[dict, np.ndarray]:
         """Send every goal; return the first status whose mode is one of ``modes`` after all

@@ -20,7 +20,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +39,8 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
 from bd_ros.core.angles import wrap_angle  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
-from ros_helpers import Proc, call_service, domain_id_lease, harmonic_trend, ros_env, wait_for  # noqa: E402
+from ros_helpers import (Proc, call_service, domain_id_lease, harmonic_trend, ros_env,  # noqa: E402
+                         send_until, wait_for)
 from test_controller import plant_time_constant  # noqa: E402
 
 DEG = math.pi / 180
@@ -151,13 +151,15 @@ class Client:
     def wait_status(self, pred, timeout: float = WAIT, what: str = 'status',
                     since: int = 0) -> dict:
         """The first status (from index ``since``) satisfying ``pred``."""
-        def find():
-            with self._lock:
-                for s in self.status[since:]:
-                    if pred(s):
-                        return s
-            return None
-        return wait_for(find, timeout, what=what)
+        return wait_for(lambda: self.find_status(pred, since), timeout, what=what)
+
+    def find_status(self, pred, since: int = 0) -> dict | None:
+        """The first status received so far (from index ``since``) satisfying ``pred``."""
+        with self._lock:
+            for s in self.status[since:]:
+                if pred(s):
+                    return s
+        return None
 
     def wait_sim_time(self, t: float, timeout: float, procs=()) -> None:
         def reached():
@@ -234,17 +236,11 @@ class System:
         after its publisher matched the subscription can be lost); return the first status
         of the controller that has taken it."""
         n = len(self.client.status)
-        deadline = time.monotonic() + WAIT
-        while True:
-            self.client.publish(topic, msg)
-            try:
-                return self.client.wait_status(
-                    lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None,
-                    min(self.GOAL_RESEND_S, max(deadline - time.monotonic(), 0.0)),
-                    what=f'controller taking the goal on {topic}', since=n)
-            except AssertionError:
-                if time.monotonic() >= deadline:
-                    raise
+        return send_until(
+            lambda: self.client.publish(topic, msg),
+            lambda: self.client.find_status(
+                lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None, n),
+            WAIT, self.GOAL_RESEND_S, what=f'controller taking the goal on {topic}')
 
     def run_for(self, t_end: float) -> None:
         """Wait until the simulation reaches ``t_end`` (s, simulated)."""
