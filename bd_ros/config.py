@@ -199,8 +199,19 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     _f('diagnostics_rate_hz', 1.0, 'rate of /diagnostics (0 disables); per second of the node '
        'clock and at most as many per wall-clock second', 'Hz', 0.0, 100.0),
     _f('forcing_timeout_s', 0.0,
-       '0 = a command holds forever; otherwise zero forcing after this long without one', 's',
-       0.0, 1e9),
+       '0 = a command holds forever; otherwise zero forcing after this long without one (a '
+       'running forcing_schedule counts as one until its end)', 's', 0.0, 1e9),
+    ParamSpec('schedule_end', str, 'zero',
+              'when a forcing_schedule runs out: zero (a = b = 0, the robots stop) or hold '
+              '(its last point\'s forcing stays)', choices=('zero', 'hold')),
+    ParamSpec('lockstep', bool, False,
+              'with publish_clock: once a forcing_schedule has come, simulated time stops at '
+              'the end of the latest one (after publishing the state there) until the next '
+              'arrives; real_time_factor is then the most it runs. Single forcing commands '
+              'are never waited for'),
+    _f('lockstep_timeout_s', 10.0,
+       'lockstep: wall seconds to wait for the next schedule before going on with zero '
+       'forcing (logged; 0: wait for ever)', 's', 0.0, 1e6),
     _f('temperature_k', 0.0,
        'temperature of the fluid: thermal noise of the robots (docs/noise.md); 0 = none, '
        'the deterministic model exactly', 'K', 0.0, 1e4),

@@ -28,10 +28,12 @@ from geometry_msgs.msg import (Point, Pose, PoseArray, PoseStamped, PoseWithCova
                                Quaternion, TwistStamped, Vector3Stamped)
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bd_ros.core.angles import quaternion_from_yaw, yaw_from_quaternion
 from bd_ros.core.params import finite_number
+from bd_ros.core.schedule import ForcingSchedule
 from bd_ros.core.ticker import ForcingLimits, InputError
 
 __all__ = [
@@ -43,6 +45,8 @@ __all__ = [
     'tracked_pose_from_msg', 'twist_stamped_to_msg',
     'twist_stamped_from_msg', 'odometry_to_msg', 'odometry_from_msg',
     'forcing_to_msg', 'forcing_from_msg', 'forcing_applied_to_msg', 'forcing_applied_from_msg',
+    'duration_to_msg', 'duration_from_msg', 'forcing_schedule_to_msg',
+    'forcing_schedule_from_msg',
     'dumbbell_to_msg', 'path_to_msg', 'diagnostic_status_to_msg', 'diagnostic_array_to_msg',
 ]
 
@@ -274,6 +278,42 @@ def forcing_applied_from_msg(msg: Vector3Stamped) -> tuple[int, tuple[float, flo
     """``(t_ns, (a_m_s2, b_m_s2, third))`` of a ``forcing_applied`` message."""
     v = msg.vector
     return stamp_from_msg(msg.header.stamp), (v.x, v.y, v.z)
+
+
+def duration_to_msg(t_ns: int):
+    """A ``builtin_interfaces/Duration`` of ``t_ns`` >= 0 nanoseconds."""
+    from builtin_interfaces.msg import Duration
+    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+    return Duration(sec=sec, nanosec=nanosec)
+
+
+def duration_from_msg(d) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Duration`` (negative if ``sec`` is)."""
+    return int(d.sec) * 1_000_000_000 + int(d.nanosec)
+
+
+def forcing_schedule_to_msg(schedule: ForcingSchedule,
+                            joint_names: Sequence[str] = ('a', 'b', 'stiffness')
+                            ) -> JointTrajectory:
+    """A ``forcing_schedule``: ``header.stamp`` the start (0: on arrival), one point per
+    switch and the end point, ``positions`` ordered as ``joint_names`` (the schedule's
+    three values: a [m/s^2], b [m/s^2], stiffness [N/m] or rod amplitude [m])."""
+    msg = JointTrajectory()
+    msg.header.stamp = stamp_to_msg(schedule.start_ns)
+    msg.joint_names = list(joint_names)
+    msg.points = [JointTrajectoryPoint(positions=[float(v) for v in forcing],
+                                       time_from_start=duration_to_msg(t_ns))
+                  for t_ns, forcing in zip(schedule.offsets_ns, schedule.forcings)]
+    return msg
+
+
+def forcing_schedule_from_msg(msg: JointTrajectory
+                              ) -> tuple[int, list[str], list[tuple[int, list[float]]]]:
+    """``(start_ns, joint_names, [(time_from_start_ns, positions), ...])`` of a
+    ``forcing_schedule``, unchecked (:meth:`ForcingSchedule.from_points` checks); the
+    velocities, accelerations and efforts of the points are not used."""
+    return (stamp_from_msg(msg.header.stamp), list(msg.joint_names),
+            [(duration_from_msg(p.time_from_start), list(p.positions)) for p in msg.points])
 
 
 # --------------------------------------------------------------------------- visualisation

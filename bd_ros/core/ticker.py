@@ -13,9 +13,18 @@
    ``/clock``) restarts it without integrating.
 4. The full model integrates at most four tick periods per tick: a model slower than the clock
    lags (:attr:`~DynamicsTicker.lag_s`) instead of making every tick longer than the last.
+5. A forcing schedule (:mod:`bd_ros.core.schedule`) makes each of its switches at its own
+   clock time, inside whatever tick it falls in, and runs out at its end (forcing zero, or
+   its last forcing held: ``schedule_end``). A new schedule replaces what is left of the old
+   one from its start; one whose start has passed is applied from now, the elapsed part
+   skipped. A single forcing command or a reset ends the schedule. While a schedule runs the
+   watchdog waits; from its end it counts as from a command.
+6. Lockstep (``lockstep`` with an owned clock): once a schedule has come, simulated time may
+   not pass the end of the latest one (:attr:`~DynamicsTicker.lockstep_limit_ns`), so the
+   state stops exactly there until the next schedule arrives.
 
 Every forcing that takes effect (the one in force at a time origin, each command, a reset, the
-watchdog's zeroing) is recorded with the clock time it took effect
+watchdog's zeroing, each schedule switch and a schedule's end) is recorded with the clock time it took effect
 (:meth:`~DynamicsTicker.take_applied`): what the node publishes on ``forcing_applied``.
 
 A parameter set here is a mapping with the dynamics node's parameter names
@@ -39,6 +48,7 @@ from .averaged import REGIMES
 from .cell import Cell, CellRobot
 from .noise import NoiseSettings, noise_diagnostics, noise_step_problem
 from .params import RobotParams, finite_number
+from .schedule import ForcingSchedule, ScheduleError, joint_names_for
 from .simulator import Simulator
 from .tracker import PoseTracker, TrackedFrame, TrackerSettings
 
@@ -211,7 +221,7 @@ class _Event:
     """A command waiting for the next tick, applied at the node-clock time it arrived."""
 
     t_ns: int
-    kind: str           # 'forcing', 'pose', 'reset'
+    kind: str           # 'forcing', 'pose', 'reset', 'schedule', 'schedule_end'
     payload: Any = None
 
 
@@ -245,6 +255,12 @@ class DynamicsTicker:
         self.sim_ns = 0                 # simulated ns integrated so far (the tracker's grid)
         self._tracked: list[tuple[int, TrackedFrame]] = []
         self._make_tracker()
+        #: Absolute end of the latest schedule [ns] (None: none since the last single
+        #: command, reset or lockstep time-out): the lockstep limit.
+        self.schedule_end_ns: int | None = None
+        self.schedules_received = 0
+        #: Schedules that ran out since the last :meth:`take_ran_out` (their end times).
+        self._ran_out: list[int] = []
 
     # ------------------------------------------------------------------ commands
     def check_forcing(self, a: float, b: float, third: float, values=None) -> None:
@@ -266,7 +282,100 @@ class DynamicsTicker:
         """Queue a forcing command that arrived at ``t_ns``; check it first against ``values``
         (parameters accepted but not yet applied) or the current ones."""
         self.check_forcing(*forcing, values=values)
+        self._end_schedule()
         self._events.append(_Event(t_ns, 'forcing', tuple(forcing)))
+
+    def _end_schedule(self) -> None:
+        """A single command or a reset ends the schedule (and lockstep's wait for one)."""
+        self._events = [e for e in self._events if e.kind not in ('schedule', 'schedule_end')]
+        self.schedule_end_ns = None
+
+    def command_schedule(self, schedule: ForcingSchedule, now_ns: int,
+                         values: Mapping[str, Any] | None = None) -> str:
+        """Queue a forcing schedule that arrived at ``now_ns`` (rule 5 of the module).
+
+        Every forcing is checked first, against ``values`` (parameters accepted but not yet
+        applied) or the current ones; a bad one raises :class:`InputError` naming the point
+        and nothing changes. Returns a warning (empty: none) when the start has passed and
+        the elapsed part is skipped.
+        """
+        if now_ns <= 0:
+            raise InputError('the node clock has not started (no /clock yet): send the '
+                             'schedule once it has')
+        for k, forcing in enumerate(schedule.forcings):
+            try:
+                self.check_forcing(*forcing, values=values)
+            except InputError as exc:
+                raise InputError(f'point {k}: {exc}') from None
+        start = schedule.start_ns or now_ns
+        switches, end_ns, skipped = schedule.switches(start, now_ns)
+        warning = ''
+        if start < now_ns:
+            late = (now_ns - start) / _NS
+            warning = (f'the schedule started {late:.6g} s before it arrived: applied from '
+                       f'now, {skipped} of its {len(schedule.offsets_ns) - 1} segment(s) '
+                       f'skipped entirely' + (' (it had run out: its end applies now)'
+                                              if end_ns <= now_ns else ''))
+        # What is left of the previous schedule from this one's start is replaced.
+        cut = max(start, now_ns)
+        self._events = [e for e in self._events
+                        if not (e.kind in ('schedule', 'schedule_end') and e.t_ns >= cut)]
+        for t_ns, forcing in switches:
+            self._events.append(_Event(t_ns, 'schedule', forcing))
+        self._events.append(_Event(max(end_ns, now_ns), 'schedule_end',
+                                   schedule.forcings[-1]))
+        self.schedule_end_ns = max(end_ns, now_ns)
+        self.schedules_received += 1
+        return warning
+
+    def schedule_from_points(self, start_ns: int, joint_names, points) -> ForcingSchedule:
+        """A :class:`~bd_ros.core.schedule.ForcingSchedule` of this robot's joints (``a``,
+        ``b`` and ``stiffness`` or, for a rod robot, ``rod_amplitude``); :class:`InputError`
+        naming the problem."""
+        third = 'rod_amplitude' if third_name(self.values) == 'rod_amplitude_m' else 'stiffness'
+        try:
+            return ForcingSchedule.from_points(start_ns, joint_names, points,
+                                               joint_names_for(third))
+        except ScheduleError as exc:
+            raise InputError(str(exc)) from None
+
+    @property
+    def schedule_running(self) -> bool:
+        """True while a schedule's switches or end are still to come."""
+        return any(e.kind in ('schedule', 'schedule_end') for e in self._events)
+
+    def schedule_remaining_s(self, now_ns: int) -> float:
+        """Simulated seconds until the latest schedule runs out (0: it has, or none)."""
+        if self.schedule_end_ns is None or not self.schedule_running:
+            return 0.0
+        return max(0, self.schedule_end_ns - now_ns) / _NS
+
+    @property
+    def lockstep_limit_ns(self) -> int | None:
+        """With ``lockstep``: the end of the latest schedule, which simulated time may not
+        pass (None: no limit, before the first schedule or after a single command, a reset
+        or a lockstep time-out)."""
+        if not self.values.get('lockstep', False):
+            return None
+        return self.schedule_end_ns
+
+    @property
+    def lockstep_waiting(self) -> bool:
+        """True when the state has reached the lockstep limit: waiting for a schedule."""
+        limit = self.lockstep_limit_ns
+        return limit is not None and self.state_ns is not None and self.state_ns >= limit
+
+    def release_lockstep(self, now_ns: int) -> None:
+        """Stop waiting for a schedule: time goes on, with zero forcing from ``now_ns``
+        (the lockstep time-out), until the next schedule."""
+        self.schedule_end_ns = None
+        self._events = [e for e in self._events if e.kind not in ('schedule', 'schedule_end')]
+        self._events.append(_Event(now_ns, 'lockstep_timeout'))
+
+    def take_ran_out(self) -> list[int]:
+        """The end times of the schedules that ran out since the last call."""
+        out, self._ran_out = self._ran_out, []
+        return out
 
     def command_pose(self, pose: tuple[float, float, float], t_ns: int,
                      robot: int | None = None) -> None:
@@ -284,7 +393,9 @@ class DynamicsTicker:
         self._events.append(_Event(t_ns, 'pose', payload))
 
     def request_reset(self, t_ns: int) -> None:
-        """Queue a return to the initial pose and forcing of the parameters."""
+        """Queue a return to the initial pose and forcing of the parameters (ending any
+        schedule)."""
+        self._end_schedule()
         self._events.append(_Event(t_ns, 'reset'))
 
     def reject(self, reason: str) -> None:
@@ -296,7 +407,7 @@ class DynamicsTicker:
         """The current forcing and every pending one (a parameter change must keep them
         valid)."""
         return [self.sim.forcing_command] + [e.payload for e in self._events
-                                             if e.kind == 'forcing']
+                                             if e.kind in ('forcing', 'schedule')]
 
     # ------------------------------------------------------------------ parameters
     def apply_values(self, values: Mapping[str, Any], changed: set[str]) -> None:
@@ -408,9 +519,11 @@ class DynamicsTicker:
         if len(events) > 1:
             events.sort(key=lambda e: e.t_ns)
         while events and events[0].t_ns <= target:
+            # The watchdog looks before the event leaves the queue: a schedule's last
+            # segment still counts as running up to its end.
+            events[0].t_ns = max(events[0].t_ns, self.state_ns)
+            self._watchdog(events[0].t_ns)
             ev = events.pop(0)
-            ev.t_ns = max(ev.t_ns, self.state_ns)
-            self._watchdog(ev.t_ns)
             self._advance_to(ev.t_ns)
             self._apply(ev)
         self._watchdog(target)
@@ -424,6 +537,9 @@ class DynamicsTicker:
 
     def _restart(self, now_ns: int) -> None:
         """A time origin at ``now_ns``: the first tick, or a clock that went back."""
+        if self.state_ns is not None:
+            # A clock that went back: a schedule's times belong to the old run.
+            self._end_schedule()
         self.state_ns = now_ns
         for ev in self._events:
             ev.t_ns = min(ev.t_ns, now_ns)
@@ -470,13 +586,24 @@ class DynamicsTicker:
                 self.sim.reset()
             else:
                 self.sim.set_pose(*initial_pose(self.values))
-        if ev.kind in ('forcing', 'reset'):
+        elif ev.kind == 'schedule':
+            self._set_forcing(ev.payload, ev.t_ns, 'schedule')
+        elif ev.kind == 'schedule_end':
+            hold = self.values.get('schedule_end', 'zero') == 'hold'
+            self._set_forcing(ev.payload if hold else
+                              (0.0, 0.0, self.sim.forcing_command[2]), ev.t_ns, 'schedule_end')
+            self._ran_out.append(ev.t_ns)
+        elif ev.kind == 'lockstep_timeout':
+            self._set_forcing((0.0, 0.0, self.sim.forcing_command[2]), ev.t_ns,
+                              'lockstep_timeout')
+        if ev.kind != 'pose':
             self._last_command_ns = ev.t_ns
             self.timed_out = False
 
     def _watchdog(self, until_ns: int) -> None:
         """Zero the forcing at ``last command + timeout`` if that falls before ``until_ns``."""
-        if self._timeout_ns <= 0 or self.timed_out or self._last_command_ns is None:
+        if (self._timeout_ns <= 0 or self.timed_out or self._last_command_ns is None
+                or self.schedule_running):
             return
         expiry = self._last_command_ns + self._timeout_ns
         if expiry <= until_ns:

@@ -7,6 +7,9 @@ first:
 =====================  ================================================  =====================
 ``forcing``            ``std_msgs/Float64MultiArray`` ``[a, b, third]``    in (m/s^2, m/s^2,
                                                                          N/m or m)
+``forcing_schedule``   ``trajectory_msgs/JointTrajectory``               in, joints ``a``,
+                       (piecewise constant, see below)                   ``b``, ``stiffness``
+                                                                         (rod: ``rod_amplitude``)
 ``initialpose``        ``geometry_msgs/PoseWithCovarianceStamped``       in
 ``~/reset``            ``std_srvs/Trigger``                              service
 ``pose``               ``geometry_msgs/PoseStamped`` (odom)              out, every tick
@@ -38,7 +41,18 @@ second, each integrating as much simulated time as the factor asks; ``/diagnosti
 the achieved ``achieved_real_time_factor``, ``achieved_tick_rate_hz`` and ``stamp_interval_s``
 (and ``published_ticks``, the count of pose/twist/odom triples sent).
 
-The tick's rules (command timing, watchdog, clock jumps, step cap) are the core's
+``forcing_schedule`` carries forcings planned ahead (:mod:`bd_ros.core.schedule`): each point's
+``positions`` hold from its ``time_from_start`` until the next point's (piecewise constant, not
+interpolated), ``header.stamp`` is the start on the node clock (zero: on arrival), and the last
+point is the end, where the forcing goes to zero (``schedule_end: hold`` keeps the last). Every
+switch is made at its time, inside whatever tick it falls in. A new schedule replaces what is
+left of the old one from its start (a start already passed: from now, with a warning); a single
+``forcing`` command or a reset ends it. With ``publish_clock`` and ``lockstep``, simulated time
+stops at the end of the latest schedule, after publishing the state there, until the next one
+comes (or ``lockstep_timeout_s`` of wall time passes); ``/diagnostics`` says how much of the
+wall time was spent waiting.
+
+The tick's rules (command timing, schedules, watchdog, clock jumps, step cap) are the core's
 :class:`~bd_ros.core.ticker.DynamicsTicker`; the tick thread's pacing is
 :mod:`bd_ros.nodes.tick_scheduler`; this node converts messages (:mod:`bd_ros.conversions`),
 stores the latest input and publishes what each tick gives.
@@ -71,6 +85,7 @@ from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
@@ -80,7 +95,8 @@ from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initi
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
-from bd_ros.nodes.tick_scheduler import OutputSchedule, OwnedClock, RateMeter, TickScheduler
+from bd_ros.nodes.tick_scheduler import (LockstepWait, OutputSchedule, OwnedClock, RateMeter,
+                                         TickScheduler)
 
 __all__ = ['DynamicsNode', 'main', 'FORCING_APPLIED_QOS']
 
@@ -134,7 +150,10 @@ class DynamicsNode(Node):
         self._scheduler = TickScheduler(
             self._tick, self._now_ns, lambda: self.params.values, clock=self._owned_clock,
             limit_ns=self._clock_limit_ns, clock_is_external=lambda: self._ros_time_active,
-            on_failure=self._on_tick_failure, name='dynamics_tick')
+            on_failure=self._on_tick_failure, must_tick=self._at_lockstep_limit,
+            name='dynamics_tick')
+        self._lockstep = LockstepWait()
+        self._ran_out: tuple[int, int] | None = None   # (end ns, steady ns) to report
         if self._publish_clock:
             self._own_time()
         else:
@@ -168,6 +187,7 @@ class DynamicsNode(Node):
             'diagnostics': self.create_publisher(DiagnosticArray, '/diagnostics', 10,
                                                  event_callbacks=quiet)}
         self.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
+        self.create_subscription(JointTrajectory, 'forcing_schedule', self._on_schedule, 10)
         if self._cell is None:
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                      self._on_initialpose, 10)
@@ -233,9 +253,56 @@ class DynamicsNode(Node):
         self._clock_pub.publish(msg)
 
     def _clock_limit_ns(self) -> int | None:
-        """An owned clock runs at most the ticker's lead ahead of the state (None: no limit)."""
-        state_ns, lead_ns = self.ticker.state_ns, self.ticker.lead_ns
-        return None if state_ns is None or lead_ns is None else state_ns + lead_ns
+        """The latest time an owned clock may reach (None: no limit): at most the ticker's
+        lead ahead of the state, and in lockstep the end of the latest schedule. Called by
+        the tick thread before each clock step, so it also keeps lockstep's account of the
+        wait and gives up waiting after ``lockstep_timeout_s``."""
+        with self._lock:
+            ticker = self.ticker
+            state_ns, lead_ns = ticker.state_ns, ticker.lead_ns
+            limits = [] if state_ns is None or lead_ns is None else [state_ns + lead_ns]
+            lockstep = ticker.lockstep_limit_ns
+            if lockstep is not None:
+                limits.append(lockstep)
+            now_steady = monotonic_ns()
+            self._lockstep.account(ticker.lockstep_waiting, now_steady)
+            timeout_s = self.params.values['lockstep_timeout_s']
+            waited = self._lockstep.waited_s(now_steady)
+            if ticker.lockstep_waiting and timeout_s > 0 and waited >= timeout_s:
+                ticker.release_lockstep(ticker.state_ns)
+                self.get_logger().warning(
+                    f'lockstep: no forcing_schedule for {waited:.3g} s of wall time at '
+                    f'{ticker.state_ns / _NS:.9g} s: going on with zero forcing '
+                    f'(lockstep_timeout_s); time waits again once a schedule comes')
+                limits = limits[:1]
+            self._report_ran_out(now_steady)
+            return min(limits) if limits else None
+
+    def _at_lockstep_limit(self, now: int) -> bool:
+        """The clock has reached the lockstep limit and the state is not there yet: tick,
+        so the state there is published before the wait."""
+        limit, state = self.ticker.lockstep_limit_ns, self.ticker.state_ns
+        return limit is not None and now >= limit and (state is None or state < limit)
+
+    def _report_ran_out(self, now_steady: int) -> None:
+        """Log a schedule that ran out and was not followed by another within a wall
+        second (with a controller alive, the next comes well before)."""
+        ended = self.ticker.take_ran_out()
+        if ended:
+            self._ran_out = (ended[-1], now_steady)
+        if self._ran_out is None:
+            return
+        if self.ticker.schedule_running:
+            self._ran_out = None
+        elif now_steady - self._ran_out[1] >= _NS:
+            end_s = self._ran_out[0] / _NS
+            what = ('zero forcing' if self.params.values['schedule_end'] == 'zero'
+                    else 'its last forcing held (schedule_end: hold)')
+            wait = (', waiting for the next (lockstep)' if self.ticker.lockstep_waiting
+                    else '')
+            self.get_logger().info(f'forcing schedule ran out at {end_s:.9g} s and no new '
+                                   f'one came: {what}{wait}')
+            self._ran_out = None
 
     def _refuse_use_sim_time(self, params) -> SetParametersResult:
         if any(p.name == 'use_sim_time' for p in params):
@@ -425,6 +492,9 @@ class DynamicsNode(Node):
                 make_simulator(values)      # a cell is checked once its robots are declared
         except ValueError as exc:
             return f'initial forcing or pose: {exc}'
+        if values['lockstep'] and not values['publish_clock']:
+            return ('lockstep needs publish_clock: only a node that owns /clock can stop time '
+                    'until the next forcing_schedule')
         ticker = getattr(self, 'ticker', None)
         if ticker is not None:
             for cmd in ticker.commands_in_force():
@@ -452,6 +522,22 @@ class DynamicsNode(Node):
                     values=self.params.latest if self.params.pending else None)
             except InputError as exc:
                 self._reject('forcing', str(exc))
+
+    def _on_schedule(self, msg: JointTrajectory) -> None:
+        with self._lock:
+            try:
+                start_ns, names, points = conv.forcing_schedule_from_msg(msg)
+                schedule = self.ticker.schedule_from_points(start_ns, names, points)
+                warning = self.ticker.command_schedule(
+                    schedule, self._now_ns(),
+                    values=self.params.latest if self.params.pending else None)
+            except InputError as exc:
+                self._reject('forcing_schedule', str(exc))
+                return
+            self._ran_out = None
+        if warning:
+            self._warnings.warn('late_schedule', f'forcing_schedule: {warning}')
+        self._scheduler.wake()
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         with self._lock:
@@ -512,9 +598,16 @@ class DynamicsNode(Node):
         the last seconds, and the simulated seconds between successive stamps."""
         meter = self._tick_rates
         factor, rate = meter.node_rate(), meter.event_rate_hz()
+        ticker, now_steady = self.ticker, monotonic_ns()
         return {'published_ticks': self._published_ticks,
                 'achieved_real_time_factor': factor, 'achieved_tick_rate_hz': rate,
-                'stamp_interval_s': factor / rate if rate > 0 else math.nan}
+                'stamp_interval_s': factor / rate if rate > 0 else math.nan,
+                'schedules_received': ticker.schedules_received,
+                'schedule_running': ticker.schedule_running,
+                'schedule_remaining_s': ticker.schedule_remaining_s(ticker.state_ns or 0),
+                'lockstep_waiting': ticker.lockstep_waiting,
+                'lockstep_wait_s': self._lockstep.total_s(now_steady),
+                'lockstep_wait_share': self._lockstep.share(now_steady)}
 
     def _publish_cell_diagnostics(self) -> None:
         pairs = self.ticker.sim.close_pairs()

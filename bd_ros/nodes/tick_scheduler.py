@@ -25,7 +25,7 @@ import traceback
 from typing import Any, Callable, Mapping
 
 __all__ = ['Waker', 'next_due', 'CATCH_UP_PERIODS', 'OwnedClock', 'RateMeter',
-           'OutputSchedule', 'TickScheduler']
+           'LockstepWait', 'OutputSchedule', 'TickScheduler']
 
 _NS = 1_000_000_000
 #: Ticks late by up to this many periods are caught up (run back to back), so that a loaded
@@ -201,6 +201,42 @@ class RateMeter:
         return (len(s) - 1) / node_s if node_s > 0 else math.nan
 
 
+class LockstepWait:
+    """How much steady (wall) time a lockstep node has spent waiting for schedules.
+
+    :meth:`account` is called often (before each clock step) with whether the node is
+    waiting now; the totals count from the first call.
+    """
+
+    def __init__(self):
+        self._first_ns: int | None = None
+        self._since_ns: int | None = None     # steady time the current wait began
+        self._total_ns = 0
+
+    def account(self, waiting: bool, steady_ns: int) -> None:
+        if self._first_ns is None:
+            self._first_ns = steady_ns
+        if waiting and self._since_ns is None:
+            self._since_ns = steady_ns
+        elif not waiting and self._since_ns is not None:
+            self._total_ns += steady_ns - self._since_ns
+            self._since_ns = None
+
+    def waited_s(self, steady_ns: int) -> float:
+        """Steady seconds of the current wait (0: not waiting)."""
+        return 0.0 if self._since_ns is None else (steady_ns - self._since_ns) / _NS
+
+    def total_s(self, steady_ns: int) -> float:
+        """Steady seconds spent waiting in all, the current wait included."""
+        return self._total_ns / _NS + self.waited_s(steady_ns)
+
+    def share(self, steady_ns: int) -> float:
+        """Fraction of the steady time since the first call spent waiting (NaN before)."""
+        if self._first_ns is None or steady_ns <= self._first_ns:
+            return math.nan
+        return self.total_s(steady_ns) / ((steady_ns - self._first_ns) / _NS)
+
+
 class OutputSchedule:
     """Which of several outputs, each at its own rate, are due.
 
@@ -273,6 +309,10 @@ class TickScheduler:
         sleeps until :meth:`wake` (called on each clock jump) instead of until the next tick.
     on_failure : callable(str)
         Called with the traceback if ``tick`` raises; the thread then ends.
+    must_tick : callable(int) -> bool
+        With ``clock``: True when a tick must run at the current time although none is due
+        on the tick grid (the clock stopped at ``limit_ns``, where lockstep publishes the
+        state before it waits). Such a tick keeps the grid.
     """
 
     def __init__(self, tick: Callable[[int], None], now_ns: Callable[[], int],
@@ -280,8 +320,10 @@ class TickScheduler:
                  limit_ns: Callable[[], int | None] = lambda: None,
                  clock_is_external: Callable[[], bool] = lambda: False,
                  on_failure: Callable[[str], None] = lambda text: None,
+                 must_tick: Callable[[int], bool] = lambda now: False,
                  name: str = 'tick'):
         self._tick, self._now_ns, self._settings = tick, now_ns, settings
+        self._must_tick = must_tick
         self._clock, self._limit_ns = clock, limit_ns
         self._clock_is_external, self._on_failure = clock_is_external, on_failure
         self._waker = Waker()
@@ -322,9 +364,11 @@ class TickScheduler:
         before the next is due, at most 0.1 s."""
         v = self._settings()
         clock = self._clock
+        limit = None
         if clock is not None:
+            limit = self._limit_ns()
             clock.run_due(time.monotonic_ns(), v['update_rate_hz'], v['real_time_factor'],
-                          v['max_tick_rate_hz'], self._limit_ns())
+                          v['max_tick_rate_hz'], limit)
         now = self._now_ns()
         if now > 0:                 # else no time yet (use_sim_time before the first /clock)
             due = self._due_ns
@@ -334,9 +378,13 @@ class TickScheduler:
             if due is None or now >= due:
                 self._tick(now)
                 self._due_ns = next_due(due, now, period)
+            elif clock is not None and self._must_tick(now):
+                self._tick(now)
         # The wait counts from now, after the tick. Under an external clock its jump callback
-        # wakes the loop.
-        if clock is not None:
+        # wakes the loop; a clock stopped at its limit is woken by what lifts it.
+        if clock is not None and limit is not None and clock.sim_ns >= limit:
+            wait = _MAX_WAIT_S
+        elif clock is not None:
             wait = clock.seconds_to_next_step(time.monotonic_ns())
         elif now > 0 and not self._clock_is_external():
             wait = (self._due_ns - self._now_ns()) / _NS
