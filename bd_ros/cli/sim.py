@@ -137,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help='an ensemble of N independent runs (noise streams 0 .. N-1 of the '
                             'seed); the summary adds displacement statistics and D_t fitted '
                             'against the theory')
+    sch = ap.add_argument_group('forcing schedule')
+    sch.add_argument('--schedule', metavar='S',
+                     help='run the config\'s robot or cell under the forcing schedule in YAML '
+                          'file S (joint_names, points: time_from_start [s], positions), as the '
+                          'dynamics node executes a forcing_schedule; --duration: how long past '
+                          'its end (default 0)')
     rep = ap.add_argument_group('replay of a recorded run')
     rep.add_argument('--forcing-from', metavar='LOG',
                      help='re-simulate the forcing commands of a log (bag directory or .mcap '
@@ -539,6 +545,11 @@ def _run(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.forcing_from is not None:
         return _run_replay(args)
+    if args.schedule is not None:
+        from bd_ros.cli import sim_schedule
+        doc = sim_schedule.run_schedule(args)
+        print(sim_schedule.dumps(doc) if args.json else sim_schedule.text_schedule(doc))
+        return 0
     if args.config and not args.dimensionless:
         from bd_ros.cli import sim_cell
         if sim_cell.is_cell_config(args.config):

@@ -84,7 +84,7 @@ class ForcingSchedule:
                 raise ScheduleError(f'point {k} has {len(positions)} positions for '
                                     f'{len(names)} joint names')
             try:
-                values = tuple(finite_number(f'point {k} {names[i]}', positions[i])
+                values = tuple(finite_number(f'point {k}: {names[i]}', positions[i])
                                for i in order)
             except ValueError as exc:
                 raise ScheduleError(f'{exc}') from None

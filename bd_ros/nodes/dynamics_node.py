@@ -154,6 +154,7 @@ class DynamicsNode(Node):
             name='dynamics_tick')
         self._lockstep = LockstepWait()
         self._ran_out: tuple[int, int] | None = None   # (end ns, steady ns) to report
+        self._next_wait_diag_ns = 0     # steady time of the next /diagnostics while waiting
         if self._publish_clock:
             self._own_time()
         else:
@@ -267,6 +268,7 @@ class DynamicsNode(Node):
             now_steady = monotonic_ns()
             self._lockstep.account(ticker.lockstep_waiting, now_steady)
             timeout_s = self.params.values['lockstep_timeout_s']
+            self._report_ran_out(now_steady, timeout_s)
             waited = self._lockstep.waited_s(now_steady)
             if ticker.lockstep_waiting and timeout_s > 0 and waited >= timeout_s:
                 ticker.release_lockstep(ticker.state_ns)
@@ -275,8 +277,18 @@ class DynamicsNode(Node):
                     f'{ticker.state_ns / _NS:.9g} s: going on with zero forcing '
                     f'(lockstep_timeout_s); time waits again once a schedule comes')
                 limits = limits[:1]
-            self._report_ran_out(now_steady)
+            if ticker.lockstep_waiting:
+                self._diagnostics_while_waiting(now_steady)
             return min(limits) if limits else None
+
+    def _diagnostics_while_waiting(self, now_steady: int) -> None:
+        """/diagnostics at its rate per wall second while lockstep waits (no ticks come to
+        publish it then), so that the wait shows."""
+        rate = self.params.values['diagnostics_rate_hz']
+        if rate <= 0 or now_steady < self._next_wait_diag_ns:
+            return
+        self._next_wait_diag_ns = now_steady + int(_NS / rate)
+        self._publish_diagnostics()
 
     def _at_lockstep_limit(self, now: int) -> bool:
         """The clock has reached the lockstep limit and the state is not there yet: tick,
@@ -284,9 +296,10 @@ class DynamicsNode(Node):
         limit, state = self.ticker.lockstep_limit_ns, self.ticker.state_ns
         return limit is not None and now >= limit and (state is None or state < limit)
 
-    def _report_ran_out(self, now_steady: int) -> None:
+    def _report_ran_out(self, now_steady: int, timeout_s: float) -> None:
         """Log a schedule that ran out and was not followed by another within a wall
-        second (with a controller alive, the next comes well before)."""
+        second (with a controller alive, the next comes well before), or half the lockstep
+        time-out if that is shorter (so the log says so before the time-out acts)."""
         ended = self.ticker.take_ran_out()
         if ended:
             self._ran_out = (ended[-1], now_steady)
@@ -294,7 +307,7 @@ class DynamicsNode(Node):
             return
         if self.ticker.schedule_running:
             self._ran_out = None
-        elif now_steady - self._ran_out[1] >= _NS:
+        elif now_steady - self._ran_out[1] >= min(_NS, _NS * timeout_s / 2 or _NS):
             end_s = self._ran_out[0] / _NS
             what = ('zero forcing' if self.params.values['schedule_end'] == 'zero'
                     else 'its last forcing held (schedule_end: hold)')
