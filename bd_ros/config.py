@@ -403,9 +403,14 @@ CELL_CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
         _CONTROLLER_SPECS['goal_tolerance_m'], default=5e-6, low=1e-9,
         description='a robot counts as at its NAME/goal_pose within this distance; the '
                     'forcing is zero once every robot with a goal is'),
-    _f('planning_budget_s', 0.5,
-       'wall time after which a fresh plan stops refining further candidates (the best one '
-       'is always refined)', 's', 0.0, 60.0),
+    ParamSpec('planning_candidates', int, 8,
+              'most candidate plans a fresh plan refines through the model, best first (the '
+              'plan under way counts as one; 8: all of them, 1: the best only): work, not '
+              'wall time, so a plan depends only on its inputs', '', 1, 64),
+    _f('schedule_horizon_s', 10.0,
+       'simulated seconds of the plan sent as one forcing_schedule; re-planned from the poses '
+       'at its end. A controller that dies leaves the robots moving at most this long', 's',
+       0.1, 1e5),
     _f('full_replan_interval_s', 10.0,
        'least time between two fresh plans while the plan under way is predicted to miss '
        '(in between it is only refined)', 's', 0.0, 1e6),

@@ -1,20 +1,19 @@
 """The cell controller node in closed loop with the real dynamics node simulating a fluid cell.
 
 Both nodes run as their own processes through the installed console scripts, on a leased
-``ROS_DOMAIN_ID`` with loopback discovery, both with ``use_sim_time``. A client node in the
-pytest process owns ``/clock`` and runs simulated time as fast as the nodes follow it, in
-lockstep: it advances the clock by one dynamics tick only once the dynamics node has published
-the poses of the last tick due and the controller the status of its last update due. A fresh
-plan takes the planner a large fraction of a wall second on a loaded machine; with the
-dynamics node's own clock (``publish_clock``) at a high real-time factor, that would be tens of
-simulated seconds of the old forcing on every fresh plan, and the closed loop would test the
-machine's load. In lockstep the loop's delays are those of a real-time run.
+``ROS_DOMAIN_ID`` with loopback discovery: the dynamics node owns ``/clock`` (``publish_clock``)
+at a real-time factor of 1000 (or 10), with ``lockstep`` or without, and the controller runs on
+it (``use_sim_time``). The controller sends its plans as forcing schedules and re-plans from
+the poses at each schedule's end; in lockstep, time waits there for the next plan.
 
-The client publishes the goals and records the cell's ``poses``: every distance is measured
-from those poses (the plant's), never taken from the controller's status. Each system is shared
-by two cases: between them the robots are sent back with the dynamics node's ``~/reset`` (after
-changing their builds or start poses where the case needs it) and the controller gets a new
-model (which restarts its planner).
+A client node in the pytest process publishes the goals (``goals``, every robot's at once) and
+records the cell's ``poses``: every distance is measured from those poses (the plant's), never
+taken from the controller's status. Lockstep runs are also compared with the same loop run in
+this process (:class:`~bd_ros.core.ensemble_loop.ScheduleLoop`: no DDS, no clock), and with
+each other at other real-time factors.
+
+The robots are three times as heavy as the shipped build (nine times as fast, a ninth of the
+simulated time per case; the model stays valid), each case in fresh processes.
 """
 from __future__ import annotations
 
@@ -31,40 +30,36 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 
-rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from geometry_msgs.msg import PoseArray  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
+from bd_ros import conversions as conv
+from bd_ros.config import load_params_file
+from bd_ros.core.ensemble_loop import ScheduleLoop, planner_from_values
+from ros_helpers import Proc, domain_id_lease, ros_env, send_until, wait_for
 
-from bd_ros import conversions as conv  # noqa: E402
-from bd_ros.demo_cell import LOCKSTEP_PLANNING_BUDGET_S, caught_up, graph_up  # noqa: E402
-from ros_helpers import (Proc, call_service, domain_id_lease, ros_env, send_until,  # noqa: E402
-                         wait_for)
+pytestmark = pytest.mark.timeout(240)
 
 UM = 1e-6
 STARTUP = 40.0         # s wall: imports and discovery on a loaded 2-core machine
 WAIT = 15.0            # s wall: anything once the graph is up
-#: The dynamics node ticks once per simulated second; the clock steps by one tick.
+#: Three times the shipped excess mass.
+MASS_KG = 2.4e-11
+#: The dynamics node ticks once per simulated second; the controller's retry period is 1 s.
 UPDATE_HZ = 1.0
-TICK_S = 1.0 / UPDATE_HZ
-#: One control update per tick (about ten per time constant of the robots): the clock steps
-#: only once the controller has updated, so it never plans on poses more than a tick old
-#: (the timer and the poses of one tick are ready together; the timer may go first).
 CONTROL_HZ = 1.0
+HORIZON_S = 10.0
 
 #: The builds of the robots (nested parameters) and where they start.
 TWO = {'r1': {'stiffness_scale': 1.0}, 'r2': {'stiffness_scale': 2.0}}
 TWO_STARTS = {'r1': (0.0, 0.0, 0.3), 'r2': (50 * UM, 0.0, 0.3)}
-# 200 um apart, in different directions from the starts.
-TWO_GOALS = {'r1': (60 * UM, 120 * UM), 'r2': (-40 * UM, -55 * UM)}
+#: About 300 um apart, in different directions from the starts.
+TWO_GOALS = {'r1': (110 * UM, 130 * UM), 'r2': (-60 * UM, -110 * UM)}
 THREE = {'r1': {'stiffness_scale': 1.0},
          'r2': {'radius1_m': 24e-6, 'radius2_m': 16e-6, 'stiffness_scale': 2.0},
          'r3': {'radius1_m': 28e-6, 'radius2_m': 12e-6, 'stiffness_scale': 0.5}}
@@ -102,9 +97,41 @@ def write_params(path: Path, sections: dict) -> Path:
                 text = '[' + ', '.join(v) + ']'
             else:
                 text = repr(v)
+                if isinstance(v, float) and 'e' in text and '.' not in text:
+                    text = text.replace('e', '.0e')     # YAML reads 4e-06 as a string
             lines.append(f'    {k}: {text}')
     path.write_text('\n'.join(lines) + '\n')
     return path
+
+
+def node_params(builds: dict, starts: dict, tolerance_m: float, factor: float,
+                lockstep: bool, pose_source: str = 'poses', plant: dict | None = None,
+                model: dict | None = None) -> tuple[dict, dict]:
+    """The two nodes' parameters (``plant``: more for the dynamics node; ``model``: the
+    controller's nested model, default the true builds)."""
+    names = list(builds)
+    dyn = {'robots': names, 'excess_mass_kg': MASS_KG, 'update_rate_hz': UPDATE_HZ,
+           'publish_clock': True, 'real_time_factor': factor, 'lockstep': lockstep,
+           'lockstep_timeout_s': 30.0, 'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
+           'robot_topics': pose_source == 'pose', 'diagnostics_rate_hz': 1.0,
+           **_nested(builds, starts), **(plant or {})}
+    ctl = {'use_sim_time': True, 'robots': names, 'excess_mass_kg': MASS_KG,
+           'control_rate_hz': CONTROL_HZ, 'goal_tolerance_m': tolerance_m,
+           'pose_source': pose_source, 'schedule_horizon_s': HORIZON_S,
+           **(model if model is not None else _nested(builds))}
+    return dyn, ctl
+
+
+def in_process(tmp: Path, dyn: dict, ctl: dict, goals: dict, t_max_s: float):
+    """The same closed loop in this process, from the same parameter file: the reference of
+    the lockstep runs."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    path = str(write_params(tmp / 'in_process.yaml', {'dynamics_node': dyn,
+                                                      'cell_controller_node': ctl}))
+    loop = ScheduleLoop(load_params_file(path, 'dynamics_node'),
+                        planner_from_values(load_params_file(path, 'cell_controller_node')),
+                        HORIZON_S, 1.0 / CONTROL_HZ)
+    return loop.run([goals[n] for n in dyn['robots']], t_max_s)
 
 
 class Client:
@@ -121,17 +148,16 @@ class Client:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.lock = threading.Lock()
-        self.changed = threading.Condition(self.lock)      # notified on poses and status
-        self.clock_s = 0.0
-        self._clock_pub = self.node.create_publisher(Clock, '/clock', 10)
-        self.poses: tuple[float, np.ndarray] | None = None   # latest (t_s, (N, 3))
+        #: Every received ``poses``: stamp (ns) -> (N, 3).
+        self.poses: dict[int, np.ndarray] = {}
+        self.latest_ns: int | None = None
         self.status: list[dict] = []
         self.diagnostics: list = []         # the cell controller's statuses
-        self.node.create_subscription(PoseArray, 'poses', self._on_poses, 100)
+        self.node.create_subscription(PoseArray, 'poses', self._on_poses, 1000)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self.node.create_subscription(String, 'cell_controller_node/status',
                                       self._on_status, 1000)
-        self._pubs = {}
+        self._goals_pub = self.node.create_publisher(PoseArray, 'goals', 10)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -143,85 +169,24 @@ class Client:
 
     def _on_poses(self, msg):
         poses = np.array(conv.pose_array_from_msg(msg))
+        stamp = conv.stamp_from_msg(msg.header.stamp)
         with self.lock:
-            self.poses = (conv.stamp_from_msg(msg.header.stamp) * 1e-9, poses)
-            self.changed.notify_all()
+            self.poses[stamp] = poses
+            self.latest_ns = stamp
 
     def _on_status(self, msg):
         with self.lock:
             self.status.append(json.loads(msg.data))
-            self.changed.notify_all()
 
     def _on_diag(self, msg):
         with self.lock:
             self.diagnostics += [st for st in msg.status if st.name.endswith('cell controller')]
 
-    def tick_clock(self) -> None:
-        """Advance ``/clock`` by one dynamics tick."""
-        self.clock_s += TICK_S
-        ns = int(round(self.clock_s * 1e9))
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = divmod(ns, 10 ** 9)
-        self._clock_pub.publish(msg)
-
-    def step(self, procs=()) -> None:
-        """One lockstep: the clock one tick on, then wait until the dynamics node has
-        published the poses of its last tick due and the controller the status of its last
-        update due (each is due within a period before the clock)."""
-        self.tick_clock()
-        t = self.clock_s
-        period = 1.0 / CONTROL_HZ
-        deadline = time.monotonic() + WAIT
-
-        def followed():
-            return caught_up(t, self.poses[0] if self.poses else None,
-                             self.status[-1]['stamp_s'] if self.status else None,
-                             TICK_S, period)
-        with self.changed:
-            while not followed():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self.changed.wait(min(left, 0.5))
-            ok = followed()
-        if not ok:
-            for p in procs:
-                if p.popen.poll() is not None:
-                    raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
-            raise AssertionError(f'the nodes did not follow the clock to {t:g} s')
-
-    def publish(self, topic: str, msg) -> None:
-        with self.lock:
-            if topic not in self._pubs:
-                self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
-            pub = self._pubs[topic]
-        wait_for(lambda: pub.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
-        pub.publish(msg)
-
-    def goal(self, name: str, x: float, y: float, frame: str = 'odom') -> None:
-        self.publish(f'{name}/goal_pose', conv.pose_stamped_to_msg((x, y, 0.0), 0, frame))
-
-    def run_until(self, pred, t_max_s: float, since: int = 0, procs=()) -> dict | None:
-        """Step the clock until a status (from index ``since``) satisfies ``pred``; return it,
-        or None once the clock passes ``t_max_s``."""
-        while True:
-            with self.lock:
-                for s in self.status[since:]:
-                    if pred(s):
-                        return s
-                since = len(self.status)
-            if self.clock_s >= t_max_s:
-                return None
-            self.step(procs)
-
-    def call(self, srv_type, name: str, request):
-        return call_service(self.node, srv_type, name, request, WAIT, lock=self.lock)
-
-    def set_params(self, node: str, params: dict) -> None:
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                for k, v in params.items()])
-        results = self.call(SetParameters, f'/{node}/set_parameters', req).results
-        assert all(r.successful for r in results), [r.reason for r in results]
+    def send_goals(self, names, goals: dict, frame: str = 'odom') -> None:
+        wait_for(lambda: self._goals_pub.get_subscription_count() > 0, WAIT,
+                 what='the controller subscribing to goals')
+        self._goals_pub.publish(conv.pose_array_to_msg(
+            [(goals[n][0], goals[n][1], 0.0) for n in names], 0, frame))
 
     def close(self):
         rclpy.try_shutdown(context=self.context)
@@ -233,18 +198,9 @@ class Client:
 class System:
     """A cell in the dynamics node, the cell controller and a client on one leased domain."""
 
-    def __init__(self, tmp: Path, builds: dict, starts: dict, tolerance_m: float,
-                 pose_source: str = 'poses'):
-        self.names = list(builds)
-        dyn = {'use_sim_time': True, 'robots': self.names, 'update_rate_hz': UPDATE_HZ,
-               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
-               'robot_topics': pose_source == 'pose',
-               'diagnostics_rate_hz': 0.0, **_nested(builds, starts)}
-        # Every candidate of a fresh plan refined, as in the cell demo: the lockstep waits for
-        # the plans, and they do not depend on the machine's load.
-        ctl = {'use_sim_time': True, 'robots': self.names, 'control_rate_hz': CONTROL_HZ,
-               'goal_tolerance_m': tolerance_m, 'pose_source': pose_source,
-               'planning_budget_s': LOCKSTEP_PLANNING_BUDGET_S, **_nested(builds)}
+    def __init__(self, tmp: Path, dyn: dict, ctl: dict):
+        self.names = list(dyn['robots'])
+        tmp.mkdir(parents=True, exist_ok=True)
         params = write_params(tmp / 'params.yaml', {'dynamics_node': dyn,
                                                     'cell_controller_node': ctl})
         self._lease = domain_id_lease()
@@ -255,14 +211,10 @@ class System:
         self.controller = Proc([_exe('cell_controller_node'), *args], env=env)
         self.client = Client(self.domain)
         try:
-            # Until both nodes are up and the controller sees the robots (it has discovered
-            # the dynamics node), the clock moves on at a few ticks per wall second.
-            def started():
-                self.client.tick_clock()
-                with self.client.lock:
-                    return self.client.poses is not None and graph_up(self.client.status)
-            wait_for(started, STARTUP, interval=0.1,
-                     what='poses and a controller status on poses')
+            # Up once the controller reports on poses (it has discovered the dynamics node).
+            wait_for(lambda: self.client.latest_ns is not None and self.client.status
+                     and self.client.status[-1].get('mode') == 'idle', STARTUP,
+                     what='poses and an idle controller status')
         except AssertionError:
             self.close()
             raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
@@ -272,67 +224,62 @@ class System:
     def procs(self):
         return (self.dynamics, self.controller)
 
-    def poses(self) -> np.ndarray:
-        with self.client.lock:
-            return self.client.poses[1].copy()
+    def check_alive(self) -> None:
+        for p in self.procs:
+            if p.popen.poll() is not None:
+                raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
 
-    def restart(self, dynamics: dict, controller: dict) -> None:
-        """New builds or start poses for the plant, a new model for the controller (which
-        plans afresh), and the robots back at their start poses."""
-        if dynamics:
-            self.client.set_params('dynamics_node', dynamics)
-            for _ in range(2):          # applied at the dynamics node's next tick
-                self.client.step(self.procs)
-        assert self.client.call(Trigger, '/dynamics_node/reset', Trigger.Request()).success
-        n = len(self.client.status)
-        self.client.set_params('cell_controller_node', controller)
-        assert self.client.run_until(lambda s: 'parameters applied' in self.controller.stderr
-                                     and s.get('mode') in ('idle', 'planning'),
-                                     self.client.clock_s + 60.0, n, self.procs), \
-            'the controller after the restart\n' + self.controller.describe()
-        self.controller_log_from = len(self.controller.stderr)
+    def send_goals(self, goals: dict) -> int:
+        """Publish the goals until a status shows them; the index of that status."""
+        want = [list(goals[name]) for name in self.names]
 
-    def send_goals(self, goals: dict) -> None:
-        """Publish the goals until the controller has logged taking each one: a message
-        published just after its publisher matched the subscription can be lost."""
-        log_from = len(self.controller.stderr)
+        def taken():
+            with self.client.lock:
+                for k, s in enumerate(self.client.status):
+                    if [r.get('goal') for r in s.get('robots', [])] == want:
+                        return k + 1
+            return None
         try:
-            send_until(lambda: [self.client.goal(name, x, y) for name, (x, y) in goals.items()],
-                       lambda: all(f'new goal for {name}:' in self.controller.stderr[log_from:]
-                                   for name in goals), WAIT, resend_s=1.0)
+            return send_until(lambda: self.client.send_goals(self.names, goals), taken, WAIT,
+                              resend_s=2.0, what='the controller taking the goals') - 1
         except AssertionError:
             raise AssertionError('the controller did not take the goals\n'
                                  + self.controller.describe()) from None
 
-    def drive(self, goals: dict, t_max_s: float, modes=('reached',)) -> tuple[dict, np.ndarray]:
-        """Send every goal; return the first status whose mode is one of ``modes`` after all
-        goals were taken (or the last one, ``t_max_s`` simulated seconds on), and the
-        poses then."""
-        n = len(self.client.status)
-        self.send_goals(goals)
-        want = [list(goals[name]) for name in self.names]
-        started = self.client.run_until(
-            lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
-            self.client.clock_s + 60.0, n, self.procs)
-        assert started is not None, ('the controller did not take the goals; last status: '
-                                     + json.dumps(self.client.status[-1:])[:1000])
-        self.t_goals = started['stamp_s']
-        t_end = self.t_goals + t_max_s
-        st = self.client.run_until(lambda s: s['mode'] in modes, t_end, n, self.procs)
-        if st is None:
-            st = self.client.status[-1]
-        return st, self.poses()
+    def drive(self, goals: dict, t_max_s: float, modes=('reached',),
+              wall_s: float = 150.0) -> tuple[dict, np.ndarray]:
+        """Send every goal; return the first status whose mode is one of ``modes`` (or the
+        last, once the schedules have run ``t_max_s`` simulated seconds, or ``wall_s`` have
+        passed) and the poses it was made from. Without lockstep most simulated time passes
+        between the schedules, with the robots stopped: the schedules' time is what counts."""
+        k = self.send_goals(goals)
+        deadline = time.monotonic() + wall_s
+        while True:
+            with self.client.lock:
+                done = [s for s in self.client.status[k:] if s.get('mode') in modes]
+                ran = self.client.status[-1].get('scheduled_time_s', 0.0)
+            if done or ran > t_max_s or time.monotonic() > deadline:
+                break
+            self.check_alive()
+            time.sleep(0.05)
+        st = done[0] if done else self.client.status[-1]
+        return st, self.poses_at(st['stamp_s'])
+
+    def poses_at(self, stamp_s: float) -> np.ndarray:
+        ns = int(round(stamp_s * 1e9))
+        wait_for(lambda: ns in self.client.poses, WAIT, what=f'poses stamped {stamp_s} s')
+        with self.client.lock:
+            return self.client.poses[ns].copy()
 
     def failure(self, st: dict, poses, goals) -> str:
         with self.client.lock:
             recent = [(s['stamp_s'], s['mode'], s.get('forcing'),
                        [round(r['distance_to_goal_m'] * 1e6, 2) for r in s.get('robots', [])])
                       for s in self.client.status[-6:]]
-            t_poses = self.client.poses[0]
-        return (f'status: {json.dumps(st)[:2000]}\nposes at {t_poses:g} s: {poses.tolist()}\n'
-                f'goals: {goals}\nclock {self.client.clock_s:g} s; recent statuses (t, mode, '
-                f'forcing, distances um): {recent}\n'
-                f'controller stderr:\n{self.controller.stderr[-3000:]}')
+        return (f'status: {json.dumps(st)[:2000]}\nposes: {poses.tolist()}\ngoals: {goals}\n'
+                f'recent statuses (t, mode, forcing, distances um): {recent}\n'
+                f'controller stderr:\n{self.controller.stderr[-3000:]}\n'
+                f'dynamics stderr:\n{self.dynamics.stderr[-2000:]}')
 
     def close(self):
         self.client.close()
@@ -344,6 +291,16 @@ class System:
             finally:
                 p.__exit__()
         self._lease.__exit__(None, None, None)
+
+
+def run_case(tmp: Path, dyn: dict, ctl: dict, goals: dict, t_max_s: float,
+             modes=('reached',)) -> tuple[dict, np.ndarray, System]:
+    sysm = System(tmp, dyn, ctl)
+    try:
+        st, poses = sysm.drive(goals, t_max_s, modes)
+    finally:
+        sysm.close()
+    return st, poses, sysm
 
 
 def distances(poses: np.ndarray, goals: dict, names) -> np.ndarray:
@@ -363,70 +320,136 @@ def sizes_off_by_10_percent(builds: dict) -> dict:
     return out
 
 
-@pytest.fixture(scope='module')
-def two_robots(tmp_path_factory):
-    # The robots stop a tick or so after the controller sees them within its tolerance:
-    # 1.5 um keeps that inside the 5 um the test asks for.
-    sys_ = System(tmp_path_factory.mktemp('two'), TWO, TWO_STARTS, tolerance_m=1.5 * UM)
-    yield sys_
-    sys_.close()
-
-
-@pytest.fixture(scope='module')
-def three_robots(tmp_path_factory):
-    # The controller reads each robot's NAME/pose here (the two-robot system: the poses).
-    sys_ = System(tmp_path_factory.mktemp('three'), THREE, THREE_STARTS, tolerance_m=4 * UM,
-                  pose_source='pose')
-    yield sys_
-    sys_.close()
-
-
 # --------------------------------------------------------------------------- tests
 
-def test_two_robots_differing_in_stiffness_reach_goals_200_um_apart(two_robots):
-    assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(200 * UM, rel=0.02)
-    st, poses = two_robots.drive(TWO_GOALS, t_max_s=3000.0)
-    d = distances(poses, TWO_GOALS, two_robots.names)
-    assert st['mode'] == 'reached' and np.all(d < 5 * UM), \
-        two_robots.failure(st, poses, TWO_GOALS)
-    assert all(r['reached'] for r in st['robots'])
-    print(f'two robots: {st["stamp_s"] - two_robots.t_goals:.0f} s simulated, '
-          f'distances {np.round(d / UM, 2)} um')
-    wait_for(lambda: 'reached: every robot with a goal within' in two_robots.controller.stderr,
+def test_two_robots_in_lockstep_end_where_the_in_process_loop_does_at_every_factor(tmp_path):
+    """Lockstep twice at 1000x and once at 10x: the same final positions to 1e-9 m, and the
+    same as the loop in this process; every robot within 5 um of its goal."""
+    assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(300 * UM, rel=0.03)
+    ref = None
+    for k, factor in enumerate((1000.0, 1000.0, 10.0)):
+        dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, factor, lockstep=True)
+        if ref is None:
+            ref = in_process(tmp_path, dyn, ctl, TWO_GOALS, 3000.0)
+            assert ref.reached, ref.status
+        st, poses, sysm = run_case(tmp_path / f'run{k}', dyn, ctl, TWO_GOALS, 3000.0)
+        assert st['mode'] == 'reached', sysm.failure(st, poses, TWO_GOALS)
+        assert np.all(distances(poses, TWO_GOALS, sysm.names) < 5 * UM)
+        np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9,
+                                   err_msg=f'factor {factor:g}, run {k}')
+        assert st['scheduled_time_s'] == pytest.approx(ref.time_s, abs=1e-6)
+        assert 'start passed' not in sysm.dynamics.stderr
+
+
+def test_two_robots_without_lockstep_at_1000x_still_arrive(tmp_path):
+    dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, 1000.0, lockstep=False)
+    st, poses, sysm = run_case(tmp_path, dyn, ctl, TWO_GOALS, 3000.0)
+    d = distances(poses, TWO_GOALS, sysm.names)
+    assert st['mode'] == 'reached' and np.all(d < 5 * UM), sysm.failure(st, poses, TWO_GOALS)
+    wait_for(lambda: 'reached: every robot with a goal within' in sysm.controller.stderr,
              WAIT, what='the arrival in the log')
 
 
-def test_bad_goals_are_rejected_and_change_nothing(two_robots):
-    sysm = two_robots
-    # Good goals first (the same as the case before, if it ran: then they are unchanged).
-    sysm.send_goals(TWO_GOALS)
-    want = [list(TWO_GOALS[name]) for name in sysm.names]
-    assert sysm.client.run_until(lambda s: [r.get('goal') for r in s.get('robots', [])] == want,
-                                 sysm.client.clock_s + 60.0, 0, sysm.procs) is not None
-    n = len(sysm.client.status)
-    sysm.client.goal('r1', math.nan, 0.0)
-    sysm.client.goal('r2', 10 * UM, 0.0, frame='map')
-    wait_for(lambda: 'rejected r1/goal_pose' in sysm.controller.stderr
-             and 'rejected r2/goal_pose' in sysm.controller.stderr, WAIT,
-             what='the rejection warnings')
-    assert "in frame 'map'" in sysm.controller.stderr
-    st = sysm.client.run_until(lambda s: s.get('robots'), sysm.client.clock_s + 20.0, n,
-                               sysm.procs)
-    assert [r['goal'] for r in st['robots']] == [list(TWO_GOALS[name]) for name in sysm.names]
+@pytest.mark.parametrize('lockstep', [True, False], ids=['lockstep', 'free'])
+def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lockstep):
+    """Within 10 um (the tolerance is 4 um); the status calls every goal feasible all along
+    (the search's misses are reported as such, with the robots' names)."""
+    # The free run reads each robot's NAME/pose; the lockstep run the cell's poses, as the
+    # in-process loop it is compared with does.
+    dyn, ctl = node_params(THREE, THREE_STARTS, 4 * UM, 1000.0, lockstep=lockstep,
+                           pose_source='poses' if lockstep else 'pose')
+    st, poses, sysm = run_case(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
+    d = distances(poses, THREE_GOALS, sysm.names)
+    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+        sysm.failure(st, poses, THREE_GOALS)
+    planning = [s for s in sysm.client.status if s.get('mode') == 'planning']
+    assert planning and all(s['feasible'] is True for s in planning)
+    for s in planning:
+        assert not s['search'] or 'robot r' in s['search']
+    if lockstep:
+        ref = in_process(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
+        np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9)
 
 
-def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two_robots):
+def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path):
+    """Re-planning from the measured poses brings every robot within 10 um although the plant
+    is at room temperature (a 50 ms noise grid, far below the robots' turning times) and the
+    controller's model of every robot's size is 10% off (a spring 10% off is closed
+    in-process in test_ensemble.py)."""
+    dyn, ctl = node_params(THREE, THREE_STARTS, 4 * UM, 1000.0, lockstep=True,
+                           plant={'temperature_k': 293.0, 'noise_seed': 7,
+                                  'noise_step_s': 0.05},
+                           model=sizes_off_by_10_percent(THREE))
+    st, poses, sysm = run_case(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
+    d = distances(poses, THREE_GOALS, sysm.names)
+    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+        sysm.failure(st, poses, THREE_GOALS)
+
+
+def test_a_killed_controller_leaves_the_robots_within_one_horizon(tmp_path):
+    """SIGKILL mid-run (no lockstep, 100x): each robot moves less afterwards than one
+    schedule horizon at the top speed the bounds allow, and the dynamics node says the
+    schedule ran out."""
+    dyn, ctl = node_params(THREE, THREE_STARTS, 4 * UM, 100.0, lockstep=False)
+    sysm = System(tmp_path, dyn, ctl)
+    try:
+        k = sysm.send_goals(THREE_GOALS)
+        wait_for(lambda: len([s for s in sysm.client.status[k:]
+                              if s.get('mode') == 'planning']) >= 2, WAIT,
+                 what='two plans under way')
+        sysm.controller.send_signal(signal.SIGKILL)
+        with sysm.client.lock:
+            at_kill = sysm.client.poses[sysm.client.latest_ns].copy()
+            t_kill = sysm.client.latest_ns
+        wait_for(lambda: 'forcing schedule ran out' in sysm.dynamics.stderr, WAIT,
+                 what='the dynamics node saying the schedule ran out')
+        wait_for(lambda: sysm.client.latest_ns > t_kill + 3 * HORIZON_S * 1e9, WAIT,
+                 what='time going on')
+        with sysm.client.lock:
+            after = sysm.client.poses[sysm.client.latest_ns].copy()
+    finally:
+        sysm.close()
+    planner = planner_from_values(load_params_file(
+        str(write_params(tmp_path / 'model.yaml', {'cell_controller_node': ctl})),
+        'cell_controller_node'))
+    top_speed = np.nanmax(np.hypot(planner.dict_velocity[..., 0],
+                                   planner.dict_velocity[..., 1]), axis=0)
+    moved = np.hypot(*(after[:, :2] - at_kill[:, :2]).T)
+    assert np.all(moved < HORIZON_S * top_speed), (moved, HORIZON_S * top_speed)
+
+
+def test_bad_goals_are_rejected_and_change_nothing(tmp_path):
+    dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, 1000.0, lockstep=True)
+    sysm = System(tmp_path, dyn, ctl)
+    try:
+        sysm.send_goals(TWO_GOALS)
+        sysm.client.send_goals(sysm.names, {'r1': (math.nan, 0.0), 'r2': (0.0, 0.0)})
+        sysm.client.send_goals(sysm.names, TWO_GOALS, frame='map')
+        sysm.client._goals_pub.publish(conv.pose_array_to_msg([(0.0, 0.0, 0.0)], 0, 'odom'))
+        wait_for(lambda: sysm.controller.stderr.count('rejected goals') >= 3, WAIT,
+                 what='the rejection warnings')
+        assert "in frame 'map'" in sysm.controller.stderr
+        assert '1 poses, but robots names 2' in sysm.controller.stderr
+        n = len(sysm.client.status)
+        wait_for(lambda: len(sysm.client.status) > n + 1, WAIT, what='more statuses')
+        assert [r['goal'] for r in sysm.client.status[-1]['robots']] == \
+            [list(TWO_GOALS[name]) for name in sysm.names]
+    finally:
+        sysm.close()
+
+
+def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(tmp_path):
     """Twins move as one: reported infeasible with the reason; the best effort (least total
     squared distance) is their goals' midpoint, so both end nearer it than they started."""
-    sysm = two_robots
+    twins = {'r1': {'stiffness_scale': 1.0}, 'r2': {'stiffness_scale': 1.0}}
     start = (0.0, 0.0, 0.3)
-    sysm.restart({'r2.stiffness_scale': 1.0, 'r2.initial_x_m': 0.0},
-                 {'r2.stiffness_scale': 1.0})
     goals = {'r1': (60 * UM, 80 * UM), 'r2': (-40 * UM, 20 * UM)}
-    st, poses = sysm.drive(goals, t_max_s=3000.0, modes=('best_effort',))
+    dyn, ctl = node_params(twins, {'r1': start, 'r2': start}, 1.5 * UM, 1000.0,
+                           lockstep=True)
+    st, poses, sysm = run_case(tmp_path, dyn, ctl, goals, 3000.0, modes=('best_effort',))
     assert st['mode'] == 'best_effort' and st['feasible'] is False, \
         sysm.failure(st, poses, goals)
-    assert 'same steering ratio' in st['reason']
+    assert 'same steering ratio' in st['reason'] and 'robots r1 and r2' in st['reason']
     assert all(not r['feasible'] and r['reason'] for r in st['robots'])
     with sysm.client.lock:
         diag = [d for d in sysm.client.diagnostics if 'infeasible' in d.message]
@@ -435,40 +458,15 @@ def test_identical_robots_at_one_point_sent_apart_are_infeasible_best_effort(two
     midpoint = np.mean(list(goals.values()), axis=0)
     start_d = math.dist(start[:2], midpoint)
     end_d = np.hypot(*(poses[:, :2] - midpoint).T)
-    print(f'twins: best effort, {np.round(end_d / UM, 2)} um from the midpoint')
     assert np.all(end_d < 0.2 * start_d), sysm.failure(st, poses, goals)
-
-
-def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals(three_robots):
-    st, poses = three_robots.drive(THREE_GOALS, t_max_s=4000.0)
-    d = distances(poses, THREE_GOALS, three_robots.names)
-    print(f'three robots: {st["stamp_s"] - three_robots.t_goals:.0f} s simulated, '
-          f'distances {np.round(d / UM, 2)} um')
-    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
-        three_robots.failure(st, poses, THREE_GOALS)
-
-
-def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(three_robots):
-    """Re-planning from the measured poses brings every robot within 10 um although the plant
-    is at room temperature (about 4 um of diffusion over the run; a 50 ms noise grid, far
-    below the robots' turning times) and the controller's model of every robot's size is 10%
-    off (a spring 10% off is closed in-process in test_ensemble.py)."""
-    sysm = three_robots
-    sysm.restart({'temperature_k': 293.0, 'noise_seed': 7, 'noise_step_s': 0.05},
-                 sizes_off_by_10_percent(THREE))
-    st, poses = sysm.drive(THREE_GOALS, t_max_s=4000.0)
-    d = distances(poses, THREE_GOALS, sysm.names)
-    print(f'sizes 10% off, 293 K: {st["stamp_s"] - sysm.t_goals:.0f} s simulated, '
-          f'distances {np.round(d / UM, 2)} um')
-    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
-        sysm.failure(st, poses, THREE_GOALS)
 
 
 def test_help_needs_no_ros_graph():
     out = subprocess.run([_exe('cell_controller_node'), '--help'], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0
-    for name in ('robots', 'pose_source', 'goal_tolerance_m', 'planning_budget_s'):
+    for name in ('robots', 'pose_source', 'goal_tolerance_m', 'planning_candidates',
+                 'schedule_horizon_s'):
         assert name in out.stdout
 
 

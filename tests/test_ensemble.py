@@ -48,14 +48,14 @@ THREE_GOALS = [(120 * UM, 0.0), (-60 * UM, 80 * UM), (20 * UM, -100 * UM)]
 
 
 def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0,
-                budget_s=math.inf, noise=None):
+                candidates=EnsemblePlanner.ALL_CANDIDATES, noise=None):
     """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
     stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
     last status and the time. ``noise``: one NoiseSettings per plant robot."""
-    # No wall-time budget by default: the plans, and so the test, do not depend on the
-    # machine's load (a budget of 0 is load-independent too: one candidate refined per plan).
+    # The planning budget is work (candidates refined), so the plans do not depend on the
+    # machine's load.
     planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m,
-                              control_period_s=CONTROL_PERIOD_S, planning_budget_s=budget_s)
+                              control_period_s=CONTROL_PERIOD_S, planning_candidates=candidates)
     sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p,
                       noise=None if noise is None else noise[i])
             for i, (r, p) in enumerate(zip(plant, starts))]
@@ -169,8 +169,8 @@ def test_a_model_10_percent_off_still_reaches_the_goals():
 
 
 def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
-    """What a loaded machine gets (planning_budget_s 0: only the best candidate of each fresh
-    plan refined), with the model's sizes 10% off and room-temperature noise: the first plan
+    """The least planning budget (planning_candidates 1: only the best candidate of each
+    fresh plan refined), with the model's sizes 10% off and room-temperature noise: the first plan
     here was a long detour, and refining it from the measured poses kept extending the segment
     under way (the robots drifted hundreds of um away, never arriving). Two rules guard this
     now: a plan whose end slips is re-made from fresh candidates, and a detour's path is
@@ -178,7 +178,7 @@ def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
     noise = [NoiseSettings(293.0, 4 + i, 0.05, (0.0, 0.0)) for i in range(3)]
     poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
                                 THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0,
-                                budget_s=0.0, noise=noise)
+                                candidates=1, noise=noise)
     assert cmd.status['mode'] == 'reached', (t, cmd.status)
     assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
 
@@ -250,3 +250,59 @@ def test_without_goals_the_forcing_is_zero():
     cmd = EnsemblePlanner(TWO, BOUNDS).update(0.0, TWO_STARTS, [None, None])
     assert cmd.status['mode'] == 'idle' and cmd.forcing[:2] == (0.0, 0.0)
 
+
+
+def test_plans_are_a_function_of_the_inputs_and_a_schedule_is_the_plans_next_horizon():
+    """Two planners given the same inputs make the same plan bit for bit (the budget is work,
+    not wall time); the schedule is the plan's first 10 s, segment by segment."""
+    a = EnsemblePlanner(THREE, BOUNDS, goal_tolerance_m=4 * UM, control_period_s=1.0)
+    b = EnsemblePlanner(THREE, BOUNDS, goal_tolerance_m=4 * UM, control_period_s=1.0)
+    ca = a.update(0.0, THREE_STARTS, THREE_GOALS)
+    cb = b.update(0.0, THREE_STARTS, THREE_GOALS)
+    assert ca.forcing == cb.forcing and np.array_equal(a.plan, b.plan)
+    segs = a.schedule(ca, 10.0)
+    assert sum(d for d, _ in segs) == pytest.approx(min(10.0, a.plan[:, 2].sum()), abs=1e-9)
+    assert segs[0][1] == ca.forcing
+    durations = np.cumsum(a.plan[:, 2])
+    assert len(segs) == 1 + int(np.searchsorted(durations, 10.0 - 1e-9))
+
+
+def test_a_reachable_goal_set_is_feasible_while_the_search_has_not_found_a_plan():
+    """A single refined candidate from far away misses the tolerance: the status says the
+    search has not found one yet, with the robots' names, and does not call the goals
+    infeasible."""
+    planner = EnsemblePlanner(THREE, BOUNDS, goal_tolerance_m=0.01 * UM,
+                              planning_candidates=1, names=['left', 'middle', 'right'])
+    cmd = planner.update(0.0, THREE_STARTS, THREE_GOALS)
+    st = cmd.status
+    assert st['mode'] == 'planning' and st['feasible'] is True and st['reason'] == ''
+    assert st['searching'] is True and 'no plan found yet brings robot' in st['search']
+    assert any(name in st['search'] for name in ('left', 'middle', 'right'))
+    assert all(r['feasible'] for r in st['robots'])
+
+
+def test_the_schedule_loop_reaches_the_goals_as_the_nodes_would(tmp_path):
+    """The cell controller's loop in process (plans sent as 10 s schedules, executed by the
+    dynamics node's tick) brings three robots of different build within the tolerance."""
+    import yaml
+
+    from bd_ros.config import load_params_file
+    from bd_ros.core.ensemble_loop import ScheduleLoop, planner_from_values
+    builds = {'r1': {}, 'r2': {'radius1_m': 24e-6, 'radius2_m': 16e-6, 'stiffness_scale': 2.0},
+              'r3': {'radius1_m': 28e-6, 'radius2_m': 12e-6, 'stiffness_scale': 0.5}}
+    plant = {n: dict(b, initial_x_m=x, initial_y_m=y, initial_heading_rad=h)
+             for (n, b), (x, y, h) in zip(builds.items(), THREE_STARTS)}
+    path = tmp_path / 'cell.yaml'
+    path.write_text(yaml.safe_dump({
+        'dynamics_node': {'ros__parameters': {'robots': list(builds), 'update_rate_hz': 1.0,
+                                              **plant}},
+        'cell_controller_node': {'ros__parameters': {'robots': list(builds),
+                                                     'control_rate_hz': 1.0,
+                                                     'goal_tolerance_m': 4 * UM, **builds}}}))
+    loop = ScheduleLoop(load_params_file(str(path), 'dynamics_node'),
+                        planner_from_values(load_params_file(str(path), 'cell_controller_node')),
+                        horizon_s=10.0, retry_s=1.0)
+    result = loop.run(THREE_GOALS, t_max_s=4000.0)
+    assert result.reached, result.status
+    assert np.all(distances(result.poses, THREE_GOALS) < 4 * UM)
+    assert result.closest_approach_m < 60 * UM      # these scenarios overlap (not physical)

@@ -61,14 +61,21 @@ class EnsemblePlanner:
     control_period_s : float
         Time between calls [s] when known (0: unknown). Segment durations are then whole
         numbers of periods, so that the plan switches forcing exactly when it is executed.
-    planning_budget_s : float
-        Wall time [s] per call after which a fresh plan stops refining further candidates
-        (the best candidate is always refined, so a call can take somewhat longer).
+    planning_candidates : int
+        Most candidate plans a fresh plan refines through the model, best first (the plan
+        under way, when it is offered as a warm start, counts as one). The budget is work,
+        never wall time, so a plan is a function of the inputs alone: the same goals, poses
+        and seed give the same plan on any machine under any load. 1: the best candidate
+        only; :data:`ALL_CANDIDATES` (the default): every one.
     seed : int
-        Seed of the random candidates of the final approach. Plans are reproducible when
-        no fresh plan reaches the budget (``math.inf``: never).
+        Seed of the random candidates of the final approach.
+    names : sequence of str, optional
+        The robots' names, used in the status's reasons (default ``r0``, ``r1``, ...).
     """
 
+    #: A planning budget that refines every candidate of a fresh plan (there are at most
+    #: N_PATTERNS + N_REFINE, plus the plan under way).
+    ALL_CANDIDATES = 8
     #: Dictionary of shared forcings: ellipse angles (at the amplitude bound) x stiffnesses.
     N_ANGLES = 24
     N_STIFFNESSES = 5
@@ -129,8 +136,8 @@ class EnsemblePlanner:
 
     def __init__(self, robots: Sequence[ModelRobot], bounds: SteeringBounds,
                  goal_tolerance_m: float = 5e-6, full_replan_interval_s: float = 10.0,
-                 control_period_s: float = 0.0, planning_budget_s: float = 0.5,
-                 seed: int = 0):
+                 control_period_s: float = 0.0, planning_candidates: int = ALL_CANDIDATES,
+                 seed: int = 0, names: Sequence[str] | None = None):
         if not isinstance(bounds, SteeringBounds):
             raise ValueError(f'bounds must be a SteeringBounds, got {type(bounds).__name__}')
         if finite_number('goal_tolerance_m', goal_tolerance_m) <= 0:
@@ -146,12 +153,15 @@ class EnsemblePlanner:
         if finite_number('control_period_s', control_period_s) < 0:
             raise ValueError(f'control_period_s must be >= 0, got {control_period_s!r}')
         self.period = float(control_period_s)
-        if (isinstance(planning_budget_s, bool) or not isinstance(planning_budget_s, (int, float))
-                or not planning_budget_s >= 0):
-            raise ValueError('planning_budget_s must be a number >= 0 (inf: no budget), '
-                             f'got {planning_budget_s!r}')
-        self.budget = float(planning_budget_s)
-        self._deadline = math.inf
+        if (isinstance(planning_candidates, bool) or not isinstance(planning_candidates, int)
+                or planning_candidates < 1):
+            raise ValueError('planning_candidates must be a whole number >= 1, '
+                             f'got {planning_candidates!r}')
+        self.candidates = planning_candidates
+        names = [f'r{i}' for i in range(self.model.n)] if names is None else list(names)
+        if len(names) != self.model.n:
+            raise ValueError(f'names must name every robot ({self.model.n}), got {len(names)}')
+        self.names = names
         self._path_error = self.PATH_ERROR_FRACTION
         self._rng = np.random.default_rng(seed)
         A = bounds.max_amplitude_m_s2
@@ -457,15 +467,13 @@ class EnsemblePlanner:
         cands = self._timeshare_plans(state, targets) + self._random_plans(state, targets)
         costs = [float(self._cost(z[None], state, targets)[0][0]) for z in cands]
         best = None
-        for k in np.argsort(costs):
-            if best is not None and time.perf_counter() > self._deadline:
-                break
+        for k in np.argsort(costs)[:self.candidates]:
             z, c = self._refine(cands[k], state, targets, max_nfev=30)
             if best is None or c < best[1]:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
             # Switching between near-equal plans is how a receding-horizon planner dithers.
-            if time.perf_counter() > self._deadline:
+            if self.candidates <= min(len(cands), self.N_PATTERNS + self.N_REFINE):
                 z, c = warm, float(self._cost(warm[None], state, targets)[0][0])
             else:
                 z, c = self._refine(warm, state, targets, max_nfev=30)
@@ -501,7 +509,6 @@ class EnsemblePlanner:
             ``regime`` and ``feasible``/``reason``.
         """
         wall0 = time.perf_counter()
-        self._deadline = wall0 + self.budget
         t_s = finite_number('t_s', t_s)
         poses = self._check_poses(poses)
         if goals is not None:
@@ -552,6 +559,27 @@ class EnsemblePlanner:
         status = self._status(mode, forcing, state, targets, has_goal, dist, predicted,
                               reasons, time.perf_counter() - wall0)
         return EnsembleCommand(forcing, status)
+
+    def schedule(self, command: EnsembleCommand, horizon_s: float
+                 ) -> list[tuple[float, tuple[float, float, float]]]:
+        """The next ``horizon_s`` seconds of the plan after an :meth:`update` that returned
+        ``command``, as ``(duration_s, (a, b, stiffness))`` segments (at most ``horizon_s``
+        in all): what a controller sends as one forcing schedule. Outside ``planning`` mode,
+        the command's (zero) forcing for the whole horizon."""
+        horizon_s = finite_number('horizon_s', horizon_s)
+        if not horizon_s > 0:
+            raise ValueError(f'horizon_s must be positive, got {horizon_s!r}')
+        if command.status['mode'] != 'planning' or not self.plan.shape[0]:
+            return [(horizon_s, command.forcing)]
+        out, left = [], horizon_s
+        for z in self.plan:
+            if left <= 0:
+                break
+            d = min(float(z[2]), left)
+            if d > 0:
+                out.append((d, self._forcing_tuple(z)))
+                left -= d
+        return out or [(horizon_s, command.forcing)]
 
     def _time_cap(self, dist) -> float:
         """Plan duration [s] beyond which time costs: three times what the slowest robot
@@ -674,9 +702,11 @@ class EnsemblePlanner:
             if not has_goal[i]:
                 continue
             if vel[i] == 0:
-                out[i] = f'robot {i} does not travel (equal spheres or no excess mass)'
+                out[i] = (f'robot {self.names[i]} does not travel (equal spheres or no excess '
+                          'mass)')
             elif not ok[:, i].any():
-                out[i] = (f'robot {i}: no straight course within the bounds (no forcing '
+                out[i] = (f'robot {self.names[i]}: no straight course within the bounds (no '
+                          'forcing '
                           'allowed gives it a stable straight-line state: it turns for ever, '
                           'or its spring gives it no preferred heading)')
         D = targets - poses[:, :2]
@@ -690,7 +720,8 @@ class EnsemblePlanner:
                 c = vel[j] / vel[i]
                 gap = float(np.hypot(*(D[j] - c * D[i])))
                 if gap > self.tol * (1 + abs(c)):
-                    why = (f'robots {i} and {j} have the same steering ratio K/stiffness '
+                    why = (f'robots {self.names[i]} and {self.names[j]} have the same '
+                           'steering ratio K/stiffness '
                            f'({ki:.4g} m/N): they settle on the same headings and their '
                            f'straight-line displacements stay in the ratio {c:.3g}; the '
                            f'goals need {gap * 1e6:.1f} um more than that allows')
@@ -715,12 +746,16 @@ class EnsemblePlanner:
                 w = wrap_angle(float(h[i]))
                 stable = w if -0.5 * math.pi < w <= 0.5 * math.pi else wrap_angle(w - math.pi)
                 copy = 0 if abs(wrap_angle(w - stable)) < 1e-6 else 1
+            # A plan that misses is the search's state, not the physics': "feasible" is
+            # false only where the physics or the bounds forbid the goal (_infeasibility).
             planner_miss = (mode in ('planning', 'waiting', 'best_effort') and has_goal[i]
                             and err[i] > self.tol and i not in reasons)
             reason = reasons.get(i, '')
+            search = ''
             if planner_miss:
-                reason = (f'the best plan found leaves robot {i} {err[i] * 1e6:.1f} um from '
-                          'its goal (bounds, or too little difference between the robots)')
+                search = (f'{"no plan found" if mode == "best_effort" else "no plan found yet"}'
+                          f' brings robot {self.names[i]} within the tolerance: the best so far '
+                          f'leaves it {err[i] * 1e6:.1f} um from its goal')
             robots.append({
                 'has_goal': bool(has_goal[i]),
                 'distance_to_goal_m': float(dist[i]),
@@ -728,14 +763,16 @@ class EnsemblePlanner:
                 'predicted_error_m': float(err[i]),
                 'copy': copy, 'stable_heading_rad': stable,
                 'regime': ('still' if not moving[i] else 'straight' if lock[i] else 'rotating'),
-                'feasible': not reason, 'reason': reason,
+                'feasible': not reason, 'reason': reason, 'search': search,
             })
         cell_reason = reasons.get('cell', '')
         all_reasons = [r['reason'] for r in robots if r['reason']] + (
             [cell_reason] if cell_reason else [])
+        searches = [r['search'] for r in robots if r['search']]
         return {
             'mode': mode, 'forcing': [a, b, s],
             'feasible': not all_reasons, 'reason': '; '.join(dict.fromkeys(all_reasons)),
+            'searching': bool(searches), 'search': '; '.join(searches),
             'plan_step': self._step_offset if self.plan.shape[0] else None,
             'plan_steps': self._step_offset + int(self.plan.shape[0]),
             'plan_remaining_s': float(self.plan[:, 2].sum()),

@@ -1,86 +1,89 @@
 """The cell controller node: several robots of one fluid cell to their own goals.
 
 All robots of a cell feel the one forcing ``(a, b, stiffness)``; robots of different build
-answer it differently, which is what steers them apart. Each control update this node hands
-the measured poses and the goals to :class:`~bd_ros.core.ensemble.EnsemblePlanner` (its model
-of each robot is built by the nested parameters ``NAME.radius1_m``, ``NAME.stiffness_scale``,
-...) and commands the forcing it returns to the cell's dynamics node. Topic names are relative,
-like the dynamics node's:
+answer it differently, which is what steers them apart. This node hands the measured poses and
+the goals to :class:`~bd_ros.core.ensemble.EnsemblePlanner` (its model of each robot is built by
+the nested parameters ``NAME.radius1_m``, ``NAME.stiffness_scale``, ...) and sends the cell's
+dynamics node the next ``schedule_horizon_s`` seconds of the plan as one forcing schedule. Topic
+names are relative, like the dynamics node's:
 
 =======================  ==============================================  ====================
+``goals``                ``geometry_msgs/PoseArray`` (robots in order)   in, every goal at once
 ``NAME/goal_pose``       ``geometry_msgs/PoseStamped`` (RViz 2D Goal)    in, one per robot
 ``poses``                ``geometry_msgs/PoseArray`` (robots in order)   in (pose_source poses)
 ``NAME/pose``            ``geometry_msgs/PoseStamped``                   in (pose_source pose)
-``forcing``              ``std_msgs/Float64MultiArray`` ``[a, b, s]``    out, control_rate_hz
-``~/status``             ``std_msgs/String`` (JSON)                      out, control_rate_hz
+``forcing_applied``      ``geometry_msgs/Vector3Stamped``                in (when a schedule
+                                                                         started)
+``forcing_schedule``     ``trajectory_msgs/JointTrajectory``             out, one per update
+``~/status``             ``std_msgs/String`` (JSON)                      out, each update
 ``/diagnostics``         ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz node clock
 =======================  ==============================================  ====================
 
+The loop is driven by the poses, not by a timer: an update is made from the first poses stamped
+at or after the end of the schedule under way (its start is read from ``forcing_applied``, where
+the dynamics node stamps its first switch), and at once when the goals change. A dynamics node
+in lockstep stops time at each schedule's end after publishing the poses there, so the plans
+are made from exactly where the robots are and, since the planner's budget is work
+(``planning_candidates``), a run is the same at every real-time factor, and the same as
+:class:`~bd_ros.core.ensemble_loop.ScheduleLoop` (``bd-sim --goals``). Without lockstep the
+schedule runs out while a plan is made, the robots stop (zero forcing) and the next plan starts
+from where they stopped. A controller that dies leaves the robots moving at most one horizon.
+
 The status JSON is the planner's (:meth:`~bd_ros.core.ensemble.EnsemblePlanner.update`:
-``mode``, ``feasible`` with ``reason``, ``plan_step`` of ``plan_steps``, and per robot
-``distance_to_goal_m``, ``reached``, ``feasible``/``reason``, ...) with each robot's ``name``
-and ``goal`` and the node-clock ``stamp_s``. A robot without a goal is held near where it was
-first seen. Nothing is commanded before the first goal (the dynamics node keeps its own
-forcing); once every robot with a goal is within ``goal_tolerance_m`` the forcing is zero.
+``mode``, ``feasible`` with ``reason`` (only what the physics or the bounds forbid),
+``searching`` with ``search`` (no plan found yet within the tolerance), ``plan_step`` of
+``plan_steps``, and per robot ``distance_to_goal_m``, ``reached``, ...) with each robot's
+``name`` and ``goal``, the node-clock ``stamp_s`` of the poses it was made from, and
+``scheduled_time_s``, the simulated time the schedules have run since the first goal. A robot without a goal is held near where
+it was first seen. Nothing is commanded before the first goal (the dynamics node keeps its own
+forcing); once every robot with a goal is within ``goal_tolerance_m`` the schedules hold the
+forcing at zero. Before the first goal and without poses a status is published at
+``control_rate_hz``.
 
 A goal replaces the robot's previous one; a non-finite goal or one in another frame than the
 poses is rejected with a throttled warning and nothing changed, as are poses that do not match
-``robots``. Every timer runs on the node clock: with a dynamics node that owns ``/clock``
-(``publish_clock``), run this one with ``use_sim_time:=true``.
+``robots``. Run this node with ``use_sim_time:=true`` beside a dynamics node that owns
+``/clock`` (``publish_clock``).
 """
 from __future__ import annotations
 
 import json
-from typing import Any, Mapping
+import re
+import time
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped, Vector3Stamped
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
 
 from bd_ros import conversions as conv
 from bd_ros.cli.common import json_safe
 from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params, \
     check_nested_names
-from bd_ros.core.ensemble import EnsemblePlanner
-from bd_ros.core.ensemble_response import ModelRobot
-from bd_ros.core.steering import SteeringBounds
-from bd_ros.core.ticker import cell_robots_from_values
+from bd_ros.core.ensemble_loop import next_schedule, planner_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS
 
 __all__ = ['CellControllerNode', 'make_planner', 'main']
 
 #: Period of /diagnostics on the node clock [s] (the status topic carries every update).
 DIAGNOSTICS_PERIOD_S = 1.0
+#: Wall seconds to wait for the dynamics node to start a schedule (its first switch on
+#: forcing_applied) before planning again from the latest poses: a schedule it rejected
+#: (another node's bounds) would otherwise stall the loop.
+START_TIMEOUT_S = 5.0
+_NS = 1_000_000_000
 
-
-def make_planner(values: Mapping[str, Any]) -> EnsemblePlanner:
-    """The planner a parameter set describes: top-level and nested (``NAME.field``) values in
-    one mapping, a missing nested value taking the top-level one. ``ValueError`` naming the
-    broken rule (and the robot)."""
-    if not values['robots']:
-        raise ValueError('robots: name the robots of the cell (in the dynamics node\'s order)')
-    model = []
-    for robot in cell_robots_from_values(values):
-        try:
-            model.append(ModelRobot(robot.build, robot.stiffness_scale))
-        except ValueError as exc:
-            raise ValueError(f'robot {robot.name}: {exc}') from None
-    bounds = SteeringBounds(max_amplitude_m_s2=values['max_amplitude_m_s2'],
-                            min_stiffness_n_m=values['min_stiffness_n_m'],
-                            max_stiffness_n_m=values['max_stiffness_n_m'])
-    if bounds.min_stiffness_n_m > bounds.max_stiffness_n_m:
-        raise ValueError('min_stiffness_n_m must not exceed max_stiffness_n_m')
-    return EnsemblePlanner(model, bounds, goal_tolerance_m=values['goal_tolerance_m'],
-                           full_replan_interval_s=values['full_replan_interval_s'],
-                           control_period_s=1.0 / values['control_rate_hz'],
-                           planning_budget_s=values['planning_budget_s'],
-                           seed=values['planner_seed'])
+#: The planner a parameter set describes (kept under its old name for the node's users).
+make_planner = planner_from_values
 
 
 class CellControllerNode(Node):
-    """The ROS side of :class:`~bd_ros.core.ensemble.EnsemblePlanner`."""
+    """The ROS side of :class:`~bd_ros.core.ensemble.EnsemblePlanner`: goals and poses in,
+    forcing schedules out (see the module)."""
 
     def __init__(self, node_name: str = 'cell_controller_node', **kwargs):
         super().__init__(node_name, **kwargs)
@@ -100,18 +103,29 @@ class CellControllerNode(Node):
         n = len(self.names)
         self._goals: list[tuple[float, float] | None] = [None] * n
         self._poses: list[tuple[float, float, float] | None] = [None] * n
+        self._pose_stamps: list[int | None] = [None] * n
+        self._poses_ns: int | None = None       # the oldest stamp of the latest poses
         self._pose_frame: str | None = None
         self._commanding = False        # a goal has been given: the forcing is ours
+        self._goals_changed = False
+        # The schedule under way: its first forcing and duration as sent, the stamp of the
+        # poses it was planned from, its start (from forcing_applied; None until seen) and
+        # the wall time it was sent.
+        self._sent: dict[str, Any] | None = None
+        self._plan_t_s = 0.0            # the planner's clock: simulated time executed
         self._last_diag_ns: int | None = None
         self._last_mode: str | None = None
         self._last_feasible: bool | None = None
 
-        self._forcing_pub = self.create_publisher(Float64MultiArray, 'forcing', 10)
+        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule', 10)
         self._status_pub = self.create_publisher(String, '~/status', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(PoseArray, 'goals', self._on_goals, 10)
         for i, name in enumerate(self.names):
             self.create_subscription(PoseStamped, f'{name}/goal_pose',
                                      lambda msg, i=i: self._on_goal(i, msg), 10)
+        self.create_subscription(Vector3Stamped, 'forcing_applied', self._on_applied,
+                                 FORCING_APPLIED_QOS)
         # Poses can arrive in bursts when the simulation runs faster than real time.
         if v['pose_source'] == 'poses':
             self.create_subscription(PoseArray, 'poses', self._on_poses, 100)
@@ -123,8 +137,8 @@ class CellControllerNode(Node):
         self.get_logger().info(
             f'{n} robots ({", ".join(self.names)}), poses from {v["pose_source"]}; '
             f'|a|, |b| <= {v["max_amplitude_m_s2"]:g} m/s^2, stiffness in '
-            f'[{v["min_stiffness_n_m"]:g}, {v["max_stiffness_n_m"]:g}] N/m, '
-            f'{v["control_rate_hz"]:g} Hz')
+            f'[{v["min_stiffness_n_m"]:g}, {v["max_stiffness_n_m"]:g}] N/m, schedules of '
+            f'{v["schedule_horizon_s"]:g} s')
 
     def _all_values(self, top=None, nested=None) -> dict:
         """The top-level parameters and the robots' nested ones, in one set."""
@@ -135,20 +149,51 @@ class CellControllerNode(Node):
         return {**top, **nested}
 
     # ------------------------------------------------------------------ inputs
-    def _on_goal(self, i: int, msg: PoseStamped) -> None:
-        topic = f'{self.names[i]}/goal_pose'
-        frame = msg.header.frame_id
+    def _goal_xy(self, topic: str, msg_pose, frame: str):
+        """``(x, y)`` of a goal, or None (rejected with a warning) if it cannot be used."""
         try:
+            stamped = PoseStamped(pose=msg_pose)
+            stamped.header.frame_id = frame
             x, y, _ = conv.pose_stamped_from_msg(
-                msg, self._pose_frame if frame and self._pose_frame else None)
+                stamped, self._pose_frame if frame and self._pose_frame else None)
         except conv.InputError as exc:
-            self._warnings.warn(topic, f'rejected {topic}: {exc} (no transform is done); '
-                                       'keeping the current goal')
+            # One throttle bucket per kind of problem (its text without the numbers).
+            key = topic + ':' + re.sub(r'[-+]?[0-9][0-9.eE+-]*', '#', str(exc))
+            self._warnings.warn(key, f'rejected {topic}: {exc} (no transform is done); '
+                                     'keeping the current goal')
+            return None
+        return x, y
+
+    def _on_goal(self, i: int, msg: PoseStamped) -> None:
+        xy = self._goal_xy(f'{self.names[i]}/goal_pose', msg.pose, msg.header.frame_id)
+        if xy is None:
             return
-        self._goals[i] = (x, y)
+        self._set_goals({i: xy})
+
+    def _on_goals(self, msg: PoseArray) -> None:
+        if len(msg.poses) != len(self.names):
+            self._warnings.warn('goals:count', f'rejected goals: {len(msg.poses)} poses, but robots '
+                                         f'names {len(self.names)} ({", ".join(self.names)}); '
+                                         'keeping the current goals')
+            return
+        goals = {}
+        for i, pose in enumerate(msg.poses):
+            xy = self._goal_xy('goals', pose, msg.header.frame_id)
+            if xy is None:
+                return
+            goals[i] = xy
+        self._set_goals(goals)
+
+    def _set_goals(self, goals: dict) -> None:
+        """New goals (robot index -> (x, y)): planned for at once."""
+        for i, xy in goals.items():
+            self._goals[i] = xy
+            self.get_logger().info(f'new goal for {self.names[i]}: ({xy[0]:.4g}, {xy[1]:.4g}) m')
         self._commanding = True
+        self._goals_changed = True
         self._last_diag_ns = None           # report the new goal at once
-        self.get_logger().info(f'new goal for {self.names[i]}: ({x:.4g}, {y:.4g}) m')
+        if self._poses_ns is not None:
+            self._update()
 
     def _on_poses(self, msg: PoseArray) -> None:
         try:
@@ -161,6 +206,7 @@ class CellControllerNode(Node):
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
         self._poses = list(poses)
+        self._on_new_poses(conv.stamp_from_msg(msg.header.stamp))
 
     def _on_pose(self, i: int, msg: PoseStamped) -> None:
         try:
@@ -170,6 +216,38 @@ class CellControllerNode(Node):
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
         self._poses[i] = pose
+        self._pose_stamps[i] = conv.stamp_from_msg(msg.header.stamp)
+        if all(t is not None for t in self._pose_stamps):
+            # A tick's poses come one robot at a time: the set is as new as its oldest.
+            self._on_new_poses(min(self._pose_stamps))
+
+    def _on_applied(self, msg: Vector3Stamped) -> None:
+        """The dynamics node's first switch of the schedule sent: when it started."""
+        sent = self._sent
+        if sent is None or sent['start_ns'] is not None:
+            return
+        t_ns, forcing = conv.forcing_applied_from_msg(msg)
+        if t_ns >= sent['from_ns'] and forcing == sent['first']:
+            sent['start_ns'] = t_ns
+            if self._poses_ns is not None:
+                self._on_new_poses(self._poses_ns)
+
+    def _on_new_poses(self, stamp_ns: int) -> None:
+        self._poses_ns = stamp_ns
+        if not self._commanding:
+            return
+        sent = self._sent
+        if sent is None:
+            self._update()
+        elif sent['start_ns'] is not None:
+            if stamp_ns >= sent['start_ns'] + sent['duration_ns']:
+                self._update()
+        elif time.monotonic() - sent['wall_s'] > START_TIMEOUT_S:
+            self._warnings.warn('not_started', (
+                f'the dynamics node did not start the schedule sent {START_TIMEOUT_S:g} s '
+                'ago (no forcing_applied of its first forcing; rejected? see its log): '
+                'planning again from the latest poses'))
+            self._update()
 
     # ------------------------------------------------------------------ the loop
     def _apply_parameters(self) -> None:
@@ -181,28 +259,57 @@ class CellControllerNode(Node):
         self._timer = rearm_control_timer(self, self._timer, changed,
                                           self.params.values['control_rate_hz'], self._on_timer)
 
-    def _on_timer(self) -> None:
+    def _update(self) -> None:
+        """One planner update from the latest poses, and its schedule sent."""
         self._apply_parameters()
-        now_ns = self.get_clock().now().nanoseconds
-        missing = [name for name, p in zip(self.names, self._poses) if p is None]
-        if missing:
+        v = self.params.values
+        sent, stamp_ns = self._sent, self._poses_ns
+        if sent is not None:
+            # The planner's clock runs with the forcing the robots felt: what of the last
+            # schedule has been executed (all of it, unless the goals changed halfway).
+            start = sent['start_ns'] if sent['start_ns'] is not None else sent['from_ns']
+            self._plan_t_s += min(max(stamp_ns - start, 0), sent['duration_ns']) / _NS
+        goals = self._goals if self._goals_changed else None
+        self._goals_changed = False
+        cmd = self.planner.update(self._plan_t_s, self._poses, goals)
+        schedule = next_schedule(self.planner, cmd, v['schedule_horizon_s'],
+                                 1.0 / v['control_rate_hz'])
+        self._schedule_pub.publish(conv.forcing_schedule_to_msg(schedule))
+        self._sent = {'first': schedule.forcings[0], 'duration_ns': schedule.duration_ns,
+                      'from_ns': stamp_ns, 'start_ns': None, 'wall_s': time.monotonic()}
+        self._publish_status(cmd.status, stamp_ns)
+
+    def _publish_status(self, planner_status: dict | None, stamp_ns: int) -> None:
+        if planner_status is None:
+            missing = [name for name, p in zip(self.names, self._poses) if p is None]
             status = {'mode': 'no_poses', 'feasible': None,
                       'reason': f'no pose yet of {", ".join(missing)}'}
         else:
-            cmd = self.planner.update(now_ns * 1e-9, self._poses, self._goals)
-            if self._commanding:
-                self._forcing_pub.publish(conv.forcing_to_msg(*cmd.forcing))
-            status = json_safe(cmd.status)
+            status = json_safe(planner_status)
             for name, goal, robot in zip(self.names, self._goals, status['robots']):
                 robot['name'] = name
                 robot['goal'] = list(goal) if goal is not None else None
-        status['stamp_s'] = now_ns * 1e-9
+            status['schedule_horizon_s'] = self.params.values['schedule_horizon_s']
+            status['scheduled_time_s'] = self._plan_t_s
+        status['stamp_s'] = stamp_ns * 1e-9
         self._status_pub.publish(String(data=json.dumps(status, allow_nan=False)))
         self._log_changes(status)
-        if (self._last_diag_ns is None or now_ns - self._last_diag_ns
-                >= DIAGNOSTICS_PERIOD_S * 1e9 or now_ns < self._last_diag_ns):
-            self._last_diag_ns = now_ns
-            self._publish_diagnostics(status, now_ns)
+        if (self._last_diag_ns is None or stamp_ns - self._last_diag_ns
+                >= DIAGNOSTICS_PERIOD_S * 1e9 or stamp_ns < self._last_diag_ns):
+            self._last_diag_ns = stamp_ns
+            self._publish_diagnostics(status, stamp_ns)
+
+    def _on_timer(self) -> None:
+        """Status while nothing is commanded: no poses yet, or no goal (idle)."""
+        if self._commanding and self._poses_ns is not None:
+            return
+        self._apply_parameters()
+        now_ns = self.get_clock().now().nanoseconds
+        if self._poses_ns is None:
+            self._publish_status(None, now_ns)
+        else:
+            cmd = self.planner.update(self._plan_t_s, self._poses)
+            self._publish_status(cmd.status, now_ns)
 
     def _log_changes(self, status: dict) -> None:
         mode, feasible = status.get('mode'), status.get('feasible')

@@ -95,16 +95,11 @@ from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initi
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS
 from bd_ros.nodes.tick_scheduler import (LockstepWait, OutputSchedule, OwnedClock, RateMeter,
                                          TickScheduler)
 
 __all__ = ['DynamicsNode', 'main', 'FORCING_APPLIED_QOS']
-
-#: ``forcing_applied``: every message delivered (reliable), and the latest ones kept for late
-#: subscribers (a recorder started after the node still learns the forcing in force). The
-#: depth covers the few that one tick can apply (command, reset, timeout) with room to spare.
-FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: The outputs published "when due" after a tick, with the parameter giving their rate.
 _OUTPUT_RATES = {'markers': 'marker_rate_hz', 'path': 'path_rate_hz',

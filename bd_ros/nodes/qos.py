@@ -11,7 +11,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from bd_ros import logio
 
-__all__ = ['qos_profile_to_dict', 'matching_qos']
+__all__ = ['qos_profile_to_dict', 'matching_qos', 'FORCING_APPLIED_QOS']
+
+#: ``forcing_applied``: every message delivered (reliable), and the latest ones kept for late
+#: subscribers (a recorder started after the dynamics node still learns the forcing in
+#: force). The depth covers the few that one tick can apply (command, reset, timeout, a
+#: schedule's switches) with room to spare.
+FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 # RMW_DURATION_INFINITE in ns, as rclpy reports an unset deadline, lifespan or lease.
 _INFINITE_NS = 9223372036854775807

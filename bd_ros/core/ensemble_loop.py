@@ -1,0 +1,162 @@
+"""The cell controller's closed loop in one process: plans sent as schedules, executed exactly.
+
+:class:`ScheduleLoop` is what ``cell_controller_node`` and ``dynamics_node`` do together in
+lockstep, without ROS: the planner (:class:`~bd_ros.core.ensemble.EnsemblePlanner`) is handed
+the robots' poses, its next ``horizon_s`` seconds become one forcing schedule
+(:mod:`bd_ros.core.schedule`), the dynamics node's tick (:class:`~bd_ros.core.ticker.
+DynamicsTicker`) executes it to its end, and the poses there, as the node publishes them
+(:func:`as_published`), are the next update's. The
+planner's clock is the simulated time the schedules have run.
+
+So a lockstep run of the nodes and this loop, from the same configuration, goals and seeds,
+end at the same positions (noise-free: to rounding), at any real-time factor; the offline
+``bd-sim --goals`` is this loop.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .angles import yaw_from_quaternion
+from .ensemble import EnsemblePlanner
+from .ensemble_response import ModelRobot
+from .schedule import ForcingSchedule
+from .steering import SteeringBounds
+from .ticker import DynamicsTicker, cell_robots_from_values
+
+__all__ = ['LoopResult', 'ScheduleLoop', 'next_schedule', 'planner_from_values', 'as_published',
+           'DONE_MODES']
+
+_NS = 1_000_000_000
+#: Planner modes in which the loop stops commanding: every goal reached, or the best effort.
+DONE_MODES = ('reached', 'best_effort', 'idle')
+
+
+def planner_from_values(values: Mapping[str, Any]) -> EnsemblePlanner:
+    """The planner a cell controller's parameter set describes: top-level and nested
+    (``NAME.field``) values in one mapping, a missing nested value taking the top-level one.
+    ``ValueError`` naming the broken rule (and the robot)."""
+    if not values['robots']:
+        raise ValueError('robots: name the robots of the cell (in the dynamics node\'s order)')
+    model = []
+    for robot in cell_robots_from_values(values):
+        try:
+            model.append(ModelRobot(robot.build, robot.stiffness_scale))
+        except ValueError as exc:
+            raise ValueError(f'robot {robot.name}: {exc}') from None
+    bounds = SteeringBounds(max_amplitude_m_s2=values['max_amplitude_m_s2'],
+                            min_stiffness_n_m=values['min_stiffness_n_m'],
+                            max_stiffness_n_m=values['max_stiffness_n_m'])
+    if bounds.min_stiffness_n_m > bounds.max_stiffness_n_m:
+        raise ValueError('min_stiffness_n_m must not exceed max_stiffness_n_m')
+    return EnsemblePlanner(model, bounds, goal_tolerance_m=values['goal_tolerance_m'],
+                           full_replan_interval_s=values['full_replan_interval_s'],
+                           control_period_s=1.0 / values['control_rate_hz'],
+                           planning_candidates=values['planning_candidates'],
+                           seed=values['planner_seed'], names=values['robots'])
+
+
+def next_schedule(planner: EnsemblePlanner, command, horizon_s: float,
+                  retry_s: float) -> ForcingSchedule:
+    """The schedule a controller sends after ``command`` (one :meth:`EnsemblePlanner.update`):
+    the plan's next ``horizon_s`` seconds while planning; zero forcing for ``retry_s`` when
+    no plan was found this update (``waiting``: the next update tries afresh), and for the
+    horizon otherwise (the robots hold still until the next update)."""
+    if command.status['mode'] == 'waiting':
+        return ForcingSchedule.from_segments([(retry_s, command.forcing)])
+    return ForcingSchedule.from_segments(planner.schedule(command, horizon_s))
+
+
+@dataclass
+class LoopResult:
+    """How a :meth:`ScheduleLoop.run` ended."""
+
+    poses: np.ndarray               #: (N, 3) final poses (x_m, y_m, heading_rad)
+    status: dict[str, Any]          #: the planner's last status
+    time_s: float                   #: simulated time from the first update to the end
+    updates: int                    #: planner updates (one per schedule)
+    planning_wall_s: list[float] = field(default_factory=list)   #: wall time of each update
+    closest_approach_m: float = math.inf    #: least distance of any two robots at any update
+
+    @property
+    def reached(self) -> bool:
+        return self.status.get('mode') == 'reached'
+
+
+class ScheduleLoop:
+    """The planner's schedules executed by the dynamics node's tick.
+
+    Parameters
+    ----------
+    dynamics_values : mapping
+        The dynamics node's parameter set of a cell (``robots`` and the nested builds, as
+        ``bd_ros.config.load_params_file`` gives it).
+    planner : EnsemblePlanner
+        The controller's planner (its own model of the robots).
+    horizon_s : float
+        Simulated seconds of the plan sent as one schedule.
+    retry_s : float
+        Zero forcing sent when an update found no plan (the controller's control period).
+    """
+
+    def __init__(self, dynamics_values: Mapping[str, Any], planner: EnsemblePlanner,
+                 horizon_s: float, retry_s: float):
+        if not horizon_s > 0 or not retry_s > 0:
+            raise ValueError(f'horizon_s and retry_s must be positive, got {horizon_s!r}, '
+                             f'{retry_s!r}')
+        self.ticker = DynamicsTicker(dynamics_values)
+        if not self.ticker.is_cell:
+            raise ValueError('the dynamics parameters describe one robot: a ScheduleLoop '
+                             'needs a cell (robots)')
+        self.planner = planner
+        self.horizon_s, self.retry_s = float(horizon_s), float(retry_s)
+        self._t_ns = _NS           # node-clock time (a tick needs a positive clock)
+        self.ticker.tick(self._t_ns)
+
+    def run(self, goals: Sequence[Sequence[float] | None], t_max_s: float) -> LoopResult:
+        """Update, send, execute until the planner stops commanding or ``t_max_s`` simulated
+        seconds have passed."""
+        t0, plan_t = self._t_ns, 0.0
+        walls: list[float] = []
+        closest = math.inf
+        while True:
+            poses = as_published(self.ticker.sim.poses)
+            closest = min(closest, _closest_pair_m(poses))
+            wall0 = time.perf_counter()
+            cmd = self.planner.update(plan_t, poses, goals)
+            walls.append(time.perf_counter() - wall0)
+            elapsed = (self._t_ns - t0) / _NS
+            if cmd.status['mode'] in DONE_MODES or elapsed >= t_max_s:
+                return LoopResult(np.array(poses), cmd.status, elapsed, len(walls), walls,
+                                  closest)
+            schedule = next_schedule(self.planner, cmd, self.horizon_s, self.retry_s)
+            self.ticker.command_schedule(schedule, self._t_ns)
+            self._t_ns += schedule.duration_ns
+            self.ticker.tick(self._t_ns)
+            plan_t += schedule.duration_ns / _NS
+
+
+def as_published(poses: np.ndarray) -> np.ndarray:
+    """Poses as a controller node reads them from the cell's ``poses``: positions exact
+    (float64), headings through the orientation quaternion. The planner's refinement
+    turns a last-bit change of its input into a visible change of its plan, so the loop sees
+    what the node sees."""
+    out = np.array(poses, float)
+    # The cell's PoseArray fills its quaternions with numpy over all robots.
+    half = 0.5 * out[:, 2]
+    out[:, 2] = [yaw_from_quaternion(0.0, 0.0, z, w)
+                 for z, w in zip(np.sin(half), np.cos(half))]
+    return out
+
+
+def _closest_pair_m(poses: np.ndarray) -> float:
+    """Least distance between the centres of reaction of any two robots."""
+    p = np.asarray(poses, float)[:, :2]
+    if len(p) < 2:
+        return math.inf
+    d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+    return float(d[np.triu_indices(len(p), 1)].min())
