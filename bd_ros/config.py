@@ -338,11 +338,20 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     ParamSpec('arrival_action', str, 'zero_forcing',
               'what to do on reaching goal_pose: zero_forcing stops the robot',
               choices=('zero_forcing', 'hold')),
+    _f('schedule_horizon_s', 5.0,
+       'each update\'s forcing is sent as a forcing_schedule holding it this long, then zero: '
+       'a controller that stops leaves the robot moving at most this long (without lockstep; '
+       'at least one control period)', 's', 0.01, 1e5),
+    ParamSpec('lockstep', bool, False,
+              'the dynamics node runs in lockstep: each update commands exactly one control '
+              'period and the next is made from the pose at its end (pose_source pose), so the '
+              'loop is the same at any real-time factor'),
 )
 
 #: What the recorder subscribes to by default: everything the dynamics node and the heading
 #: controller publish and subscribe, and /clock when a node owns time.
-RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_applied', 'pose', 'twist', 'odom', 'poses',
+RECORDER_DEFAULT_TOPICS = ('forcing', 'forcing_schedule', 'forcing_applied', 'pose', 'twist',
+                           'odom', 'poses', 'goals',
                            'heading_goal', 'course_goal', 'goal_pose', '/diagnostics',
                            'heading_controller_node/status', 'cell_controller_node/status',
                            'tracked_pose', '/clock')

@@ -32,11 +32,12 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory
 
 from bd_ros.cli.common import ArgumentParser
 from bd_ros.config import load_params_file, robot_from_values
-from bd_ros.conversions import (InputError, forcing_from_msg, pose_stamped_from_msg,
+from bd_ros.conversions import (InputError, forcing_schedule_from_msg, pose_stamped_from_msg,
                                 pose_stamped_to_msg, stamp_from_msg)
 from bd_ros.core.angles import angle_difference
 from bd_ros.core.simulator import Simulator
@@ -206,8 +207,8 @@ class DemoClient(ClientNode):
     """The demo's own node: sends goals to the heading controller, reads what the nodes publish.
 
     A context manager: entering creates an rclpy context and the node ``bd_demo``; leaving
-    destroys both. It subscribes to ``pose`` (kept as :attr:`samples`), ``forcing`` (the
-    latest command) and ``heading_controller_node/status`` (the latest status), and publishes
+    destroys both. It subscribes to ``pose`` (kept as :attr:`samples`), ``forcing_schedule``
+    (the latest command) and ``heading_controller_node/status`` (the latest status), and publishes
     ``course_goal`` and ``goal_pose``.
 
     Parameters
@@ -234,7 +235,7 @@ class DemoClient(ClientNode):
         # on simulated time would also take every /clock step (one per dynamics tick).
         node = Node('bd_demo', context=context)
         node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
-        node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 10)
+        node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_schedule, 10)
         node.create_subscription(String, 'heading_controller_node/status', self._on_status, 10)
         self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
         self._goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
@@ -252,11 +253,11 @@ class DemoClient(ClientNode):
         if self._first_wall is None:
             self._first_wall = self._last_wall
 
-    def _on_forcing(self, msg: Float64MultiArray) -> None:
-        try:
-            self.forcing = forcing_from_msg(msg)
-        except InputError:
-            pass
+    def _on_schedule(self, msg: JointTrajectory) -> None:
+        # The heading controller sends each command as a one-segment schedule (a, b, third).
+        _, _, points = forcing_schedule_from_msg(msg)
+        if points and len(points[0][1]) == 3:
+            self.forcing = tuple(points[0][1])
 
     def _on_status(self, msg: String) -> None:
         try:

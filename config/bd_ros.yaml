@@ -30,6 +30,10 @@
     # its noise is additive, so one forcing period per noise cell costs little and loses
     # nothing; with model: full use 1 ms (the spring relaxes in 18 ms).
     noise_step_s: 0.05
+    # The heading controller sends its commands as forcing schedules that end (its
+    # schedule_horizon_s); a single command on `forcing` (or the initial forcing) holds this
+    # long and then goes to zero, so nothing drives the robot on unattended (0: for ever).
+    forcing_timeout_s: 30.0
 
 /**/heading_controller_node:
   ros__parameters:

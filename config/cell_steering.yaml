@@ -15,6 +15,7 @@
     temperature_k: 0.0        # 293.0: room temperature, each robot diffuses ~1 um per 100 s
     noise_seed: 0
     noise_step_s: 0.05        # one forcing period per noise cell (averaged model)
+    forcing_timeout_s: 30.0   # a single forcing command holds 30 s (the controller: schedules)
     robots: [r1, r2, r3]
     r1:                       # the default robot
       initial_heading_rad: 0.3
@@ -33,8 +34,9 @@
 /**/cell_controller_node:
   ros__parameters:
     robots: [r1, r2, r3]
-    control_rate_hz: 1.0      # one update per dynamics tick
+    control_rate_hz: 1.0      # the plans' time grid, and the retry period when no plan is found
     goal_tolerance_m: 4.0e-6
+    schedule_horizon_s: 10.0  # each plan is sent 10 s at a time, re-planned from the poses at its end
     r2:
       radius1_m: 24.0e-6
       radius2_m: 16.0e-6

@@ -33,7 +33,8 @@ from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
+from std_msgs.msg import Float64, String  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
@@ -103,7 +104,8 @@ class Client:
         self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
         self.node.create_subscription(String, 'heading_controller_node/status',
                                       self._on_status, 1000)
-        self.node.create_subscription(Float64MultiArray, 'forcing', self._on_forcing, 1000)
+        self.node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_forcing,
+                                      1000)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self._pubs = {}
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -125,8 +127,9 @@ class Client:
             self.status.append(json.loads(msg.data))
 
     def _on_forcing(self, msg):
+        # Each command is a one-segment schedule: its first point's (a, b, third).
         with self._lock:
-            self.forcing.append(tuple(msg.data))
+            self.forcing.append(tuple(msg.points[0].positions))
 
     def _on_diag(self, msg):
         with self._lock:

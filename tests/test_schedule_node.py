@@ -7,6 +7,7 @@ pytest process publishes ``forcing_schedule`` (``trajectory_msgs/JointTrajectory
 """
 from __future__ import annotations
 
+import math
 import signal
 import time
 
@@ -199,3 +200,86 @@ def test_lockstep_needs_an_owned_clock(domain, tmp_path):
     with Proc([_exe(), '--ros-args', '--params-file', config], env=ros_env(domain)) as proc:
         assert proc.wait(TIMEOUT) != 0
         assert 'lockstep needs publish_clock' in proc.stderr, proc.describe()
+
+
+# --------------------------------------------------------------------------- heading controller
+
+def _hc_exe() -> str:
+    import shutil
+    import sys
+    from pathlib import Path
+    exe = shutil.which('heading_controller_node') or str(
+        Path(sys.executable).parent / 'heading_controller_node')
+    assert Path(exe).exists(), 'heading_controller_node is not installed (pip install -e .)'
+    return exe
+
+
+def test_the_heading_controller_in_lockstep_at_1000x_holds_a_course_and_reaches_a_point(
+        domain, client, tmp_path):
+    """The shipped configuration without noise, the robot three times as heavy (the same
+    loop, about a third of the simulated time): in lockstep at 1000x a course goal settles
+    on the course within its 1 degree tolerance, measured from the poses over a 20 s window,
+    and a goal point 60 um away is reached within its 5 um tolerance, where the robot stops.
+    Every update is made from the pose at the end of the last one: the controller's updates
+    per simulated second are its control rate."""
+    import json
+
+    from std_msgs.msg import Float64, String
+
+    from shipped import NOISE_FREE_CONFIG
+    doc = yaml.safe_load(NOISE_FREE_CONFIG.read_text())
+    for section in doc.values():
+        p = section['ros__parameters']
+        p['excess_mass_kg'] = 2.4e-11
+    dyn = doc['/**/dynamics_node']['ros__parameters']
+    dyn.update(publish_clock=True, real_time_factor=1000.0, lockstep=True,
+               lockstep_timeout_s=30.0, forcing_a_m_s2=0.0, forcing_b_m_s2=0.0)
+    doc['/**/heading_controller_node']['ros__parameters'].update(use_sim_time=True,
+                                                                 lockstep=True)
+    config = tmp_path / 'robot.yaml'
+    config.write_text(yaml.safe_dump(doc))
+    statuses = []
+    client.node.create_subscription(
+        String, '/h/heading_controller_node/status',
+        lambda m: statuses.append(json.loads(m.data)), 1000)
+    client.sub('/h/pose', PoseStamped, 10000)
+    env = ros_env(domain)
+    args = ['--ros-args', '-r', '__ns:=/h', '--params-file', str(config)]
+    with Proc([_exe(), *args], env=env) as dyn_proc, Proc([_hc_exe(), *args], env=env) as hc:
+        try:
+            wait_for(lambda: statuses and client.latest('/h/pose') is not None, TIMEOUT,
+                     what='the controller and the dynamics node up')
+            course = math.radians(60.0)
+            t0 = time.monotonic()
+            client.pub('/h/course_goal', Float64(data=course))
+            settled = wait_for(lambda: next((s for s in statuses[-50:] if s.get('mode') ==
+                                             'course' and s.get('settled')), None),
+                               60.0, what='the course settled')
+            t_settled = settled['stamp_s']
+            wait_for(lambda: conv.stamp_from_msg(client.latest('/h/pose').header.stamp) * 1e-9
+                     > t_settled + 20.0, WAIT, what='20 s on the course')
+            poses = [(conv.stamp_from_msg(m.header.stamp) * 1e-9, m.pose.position.x,
+                      m.pose.position.y) for m in client.since('/h/pose', t0)]
+            window = [p for p in poses if t_settled <= p[0] <= t_settled + 20.0]
+            (ta, xa, ya), (tb, xb, yb) = window[0], window[-1]
+            measured = math.atan2(yb - ya, xb - xa)
+            assert abs(math.remainder(measured - course, 2 * math.pi)) < math.radians(1.0)
+            in_window = [s for s in statuses if t_settled <= s['stamp_s'] <= t_settled + 20.0]
+            assert len(in_window) == pytest.approx(20.0 * 10.0, abs=2)   # 10 Hz, every one
+            x, y = poses[-1][1:]
+            goal = (x + 60e-6 * math.cos(2.0), y + 60e-6 * math.sin(2.0))
+            client.pub('/h/goal_pose', conv.pose_stamped_to_msg((*goal, 0.0), 0, 'odom'))
+            wait_for(lambda: any(s.get('mode') == 'arrived' for s in statuses[-50:]), 60.0,
+                     what='the goal point reached')
+            arrived = next(s for s in statuses if s.get('mode') == 'arrived')
+            t_arr = arrived['stamp_s']
+            wait_for(lambda: conv.stamp_from_msg(client.latest('/h/pose').header.stamp) * 1e-9
+                     > t_arr + 5.0, WAIT, what='5 s after the arrival')
+            end = client.latest('/h/pose')
+            assert math.dist((end.pose.position.x, end.pose.position.y), goal) < 5e-6
+        except AssertionError:
+            raise AssertionError(f'{dyn_proc.describe()}\n{hc.describe()}\n'
+                                 f'{json.dumps(statuses[-3:])[:1500]}') from None
+        for p in (hc, dyn_proc):
+            p.send_signal(signal.SIGINT)
+            assert p.wait(10) == 0, p.describe()

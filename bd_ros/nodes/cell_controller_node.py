@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -66,16 +65,12 @@ from bd_ros.core.ensemble_loop import next_schedule, planner_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
 from bd_ros.nodes.qos import FORCING_APPLIED_QOS
+from bd_ros.nodes.schedule_client import START_TIMEOUT_S, SentSchedule
 
 __all__ = ['CellControllerNode', 'make_planner', 'main']
 
 #: Period of /diagnostics on the node clock [s] (the status topic carries every update).
 DIAGNOSTICS_PERIOD_S = 1.0
-#: Wall seconds to wait for the dynamics node to start a schedule (its first switch on
-#: forcing_applied) before planning again from the latest poses: a schedule it rejected
-#: (another node's bounds) would otherwise stall the loop.
-START_TIMEOUT_S = 5.0
-_NS = 1_000_000_000
 
 #: The planner a parameter set describes (kept under its old name for the node's users).
 make_planner = planner_from_values
@@ -108,10 +103,7 @@ class CellControllerNode(Node):
         self._pose_frame: str | None = None
         self._commanding = False        # a goal has been given: the forcing is ours
         self._goals_changed = False
-        # The schedule under way: its first forcing and duration as sent, the stamp of the
-        # poses it was planned from, its start (from forcing_applied; None until seen) and
-        # the wall time it was sent.
-        self._sent: dict[str, Any] | None = None
+        self._sent: SentSchedule | None = None     # the schedule under way
         self._plan_t_s = 0.0            # the planner's clock: simulated time executed
         self._last_diag_ns: int | None = None
         self._last_mode: str | None = None
@@ -223,12 +215,7 @@ class CellControllerNode(Node):
 
     def _on_applied(self, msg: Vector3Stamped) -> None:
         """The dynamics node's first switch of the schedule sent: when it started."""
-        sent = self._sent
-        if sent is None or sent['start_ns'] is not None:
-            return
-        t_ns, forcing = conv.forcing_applied_from_msg(msg)
-        if t_ns >= sent['from_ns'] and forcing == sent['first']:
-            sent['start_ns'] = t_ns
+        if self._sent is not None and self._sent.on_applied(*conv.forcing_applied_from_msg(msg)):
             if self._poses_ns is not None:
                 self._on_new_poses(self._poses_ns)
 
@@ -237,12 +224,9 @@ class CellControllerNode(Node):
         if not self._commanding:
             return
         sent = self._sent
-        if sent is None:
+        if sent is None or sent.ended_by(stamp_ns):
             self._update()
-        elif sent['start_ns'] is not None:
-            if stamp_ns >= sent['start_ns'] + sent['duration_ns']:
-                self._update()
-        elif time.monotonic() - sent['wall_s'] > START_TIMEOUT_S:
+        elif sent.lost:
             self._warnings.warn('not_started', (
                 f'the dynamics node did not start the schedule sent {START_TIMEOUT_S:g} s '
                 'ago (no forcing_applied of its first forcing; rejected? see its log): '
@@ -267,16 +251,14 @@ class CellControllerNode(Node):
         if sent is not None:
             # The planner's clock runs with the forcing the robots felt: what of the last
             # schedule has been executed (all of it, unless the goals changed halfway).
-            start = sent['start_ns'] if sent['start_ns'] is not None else sent['from_ns']
-            self._plan_t_s += min(max(stamp_ns - start, 0), sent['duration_ns']) / _NS
+            self._plan_t_s += sent.executed_s(stamp_ns)
         goals = self._goals if self._goals_changed else None
         self._goals_changed = False
         cmd = self.planner.update(self._plan_t_s, self._poses, goals)
         schedule = next_schedule(self.planner, cmd, v['schedule_horizon_s'],
                                  1.0 / v['control_rate_hz'])
         self._schedule_pub.publish(conv.forcing_schedule_to_msg(schedule))
-        self._sent = {'first': schedule.forcings[0], 'duration_ns': schedule.duration_ns,
-                      'from_ns': stamp_ns, 'start_ns': None, 'wall_s': time.monotonic()}
+        self._sent = SentSchedule.of(schedule, stamp_ns)
         self._publish_status(cmd.status, stamp_ns)
 
     def _publish_status(self, planner_status: dict | None, stamp_ns: int) -> None:

@@ -13,7 +13,9 @@ node's, so a namespace steers one robot of several:
 ``pose``                  ``geometry_msgs/PoseStamped``                   in (dynamics node)
 ``tracked_pose``          ``geometry_msgs/PoseWithCovarianceStamped``     in instead, with
                                                                           pose_source
-``forcing``               ``std_msgs/Float64MultiArray`` ``[a, b, third]``  out, control_rate_hz
+``forcing_applied``       ``geometry_msgs/Vector3Stamped``                in (lockstep: when a
+                                                                          schedule started)
+``forcing_schedule``      ``trajectory_msgs/JointTrajectory``              out, control_rate_hz
 ``~/status``              ``std_msgs/String`` (JSON)                      out, control_rate_hz
 ``/diagnostics``          ``diagnostic_msgs/DiagnosticArray``             out, 1 Hz (node clock
                                                                           and wall clock)
@@ -31,6 +33,13 @@ docs/noise.md, sec. 6), ``feasible`` with ``reason``,
 ``settled``, ``arrived`` and the commanded ``forcing``, and ``achieved_control_rate_hz``: the
 control updates per second of the node clock over the last two wall-clock seconds. Before the
 first goal nothing is commanded (the dynamics node keeps its own forcing).
+
+Each update's forcing goes out as a forcing schedule of one segment: it holds for
+``schedule_horizon_s`` and then the dynamics node sets it to zero, so a controller that dies or
+stalls leaves the robot moving at most that long; the next update replaces it first. With
+``lockstep`` (beside a dynamics node in lockstep) each segment is exactly one control period and
+the next update is made from the pose stamped at its end, where the dynamics node stops time to
+wait for it: the loop is then the one a real-time run has, at any real-time factor.
 
 On simulated time faster than the wall clock the timer fires at most once per ``/clock``
 message, so a simulator stepping its clock fewer than ``real_time_factor * control_rate_hz``
@@ -51,16 +60,20 @@ import time
 from typing import Any, Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from std_msgs.msg import Float64, Float64MultiArray, String
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Vector3Stamped
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory
 
 from bd_ros import conversions as conv
 from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
 from bd_ros.cli.common import json_safe
 from bd_ros.core.controller import HeadingController
+from bd_ros.core.schedule import ForcingSchedule, joint_names_for
 from bd_ros.core.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS
+from bd_ros.nodes.schedule_client import SentSchedule
 from bd_ros.nodes.tick_scheduler import RateMeter
 
 from rclpy.node import Node
@@ -119,7 +132,13 @@ class HeadingControllerNode(Node):
         self._last_feasible: bool | None = None
         self._arrived_logged = False
 
-        self._forcing_pub = self.create_publisher(Float64MultiArray, 'forcing', 10)
+        self._sent: SentSchedule | None = None     # the schedule under way
+        self._last_pose_ns: int | None = None
+        third = 'rod_amplitude' if self.params.values['robot_type'] == 'rod' else 'stiffness'
+        self._joints = joint_names_for(third)
+        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule', 10)
+        self.create_subscription(Vector3Stamped, 'forcing_applied', self._on_applied,
+                                 FORCING_APPLIED_QOS)
         self._status_pub = self.create_publisher(String, '~/status', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Float64, 'heading_goal', self._on_heading_goal, 10)
@@ -185,7 +204,9 @@ class HeadingControllerNode(Node):
             self._warnings.warn('pose', f'ignored pose: {exc}')
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
-        self.controller.add_pose(conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw)
+        stamp_ns = conv.stamp_from_msg(msg.header.stamp)
+        self.controller.add_pose(stamp_ns * 1e-9, x, y, yaw)
+        self._on_new_pose(stamp_ns)
 
     def _on_tracked_pose(self, msg: PoseWithCovarianceStamped) -> None:
         """A tracker's measurement, at its capture time (the stamp)."""
@@ -196,6 +217,21 @@ class HeadingControllerNode(Node):
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
         self.controller.add_pose(stamp_ns * 1e-9, x, y, yaw)
+        self._on_new_pose(stamp_ns)
+
+    def _on_new_pose(self, stamp_ns: int) -> None:
+        """In lockstep, the pose at the end of the schedule under way makes the next update."""
+        self._last_pose_ns = stamp_ns
+        if not self.params.values['lockstep'] or self.controller.goal_kind is None:
+            return
+        sent = self._sent
+        if sent is None or sent.ended_by(stamp_ns) or sent.lost:
+            self._update(stamp_ns)
+
+    def _on_applied(self, msg: Vector3Stamped) -> None:
+        if self._sent is not None and self._sent.on_applied(*conv.forcing_applied_from_msg(msg)):
+            if self._last_pose_ns is not None:
+                self._on_new_pose(self._last_pose_ns)
 
     # ------------------------------------------------------------------ the loop
     def _apply_parameters(self) -> None:
@@ -209,13 +245,25 @@ class HeadingControllerNode(Node):
                                           self.params.values['control_rate_hz'], self._on_timer)
 
     def _on_timer(self) -> None:
+        if self.params.values['lockstep'] and self.controller.goal_kind is not None \
+                and self._last_pose_ns is not None:
+            return          # the poses make the updates (see _on_new_pose)
+        self._update(self.get_clock().now().nanoseconds)
+
+    def _update(self, now_ns: int) -> None:
+        """One control update at node-clock time ``now_ns``, its command sent as a
+        schedule."""
         self._apply_parameters()
-        now_ns = self.get_clock().now().nanoseconds
         steady_ns = time.monotonic_ns()
         self._update_rates.record(steady_ns, now_ns)
         out = self.controller.update(now_ns * 1e-9)
         if out.forcing is not None:
-            self._forcing_pub.publish(conv.forcing_to_msg(*out.forcing))
+            v = self.params.values
+            hold_s = (1.0 / v['control_rate_hz'] if v['lockstep']
+                      else max(v['schedule_horizon_s'], 1.0 / v['control_rate_hz']))
+            schedule = ForcingSchedule.from_segments([(hold_s, out.forcing)])
+            self._schedule_pub.publish(conv.forcing_schedule_to_msg(schedule, self._joints))
+            self._sent = SentSchedule.of(schedule, self._last_pose_ns or now_ns)
         status = json_safe(out.status)
         status['stamp_s'] = now_ns * 1e-9
         status['achieved_control_rate_hz'] = json_safe(

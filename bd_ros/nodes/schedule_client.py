@@ -1,0 +1,60 @@
+"""What a controller knows of the forcing schedule it sent: when it started and when it ends.
+
+A controller sends a schedule with ``header.stamp`` zero ("on arrival"), so that it never
+starts in the past, and learns the start from the dynamics node's ``forcing_applied``, which
+stamps the schedule's first switch with the time it was made. Poses stamped at or after the end
+are then the ones a new plan must start from: in lockstep the dynamics node stops there and
+publishes them; without it, the robots have stopped there (zero forcing) by the time they
+arrive. Plain Python, shared by the heading and cell controller nodes.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from bd_ros.core.schedule import ForcingSchedule
+
+__all__ = ['SentSchedule']
+
+#: Wall seconds to wait for the dynamics node to start a schedule (its first switch on
+#: forcing_applied) before treating it as lost: a schedule it rejected (tighter bounds than the
+#: controller's) would otherwise stall the loop.
+START_TIMEOUT_S = 5.0
+
+
+@dataclass
+class SentSchedule:
+    """One schedule as sent: its first forcing and duration, the stamp of the poses it was
+    planned from, and (once ``forcing_applied`` shows it) its start."""
+
+    first: tuple[float, float, float]
+    duration_ns: int
+    from_ns: int
+    start_ns: int | None = None
+    wall_s: float = field(default_factory=time.monotonic)
+
+    @classmethod
+    def of(cls, schedule: ForcingSchedule, from_ns: int) -> 'SentSchedule':
+        return cls(tuple(schedule.forcings[0]), schedule.duration_ns, from_ns)
+
+    def on_applied(self, t_ns: int, forcing) -> bool:
+        """Take a ``forcing_applied``; True if it is this schedule's start (first seen)."""
+        if self.start_ns is None and t_ns >= self.from_ns and tuple(forcing) == self.first:
+            self.start_ns = t_ns
+            return True
+        return False
+
+    def ended_by(self, stamp_ns: int) -> bool:
+        """Whether poses stamped ``stamp_ns`` are from at or after the end."""
+        return self.start_ns is not None and stamp_ns >= self.start_ns + self.duration_ns
+
+    @property
+    def lost(self) -> bool:
+        """Not started after :data:`START_TIMEOUT_S` wall seconds."""
+        return self.start_ns is None and time.monotonic() - self.wall_s > START_TIMEOUT_S
+
+    def executed_s(self, stamp_ns: int) -> float:
+        """Simulated seconds of it the robots had felt at ``stamp_ns`` (all of it once it has
+        ended; from ``from_ns`` if its start was never seen)."""
+        start = self.start_ns if self.start_ns is not None else self.from_ns
+        return min(max(stamp_ns - start, 0), self.duration_ns) / 1e9
