@@ -15,7 +15,6 @@ it (its action is ignored, its reward is 0).
 """
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
