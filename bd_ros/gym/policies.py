@@ -7,7 +7,6 @@ and control period it commands what the planner commands in an in-process loop o
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -25,8 +24,8 @@ def make_reference_planner(scenario: Scenario) -> EnsemblePlanner:
     """The planner for a scenario: its model of each robot is the YAML's
     ``cell_controller_node`` builds (the true builds when that section names no robots), its
     bounds, goal tolerance and control period the environment's, its replan interval and seed
-    the section's (or their declared defaults). It plans without a wall-time budget, so its
-    plans do not depend on the machine."""
+    the section's (or their declared defaults), its planning budget (work, not wall time:
+    its plans do not depend on the machine) the section's ``planning_candidates``."""
     ctl = scenario.controller
     robots = cell_robots_from_values(ctl) if ctl.get('robots') else scenario.robots
     if len(robots) != scenario.n:
@@ -39,7 +38,10 @@ def make_reference_planner(scenario: Scenario) -> EnsemblePlanner:
     return EnsemblePlanner(model, bounds, goal_tolerance_m=scenario.goal_tolerance_m,
                            full_replan_interval_s=ctl.get('full_replan_interval_s', 10.0),
                            control_period_s=scenario.control_period_s,
-                           planning_budget_s=math.inf, seed=ctl.get('planner_seed', 0))
+                           planning_candidates=ctl.get('planning_candidates',
+                                                       EnsemblePlanner.ALL_CANDIDATES),
+                           seed=ctl.get('planner_seed', 0),
+                           names=[r.name for r in robots])
 
 
 class PlannerPolicy:
