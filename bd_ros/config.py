@@ -232,6 +232,14 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               'cell: per-robot NAME/pose, NAME/twist, NAME/odom, NAME/initialpose, markers '
               'and one diagnostics status per robot; false (large cells): the poses topic and '
               'the cell status only', read_only=True),
+    ParamSpec('foxglove_port', int, 0,
+              'live view: serve the scene to the Foxglove app on this TCP port (0 = off; the '
+              'app\'s default is 8765); needs the extra bd_ros[view]', '', 0, 65535,
+              read_only=True),
+    ParamSpec('foxglove_host', str, '127.0.0.1',
+              'live view: address it listens on; 127.0.0.1 = this machine only, 0.0.0.0 = '
+              'every network interface (whoever reaches it sees the robots; it takes no '
+              'commands)', read_only=True),
 )
 
 #: A robot name of a cell: one ROS name token (it becomes a sub-namespace of the node).

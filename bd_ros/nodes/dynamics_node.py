@@ -81,6 +81,7 @@ from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
 from bd_ros.nodes.tick_scheduler import OutputSchedule, OwnedClock, RateMeter, TickScheduler
+from bd_ros.nodes.view_glue import NodeView
 
 __all__ = ['DynamicsNode', 'main', 'FORCING_APPLIED_QOS']
 
@@ -193,12 +194,15 @@ class DynamicsNode(Node):
             f'{what}, forcing {self.ticker.sim.forcing_command}'
             + (f', owning /clock at {v["real_time_factor"]:g}x real time'
                if self._publish_clock else ''))
+        self._view = NodeView.create(self, self.ticker.sim, v)     # foxglove_port 0: None
         self.context.on_shutdown(self._scheduler.stop)
         self._scheduler.start()
 
     def destroy_node(self) -> None:
         self._scheduler.stop()
         self._scheduler.join(2.0)
+        if self._view is not None:
+            self._view.close()
         super().destroy_node()
 
     def _on_tick_failure(self, text: str) -> None:
@@ -294,6 +298,8 @@ class DynamicsNode(Node):
             self._tick_rates.record(steady_ns, ticker.state_ns)
             for name in self._outputs.due(now, v, steady_ns):
                 getattr(self, f'_publish_{name}')()
+            if self._view is not None:
+                self._view.feed(ticker)
         if steady_ns >= self._next_rate_check_ns:
             self._next_rate_check_ns = steady_ns + _NS
             self._log_shortfall()
