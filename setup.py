@@ -20,7 +20,8 @@ setup(
                       'mcap-ros2-support>=0.5', 'matplotlib>=3.6', 'tqdm>=4.60', 'pyarrow>=14',
                       'dask>=2022.12', 'distributed>=2022.12'],
     # numba compiles the full model's kernels; without it the same code runs as plain Python.
-    extras_require={'fast': ['numba>=0.57']},
+    # foxglove-sdk serves the live view (foxglove_port); without it the view cannot start.
+    extras_require={'fast': ['numba>=0.57'], 'view': ['foxglove-sdk>=0.30']},
     zip_safe=True,
     maintainer='bd_ros developers',
     maintainer_email='bd_ros@example.com',

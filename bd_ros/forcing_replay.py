@@ -27,7 +27,7 @@ from bd_ros.core.angles import angle_difference, yaw_from_quaternion
 from bd_ros.core.ticker import DynamicsTicker, InputError, third_name
 
 __all__ = ['POSE_TOPIC', 'APPLIED_TOPIC', 'ReplayError', 'LoggedPose', 'ReplayLog',
-           'load_log', 'replay']
+           'load_log', 'logged_values', 'replay']
 
 POSE_TOPIC, APPLIED_TOPIC, CELL_POSES_TOPIC = '/pose', '/forcing_applied', '/poses'
 _TYPES = {POSE_TOPIC: 'geometry_msgs/msg/PoseStamped',
@@ -76,7 +76,9 @@ def _until_clock_goes_back(items: list, t_of) -> tuple[list, bool]:
     return items, False
 
 
-def _logged_values(path: str, reader) -> tuple[dict[str, Any], str]:
+def logged_values(path: str, reader) -> tuple[dict[str, Any], str]:
+    """The validated dynamics-node parameters a log holds (nested cell ones included) and
+    their source; :class:`ReplayError` if it holds none or they break a rule."""
     name = logio.RUN_CONFIG_PREFIX + 'dynamics_node'
     meta = reader.metadata.get(name)
     if meta is None:
@@ -123,7 +125,7 @@ def load_log(path) -> ReplayLog:
         reader = logio.LogReader(path)
     except logio.LogError as exc:
         raise ReplayError(str(exc)) from None
-    values, source = _logged_values(path, reader)
+    values, source = logged_values(path, reader)
     cell = bool(values['robots'])
     _check_topics(path, reader, CELL_POSES_TOPIC if cell else POSE_TOPIC)
     try:

@@ -75,6 +75,14 @@ not replayed: initialpose, the pose part of a reset, and parameter changes made 
 """
 
 
+#: Flags of an SI run of one robot: the dynamics_node parameter each overrides.
+SI_FLAGS = {'model': 'model', 'robot': 'robot_type', 'a': 'forcing_a_m_s2',
+            'b': 'forcing_b_m_s2', 'stiffness': 'stiffness_n_m',
+            'rod_amplitude': 'rod_amplitude_m', 'x': 'initial_x_m', 'y': 'initial_y_m',
+            'heading': 'initial_heading_rad', 'temperature': 'temperature_k',
+            'seed': 'noise_seed'}
+
+
 class UsageError(ValueError):
     """Bad command-line input (reported in one line, exit status 2)."""
 
@@ -150,6 +158,17 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument('--progress', choices=('auto', 'always', 'never'), default='auto',
                      help=f'progress on stderr for the full model (auto: runs of '
                           f'{PROGRESS_MIN_PERIODS} forcing periods or more)')
+    view = ap.add_argument_group('live view (the extra bd_ros[view]; docs/view.md)')
+    view.add_argument('--foxglove-port', type=int, default=0, metavar='P',
+                      help='first play the run to the Foxglove app on TCP port P (0 = off, '
+                           'the default; the app\'s default is 8765), stepped as the dynamics '
+                           'node ticks, then print the summary')
+    view.add_argument('--foxglove-host', default='127.0.0.1', metavar='H',
+                      help='address the view listens on (default 127.0.0.1, this machine '
+                           'only; 0.0.0.0 opens it to every network interface)')
+    view.add_argument('--view-speed', type=_finite, default=10.0, metavar='X',
+                      help='simulated seconds the view plays per wall-clock second '
+                           '(default 10)')
     return ap
 
 
@@ -230,11 +249,7 @@ def _si_case(args) -> Case:
                              else f'{args.config}: {msg}') from None
     else:
         values = config.defaults(config.DYNAMICS_PARAMS)
-    override_values(values, args, {
-        'model': 'model', 'robot': 'robot_type', 'a': 'forcing_a_m_s2', 'b': 'forcing_b_m_s2',
-        'stiffness': 'stiffness_n_m', 'rod_amplitude': 'rod_amplitude_m', 'x': 'initial_x_m',
-        'y': 'initial_y_m', 'heading': 'initial_heading_rad', 'temperature': 'temperature_k',
-        'seed': 'noise_seed'}, UsageError)
+    override_values(values, args, SI_FLAGS, UsageError)
     try:
         robot = config.robot_from_values(values)
     except ValueError as exc:
@@ -538,7 +553,14 @@ def _progress_for(case: Case, args, model: str) -> _FractionBar | None:
 def _run(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.forcing_from is not None:
+        if args.foxglove_port:
+            raise UsageError('--foxglove-port cannot be combined with --forcing-from (the '
+                             'replay node plays a log to the view: replay_node LOG '
+                             '--foxglove-port P)')
         return _run_replay(args)
+    if args.foxglove_port:
+        from bd_ros.cli.sim_view import play_view
+        play_view(args, DEFAULT_DURATION_S if args.duration is None else args.duration)
     if args.config and not args.dimensionless:
         from bd_ros.cli import sim_cell
         if sim_cell.is_cell_config(args.config):

@@ -1,6 +1,7 @@
 """replay_node: republish a recorded log with its QoS and timing, like ``ros2 bag play``.
 
-``replay_node <log> [--rate R] [--loop] [--start-offset S] [--topics T ...] [--clock [HZ]]``
+``replay_node <log> [--rate R] [--loop] [--start-offset S] [--topics T ...] [--clock [HZ]]
+[--foxglove-port P [--foxglove-host H]]``
 
 Each topic gets a publisher with the reliability and durability it was recorded with, and the
 messages go out as the recorded bytes at their recorded log-time spacing divided by ``--rate``,
@@ -8,6 +9,9 @@ paced on the steady clock (the replay defines time; with ``--clock`` it also pub
 ``/clock`` from the log time so that nodes with ``use_sim_time`` follow the log). A progress line
 goes to stderr; the exit status is 0 at the end (or on SIGINT/SIGTERM) and 2 for a bad log or
 bad arguments, with a one-line message.
+
+With ``--foxglove-port`` the replayed robots are also served to the Foxglove app, as the
+dynamics node's ``foxglove_port`` does (:class:`bd_ros.nodes.view_glue.ReplayView`).
 
 The log is read and checked completely (:class:`bd_ros.logio.LogReader`) before anything is
 published: :func:`load` is that step, usable without starting ROS.
@@ -57,7 +61,16 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
                    help='wait up to S seconds for a subscriber on every topic before starting')
     p.add_argument('--quiet', action='store_true', help='no progress line')
+    p.add_argument('--foxglove-port', type=int, default=0, metavar='P',
+                   help='live view: serve the replayed robots to the Foxglove app on TCP port '
+                        'P (0 = off, the default; the app\'s default is 8765); needs the extra '
+                        'bd_ros[view]')
+    p.add_argument('--foxglove-host', default='127.0.0.1', metavar='H',
+                   help='live view: address it listens on (default 127.0.0.1, this machine '
+                        'only; 0.0.0.0 opens it to every network interface)')
     args = p.parse_args(list(argv))
+    if not 0 <= args.foxglove_port <= 65535:
+        p.error(f'--foxglove-port must be in [0, 65535], got {args.foxglove_port}')
     if not args.rate > 0 or args.rate == float('inf'):
         p.error(f'--rate must be > 0, got {args.rate}')
     if not args.start_offset >= 0:
@@ -154,6 +167,26 @@ class ReplayNode:
             self.clock_pub = self.node.create_publisher(
                 Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.stopped = False
+        self.view = None
+
+    def start_view(self) -> None:
+        """The live view of ``--foxglove-port`` (``ViewError`` if it cannot start)."""
+        from bd_ros import config
+        from bd_ros.forcing_replay import ReplayError, logged_values
+        from bd_ros.nodes.view_glue import ReplayView
+        try:
+            values, _ = logged_values(self.source.reader.path, self.source.reader)
+        except ReplayError as exc:
+            self.node.get_logger().warning(f'{exc}; the view draws the default robot')
+            values = config.defaults(config.DYNAMICS_PARAMS)
+        self.view = ReplayView(values, self.args.foxglove_port, self.args.foxglove_host)
+        self._view_topics = {self.view.pose_topic, '/forcing_applied', *self.view.goal_topics}
+        self.node.get_logger().info(f'live view on {self.view.view.url} (view only)')
+
+    def _to_view(self, topic: str, data: bytes) -> None:
+        if topic in self._view_topics:
+            from rclpy.serialization import deserialize_message
+            self.view.on_message(topic, deserialize_message(data, self.source.classes[topic]))
 
     def wait_for_subscribers(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -218,6 +251,8 @@ class ReplayNode:
                 if self.clock_pub:
                     self._publish_clock(m.log_time_ns)
                 self.publishers[m.topic].publish(m.data)
+                if self.view is not None:
+                    self._to_view(m.topic, m.data)
                 sent += 1
                 progress.show((m.log_time_ns - src.start_ns) / 1e9, sent)
             if not self.args.loop or src.message_count == 0:
@@ -247,6 +282,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     rclpy.init(args=full, signal_handler_options=SignalHandlerOptions.NO)
     replay = ReplayNode(source, args)
+    if args.foxglove_port:
+        from bd_ros.view.foxglove_server import ViewError
+        try:
+            replay.start_view()
+        except ViewError as exc:
+            print(f'replay_node: error: {exc}', file=sys.stderr)
+            replay.node.destroy_node()
+            rclpy.try_shutdown()
+            return 2
 
     def stop(*_):
         replay.stopped = True
@@ -263,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'replay_node: error: {exc}', file=sys.stderr)
         return 2
     finally:
+        if replay.view is not None:
+            replay.view.close()
         replay.node.destroy_node()
         rclpy.try_shutdown()
     return 0

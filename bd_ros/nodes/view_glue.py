@@ -19,24 +19,10 @@ from typing import Any, Mapping
 import numpy as np
 
 from bd_ros.core.angles import yaw_from_quaternion
-from bd_ros.core.ticker import third_name
 from bd_ros.view.foxglove_server import FoxgloveView
 from bd_ros.view.scene import RobotLook, Snapshot, looks_of
 
-__all__ = ['NodeView', 'ReplayView', 'VIEW_RATE_HZ', 'view_for_values']
-
-#: Frames per wall-clock second: smooth to the eye, a small cost to the tick.
-VIEW_RATE_HZ = 20.0
-
-
-def view_for_values(looks, values: Mapping[str, Any], port: int, host: str,
-                    name: str) -> FoxgloveView:
-    """A :class:`FoxgloveView` of robots ``looks`` with the frames, forcing limits and third
-    value of the dynamics-node parameters ``values``."""
-    return FoxgloveView(looks, port=port, host=host, rate_hz=VIEW_RATE_HZ,
-                        odom_frame_id=values['odom_frame_id'], third_key=third_name(values),
-                        reference_amplitude_m_s2=max(values['max_amplitude_m_s2'], 1e-9),
-                        name=name)
+__all__ = ['NodeView', 'ReplayView']
 
 
 class NodeView:
@@ -59,8 +45,9 @@ class NodeView:
         from geometry_msgs.msg import PoseStamped
         cell = hasattr(sim, 'robots')
         looks = looks_of(sim, (node.get_name(),), values['base_frame_id'])
-        self.view = view_for_values(looks, values, values['foxglove_port'],
-                                    values['foxglove_host'], node.get_fully_qualified_name())
+        self.view = FoxgloveView.for_values(looks, values, values['foxglove_port'],
+                                            values['foxglove_host'],
+                                            node.get_fully_qualified_name())
         self._odom = values['odom_frame_id']
         self._logger = node.get_logger()
         if not cell:
@@ -118,7 +105,7 @@ class ReplayView:
         sim = make_simulator(values)
         self.cell = hasattr(sim, 'robots')
         self.looks: tuple[RobotLook, ...] = looks_of(sim, ('robot',), values['base_frame_id'])
-        self.view = view_for_values(self.looks, values, port, host, 'bd_ros replay')
+        self.view = FoxgloveView.for_values(self.looks, values, port, host, 'bd_ros replay')
         self._odom = values['odom_frame_id']
         self._forcing = tuple(float(v) for v in sim.forcing_command)
         self._pose_msg = None           # the latest pose message, decoded when a frame is due

@@ -39,12 +39,14 @@ from typing import Sequence
 from bd_ros.view.scene import RobotLook, SceneState, Snapshot, robot_colour, snapshot_of
 
 __all__ = ['ViewError', 'FoxgloveView', 'SCENE_TOPIC', 'TF_TOPIC', 'STATE_TOPIC',
-           'DEFAULT_PORT', 'DEFAULT_HOST', 'load_foxglove']
+           'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_RATE_HZ', 'load_foxglove']
 
 SCENE_TOPIC, TF_TOPIC, STATE_TOPIC = '/scene', '/tf', '/state'
 #: The Foxglove app's default connection is ws://localhost:8765.
 DEFAULT_PORT = 8765
 DEFAULT_HOST = '127.0.0.1'
+#: Frames per wall-clock second: smooth to the eye, a small cost to the simulation.
+DEFAULT_RATE_HZ = 20.0
 #: Wall-clock seconds between two publications of the trails: the largest messages of the
 #: scene, which change little from one frame to the next.
 TRAIL_PERIOD_S = 1.0
@@ -112,7 +114,8 @@ class FoxgloveView:
     """
 
     def __init__(self, looks: Sequence[RobotLook], port: int = DEFAULT_PORT,
-                 host: str = DEFAULT_HOST, rate_hz: float = 20.0, odom_frame_id: str = 'odom',
+                 host: str = DEFAULT_HOST, rate_hz: float = DEFAULT_RATE_HZ,
+                 odom_frame_id: str = 'odom',
                  third_key: str = 'stiffness_n_m', reference_amplitude_m_s2: float = 500.0,
                  trail_points: int = 200, name: str = 'bd_ros'):
         _check_address(host, port)
@@ -152,6 +155,17 @@ class FoxgloveView:
         self._pale = [m.Color(r=0.5 + c[0] / 2, g=0.5 + c[1] / 2, b=0.5 + c[2] / 2, a=1.0)
                       for c in rgb]
         self._identity = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+    @classmethod
+    def for_values(cls, looks: Sequence[RobotLook], values, port: int, host: str,
+                   name: str = 'bd_ros') -> 'FoxgloveView':
+        """The view of robots ``looks`` with the frame, forcing limit and third value of the
+        dynamics-node parameters ``values`` (a mapping, ``bd_ros.config.DYNAMICS_PARAMS``)."""
+        from bd_ros.core.ticker import third_name
+        return cls(looks, port=port, host=host, odom_frame_id=values['odom_frame_id'],
+                   third_key=third_name(values),
+                   reference_amplitude_m_s2=max(values['max_amplitude_m_s2'], 1e-9),
+                   name=name)
 
     # ------------------------------------------------------------------ feeding
     @property
@@ -292,7 +306,7 @@ class FoxgloveView:
                                    thickness=0.02 * st.ellipse_radius_m, color=white,
                                    points=[self._point(*p) for p in ellipse])],
             texts=[m.TextPrimitive(pose=m.Pose(position=m.Vector3(
-                x=cx, y=cy - 1.2 * st.ellipse_radius_m, z=0.0), orientation=self._identity),
+                x=cx, y=cy + 1.15 * st.ellipse_radius_m, z=0.0), orientation=self._identity),
                 billboard=True, font_size=12.0, scale_invariant=True, color=white,
                 text='forcing g(t): ' + st.forcing_text())]))
         if trails:
