@@ -43,8 +43,9 @@ class FoxgloveClient:
         deadline = time.monotonic() + timeout
         while True:
             try:
-                self.ws = connect(f'ws://{host}:{port}', subprotocols=SUBPROTOCOLS,
-                                  compression=None, open_timeout=2.0)
+                self._connection = connect(f'ws://{host}:{port}', subprotocols=SUBPROTOCOLS,
+                                           compression=None, open_timeout=2.0)
+                self.ws = self._connection.__enter__()
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -104,7 +105,7 @@ class FoxgloveClient:
         return got
 
     def close(self) -> None:
-        self.ws.close()
+        self._connection.__exit__(None, None, None)
 
     def __enter__(self):
         return self

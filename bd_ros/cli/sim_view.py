@@ -3,9 +3,9 @@
 The robot (or cell) of the configuration and flags is stepped by the dynamics node's own tick
 (:class:`~bd_ros.core.ticker.DynamicsTicker`, ``update_rate_hz`` ticks per simulated second,
 noise and all), ``--view-speed`` simulated seconds per wall-clock second, and shown by
-:class:`~bd_ros.view.foxglove_server.FoxgloveView` as the node shows it; stamps are the
-simulated time since the start. The summary that follows comes from bd-sim's own integrators,
-as without the view.
+:class:`~bd_ros.view.foxglove_server.FoxgloveView` as the node shows it. A stamp is the
+simulated time since the start plus 1 ns (the tick's clock starts above zero). The summary that
+follows comes from bd-sim's own integrators, as without the view.
 """
 from __future__ import annotations
 
@@ -66,11 +66,12 @@ def play_view(args, duration_s: float) -> int:
     ticks = 0
     try:
         wall0 = time.monotonic()
+        # The ticker's first tick sets its time origin (at a clock time > 0): 1 ns, so that
+        # a stamp is 1 ns more than the simulated time since the start.
+        ticker.tick(1)
         t_ns = 0
         while t_ns < end_ns:
             t_ns = min(t_ns + period_ns, end_ns)
-            # The ticker starts its clock at its first tick (at a time > 0): 1 ns, so that
-            # stamps are the simulated time since the start.
             ticker.tick(t_ns + 1)
             ticks += 1
             view.feed(ticker.sim, ticker.state_ns)
