@@ -181,14 +181,19 @@ def test_the_view_of_a_cell_stepped_as_the_node_ticks_matches_the_cell():
         dumbbells = entities(got, name)
         assert dumbbells
         for e in dumbbells:
+            # In the robot's own frame, locked to it: at the frame's pose, the spheres are the
+            # cell's, to scale.
+            assert e.frame_id == f'{name}/base_link' and e.frame_locked
             stamp = e.timestamp.seconds * 1_000_000_000 + e.timestamp.nanos
             snap, look = truth[stamp], view.state.looks[i]
-            s1, s2 = (e.spheres[0].pose.position, e.spheres[1].pose.position)
-            assert (s1.x, s1.y) == pytest.approx(tuple(snap.sphere1[i]), abs=1e-15)
-            assert (s2.x, s2.y) == pytest.approx(tuple(snap.sphere2[i]), abs=1e-15)
-            assert e.spheres[0].size.x == pytest.approx(2 * look.radius1_m)
-            assert e.spheres[1].size.x == pytest.approx(2 * look.radius2_m)
-            assert e.frame_id == 'odom'
+            x, y, yaw = snap.poses[i]
+            for sphere, centre, radius in ((e.spheres[0], snap.sphere1[i], look.radius1_m),
+                                           (e.spheres[1], snap.sphere2[i], look.radius2_m)):
+                p = sphere.pose.position
+                world = (x + p.x * math.cos(yaw) - p.y * math.sin(yaw),
+                         y + p.x * math.sin(yaw) + p.y * math.cos(yaw))
+                assert world == pytest.approx(tuple(centre), abs=1e-12)
+                assert sphere.size.x == pytest.approx(2 * radius)
         assert entities(got, f'{name}/trail'), 'no trail'
     goal = entities(got, 'rod/goal')
     assert goal and not entities(got, 'soft/goal')

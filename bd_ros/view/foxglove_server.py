@@ -2,22 +2,24 @@
 ``bd_ros[view]``).
 
 ROS-free: :class:`FoxgloveView` is fed a simulator (or a :class:`~bd_ros.view.scene.Snapshot`)
-and serves, at most ``rate_hz`` times per wall-clock second:
+and serves, at most ``rate_hz`` frames per wall-clock second:
 
-==================  ========================================  ===================================
-``/scene``          ``foxglove.SceneUpdate`` (protobuf)       each robot's spheres and spring
-                                                              (entity ``NAME``), the forcing
-                                                              ellipse (``forcing``); its trail
-                                                              (``NAME/trail``) once a second;
-                                                              its goal (``NAME/goal``) when set
-``/tf``             ``foxglove.FrameTransforms`` (protobuf)   ``odom`` -> each robot's frame
-``/state``          JSON                                      time, ``a_m_s2``, ``b_m_s2``, the
-                                                              third value (``stiffness_n_m`` or
-                                                              ``rod_amplitude_m``) and per robot
-                                                              ``x_m``, ``y_m``, ``heading_rad``,
-                                                              ``speed_m_s`` (the Plot panel's
-                                                              series)
-==================  ========================================  ===================================
+==========  ====================================  ===============================================
+``/tf``     ``foxglove.FrameTransforms``          every frame: ``odom`` -> each robot's frame
+            (protobuf)                            (``NAME/base_link``; ``base_link`` for one)
+``/state``  JSON                                  every frame: time, ``a_m_s2``, ``b_m_s2``, the
+                                                  third value (``stiffness_n_m`` or
+                                                  ``rod_amplitude_m``) and per robot ``name``,
+                                                  ``x_m``, ``y_m``, ``heading_rad``,
+                                                  ``speed_m_s`` (the Plot panel's series)
+``/scene``  ``foxglove.SceneUpdate``              once a second: each robot's spheres, spring
+            (protobuf)                            and name (entity ``NAME``, in its own frame and
+                                                  locked to it, so the frames move it), its
+                                                  trail (``NAME/trail``), its goal
+                                                  (``NAME/goal``) and the forcing ellipse
+                                                  (``forcing``); a goal or forcing that changes,
+                                                  at the next frame
+==========  ====================================  ===============================================
 
 Every message is stamped (and logged) with the state's node-clock time, the time the robot's
 ``pose`` topic carries; the server also tells clients that time (capability ``time``).
@@ -36,6 +38,8 @@ import math
 import time
 from typing import Sequence
 
+import numpy as np
+
 from bd_ros.view.scene import RobotLook, SceneState, Snapshot, robot_colour, snapshot_of
 
 __all__ = ['ViewError', 'FoxgloveView', 'SCENE_TOPIC', 'TF_TOPIC', 'STATE_TOPIC',
@@ -47,9 +51,9 @@ DEFAULT_PORT = 8765
 DEFAULT_HOST = '127.0.0.1'
 #: Frames per wall-clock second: smooth to the eye, a small cost to the simulation.
 DEFAULT_RATE_HZ = 20.0
-#: Wall-clock seconds between two publications of the trails: the largest messages of the
-#: scene, which change little from one frame to the next.
-TRAIL_PERIOD_S = 1.0
+#: Wall-clock seconds between two publications of the whole scene (bodies, trails, goals,
+#: forcing); in between, frames move the bodies through their frames' transforms.
+SCENE_PERIOD_S = 1.0
 _NS = 1_000_000_000
 _INSTALL_HINT = ('the live view needs the package foxglove-sdk: pip install "bd_ros[view]" '
                  '(in a checkout: pip install -e ".[view]"; or pip install foxglove-sdk)')
@@ -130,8 +134,9 @@ class FoxgloveView:
         self._m = m
         self._period_ns = int(round(_NS / rate_hz))
         self._next_ns = 0
-        self._next_trail_ns = 0
+        self._next_scene_ns = 0
         self._goals_sent: dict[int, tuple[float, float]] = {}
+        self._forcing_sent = None
         # A context of its own: these channels reach this server only, never another sink of
         # the process (an MCAP writer of the SDK's global context, say).
         self._context = fg.Context()
@@ -155,6 +160,7 @@ class FoxgloveView:
         self._pale = [m.Color(r=0.5 + c[0] / 2, g=0.5 + c[1] / 2, b=0.5 + c[2] / 2, a=1.0)
                       for c in rgb]
         self._identity = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        self._white = m.Color(r=0.85, g=0.85, b=0.85, a=1.0)
 
     @classmethod
     def for_values(cls, looks: Sequence[RobotLook], values, port: int, host: str,
@@ -207,15 +213,17 @@ class FoxgloveView:
             self._series.log(json.dumps(self.state.series()).encode('utf-8'),
                              log_time=snap.stamp_ns)
         if self._scene.has_sinks():
-            # The trails and goals go out again every TRAIL_PERIOD_S (entities persist in the
-            # app): a client that joins while another is already subscribed gets them too.
-            trails = now >= self._next_trail_ns
-            if trails:
-                self._next_trail_ns = now + int(TRAIL_PERIOD_S * _NS)
-                self._goals_sent = {}
-            self._scene.log(self._scene_update(snap, trails), log_time=snap.stamp_ns)
+            # Everything but the frames goes out every SCENE_PERIOD_S (entities persist in the
+            # app, and a client joining while another is subscribed needs them too); between,
+            # only a goal or forcing that changed.
+            full = now >= self._next_scene_ns
+            if full:
+                self._next_scene_ns = now + int(SCENE_PERIOD_S * _NS)
+            update = self._scene_update(snap, full)
+            if update is not None:
+                self._scene.log(update, log_time=snap.stamp_ns)
         else:
-            self._next_trail_ns, self._goals_sent = 0, {}   # all of it for the next client
+            self._next_scene_ns = 0     # all of it for the next client
 
     def set_goal(self, i: int, x_m: float, y_m: float) -> None:
         """Robot ``i``'s goal point (m, odom frame), drawn from the next frame on."""
@@ -259,63 +267,85 @@ class FoxgloveView:
                                              orientation=self._identity),
                                  size=m.Vector3(x=d, y=d, z=d), color=colour)
 
-    def _scene_update(self, snap: Snapshot, trails: bool):
+    def _scene_update(self, snap: Snapshot, full: bool):
+        """The entities to send: all with ``full``, else those that changed (None: none)."""
         m, st = self._m, self.state
-        stamp, odom = self._stamp(snap.stamp_ns), st.odom_frame_id
-        white = m.Color(r=0.85, g=0.85, b=0.85, a=1.0)
+        stamp = self._stamp(snap.stamp_ns)
         entities = []
-        for i, look in enumerate(st.looks):
-            s1, s2, colour = snap.sphere1[i], snap.sphere2[i], self._colours[i]
-            entities.append(m.SceneEntity(
-                timestamp=stamp, frame_id=odom, id=look.name,
-                metadata=[m.KeyValuePair(key='heading_rad', value=f'{snap.poses[i, 2]:.9g}')],
-                spheres=[self._sphere(s1[0], s1[1], look.radius1_m, colour),
-                         self._sphere(s2[0], s2[1], look.radius2_m, self._pale[i])],
-                lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
-                                       thickness=0.3 * min(look.radius1_m, look.radius2_m),
-                                       points=[self._point(*s2), self._point(*s1)],
-                                       color=white)],
-                texts=[m.TextPrimitive(pose=m.Pose(position=m.Vector3(
-                    x=float(s1[0]), y=float(s1[1]), z=2.0 * look.radius1_m),
-                    orientation=self._identity), billboard=True, font_size=12.0,
-                    scale_invariant=True, color=colour, text=look.name)]))
+        if full:
+            entities += [self._body(i, look, snap, stamp) for i, look in enumerate(st.looks)]
+            entities += self._trails(stamp)
         goals = st.goals
-        for i, (gx, gy) in goals.items():
-            if self._goals_sent.get(i) == (gx, gy):
-                continue
-            look, colour = st.looks[i], self._colours[i]
-            r = 2.0 * look.radius1_m
-            entities.append(m.SceneEntity(
-                timestamp=stamp, frame_id=odom, id=f'{look.name}/goal',
-                lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineList,
-                                       thickness=0.2 * look.radius2_m, color=colour,
-                                       points=[self._point(gx - r, gy - r),
-                                               self._point(gx + r, gy + r),
-                                               self._point(gx - r, gy + r),
-                                               self._point(gx + r, gy - r)])]))
+        entities += [self._goal(i, gx, gy, stamp) for i, (gx, gy) in goals.items()
+                     if full or self._goals_sent.get(i) != (gx, gy)]
         self._goals_sent = dict(goals)
+        if full or snap.forcing != self._forcing_sent:
+            entities.append(self._forcing_entity(stamp))
+            self._forcing_sent = snap.forcing
+        return m.SceneUpdate(entities=entities) if entities else None
+
+    def _body(self, i: int, look: RobotLook, snap: Snapshot, stamp):
+        """Robot ``i``'s spheres, spring and name in its own frame, locked to it: the frame's
+        transform moves it, so it is sent once a period, not every frame. The distances of the
+        sphere centres from the centre of reaction are the snapshot's (the full model's
+        spring length changes)."""
+        m, colour = self._m, self._colours[i]
+        c = snap.poses[i, :2]
+        d1 = float(np.hypot(*(snap.sphere1[i] - c)))
+        d2 = float(np.hypot(*(snap.sphere2[i] - c)))
+        return m.SceneEntity(
+            timestamp=stamp, frame_id=look.base_frame_id, id=look.name, frame_locked=True,
+            spheres=[self._sphere(d1, 0.0, look.radius1_m, colour),
+                     self._sphere(-d2, 0.0, look.radius2_m, self._pale[i])],
+            lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
+                                   thickness=0.3 * min(look.radius1_m, look.radius2_m),
+                                   points=[self._point(-d2, 0.0), self._point(d1, 0.0)],
+                                   color=self._white)],
+            texts=[m.TextPrimitive(pose=m.Pose(position=m.Vector3(
+                x=d1, y=0.0, z=2.0 * look.radius1_m), orientation=self._identity),
+                billboard=True, font_size=12.0, scale_invariant=True, color=colour,
+                text=look.name)])
+
+    def _trails(self, stamp) -> list:
+        m, st = self._m, self.state
+        pts = st.trails.points
+        return [m.SceneEntity(
+            timestamp=stamp, frame_id=st.odom_frame_id, id=f'{look.name}/trail',
+            lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
+                                   thickness=0.2 * min(look.radius1_m, look.radius2_m),
+                                   color=self._colours[i],
+                                   points=[self._point(*p) for p in pts[:, i]])])
+            for i, look in enumerate(st.looks)]
+
+    def _goal(self, i: int, gx: float, gy: float, stamp):
+        """A cross of twice sphere 1's radius at robot ``i``'s goal point."""
+        m, look = self._m, self.state.looks[i]
+        r = 2.0 * look.radius1_m
+        return m.SceneEntity(
+            timestamp=stamp, frame_id=self.state.odom_frame_id, id=f'{look.name}/goal',
+            lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineList,
+                                   thickness=0.2 * look.radius2_m, color=self._colours[i],
+                                   points=[self._point(gx - r, gy - r),
+                                           self._point(gx + r, gy + r),
+                                           self._point(gx - r, gy + r),
+                                           self._point(gx + r, gy - r)])])
+
+    def _forcing_entity(self, stamp):
+        """The path of g(t) over a period inside the circle of the reference amplitude, with
+        the forcing's values as text."""
+        m, st = self._m, self.state
         ellipse, circle = st.ellipse()
-        grey = m.Color(r=0.6, g=0.6, b=0.6, a=1.0)
         cx, cy = st.ellipse_centre
-        entities.append(m.SceneEntity(
-            timestamp=stamp, frame_id=odom, id='forcing',
+        grey = m.Color(r=0.6, g=0.6, b=0.6, a=1.0)
+        return m.SceneEntity(
+            timestamp=stamp, frame_id=st.odom_frame_id, id='forcing',
             lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
                                    thickness=0.01 * st.ellipse_radius_m, color=grey,
                                    points=[self._point(*p) for p in circle]),
                    m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
-                                   thickness=0.02 * st.ellipse_radius_m, color=white,
+                                   thickness=0.02 * st.ellipse_radius_m, color=self._white,
                                    points=[self._point(*p) for p in ellipse])],
             texts=[m.TextPrimitive(pose=m.Pose(position=m.Vector3(
                 x=cx, y=cy + 1.15 * st.ellipse_radius_m, z=0.0), orientation=self._identity),
-                billboard=True, font_size=12.0, scale_invariant=True, color=white,
-                text='forcing g(t): ' + st.forcing_text())]))
-        if trails:
-            pts = st.trails.points
-            for i, look in enumerate(st.looks):
-                entities.append(m.SceneEntity(
-                    timestamp=stamp, frame_id=odom, id=f'{look.name}/trail',
-                    lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip,
-                                           thickness=0.2 * min(look.radius1_m, look.radius2_m),
-                                           color=self._colours[i],
-                                           points=[self._point(*p) for p in pts[:, i]])]))
-        return m.SceneUpdate(entities=entities)
+                billboard=True, font_size=12.0, scale_invariant=True, color=self._white,
+                text='forcing g(t): ' + st.forcing_text())])
