@@ -54,6 +54,9 @@ DEFAULT_RATE_HZ = 20.0
 #: Wall-clock seconds between two publications of the whole scene (bodies, trails, goals,
 #: forcing); in between, frames move the bodies through their frames' transforms.
 SCENE_PERIOD_S = 1.0
+#: Trail points of all robots together, by default: the trails are the scene's largest part
+#: (one message object per point), so a large cell gets coarser trails, a small one fine ones.
+TRAIL_POINT_BUDGET = 8000
 _NS = 1_000_000_000
 _INSTALL_HINT = ('the live view needs the package foxglove-sdk: pip install "bd_ros[view]" '
                  '(in a checkout: pip install -e ".[view]"; or pip install foxglove-sdk)')
@@ -108,8 +111,11 @@ class FoxgloveView:
         Most frames per wall-clock second, in ``(0, 1000]``.
     odom_frame_id : str
         The frame of the poses: the parent of every robot's frame.
-    third_key, reference_amplitude_m_s2, trail_points
+    third_key, reference_amplitude_m_s2
         As :class:`~bd_ros.view.scene.SceneState`.
+    trail_points : int, optional
+        Most points kept per trail; default :data:`TRAIL_POINT_BUDGET` shared by the robots,
+        between 32 and 200 each.
     name : str
         The server's name, shown by the app.
 
@@ -121,11 +127,13 @@ class FoxgloveView:
                  host: str = DEFAULT_HOST, rate_hz: float = DEFAULT_RATE_HZ,
                  odom_frame_id: str = 'odom',
                  third_key: str = 'stiffness_n_m', reference_amplitude_m_s2: float = 500.0,
-                 trail_points: int = 200, name: str = 'bd_ros'):
+                 trail_points: int | None = None, name: str = 'bd_ros'):
         _check_address(host, port)
         if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not (
                 math.isfinite(rate_hz) and 0 < rate_hz <= 1000):
             raise ValueError(f'rate_hz: must be a number in (0, 1000] Hz, got {rate_hz!r}')
+        if trail_points is None:
+            trail_points = max(32, min(200, TRAIL_POINT_BUDGET // max(len(looks), 1)))
         self.state = SceneState(looks, odom_frame_id, third_key, reference_amplitude_m_s2,
                                 trail_points)
         fg = load_foxglove()
