@@ -35,7 +35,8 @@ HELP_TIMEOUT = 20     # --help must answer at once; a node that starts instead h
 
 #: What the nodes import at run time: exec depends of package.xml.
 REQUIRED_EXEC_DEPENDS = {'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'visualization_msgs',
-                         'diagnostic_msgs', 'rosgraph_msgs', 'std_srvs', 'python3-numpy',
+                         'diagnostic_msgs', 'rosgraph_msgs', 'std_srvs', 'trajectory_msgs',
+                         'builtin_interfaces', 'python3-numpy',
                          'python3-scipy'}
 
 
