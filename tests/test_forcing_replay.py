@@ -175,6 +175,43 @@ def test_replay_of_a_run_on_its_own_simulated_time_is_exact(tmp_path):
     assert late['max_position_difference'] > 10 * EXACT, late
 
 
+def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
+    """A schedule of three segments (switches inside ticks) in lockstep at 50x: the log holds
+    the schedule as sent (decoded by mcap-ros2-support) and every switch on forcing_applied,
+    and the replay reproduces the logged poses exactly."""
+    from bd_ros.conversions import forcing_schedule_to_msg
+    from bd_ros.core.schedule import ForcingSchedule
+    from trajectory_msgs.msg import JointTrajectory
+    segments = [(1.2345, (100.0, 40.0, 9.5e-6)), (0.7662, (-80.0, 60.0, 2e-5)),
+                (1.1111, (120.0, -30.0, 5e-6))]
+
+    def publish(node, rec):
+        pub = node.create_publisher(JointTrajectory, 'forcing_schedule', 10)
+        rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
+                    what='the node and the recorder subscribed to forcing_schedule')
+        pub.publish(forcing_schedule_to_msg(ForcingSchedule.from_segments(segments)))
+        time.sleep(1.5)      # the 3.1 s schedule at 50x, then time waits (lockstep)
+
+    out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=20.0,
+                                 publish_clock=True, real_time_factor=50.0, lockstep=True),
+                  publish, topics='[forcing_schedule, forcing_applied, pose]')
+    doc = replay_json(out)
+    applied = [tuple(a['forcing']) for a in doc['applications']]
+    assert applied == [(0.0, 0.0, 9.5e-6)] + [f for _, f in segments] + [
+        (0.0, 0.0, segments[-1][1][2])]
+    assert doc['max_position_difference'] < EXACT, doc
+    assert doc['max_heading_difference'] < EXACT, doc
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    mcap_file = next(Path(out).glob('*.mcap'))
+    with open(mcap_file, 'rb') as f:
+        sent = [m for _, _, _, m in make_reader(
+            f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=['/forcing_schedule'])]
+    assert len(sent) == 1 and list(sent[0].joint_names) == ['a', 'b', 'stiffness']
+    assert [tuple(p.positions) for p in sent[0].points[:-1]] == [f for _, f in segments]
+
+
 # --------------------------------------------------------------------------- logs made here
 
 def write_ticker_log(path, arrivals, n_ticks=300, tick_ns=20_000_000, seed=3, offset_m=0.0,
