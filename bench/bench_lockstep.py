@@ -47,7 +47,7 @@ class Client(CellDemoClient):
 
     def __init__(self, names, check=lambda: None):
         super().__init__(names, check)
-        self.dynamics: dict = {}
+        self.dynamics: list[tuple[float, dict]] = []     # (wall s, the cell's status values)
         self.clock: list[tuple[float, float]] = []      # (wall s, simulated s)
 
     def _create_node(self, context):
@@ -59,7 +59,8 @@ class Client(CellDemoClient):
     def _on_diag(self, msg):
         for st in msg.status:
             if st.name.endswith(': cell'):
-                self.dynamics = {kv.key: kv.value for kv in st.values}
+                self.dynamics.append((time.monotonic(),
+                                      {kv.key: kv.value for kv in st.values}))
 
     def _on_clock(self, msg):
         self.clock.append((time.monotonic(), stamp_from_msg(msg.clock) * 1e-9))
@@ -70,11 +71,11 @@ def cell_params(n: int, seed: int) -> tuple[dict, dict]:
     names = [f'r{i + 1}' for i in range(n)]
     dyn = {'robots': names, 'update_rate_hz': 1.0, 'robot_topics': False,
            'marker_rate_hz': 0.0, 'path_rate_hz': 0.0, 'diagnostics_rate_hz': 1.0}
-    ctl = {'robots': names, 'control_rate_hz': 1.0, 'goal_tolerance_m': 5 * UM}
+    ctl = {'robots': list(names), 'control_rate_hz': 1.0, 'goal_tolerance_m': 5 * UM}
     for name, (r1, r2, k), (x, y, h) in zip(names, BUILDS, starts):
         build = {'radius1_m': r1 * UM, 'radius2_m': r2 * UM, 'stiffness_scale': k}
         dyn[name] = dict(build, initial_x_m=x, initial_y_m=y, initial_heading_rad=h)
-        ctl[name] = build
+        ctl[name] = dict(build)
     return ({'dynamics_node': {'ros__parameters': dyn},
              'cell_controller_node': {'ros__parameters': ctl}}, dict(zip(names, goals)))
 
@@ -94,25 +95,32 @@ def commands(config: Path, factor: float, log: Path, controller: bool) -> dict:
 
 
 def run_loop(config: Path, goals: dict, names, factor: float, work: Path) -> dict:
+    work.mkdir(parents=True, exist_ok=True)
     nodes = NodeProcesses(commands(config, factor, work / 'log', True), work,
                           ros_environment())
     with nodes, Client(names, nodes.check) as client:
         client.start(60.0)
+        client.spin_until(lambda: client.dynamics, 10.0, 'the dynamics node\'s diagnostics')
         k = client.send_goals(goals, 'odom')
         wall0 = time.monotonic()
+        d0 = client.dynamics[-1]
         st = client.run_until_done(k, 20000.0, 600.0)
         wall = time.monotonic() - wall0
-        client.spin_until(lambda: 'lockstep_wait_s' in client.dynamics, 5.0, 'diagnostics')
-        waited = float(client.dynamics['lockstep_wait_s'])
-        share = float(client.dynamics['lockstep_wait_share'])
+        done = time.monotonic()
+        client.spin_until(lambda: client.dynamics[-1][0] > done, 10.0, 'diagnostics')
+        d1 = client.dynamics[-1]
+        # Wall time spent waiting between the two diagnostics around the run.
+        waited = float(d1[1]['lockstep_wait_s']) - float(d0[1]['lockstep_wait_s'])
+        span = d1[0] - d0[0]
     planning = sum(s.get('planning_time_s', 0.0) for s in client.statuses[k:])
     return {'mode': st.get('mode'), 'sim_s': st.get('scheduled_time_s', math.nan),
-            'wall_s': wall, 'planning_s': planning, 'waited_s': waited, 'wait_share': share,
+            'wall_s': wall, 'planning_s': planning, 'wait_share': waited / span,
             'updates': len(client.statuses) - k,
             'errors_um': [r['distance_to_goal_m'] / UM for r in st.get('robots', [])]}
 
 
 def run_alone(config: Path, names, factor: float, work: Path, span_s: float = 3.0) -> float:
+    work.mkdir(parents=True, exist_ok=True)
     nodes = NodeProcesses(commands(config, factor, work / 'log', False), work,
                           ros_environment())
     with nodes, Client(names, nodes.check) as client:
@@ -146,14 +154,13 @@ def main(argv=None) -> int:
         alone = run_alone(config, names, args.factor, work / 'alone')
         wall = r['wall_s']
         print(f'{n:3d} {r["mode"]:>9} {r["sim_s"]:8.0f} {wall:7.1f} {r["sim_s"] / wall:9.1f} '
-              f'{r["planning_s"] / wall:9.0%} {r["waited_s"] / wall:8.0%} '
-              f'{1 - r["waited_s"] / wall:9.0%} {r["updates"]:8d} {alone:15.0f} '
+              f'{r["planning_s"] / wall:9.0%} {r["wait_share"]:8.0%} '
+              f'{1 - r["wait_share"]:9.0%} {r["updates"]:8d} {alone:15.0f} '
               f'{max(r["errors_um"]):13.2f}')
     # The demo's triangle, as the demo runs it.
     config = ROOT / 'config' / 'cell_steering.yaml'
     names = ['r1', 'r2', 'r3']
     work = tmp / 'triangle'
-    work.mkdir()
     r = run_loop(config, TRIANGLE_GOALS_M, names, args.factor, work)
     print(f'demo triangle (config/cell_steering.yaml): {r["mode"]} after {r["sim_s"]:.0f} '
           f'simulated s of schedules in {r["wall_s"]:.1f} s of wall time ({r["updates"]} '

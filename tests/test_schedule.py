@@ -210,3 +210,26 @@ def test_from_segments_checks_its_input():
     s = ForcingSchedule.from_segments([(1.5, (1.0, 2.0, 3.0)), (0.5, (4.0, 5.0, 6.0))])
     assert s.offsets_ns == (0, 1_500_000_000, 2_000_000_000)
     assert s.segments() == [(1_500_000_000, (1.0, 2.0, 3.0)), (500_000_000, (4.0, 5.0, 6.0))]
+
+
+def test_in_lockstep_where_the_ticks_fall_changes_nothing_to_the_last_bit():
+    """Ticks whose times follow the wall clock (jittered, two different sequences, and a
+    single tick at each switch): in lockstep the state at the schedule's end is the same bit
+    for bit. Without lockstep each tick's integration step is its own, and the states differ
+    in their last digits (the planner downstream would turn that into different plans)."""
+    def end_pose(lockstep, seed):
+        t = ticker(lockstep=lockstep, publish_clock=True)
+        return run(t, 13.0, 7.05, schedule(), jitter_seed=seed)
+
+    a, b = end_pose(True, 1), end_pose(True, 2)
+    assert np.array_equal(a, b)
+    c, d = end_pose(False, 1), end_pose(False, 2)
+    assert not np.array_equal(c, d)
+    np.testing.assert_allclose(c[:2], a[:2], rtol=0, atol=1e-12)     # rounding level
+    # One tick per switch (what bd-sim --schedule does) is the same grid.
+    t = ticker(lockstep=True, publish_clock=True)
+    t.tick(T0)
+    t.command_schedule(schedule(), T0)
+    for off in (2.3, 4.0, 7.05):
+        t.tick(T0 + int(round(off * _NS)))
+    assert np.array_equal(np.array(t.sim.pose), a)

@@ -145,7 +145,8 @@ def test_a_schedule_gives_bd_sims_trajectory_and_bad_ones_change_nothing(
         assert int(diag['rejected_commands']) == len(bad)
         got = [(conv.stamp_from_msg(m.header.stamp) - start_ns, (m.vector.x, m.vector.y,
                                                                 m.vector.z))
-               for m in client.since('/s/forcing_applied', t0)]
+               for m in client.since('/s/forcing_applied', t0)
+               if conv.stamp_from_msg(m.header.stamp) >= start_ns]     # not the latched start
         stop(proc)
     want_t = np.cumsum([0.0] + [d for d, _ in SEGMENTS])
     assert [t for t, _ in got] == [int(round(t * _NS)) for t in want_t]

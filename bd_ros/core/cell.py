@@ -341,6 +341,18 @@ class Cell:
         self.set_poses(self.initial_poses)
 
     # ------------------------------------------------------------------ stepping
+    def snapshot(self) -> tuple:
+        """The integrated state of every robot (averaged and printed models): what
+        :meth:`restore` puts back, so that a caller can integrate ahead and return."""
+        if self.model == 'full':
+            raise ValueError('the full model\'s state is not snapshotted')
+        return (self._x.copy(), self._y.copy(), self._phi.copy(), self.tau)
+
+    def restore(self, snapshot: tuple) -> None:
+        """Back to a :meth:`snapshot` (the forcing and noise settings are not part of it)."""
+        x, y, phi, self.tau = snapshot
+        self._x, self._y, self._phi = x.copy(), y.copy(), phi.copy()
+
     def advance(self, dt_s: float) -> None:
         """Advance every robot by ``dt_s`` simulated seconds (``>= 0``)."""
         if not dt_s > 0.0:

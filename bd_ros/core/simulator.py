@@ -191,6 +191,17 @@ class Simulator:
     def _full_state(self) -> list[float]:
         return list(self._integrator.y)
 
+    def snapshot(self) -> tuple:
+        """The integrated state (averaged and printed models): what :meth:`restore` puts
+        back, so that a caller can integrate ahead and return."""
+        if self.model == 'full':
+            raise ValueError('the full model\'s state is not snapshotted')
+        return (self._x, self._y, self._phi, self.tau)
+
+    def restore(self, snapshot: tuple) -> None:
+        """Back to a :meth:`snapshot` (the forcing and noise settings are not part of it)."""
+        self._x, self._y, self._phi, self.tau = snapshot
+
     def advance(self, dt_s: float) -> None:
         """Advance by ``dt_s`` simulated seconds (``>= 0``)."""
         if not dt_s > 0.0:

@@ -21,7 +21,11 @@
    watchdog waits; from its end it counts as from a command.
 6. Lockstep (``lockstep`` with an owned clock): once a schedule has come, simulated time may
    not pass the end of the latest one (:attr:`~DynamicsTicker.lockstep_limit_ns`), so the
-   state stops exactly there until the next schedule arrives.
+   state stops exactly there until the next schedule arrives. The ticks' times then follow
+   the wall clock, so the averaged models integrate on a grid of tick periods laid from each
+   forcing change, pose or reset, and a tick's state is integrated from the last grid point:
+   where the ticks fall changes nothing of the state at the next switch, and a run is the
+   same to the last bit at any real-time factor.
 
 Every forcing that takes effect (the one in force at a time origin, each command, a reset, the
 watchdog's zeroing, each schedule switch and a schedule's end) is recorded with the clock time it took effect
@@ -255,6 +259,7 @@ class DynamicsTicker:
         self.sim_ns = 0                 # simulated ns integrated so far (the tracker's grid)
         self._tracked: list[tuple[int, TrackedFrame]] = []
         self._make_tracker()
+        self._grid = self._grid_ns = self._grid_origin_ns = None
         #: Absolute end of the latest schedule [ns] (None: none since the last single
         #: command, reset or lockstep time-out): the lockstep limit.
         self.schedule_end_ns: int | None = None
@@ -429,6 +434,7 @@ class DynamicsTicker:
             self._prediction = None
         elif changed & NOISE_FIELDS:
             self.sim.set_noise(noise_from_values(self.values))
+        self._rebase()
         if changed & TRACKER_FIELDS or 'noise_seed' in changed:
             self._make_tracker()
 
@@ -545,6 +551,7 @@ class DynamicsTicker:
             ev.t_ns = min(ev.t_ns, now_ns)
         if self._last_command_ns is None or self._last_command_ns > now_ns:
             self._last_command_ns = now_ns
+        self._rebase()
         self._applied.append(AppliedForcing(now_ns, self.sim.forcing_command, 'start'))
 
     def _advance_to(self, t_ns: int) -> None:
@@ -563,16 +570,51 @@ class DynamicsTicker:
 
     def _advance_by(self, dt_ns: int) -> None:
         if dt_ns > 0:
-            self.sim.advance(dt_ns / _NS)
+            if self._on_grid():
+                self._advance_on_grid(self.state_ns + dt_ns)
+            else:
+                self.sim.advance(dt_ns / _NS)
             self.sim_time_s += dt_ns / _NS
             self.sim_ns += dt_ns
             self.state_ns += dt_ns
+
+    # The integration grid of lockstep (rule 6): ``_grid`` is the state at grid point
+    # ``_grid_ns``; grid points lie a tick period apart from ``_grid_origin_ns``.
+    def _on_grid(self) -> bool:
+        return bool(self.values.get('lockstep', False)) and self.sim.model != 'full'
+
+    def _rebase(self) -> None:
+        """The current state is a grid point, and the grid's origin (a forcing change, a
+        pose, a reset, a new robot)."""
+        if self._on_grid() and self.state_ns is not None:
+            self._grid = self.sim.snapshot()
+            self._grid_ns = self._grid_origin_ns = self.state_ns
+        else:
+            self._grid = self._grid_ns = self._grid_origin_ns = None
+
+    def _advance_on_grid(self, t_ns: int) -> None:
+        if self._grid is None:
+            self._rebase()
+        if self.state_ns != self._grid_ns:
+            self.sim.restore(self._grid)
+        period = int(_NS / self.values['update_rate_hz'])
+        cur = self._grid_ns
+        nxt = self._grid_origin_ns + ((cur - self._grid_origin_ns) // period + 1) * period
+        while nxt <= t_ns:
+            self.sim.advance((nxt - cur) / _NS)
+            cur = nxt
+            nxt += period
+        if cur != self._grid_ns:
+            self._grid, self._grid_ns = self.sim.snapshot(), cur
+        if t_ns > cur:
+            self.sim.advance((t_ns - cur) / _NS)
 
     def _set_forcing(self, forcing, t_ns: int, cause: str) -> None:
         forcing = tuple(forcing)
         if forcing != self.sim.forcing_command:
             self.sim.set_forcing(*forcing)
             self._prediction = None
+        self._rebase()
         self._applied.append(AppliedForcing(t_ns, self.sim.forcing_command, cause))
 
     def _apply(self, ev: _Event) -> None:
@@ -580,12 +622,14 @@ class DynamicsTicker:
             self._set_forcing(ev.payload, ev.t_ns, 'command')
         elif ev.kind == 'pose':
             self.sim.set_pose(*ev.payload)
+            self._rebase()
         elif ev.kind == 'reset':
             self._set_forcing(initial_forcing(self.values), ev.t_ns, 'reset')
             if self.is_cell:
                 self.sim.reset()
             else:
                 self.sim.set_pose(*initial_pose(self.values))
+            self._rebase()
         elif ev.kind == 'schedule':
             self._set_forcing(ev.payload, ev.t_ns, 'schedule')
         elif ev.kind == 'schedule_end':
