@@ -39,6 +39,7 @@ from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
 from bd_ros.core.angles import wrap_angle
 from bd_ros.core.params import finite_number
 from bd_ros.core.simulator import MODELS
+from bd_ros.view.cli_flags import add_view_flags
 
 # Defaults of --dimensionless: physics.md section 5's measured case (the paper's robot).
 DIMLESS_A, DIMLESS_B = 1.0, 0.4
@@ -165,13 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f'progress on stderr for the full model (auto: runs of '
                           f'{PROGRESS_MIN_PERIODS} forcing periods or more)')
     view = ap.add_argument_group('live view (the extra bd_ros[view]; docs/view.md)')
-    view.add_argument('--foxglove-port', type=int, default=0, metavar='P',
-                      help='first play the run to the Foxglove app on TCP port P (0 = off, '
-                           'the default; the app\'s default is 8765), stepped as the dynamics '
-                           'node ticks, then print the summary')
-    view.add_argument('--foxglove-host', default='127.0.0.1', metavar='H',
-                      help='address the view listens on (default 127.0.0.1, this machine '
-                           'only; 0.0.0.0 opens it to every network interface)')
+    add_view_flags(view, 'the run first (stepped as the dynamics node ticks, then the summary '
+                         'is printed)')
     view.add_argument('--view-speed', type=_finite, default=10.0, metavar='X',
                       help='simulated seconds the view plays per wall-clock second '
                            '(default 10)')

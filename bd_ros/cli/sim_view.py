@@ -14,6 +14,7 @@ import sys
 import time
 
 from bd_ros.cli.sim_text import PROG
+from bd_ros.view.cli_flags import check_view_port
 
 __all__ = ['play_view', 'view_values']
 
@@ -36,8 +37,8 @@ def view_values(args) -> dict:
             raise UsageError(f'--foxglove-port cannot be combined with '
                              f'--{flag.replace("_", "-")} (the view plays one SI run as the '
                              f'dynamics node would)')
-    if not 0 <= args.foxglove_port <= 65535:
-        raise UsageError(f'--foxglove-port must be in [0, 65535], got {args.foxglove_port}')
+    if check_view_port(args.foxglove_port):
+        raise UsageError(check_view_port(args.foxglove_port))
     if not args.view_speed > 0:
         raise UsageError(f'--view-speed must be > 0, got {args.view_speed!r}')
     if args.config and sim_cell.is_cell_config(args.config):

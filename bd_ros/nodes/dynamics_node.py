@@ -349,6 +349,8 @@ class DynamicsNode(Node):
             was_timed_out = self.ticker.timed_out
             if not self.ticker.tick(now):
                 return
+            # A wait begins when the state reaches the lockstep limit.
+            self._lockstep.account(self.ticker.lockstep_waiting, monotonic_ns())
             ticker = self.ticker
             v = self.params.values
             applied = ticker.take_applied()
@@ -549,6 +551,8 @@ class DynamicsNode(Node):
                 self._reject('forcing_schedule', str(exc))
                 return
             self._ran_out = None
+            # A wait ends when the schedule arrives (the tick thread may look later).
+            self._lockstep.account(self.ticker.lockstep_waiting, monotonic_ns())
         if warning:
             self._warnings.warn('late_schedule', f'forcing_schedule: {warning}')
         self._scheduler.wake()

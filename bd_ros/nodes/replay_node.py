@@ -27,6 +27,7 @@ from typing import Sequence
 
 from bd_ros import logio
 from bd_ros.cli.common import ArgumentParser
+from bd_ros.view.cli_flags import add_view_flags, check_view_port
 
 #: Replayed publishers keep at least this many messages, so fast replays lose none.
 MIN_REPLAY_DEPTH = 100
@@ -61,16 +62,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
                    help='wait up to S seconds for a subscriber on every topic before starting')
     p.add_argument('--quiet', action='store_true', help='no progress line')
-    p.add_argument('--foxglove-port', type=int, default=0, metavar='P',
-                   help='live view: serve the replayed robots to the Foxglove app on TCP port '
-                        'P (0 = off, the default; the app\'s default is 8765); needs the extra '
-                        'bd_ros[view]')
-    p.add_argument('--foxglove-host', default='127.0.0.1', metavar='H',
-                   help='live view: address it listens on (default 127.0.0.1, this machine '
-                        'only; 0.0.0.0 opens it to every network interface)')
+    add_view_flags(p, 'the replayed robots')
     args = p.parse_args(list(argv))
-    if not 0 <= args.foxglove_port <= 65535:
-        p.error(f'--foxglove-port must be in [0, 65535], got {args.foxglove_port}')
+    if check_view_port(args.foxglove_port):
+        p.error(check_view_port(args.foxglove_port))
     if not args.rate > 0 or args.rate == float('inf'):
         p.error(f'--rate must be > 0, got {args.rate}')
     if not args.start_offset >= 0:
