@@ -112,10 +112,11 @@ def run_loop(config: Path, goals: dict, names, factor: float, work: Path) -> dic
         # Wall time spent waiting between the two diagnostics around the run.
         waited = float(d1[1]['lockstep_wait_s']) - float(d0[1]['lockstep_wait_s'])
         span = d1[0] - d0[0]
-    planning = sum(s.get('planning_time_s', 0.0) for s in client.statuses[k:])
+    end = client.statuses.index(st) + 1
+    planning = sum(s.get('planning_time_s', 0.0) for s in client.statuses[k:end])
     return {'mode': st.get('mode'), 'sim_s': st.get('scheduled_time_s', math.nan),
             'wall_s': wall, 'planning_s': planning, 'wait_share': waited / span,
-            'updates': len(client.statuses) - k,
+            'updates': end - k,
             'errors_um': [r['distance_to_goal_m'] / UM for r in st.get('robots', [])]}
 
 
