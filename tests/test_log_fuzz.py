@@ -14,6 +14,7 @@ import shutil
 import signal
 import struct
 import subprocess
+import time
 
 import pytest
 
@@ -132,16 +133,32 @@ def _garbage_payload_logs(tmp_path, rng: random.Random, count: int):
 
 
 @contextlib.contextmanager
-def alarm(seconds: int, what: str):
+def alarm(seconds: float, what: str):
+    """Raise ``TimeoutError`` naming the case if the block takes more than ``seconds``.
+
+    The per-test timeout (pytest-timeout's signal method) runs on the same real-time interval
+    timer: its handler and what is left of its time are put back afterwards, less the time the
+    block took, so the test keeps its own bound. When less than ``seconds`` is left of it, the
+    test's timeout fires first, unchanged."""
+    outer_handler = signal.getsignal(signal.SIGALRM)
+    outer_left, _ = signal.getitimer(signal.ITIMER_REAL)
+    if outer_left and outer_left <= seconds:
+        yield
+        return
+
     def on_alarm(*_):
         raise TimeoutError(f'{what} took more than {seconds} s')
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.alarm(seconds)
+    start = time.monotonic()
+    signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
         yield
     finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, outer_handler)
+        if outer_left:
+            signal.setitimer(signal.ITIMER_REAL,
+                             max(outer_left - (time.monotonic() - start), 1e-3))
 
 
 def _check_one(path, kind):

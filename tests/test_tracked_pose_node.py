@@ -14,14 +14,13 @@ import time
 
 import numpy as np
 import pytest
+# Imported plainly: without ROS the suite fails here rather than skipping the test.
+import rclpy  # noqa: F401
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 
-rclpy = pytest.importorskip('rclpy')
-
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped  # noqa: E402
-
-from bd_ros import conversions as conv  # noqa: E402
-from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
-from test_dynamics_node import FAST, TIMEOUT, Client, _exe, _ros_args  # noqa: E402
+from bd_ros import conversions as conv
+from ros_helpers import Proc, domain_id_lease, ros_env, wait_for
+from test_dynamics_node import FAST, TIMEOUT, Client, _exe, _ros_args
 
 RATE, LATENCY, SIGMA, DROPOUT, TICK_HZ = 30.0, 0.05, 1e-6, 0.2, 50.0
 PARAMS = dict(FAST, update_rate_hz=TICK_HZ, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0,
