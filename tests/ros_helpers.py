@@ -425,7 +425,10 @@ def _fake_system_main(argv: list[str]) -> int:
 def _receiver_main(argv: list[str]) -> int:
     """Subscribe raw to ``--topics`` (TOPIC=pkg/msg/Type) and write, to ``--out`` (JSON), the
     receive time (``time.monotonic_ns``) of every message, its bytes (hex) and the publishers'
-    QoS; stop after ``--count`` messages in total or ``--timeout`` s, or on SIGINT.
+    QoS; stop after ``--count`` messages in total or ``--timeout`` s, or on SIGINT. With
+    ``--source-stamps`` also each message's DDS source timestamp (ns, the publisher's system
+    clock when it published: when the publisher sent it, whatever the delivery took), under
+    ``source_ns``.
 
     Prints ``receiver: ready`` on stderr once subscribed.
     """
@@ -442,6 +445,7 @@ def _receiver_main(argv: list[str]) -> int:
     p.add_argument('--timeout', type=float, default=30.0)
     p.add_argument('--out', required=True)
     p.add_argument('--best-effort', action='store_true')
+    p.add_argument('--source-stamps', action='store_true')
     args = p.parse_args(argv)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = []
@@ -449,6 +453,7 @@ def _receiver_main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     node = rclpy.create_node('test_receiver')
     got: dict[str, list] = {}
+    source_ns: dict[str, list] = {}
     total = [0]
     subs = []
     for spec in args.topics:
@@ -457,6 +462,7 @@ def _receiver_main(argv: list[str]) -> int:
         pkg, _, name = type_name.split('/')
         cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
         got[topic] = []
+        source_ns[topic] = []
         best_effort = args.best_effort or policy == 'best_effort'
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=(ReliabilityPolicy.BEST_EFFORT if best_effort
@@ -466,8 +472,15 @@ def _receiver_main(argv: list[str]) -> int:
         def cb(data, topic=topic):
             got[topic].append((time.monotonic_ns(), data.hex()))
             total[0] += 1
-        subs.append(node.create_subscription(cls, topic, cb, qos, raw=True))
+
+        def cb_info(data, info, topic=topic):
+            source_ns[topic].append(info['source_timestamp'])
+            cb(data, topic)
+        subs.append(node.create_subscription(cls, topic, cb_info if args.source_stamps else cb,
+                                             qos, raw=True))
     try:
+        if args.source_stamps:  # the events executor cannot hand a raw message its info
+            raise ImportError
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
     except ImportError:
@@ -483,7 +496,10 @@ def _receiver_main(argv: list[str]) -> int:
         qos_seen[topic] = [{'reliability': e.qos_profile.reliability.name.lower(),
                             'durability': e.qos_profile.durability.name.lower()}
                            for e in node.get_publishers_info_by_topic(topic)]
-    Path(args.out).write_text(json.dumps({'messages': got, 'publisher_qos': qos_seen}))
+    doc = {'messages': got, 'publisher_qos': qos_seen}
+    if args.source_stamps:
+        doc['source_ns'] = source_ns
+    Path(args.out).write_text(json.dumps(doc))
     print(f'receiver: done, {total[0]} messages', file=sys.stderr, flush=True)
     executor.shutdown()
     node.destroy_node()

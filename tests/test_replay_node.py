@@ -1,4 +1,13 @@
-"""replay_node as a real process into a live subscriber (loopback DDS, own ROS_DOMAIN_ID)."""
+"""replay_node as a real process into a live subscriber (loopback DDS, own ROS_DOMAIN_ID).
+
+The replay's timing is judged on when it published each message: the DDS source timestamp,
+which the subscriber receives with the message. The receive times add the delivery, which the
+replay does not control and a loaded machine does not bound: the first messages of a stream
+can wait tens of ms for the reader's side of the match (measured: 83 ms), and a subscriber
+process that the scheduler leaves waiting at the end gets the last ones late, so a span of
+receive times is off by either, whatever the replay does. The subscriber still gets every
+message, in order, with the recorded bytes.
+"""
 from __future__ import annotations
 
 import json
@@ -60,10 +69,11 @@ def log(tmp_path_factory):
     return path
 
 
-def receiver(domain_id, out, count, topics=TYPES, timeout=30):
+def receiver(domain_id, out, count, topics=TYPES, timeout=30, source_stamps=False):
     specs = [f'{t}={ty}' for t, ty in topics.items()]
+    extra = ['--source-stamps'] if source_stamps else []
     return rh.Proc(rh.helper_command('receive', '--topics', *specs, '--count', str(count),
-                                     '--timeout', str(timeout), '--out', str(out)),
+                                     '--timeout', str(timeout), '--out', str(out), *extra),
                    env=rh.ros_env(domain_id))
 
 
@@ -77,7 +87,7 @@ def run_replay(domain_id, tmp_path, log, *args, topics=TYPES, count=None):
     if count is None:
         count = sum(reader.counts()[t] for t in topics if t in reader.topics)
     out = tmp_path / 'received.json'
-    with receiver(domain_id, out, count, topics) as rx:
+    with receiver(domain_id, out, count, topics, source_stamps=True) as rx:
         rh.wait_for_output(rx, 'receiver: ready', timeout=15)
         with replay(domain_id, log, '--wait-for-subscribers', 15, *args) as rp:
             assert rp.wait(timeout=60) == 0, rp.describe()
@@ -146,10 +156,10 @@ def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
         assert len(received) == len(recorded), topic
         assert [bytes.fromhex(h) for _, h in received] == [m.data for m in recorded]
     pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
-    received = [t for t, _ in got['messages']['/pose']]
+    sent = got['source_ns']['/pose']
     want_span = pose_log[-1] - pose_log[0]
-    assert abs((received[-1] - received[0]) - want_span) < 0.02 * want_span + 2 * jitter.p99_ns
-    assert_intervals_kept(jitter, received, pose_log, 1.0)
+    assert abs((sent[-1] - sent[0]) - want_span) < 0.02 * want_span + 2 * jitter.p99_ns
+    assert_intervals_kept(jitter, sent, pose_log, 1.0)
     assert got['publisher_qos']['/goal_pose'][0]['durability'] == 'transient_local'
     assert got['publisher_qos']['/pose'][0]['reliability'] == 'reliable'
     assert 'replay:' in progress and '100.0%' in progress and 'Traceback' not in progress
@@ -158,16 +168,20 @@ def test_rate_1_same_messages_and_intervals(domain, tmp_path, log):
 def test_rate_10_is_ten_times_faster(domain, tmp_path, log):
     with SchedulerJitter() as jitter:
         got, _, reader = run_replay(domain, tmp_path, log, '--rate', 10)
-    received = [t for t, _ in got['messages']['/pose']]
+    received = got['messages']['/pose']
     pose_log = [m.log_time_ns for m in reader.messages(['/pose'])]
     assert len(received) == len(pose_log)
+    assert [bytes.fromhex(h) for _, h in received] == [m.data for m in reader.messages(['/pose'])]
     # Ten times faster: the whole replay takes a tenth of the recorded span (within 5%, plus
-    # what the machine's scheduling adds), and each interval is a tenth of the recorded one.
-    replay_span = received[-1] - received[0]
+    # what the machine's scheduling adds), and each interval is a tenth of the recorded one,
+    # by the times the replay published them (the module's docstring says why not the
+    # receive times).
+    sent = got['source_ns']['/pose']
+    replay_span = sent[-1] - sent[0]
     want_span = (pose_log[-1] - pose_log[0]) / 10
     assert abs(replay_span - want_span) < 0.05 * want_span + 2 * jitter.p99_ns, \
         (replay_span, want_span, jitter.p99_ns)
-    assert_intervals_kept(jitter, received, pose_log, 10.0)
+    assert_intervals_kept(jitter, sent, pose_log, 10.0)
 
 
 def test_topics_start_offset_and_clock(domain, tmp_path, log):
