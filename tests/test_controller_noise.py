@@ -130,28 +130,69 @@ def test_shipped_robot_is_slow_enough_for_the_diffusion_to_matter():
     assert math.degrees(math.sqrt(2 * d_t * 100.0) / (v * 100.0)) > 0.8
 
 
-# The guidance holds the cross-track error to about sqrt(D_t / lateral rate) ~ 0.25 um
-# (docs/noise.md, sec. 6): about 0.3 degree (1 sigma) of course over 100 s, so each seed's
-# 1 degree is some 3 sigma; a controller of the course alone (no position feedback) would
-# leave the 0.9 degree 1-sigma spread above.
-def test_shipped_robot_holds_the_course_within_one_degree_for_every_seed():
+#: The standard deviation of one 100 s window's course error for the shipped robot at 293 K on
+#: the 1 um / 30 Hz / 50 ms tracked pose, in degrees: measured over 36 windows (12 seeds, three
+#: windows each, as the test below takes them), 0.41 (docs/noise.md: 0.39 over 24; the linear
+#: estimate of sec. 6, 0.35). A controller of the course alone (no position feedback) would
+#: leave the 0.9 degree diffusive spread.
+COURSE_WINDOW_SIGMA_DEG = 0.41
+
+
+def course_windows(path, first_s, n, gap_s=25.0, length_s=100.0):
+    """Signed course errors [deg] of ``n`` windows ``length_s`` long, from ``first_s`` on,
+    ``gap_s`` apart. The cross-track error the guidance leaves has a correlation time of 2/k
+    (5.8 s, docs/noise.md sec. 6), so windows 25 s apart are independent samples."""
+    out = []
+    for j in range(n):
+        t0 = first_s + j * (length_s + gap_s)
+        a = path[np.searchsorted(path[:, 0], t0)]
+        b = path[np.searchsorted(path[:, 0], t0 + length_s) - 1]
+        course = math.atan2(b[2] - a[2], b[1] - a[1])
+        out.append(math.degrees(math.remainder(course - COURSE, 2 * math.pi)))
+    return out
+
+
+def test_shipped_robot_holds_the_course_to_its_noise_floor_over_100_s_windows():
+    # The guidance holds the cross-track error to about sqrt(5 D_t / k) ~ 0.28 um (docs/noise.md,
+    # sec. 6): each 100 s window's course error is about N(0, s^2), s = COURSE_WINDOW_SIGMA_DEG,
+    # so 1 degree is 2.4 s for one window, which misses it about one time in sixty: a bound on
+    # every window of a few seeds would be a draw. Instead the mean and the RMS of N = 12
+    # independent windows (4 seeds, 3 windows each, after 50 s of settling) at 4 standard
+    # errors (assert_at_the_noise_floor): mean within 0.47 degree, RMS within 0.74. A spread
+    # of 0.74 degree would fail half the time, the heading loop alone (0.9) nearly always.
     errors = []
-    for seed in SEEDS:
-        path, _ = shipped_loop('course', 150.0, seed)
-        errors.append(math.degrees(window_course_error(path, 50.0, 150.0)))
-    assert max(errors) < 1.0, errors
+    for seed in SEEDS[:4]:
+        path, _ = shipped_loop('course', 50.0 + 3 * 125.0, seed)
+        errors += course_windows(path, 50.0, 3)
+    assert_at_the_noise_floor(errors)
+
+
+def assert_at_the_noise_floor(errors):
+    """``errors``: course errors [deg] of N independent windows, each about N(0, s^2) with
+    s = COURSE_WINDOW_SIGMA_DEG. Their mean (a bias of the course held) within 4 standard
+    errors, 4 s / sqrt(N); their root mean square within 4 standard errors of s: the RMS of N
+    Gaussian samples has a standard error s / sqrt(2 N), so the bound is s (1 + 4 / sqrt(2 N))
+    (N RMS^2 / s^2 is chi-squared with N degrees of freedom: beyond the bound about once in
+    1e4 for the N here)."""
+    n, s = len(errors), COURSE_WINDOW_SIGMA_DEG
+    assert abs(np.mean(errors)) < 4 * s / math.sqrt(n), errors
+    assert math.sqrt(np.mean(np.square(errors))) < s * (1 + 4 / math.sqrt(2 * n)), errors
 
 
 def test_shipped_robot_holds_the_course_against_a_cross_flow_of_a_fifth_of_its_speed():
     # The flow pushes it towards the faster courses of its sector: it steers some 12 degrees
     # off the course, nearer 45 degrees, where a turn buys cross-track speed fastest (the
     # other side is docs/noise.md's limit: most of the robot's cross-track authority). The
-    # integral learns the flow in about 16/k (50 s): the window starts after twice that.
+    # integral learns the flow in about 16/k (50 s): the windows start after twice that.
+    # Unlearnt, the flow would turn the course by asin(0.2) = 11.5 degrees: the mean shows
+    # that it is learnt, the RMS that the spread stays the one without flow (measured under
+    # this flow: 0.36 degree over 20 windows, 10 seeds). N = 6 windows (3 seeds, 2 windows):
+    # mean within 0.67 degree, RMS within 0.88 (assert_at_the_noise_floor).
     errors = []
     for seed in SEEDS[:3]:
-        path, _ = shipped_loop('course', 200.0, seed, -0.2)
-        errors.append(math.degrees(window_course_error(path, 100.0, 200.0)))
-    assert max(errors) < 1.0, errors
+        path, _ = shipped_loop('course', 100.0 + 2 * 125.0, seed, -0.2)
+        errors += course_windows(path, 100.0, 2)
+    assert_at_the_noise_floor(errors)
 
 
 def test_shipped_robot_reaches_a_goal_point_within_goal_tolerance():

@@ -51,7 +51,9 @@ def closed_loop(model, plant, starts, goals, tolerance_m, t_max_s=6000.0,
                 budget_s=math.inf, noise=None):
     """Run the planner (its ``model`` of the robots) on the ``plant``'s simulators until it
     stops commanding (arrival or best effort) or ``t_max_s``; return the final poses, the
-    last status and the time. ``noise``: one NoiseSettings per plant robot."""
+    last status and the time. ``noise``: one NoiseSettings per plant robot. The loop stops at
+    the first 'reached', so the final poses are the ones the planner judged: a test of
+    arrival checks them against the goal tolerance itself."""
     # No wall-time budget by default: the plans, and so the test, do not depend on the
     # machine's load (a budget of 0 is load-independent too: one candidate refined per plan).
     planner = EnsemblePlanner(model, BOUNDS, goal_tolerance_m=tolerance_m,
@@ -150,13 +152,13 @@ def test_two_robots_differing_in_stiffness_reach_goals_apart():
     assert math.dist(TWO_GOALS[0], TWO_GOALS[1]) == pytest.approx(200 * UM, rel=0.02)
     assert cmd.status['mode'] == 'reached'
     assert cmd.forcing[:2] == (0.0, 0.0)
-    assert np.all(distances(poses, TWO_GOALS) < 5 * UM)
+    assert np.all(distances(poses, TWO_GOALS) <= 2 * UM)
 
 
 def test_three_robots_differing_in_radii_and_stiffness_reach_their_goals():
     poses, cmd, _ = closed_loop(THREE, THREE, THREE_STARTS, THREE_GOALS, tolerance_m=4 * UM)
     assert cmd.status['mode'] == 'reached'
-    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
+    assert np.all(distances(poses, THREE_GOALS) <= 4 * UM)
 
 
 def test_a_model_10_percent_off_still_reaches_the_goals():
@@ -165,7 +167,7 @@ def test_a_model_10_percent_off_still_reaches_the_goals():
     model = off_by_10_percent(TWO, 'stiffness')
     poses, cmd, _ = closed_loop(model, TWO, TWO_STARTS, TWO_GOALS, tolerance_m=2 * UM)
     assert cmd.status['mode'] == 'reached'
-    assert np.all(distances(poses, TWO_GOALS) < 5 * UM)
+    assert np.all(distances(poses, TWO_GOALS) <= 2 * UM)
 
 
 def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
@@ -180,7 +182,7 @@ def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
                                 THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0,
                                 budget_s=0.0, noise=noise)
     assert cmd.status['mode'] == 'reached', (t, cmd.status)
-    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
+    assert np.all(distances(poses, THREE_GOALS) <= 4 * UM)
 
 
 def test_detours_are_costed_by_the_model_error_they_would_accumulate():
@@ -193,7 +195,7 @@ def test_detours_are_costed_by_the_model_error_they_would_accumulate():
     poses, cmd, t = closed_loop(off_by_10_percent(THREE, 'radii'), THREE, THREE_STARTS,
                                 THREE_GOALS, tolerance_m=4 * UM, t_max_s=4000.0, noise=noise)
     assert cmd.status['mode'] == 'reached', (t, cmd.status)
-    assert np.all(distances(poses, THREE_GOALS) < 10 * UM)
+    assert np.all(distances(poses, THREE_GOALS) <= 4 * UM)
 
 
 def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
@@ -215,7 +217,7 @@ def test_a_robot_without_a_goal_stays_near_where_it_is():
     goals = [TWO_GOALS[0], None]
     poses, cmd, _ = closed_loop(TWO, TWO, TWO_STARTS, goals, tolerance_m=2 * UM)
     assert cmd.status['mode'] == 'reached'
-    assert math.dist(poses[0, :2], TWO_GOALS[0]) < 5 * UM
+    assert math.dist(poses[0, :2], TWO_GOALS[0]) <= 2 * UM
     assert math.dist(poses[1, :2], TWO_STARTS[1][:2]) < 5 * UM
     assert cmd.status['robots'][1]['has_goal'] is False
 
