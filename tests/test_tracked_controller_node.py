@@ -5,8 +5,9 @@ The shipped robot (0.66 um/s on a 30 degree course) at room temperature, trackin
 goal tolerance of 5 um. The course held is the direction of the exact displacement (the client
 records the dynamics node's ``pose``) over a 100 s window after the loop has settled (the
 diffusive spread across it, about 1 um in 100 s, is a degree of the travel unless the guidance
-corrects the position: tests/test_controller_noise.py); then a goal point 150 um ahead is reached
-within goal_tolerance_m, by the true distance. The course under a cross flow of 20% of the
+corrects the position: tests/test_controller_noise.py, where the course error of a window is
+measured on many windows); then a goal point 150 um ahead is reached within goal_tolerance_m,
+by the true distance. The course under a cross flow of 20% of the
 speed is held in-process (tests/test_controller_noise.py, fixed seeds): through real processes,
 with the flow from the robot's better side, one run in six measured 1.02 degrees, so a test of it
 here would be a draw.
@@ -16,6 +17,7 @@ import math
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64
 
+from test_controller_noise import COURSE_WINDOW_SIGMA_DEG
 from test_heading_controller_node import System
 
 COURSE = math.radians(30.0)
@@ -37,7 +39,11 @@ def test_course_and_goal_point_on_a_tracked_pose_with_noise(tmp_path):
         (ta, xa, ya, _), (tb, xb, yb, _) = poses[0], poses[-1]
         assert tb - ta > 95.0
         course = math.atan2(yb - ya, xb - xa)
-        assert abs(math.remainder(course - COURSE, 2 * math.pi)) < math.radians(1.0)
+        # One window: its bound is four times the spread of a window's course error measured
+        # in process (1 degree, 2.4 of them, fails about one run in sixty); how small that
+        # spread is, is judged there, over many windows.
+        error = abs(math.remainder(course - COURSE, 2 * math.pi))
+        assert error < math.radians(4 * COURSE_WINDOW_SIGMA_DEG), math.degrees(error)
         # A goal point 150 um ahead along the course.
         gx, gy = xb + 150e-6 * math.cos(COURSE), yb + 150e-6 * math.sin(COURSE)
         goal = PoseStamped()
