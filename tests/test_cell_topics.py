@@ -91,23 +91,32 @@ def resimulate(robot: RobotParams, scale: float, pose0, applied, stamps) -> dict
     return out
 
 
-def poses_by_stamp(client: Client, topic: str) -> dict:
+# Each helper takes the messages received up to ``until`` (monotonic s): the tests of the
+# shared cell run read what it published under COMMANDS, before any other test of the module
+# moved or reset its robots.
+
+def received(client: Client, topic: str, until: float = math.inf) -> list:
+    return [m for t, m in list(client.msgs[topic]) if t <= until]
+
+
+def poses_by_stamp(client: Client, topic: str, until: float = math.inf) -> dict:
     return {conv.stamp_from_msg(m.header.stamp): np.array(conv.pose_array_from_msg(m))
-            for _, m in list(client.msgs[topic])}
+            for m in received(client, topic, until)}
 
 
-def robot_pose_by_stamp(client: Client, topic: str) -> dict:
+def robot_pose_by_stamp(client: Client, topic: str, until: float = math.inf) -> dict:
     return {conv.stamp_from_msg(m.header.stamp): conv.pose_stamped_from_msg(m)
-            for _, m in list(client.msgs[topic])}
+            for m in received(client, topic, until)}
 
 
-def applied_forcings(client: Client, topic: str) -> list:
-    return [conv.forcing_applied_from_msg(m) for _, m in list(client.msgs[topic])]
+def applied_forcings(client: Client, topic: str, until: float = math.inf) -> list:
+    return [conv.forcing_applied_from_msg(m) for m in received(client, topic, until)]
 
 
-def statuses(client: Client, name: str, t0: float = 0.0) -> list[DiagnosticStatus]:
-    return [st for arr in client.since('/diagnostics', t0) for st in arr.status
-            if st.name == name]
+def statuses(client: Client, name: str, t0: float = 0.0,
+             until: float = math.inf) -> list[DiagnosticStatus]:
+    return [st for t, arr in list(client.msgs['/diagnostics']) if t0 <= t <= until
+            for st in arr.status if st.name == name]
 
 
 def values_of(st: DiagnosticStatus) -> dict:
@@ -125,6 +134,14 @@ def client(domain):
     c = Client(domain, 'cell_test_client')
     yield c
     c.close()
+
+
+class CellRun:
+    def __init__(self, proc: Proc, end: float):
+        self.proc = proc
+        #: When the last command had been held (monotonic s): what the tests of the commanded
+        #: motion read was received by then (a later test may move or reset the robots).
+        self.end = end
 
 
 @pytest.fixture(scope='module')
@@ -148,7 +165,7 @@ def cell_run(domain, client):
         for forcing, hold in COMMANDS:
             client.pub('/c/forcing', conv.forcing_to_msg(*forcing))
             time.sleep(hold)
-        yield proc
+        yield CellRun(proc, time.monotonic())
         proc.send_signal(signal.SIGINT)
         assert proc.wait(5) == 0, proc.describe()
 
@@ -157,13 +174,14 @@ def test_each_robot_moves_as_the_core_moves_it_alone(client, cell_run):
     """Three builds and a rod under one sequence of commands: every robot's published pose
     equals the single-robot core's under the same commands at the same times (relative error
     below 1e-9 of the distance travelled); ``poses`` carries the same poses, robots in order."""
-    applied = applied_forcings(client, '/c/forcing_applied')
+    end = cell_run.end
+    applied = applied_forcings(client, '/c/forcing_applied', end)
     assert [f for _, f in applied[1:]] == [c for c, _ in COMMANDS]
-    cell = poses_by_stamp(client, '/c/poses')
+    cell = poses_by_stamp(client, '/c/poses', end)
     last = max(cell)
     for i, name in enumerate(ROBOTS):
         robot, scale, pose0 = build(name)
-        own = robot_pose_by_stamp(client, f'/c/{name}/pose')
+        own = robot_pose_by_stamp(client, f'/c/{name}/pose', end)
         ref = resimulate(robot, scale, pose0, applied, set(cell) | set(own))
         x, y, h = ref[last]
         dist = math.hypot(x - pose0[0], y - pose0[1])
@@ -176,7 +194,7 @@ def test_each_robot_moves_as_the_core_moves_it_alone(client, cell_run):
         for s in common:
             assert own[s][:2] == tuple(cell[s][i][:2]), (name, s)
             assert abs(math.remainder(own[s][2] - cell[s][i][2], 2 * math.pi)) < 1e-12
-    frames = {m.child_frame_id for _, m in client.msgs['/c/stiff/odom']}
+    frames = {m.child_frame_id for m in received(client, '/c/stiff/odom', end)}
     assert frames == {'stiff/base_link'}
 
 
@@ -184,7 +202,7 @@ def test_robots_differing_only_in_their_spring_take_their_predicted_courses(clie
                                                                              cell_run):
     """Under the last forcing both springs travel straight, on the different courses the core
     predicts for each, and the cell's diagnostics say so robot by robot."""
-    cell = poses_by_stamp(client, '/c/poses')
+    cell = poses_by_stamp(client, '/c/poses', cell_run.end)
     stamps = sorted(cell)
     end = stamps[-1]
     start = min(s for s in stamps if s >= end - 1_000_000_000)   # the last second
@@ -201,7 +219,7 @@ def test_robots_differing_only_in_their_spring_take_their_predicted_courses(clie
         assert abs(math.remainder(course - state.course_rad, 2 * math.pi)) < 0.02, name
         courses[name] = course
         (st,) = statuses(client, f'/c/dynamics_node/{name}: dynamics',
-                         time.monotonic() - 0.5)[-1:]
+                         cell_run.end - 0.5, cell_run.end)[-1:]
         kv = values_of(st)
         assert kv['regime'] == 'straight'
         assert float(kv['predicted_speed_m_s']) == pytest.approx(state.speed_m_s, rel=1e-9)
@@ -212,10 +230,10 @@ def test_robots_differing_only_in_their_spring_take_their_predicted_courses(clie
 def test_markers_and_cell_status(client, cell_run):
     """Markers: every dumbbell in a namespace of its robot; the cell's status counts regimes
     and, the robots being 3 mm apart, reports no close pair."""
-    msg = client.wait_msgs('/c/markers', 1, time.monotonic())[-1]
+    msg = received(client, '/c/markers', cell_run.end)[-1]
     assert {m.ns for m in msg.markers} == set(ROBOTS)
     assert len(msg.markers) == 3 * len(ROBOTS)
-    (st,) = statuses(client, '/c/dynamics_node: cell', time.monotonic() - 0.5)[-1:]
+    (st,) = statuses(client, '/c/dynamics_node: cell', cell_run.end - 0.5, cell_run.end)[-1:]
     kv = values_of(st)
     assert st.level == DiagnosticStatus.OK
     assert int(kv['robots']) == 4 and int(kv['close_pairs']) == 0
@@ -260,8 +278,11 @@ def test_bad_nested_parameters_are_refused_at_set_time(client, cell_run):
     assert 'robot small' in bad.reason and 'rest_length_m' in bad.reason
     unknown = client.set_params('/c/dynamics_node', **{'ghost.radius1_m': 1e-5})[0]
     assert not unknown.successful
-    ok = client.set_params('/c/dynamics_node', **{'rod.initial_y_m': 4e-3})[0]
-    assert ok.successful, ok.reason
+    try:
+        ok = client.set_params('/c/dynamics_node', **{'rod.initial_y_m': 4e-3})[0]
+        assert ok.successful, ok.reason
+    finally:  # the reset test places the rod where ROBOTS starts it, whichever runs first
+        client.set_params('/c/dynamics_node', **{'rod.initial_y_m': ROBOTS['rod']['initial_y_m']})
 
 
 @pytest.mark.parametrize('params, reason', [
@@ -318,6 +339,7 @@ def test_two_cells_side_by_side_and_a_close_approach(domain, client):
     top = dict(TOP, diagnostics_rate_hz=5.0, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0)
     client.sub('/n/poses', PoseArray)
     client.sub('/f/poses', PoseArray)
+    client.sub('/diagnostics', DiagnosticArray)
     client.sub('/n/q/pose', PoseStamped)
     with Proc([_exe(), *cell_args(near, top, '/n')], env=ros_env(domain)) as pn, \
             Proc([_exe(), *cell_args(far, top, '/f')], env=ros_env(domain)) as pf:
