@@ -126,7 +126,7 @@ def test_replay_of_a_wall_clock_run_with_the_heading_controller_is_exact(tmp_pat
     """Commands of the closed loop arrive at any time between the 50 Hz ticks."""
     def publish(node, rec):
         from std_msgs.msg import Float64
-        rh.wait_for_output(rec, 'recording /forcing', timeout=20)     # the controller's
+        rh.wait_for_output(rec, 'recording /forcing_schedule', timeout=20)  # the controller's
         pub = node.create_publisher(Float64, 'heading_goal', 10)
         rh.wait_for(lambda: pub.get_subscription_count() >= 1, timeout=10,
                     what='the controller subscribed to heading_goal')
@@ -136,11 +136,11 @@ def test_replay_of_a_wall_clock_run_with_the_heading_controller_is_exact(tmp_pat
         time.sleep(2.0)
 
     out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=50.0), publish,
-                  controller=True)
+                  topics='[forcing_schedule, forcing_applied, pose]', controller=True)
     doc = replay_json(out, run=bd_sim)       # the installed console script
     counts = logio.LogReader(out).counts()
-    assert counts['/forcing'] >= 20                    # the controller at 10 Hz for 4 s
-    assert len(doc['applications']) >= counts['/forcing'] - 2 > 0
+    assert counts['/forcing_schedule'] >= 20           # the controller at 10 Hz for 4 s
+    assert len(doc['applications']) >= counts['/forcing_schedule'] - 2 > 0
     assert doc['model'] == 'averaged' and doc['poses'] > 150
     assert doc['max_position_difference'] < EXACT, doc
     assert doc['max_heading_difference'] < EXACT, doc

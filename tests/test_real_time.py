@@ -89,7 +89,10 @@ def test_the_shipped_configuration_runs_at_the_factor_asked(domain, client, fact
     """At 50 Hz, 100x and 1000x need 5000 and 50000 ticks of 20 ms a wall second: the node
     runs max_tick_rate_hz longer ticks instead, exact at every stamp (the averaged model
     from each received pose reproduces the next), and says what it achieves."""
-    with Proc(shipped_node(f'real_time_factor:={factor!r}'), env=ros_env(domain)) as proc:
+    # The shipped initial forcing holds for its whole run here (the shipped forcing_timeout_s
+    # would end it after 30 simulated seconds, a fraction of a wall second at these factors).
+    with Proc(shipped_node(f'real_time_factor:={factor!r}', 'forcing_timeout_s:=0.0'),
+              env=ros_env(domain)) as proc:
         try:
             client.wait_msgs('/pose', 5, time.monotonic(), timeout=TIMEOUT)
         except AssertionError:
