@@ -177,7 +177,12 @@ class CellControllerNode(Node):
         self._set_goals(goals)
 
     def _set_goals(self, goals: dict) -> None:
-        """New goals (robot index -> (x, y)): planned for at once."""
+        """New goals (robot index -> (x, y)): planned for at once. Goals the robots already
+        have change nothing (a resent message must not start a plan in the middle of a
+        schedule: the run would then depend on when it came)."""
+        goals = {i: xy for i, xy in goals.items() if self._goals[i] != xy}
+        if not goals:
+            return
         for i, xy in goals.items():
             self._goals[i] = xy
             self.get_logger().info(f'new goal for {self.names[i]}: ({xy[0]:.4g}, {xy[1]:.4g}) m')
