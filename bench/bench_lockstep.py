@@ -101,9 +101,9 @@ def run_loop(config: Path, goals: dict, names, factor: float, work: Path) -> dic
     with nodes, Client(names, nodes.check) as client:
         client.start(60.0)
         client.spin_until(lambda: client.dynamics, 10.0, 'the dynamics node\'s diagnostics')
-        k = client.send_goals(goals, 'odom')
         wall0 = time.monotonic()
         d0 = client.dynamics[-1]
+        k = client.send_goals(goals, 'odom')
         st = client.run_until_done(k, 20000.0, 600.0)
         wall = time.monotonic() - wall0
         done = time.monotonic()
