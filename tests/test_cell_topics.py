@@ -25,7 +25,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.core.params import RobotParams  # noqa: E402
 from bd_ros.core.simulator import Simulator  # noqa: E402
-from ros_helpers import Proc, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, ros_env, wait_for  # noqa: E402
 from test_dynamics_node import TIMEOUT, WAIT, Client, _exe, _ros_args  # noqa: E402
 
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -121,12 +121,6 @@ def statuses(client: Client, name: str, t0: float = 0.0,
 
 def values_of(st: DiagnosticStatus) -> dict:
     return {k.key: k.value for k in st.values}
-
-
-@pytest.fixture(scope='module')
-def domain():
-    with domain_id_lease() as d:
-        yield d
 
 
 @pytest.fixture(scope='module')

@@ -47,7 +47,7 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
-from ros_helpers import Proc, call_service, domain_id_lease, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, call_service, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 #: A fast robot for tests: 10x the default excess mass, so that at a forcing of (100, 40) m/s^2
@@ -192,12 +192,6 @@ def state(msg: PoseStamped):
 
 
 # --------------------------------------------------------------------------- fixtures
-
-@pytest.fixture(scope='module')
-def domain():
-    with domain_id_lease() as d:
-        yield d
-
 
 @pytest.fixture(scope='module')
 def client(domain):

@@ -32,7 +32,7 @@ from bd_ros.view.foxglove_server import (SCENE_TOPIC, STATE_TOPIC, TF_TOPIC, Fox
                                          ViewError)
 from bd_ros.view.scene import RobotLook, SceneState, Snapshot, Trails, looks_of, snapshot_of
 from foxglove_client import FoxgloveClient
-from ros_helpers import (Proc, domain_id_lease, fake_position, record_fake_run, ros_env,
+from ros_helpers import (Proc, fake_position, record_fake_run, ros_env,
                          wait_for, wait_for_output)
 
 REPO = Path(__file__).resolve().parent.parent
@@ -309,12 +309,6 @@ def assert_matches_pose_topic(frames, published) -> None:
     for (_, x, y, yaw), (px, py, pyaw) in matched:
         assert (x, y) == pytest.approx((px, py), abs=1e-15)
         assert math.remainder(yaw - pyaw, 2 * math.pi) == pytest.approx(0, abs=1e-9)
-
-
-@pytest.fixture(scope='module')
-def domain():
-    with domain_id_lease() as d:
-        yield d
 
 
 @pytest.mark.timeout(90)

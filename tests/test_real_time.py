@@ -37,12 +37,6 @@ MAX_TICK_RATE_HZ = next(p.default for p in DYNAMICS_PARAMS if p.name == 'max_tic
 
 
 @pytest.fixture(scope='module')
-def domain():
-    with domain_id_lease() as d:
-        yield d
-
-
-@pytest.fixture(scope='module')
 def client(domain):
     c = Client(domain, name='real_time_client')
     c.sub('/pose', PoseStamped, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))

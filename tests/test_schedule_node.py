@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bd_ros import conversions as conv
 from bd_ros.core.schedule import ForcingSchedule
-from ros_helpers import Proc, bd_sim_in_process, domain_id_lease, ros_env, wait_for
+from ros_helpers import Proc, bd_sim_in_process, ros_env, wait_for
 from test_dynamics_node import FAST, TIMEOUT, WAIT, Client, _exe, _ros_args, diag_of
 
 pytestmark = pytest.mark.timeout(120)
@@ -55,12 +55,6 @@ def write_schedule(tmp_path, segments=SEGMENTS) -> str:
         {'time_from_start': t / _NS, 'positions': list(f)}
         for t, f in zip(s.offsets_ns, s.forcings)]}))
     return str(path)
-
-
-@pytest.fixture(scope='module')
-def domain():
-    with domain_id_lease() as d:
-        yield d
 
 
 @pytest.fixture(scope='module')
