@@ -9,8 +9,7 @@ DynamicsTicker`) executes it to its end, and the poses there, as the node publis
 planner's clock is the simulated time the schedules have run.
 
 So a lockstep run of the nodes and this loop, from the same configuration, goals and seeds,
-end at the same positions (noise-free: to rounding), at any real-time factor; the offline
-``bd-sim --goals`` is this loop.
+end at the same positions (noise-free: to rounding), at any real-time factor.
 """
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ the dynamics node stamps its first switch), and at once when the goals change. A
 in lockstep stops time at each schedule's end after publishing the poses there, so the plans
 are made from exactly where the robots are and, since the planner's budget is work
 (``planning_candidates``), a run is the same at every real-time factor, and the same as
-:class:`~bd_ros.core.ensemble_loop.ScheduleLoop` (``bd-sim --goals``). Without lockstep the
+:class:`~bd_ros.core.ensemble_loop.ScheduleLoop` in one process. Without lockstep the
 schedule runs out while a plan is made, the robots stop (zero forcing) and the next plan starts
 from where they stopped. A controller that dies leaves the robots moving at most one horizon.
 
