@@ -152,6 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
                           'file S (joint_names, points: time_from_start [s], positions), as the '
                           'dynamics node executes a forcing_schedule; --duration: how long past '
                           'its end (default 0)')
+    sch.add_argument('--goals', metavar='G',
+                     help='steer the cell of --config to the goals of YAML file G (robot name: '
+                          '[x_m, y_m]) with the cell controller\'s planner, in one process, as '
+                          'the two nodes do in lockstep; --duration: the most simulated time')
     rep = ap.add_argument_group('replay of a recorded run')
     rep.add_argument('--forcing-from', metavar='LOG',
                      help='re-simulate the forcing commands of a log (bag directory or .mcap '
@@ -560,6 +564,11 @@ def _run(argv: Sequence[str] | None) -> int:
                              'replay node plays a log to the view: replay_node LOG '
                              '--foxglove-port P)')
         return _run_replay(args)
+    if args.goals is not None:
+        from bd_ros.cli import sim_goals
+        doc = sim_goals.run_goals(args)
+        print(sim_goals.dumps(doc) if args.json else sim_goals.text_goals(doc))
+        return 0
     if args.schedule is not None:
         from bd_ros.cli import sim_schedule
         doc = sim_schedule.run_schedule(args)

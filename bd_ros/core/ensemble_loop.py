@@ -80,6 +80,9 @@ class LoopResult:
     updates: int                    #: planner updates (one per schedule)
     planning_wall_s: list[float] = field(default_factory=list)   #: wall time of each update
     closest_approach_m: float = math.inf    #: least distance of any two robots at any update
+    #: Simulated time [s] of each update and the poses it was made from ((N, 3) each).
+    times_s: list[float] = field(default_factory=list)
+    history: list[np.ndarray] = field(default_factory=list)
 
     @property
     def reached(self) -> bool:
@@ -107,7 +110,10 @@ class ScheduleLoop:
         if not horizon_s > 0 or not retry_s > 0:
             raise ValueError(f'horizon_s and retry_s must be positive, got {horizon_s!r}, '
                              f'{retry_s!r}')
-        self.ticker = DynamicsTicker(dynamics_values)
+        # The loop is lockstep's: the ticker integrates on lockstep's grid (ticker rule 6),
+        # as the dynamics node does in lockstep.
+        self.ticker = DynamicsTicker({**dynamics_values, 'lockstep': True,
+                                      'publish_clock': True})
         if not self.ticker.is_cell:
             raise ValueError('the dynamics parameters describe one robot: a ScheduleLoop '
                              'needs a cell (robots)')
@@ -122,16 +128,19 @@ class ScheduleLoop:
         t0, plan_t = self._t_ns, 0.0
         walls: list[float] = []
         closest = math.inf
+        times, history = [], []
         while True:
             poses = as_published(self.ticker.sim.poses)
             closest = min(closest, _closest_pair_m(poses))
+            elapsed = (self._t_ns - t0) / _NS
+            times.append(elapsed)
+            history.append(poses)
             wall0 = time.perf_counter()
             cmd = self.planner.update(plan_t, poses, goals)
             walls.append(time.perf_counter() - wall0)
-            elapsed = (self._t_ns - t0) / _NS
             if cmd.status['mode'] in DONE_MODES or elapsed >= t_max_s:
                 return LoopResult(np.array(poses), cmd.status, elapsed, len(walls), walls,
-                                  closest)
+                                  closest, times, history)
             schedule = next_schedule(self.planner, cmd, self.horizon_s, self.retry_s)
             self.ticker.command_schedule(schedule, self._t_ns)
             self._t_ns += schedule.duration_ns
