@@ -227,12 +227,15 @@ def odometry_from_msg(msg: Odometry, expected_frame: str | None = None
 #: Order of ``Float64MultiArray.data`` on the ``forcing`` topic (ros2_control forward-command
 #: style: a fixed, documented order).
 FORCING_LAYOUT = ('a_m_s2', 'b_m_s2', 'third')
+#: The layout label of a ``forcing`` command: the three values and their units.
+FORCING_LABEL = 'a [m/s^2], b [m/s^2], stiffness [N/m] (rod robot: rod amplitude [m])'
 
 
 def forcing_to_msg(a_m_s2: float, b_m_s2: float, third: float) -> Float64MultiArray:
     """A ``forcing`` command, with its layout labelled."""
     msg = Float64MultiArray(data=[float(a_m_s2), float(b_m_s2), float(third)])
-    msg.layout.dim = [MultiArrayDimension(label='a_m_s2,b_m_s2,third', size=3, stride=3)]
+    # The label is what `ros2 topic echo` shows next to the numbers: it says what they are.
+    msg.layout.dim = [MultiArrayDimension(label=FORCING_LABEL, size=3, stride=3)]
     return msg
 
 
