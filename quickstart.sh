@@ -34,7 +34,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$(printf '%s' "$stamp_src" | sha
       "$venv/bin/python" -m pip install -r requirements-ros-wheels.txt
     fi
     "$venv/bin/python" -m pip install -r requirements-test.txt
-    "$venv/bin/python" -m pip install -e ".[fast,gym,view]"
+    "$venv/bin/python" -m pip install -e ".[fast,plots,sweep,gym,view]"
   } > "$setup_log" 2>&1 || { tail -n 30 "$setup_log" >&2; echo "[bd_ros] set-up failed; see $setup_log" >&2; exit 1; }
   printf '%s' "$stamp_src" | sha256sum > "$stamp"
 fi

@@ -17,13 +17,17 @@ setup(
     # ROS packages (rclpy, message packages) come from the system on a real ROS install and
     # from requirements-ros-wheels.txt in the quick start; they are deliberately not listed here.
     install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.10', 'PyYAML>=6', 'mcap>=1.2',
-                      'mcap-ros2-support>=0.5', 'matplotlib>=3.6', 'tqdm>=4.60', 'pyarrow>=14',
-                      'dask>=2022.12', 'distributed>=2022.12'],
-    # numba compiles the full model's kernels; without it the same code runs as plain Python.
-    # gymnasium: the reinforcement-learning environments of bd_ros.gym; foxglove-sdk serves the
-    # live view (foxglove_port), which cannot start without it.
-    extras_require={'fast': ['numba>=0.57'], 'gym': ['gymnasium>=1.0'],
-                    'view': ['foxglove-sdk>=0.30']},
+                      'mcap-ros2-support>=0.5', 'tqdm>=4.60'],
+    # The extras (bd_ros.extras names the one a missing module belongs to; the quick start
+    # installs them all): numba compiles the full model's kernels (without it the same code
+    # runs as plain Python); matplotlib draws bd-report's plots; pyarrow and dask run bd-sweep;
+    # gymnasium: the environments of bd_ros.gym; foxglove-sdk serves the live view
+    # (foxglove_port).
+    extras_require={'fast': ['numba>=0.57'], 'plots': ['matplotlib>=3.6'],
+                    'sweep': ['pyarrow>=14', 'dask>=2022.12', 'distributed>=2022.12',
+                              'matplotlib>=3.6'],
+                    'gym': ['gymnasium>=1.0', 'matplotlib>=3.6'],
+                    'view': ['foxglove-sdk>=0.30', 'matplotlib>=3.6']},
     zip_safe=True,
     maintainer='bd_ros developers',
     maintainer_email='bd_ros@example.com',

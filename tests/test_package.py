@@ -417,3 +417,51 @@ def test_ament_python_layout_files():
     cfg = (REPO / 'setup.cfg').read_text()
     assert f'install_scripts=$base/lib/{PKG}' in cfg.replace(' ', '')
     assert f'script_dir=$base/lib/{PKG}' in cfg.replace(' ', '')
+
+
+# --------------------------------------------------------------------- extras
+_WITHOUT = """
+import sys
+for name in sys.argv[1].split(','):
+    sys.modules[name] = None            # as if the package were not installed
+from bd_ros.cli.{tool} import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize('tool, blocked, args, extra', [
+    ('sweep', 'pyarrow,pyarrow.parquet', ['docs/sweep_steering.yaml', '--out', '{tmp}/s'],
+     'sweep'),
+    ('report', 'matplotlib', ['{tmp}/ens.json', '--out', '{tmp}/r'], 'plots'),
+])
+def test_a_missing_extra_is_a_one_line_error_naming_it(tmp_path, tool, blocked, args, extra):
+    """The plots and the sweeps are extras of setup.py: without them the tool says which
+    extra to install, in one line, and exits 2 (bad set-up, not a crash)."""
+    if tool == 'report':
+        ens = subprocess.run([sys.executable, '-m', 'bd_ros.cli.sim', '--config',
+                              'config/small_robot.yaml', '--temperature', '293', '--runs', '4',
+                              '--duration', '5', '--json'], capture_output=True, text=True,
+                             cwd=REPO, timeout=120)
+        assert ens.returncode == 0, ens.stderr
+        (tmp_path / 'ens.json').write_text(ens.stdout)
+    r = subprocess.run([sys.executable, '-c', _WITHOUT.format(tool=tool), blocked,
+                        *[a.format(tmp=tmp_path) for a in args]], capture_output=True,
+                       text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert f'of the extra bd_ros[{extra}]: pip install "bd_ros[{extra}]"' in r.stderr
+    assert 'Traceback' not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_core_nodes_and_log_tools_need_no_extra():
+    """install_requires holds what the core, the nodes and the log tools import; the rest is
+    in extras, all of which the quick start installs."""
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    kw = {k.arg: ast.literal_eval(k.value) for node in ast.walk(tree)
+          if isinstance(node, ast.Call) and getattr(node.func, 'id', None) == 'setup'
+          for k in node.keywords if k.arg in ('install_requires', 'extras_require')}
+    base = ' '.join(kw['install_requires'])
+    for name in ('matplotlib', 'pyarrow', 'dask', 'gymnasium', 'foxglove'):
+        assert name not in base
+    quick = (REPO / 'quickstart.sh').read_text()
+    m = re.search(r'pip install -e "\.\[([a-z,]+)\]"', quick)
+    assert m and set(m.group(1).split(',')) == set(kw['extras_require'])

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bd_ros import logio
+from bd_ros.extras import require
 from bd_ros.cli.common import ArgumentParser, json_safe
 from bd_ros.core.angles import wrap_angle, yaw_from_quaternion
 
@@ -354,7 +355,7 @@ def format_table(a: RunAnalysis) -> str:
 
 def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
     """Write the PNG plots into ``out_dir``; return their paths."""
-    import matplotlib
+    matplotlib = require('matplotlib', 'plots', 'bd-report\'s plots')
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
@@ -569,6 +570,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print('\nplots: ' + ', '.join(str(q) for q in paths))
     except OSError as exc:
         print(f'bd-report: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
+        return 2
+    except ValueError as exc:               # an extra that is not installed
+        print(f'bd-report: error: {exc}', file=sys.stderr)
         return 2
     return 0
 

@@ -52,7 +52,8 @@ def format_ensemble(ens: dict[str, Any]) -> str:
 
 def plot_msd(ens: dict[str, Any], out_dir: Path) -> Path:
     """Write ``msd.png`` into ``out_dir``; return its path."""
-    import matplotlib
+    from bd_ros.extras import require
+    matplotlib = require('matplotlib', 'plots', 'bd-report\'s plots')
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 

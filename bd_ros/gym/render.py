@@ -38,6 +38,8 @@ def draw_scene(trails: np.ndarray, poses: np.ndarray, radii_m: np.ndarray,
         Simulated time, shown in the title.
     size_px : (width, height)
     """
+    from bd_ros.extras import require
+    require('matplotlib', 'gym', 'render_mode rgb_array')
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle

@@ -118,7 +118,8 @@ def _heat(ax, fig, x, y, z, name, cats, spec, p, gridded):
 def plot_entry(table: dict[str, np.ndarray], spec: SweepSpec, p: PlotSpec, path: str,
                extra_title: str = '') -> str:
     """Draw one plot entry of the spec into ``path`` (PNG); returns ``path``."""
-    import matplotlib
+    from bd_ros.extras import require
+    matplotlib = require('matplotlib', 'sweep', 'bd-sweep\'s plots')
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 

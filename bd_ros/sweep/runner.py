@@ -22,6 +22,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from bd_ros.extras import require
+
 from .evaluate import Problem, compute_batch
 
 __all__ = ['Batch', 'make_batches', 'default_batch_size', 'SerialExecutor', 'PoolExecutor',
@@ -159,6 +161,7 @@ class DaskExecutor:
     name = 'dask'
 
     def __init__(self, address: str, connect_timeout_s: float = 10.0):
+        require('distributed', 'sweep', 'bd-sweep --dask')
         from distributed import Client
         try:
             self.client = Client(address, timeout=f'{connect_timeout_s}s')

@@ -20,8 +20,11 @@ import uuid
 from typing import Mapping
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
+
+from bd_ros.extras import require
+
+pa = require('pyarrow', 'sweep', 'bd-sweep\'s result store')
+pq = require('pyarrow.parquet', 'sweep', 'bd-sweep\'s result store')
 
 __all__ = ['ResultStore', 'StoreError', 'table_from_columns']
 

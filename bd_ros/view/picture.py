@@ -25,7 +25,8 @@ def draw_scene(state: SceneState, path: str, series: Sequence[dict] = (),
     return ``path``. ``ValueError`` if the state has no snapshot yet."""
     if state.latest is None:
         raise ValueError('the scene has no state yet: feed it a snapshot first')
-    import matplotlib
+    from bd_ros.extras import require
+    matplotlib = require('matplotlib', 'plots', 'the view\'s picture')
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
