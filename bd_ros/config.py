@@ -346,10 +346,12 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
     ParamSpec('arrival_action', str, 'zero_forcing',
               'what to do on reaching goal_pose: zero_forcing stops the robot',
               choices=('zero_forcing', 'hold')),
-    _f('schedule_horizon_s', 5.0,
+    _f('schedule_horizon_s', 30.0,
        'each update\'s forcing is sent as a forcing_schedule holding it this long, then zero: '
        'a controller that stops leaves the robot moving at most this long (without lockstep; '
-       'at least one control period)', 's', 0.01, 1e5),
+       'at least one control period). Long enough that a controller held up for a moment on '
+       'a loaded machine does not stop the robot between its updates at a high real-time '
+       'factor', 's', 0.01, 1e5),
     ParamSpec('lockstep', bool, False,
               'the dynamics node runs in lockstep: each update commands exactly one control '
               'period and the next is made from the pose at its end (pose_source pose), so the '
