@@ -287,7 +287,7 @@ class System:
             p.send_signal(signal.SIGINT)
         for p in self.procs:
             try:
-                p.wait(10.0)
+                p.wait(30.0)        # a loaded machine: a plan under way finishes first
             finally:
                 p.__exit__()
         self._lease.__exit__(None, None, None)

@@ -33,6 +33,9 @@ __all__ = ['LoopResult', 'ScheduleLoop', 'next_schedule', 'planner_from_values',
 _NS = 1_000_000_000
 #: Planner modes in which the loop stops commanding: every goal reached, or the best effort.
 DONE_MODES = ('reached', 'best_effort', 'idle')
+#: Horizons that zero forcing is held for once the goals are reached (or the best effort):
+#: a controller at rest sends a schedule a tenth as often.
+HOLD_HORIZONS = 10
 
 
 def planner_from_values(values: Mapping[str, Any]) -> EnsemblePlanner:
@@ -63,10 +66,15 @@ def next_schedule(planner: EnsemblePlanner, command, horizon_s: float,
                   retry_s: float) -> ForcingSchedule:
     """The schedule a controller sends after ``command`` (one :meth:`EnsemblePlanner.update`):
     the plan's next ``horizon_s`` seconds while planning; zero forcing for ``retry_s`` when
-    no plan was found this update (``waiting``: the next update tries afresh), and for the
-    horizon otherwise (the robots hold still until the next update)."""
-    if command.status['mode'] == 'waiting':
+    no plan was found this update (``waiting``: the next update tries afresh), and for
+    :data:`HOLD_HORIZONS` horizons otherwise (the robots hold still until the next update)."""
+    mode = command.status['mode']
+    if mode == 'waiting':
         return ForcingSchedule.from_segments([(retry_s, command.forcing)])
+    if mode != 'planning':
+        # Zero forcing cannot run away: held HOLD_HORIZONS horizons before the next look (a
+        # robot pushed off its goal by noise or a flow is re-planned for then).
+        return ForcingSchedule.from_segments([(HOLD_HORIZONS * horizon_s, command.forcing)])
     return ForcingSchedule.from_segments(planner.schedule(command, horizon_s))
 
 
