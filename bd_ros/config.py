@@ -552,9 +552,9 @@ def cell_values(params: Mapping[str, Any], values: Mapping[str, Any],
 
 
 def robot_from_values(values: Mapping[str, Any]):
-    """The core's :class:`~bd_ros.core.params.RobotParams` from parameter values (see
-    :func:`bd_ros.core.ticker.robot_from_values`)."""
-    from bd_ros.core.ticker import robot_from_values as build   # the core loads on first use
+    """The core's :class:`~bd_ros.core.model.params.RobotParams` from parameter values (see
+    :func:`bd_ros.core.world.ticker.robot_from_values`)."""
+    from bd_ros.core.world.ticker import robot_from_values as build   # the core loads on first use
     return build(values)
 
 

@@ -3,7 +3,7 @@
 Every conversion is a function named after the core value it carries: ``x_to_msg`` builds the
 message, ``x_from_msg`` reads it back (where the package reads that message).
 
-Core side: plain tuples in SI units, as :class:`bd_ros.core.simulator.Simulator` produces them —
+Core side: plain tuples in SI units, as :class:`bd_ros.core.world.simulator.Simulator` produces them —
 a planar pose ``(x_m, y_m, heading_rad)``, a body twist ``(v_axis_m_s, v_sigma_m_s,
 yaw_rate_rad_s)`` (``base_link``: x along the axis from sphere 2 to sphere 1, y along sigma), a
 forcing command ``(a_m_s2, b_m_s2, third)`` (``third``: stiffness in N/m for the spring robot,
@@ -13,7 +13,7 @@ Message side: ``geometry_msgs``, ``nav_msgs``, ``visualization_msgs``, ``diagnos
 ``std_msgs`` types, following REP 103/105 (SI units, yaw counter-clockwise, poses in ``odom``,
 twists in the child frame).
 
-Readers raise :class:`~bd_ros.core.ticker.InputError` (a ``ValueError``) whose message says
+Readers raise :class:`~bd_ros.core.world.ticker.InputError` (a ``ValueError``) whose message says
 what was wrong, so nodes can reject a command and log the reason; builders never raise for
 finite inputs.
 """
@@ -31,10 +31,10 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bd_ros.core.angles import quaternion_from_yaw, yaw_from_quaternion
-from bd_ros.core.params import finite_number
-from bd_ros.core.schedule import ForcingSchedule
-from bd_ros.core.ticker import ForcingLimits, InputError
+from bd_ros.core.model.angles import quaternion_from_yaw, yaw_from_quaternion
+from bd_ros.core.model.params import finite_number
+from bd_ros.core.world.schedule import ForcingSchedule
+from bd_ros.core.world.ticker import ForcingLimits, InputError
 
 __all__ = [
     'InputError', 'FORCING_LAYOUT',
@@ -60,7 +60,7 @@ def yaw_to_msg(yaw_rad: float) -> Quaternion:
 
 
 def yaw_from_msg(q: Quaternion) -> float:
-    """Yaw in ``(-pi, pi]`` of a quaternion (:func:`bd_ros.core.angles.yaw_from_quaternion`:
+    """Yaw in ``(-pi, pi]`` of a quaternion (:func:`bd_ros.core.model.angles.yaw_from_quaternion`:
     any length, roll and pitch dropped); :class:`InputError` for a non-finite or zero one."""
     try:
         return yaw_from_quaternion(q.x, q.y, q.z, q.w)

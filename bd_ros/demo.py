@@ -39,8 +39,8 @@ from bd_ros.cli.common import ArgumentParser
 from bd_ros.config import load_params_file, robot_from_values
 from bd_ros.conversions import (InputError, forcing_schedule_from_msg, pose_stamped_from_msg,
                                 pose_stamped_to_msg, stamp_from_msg)
-from bd_ros.core.angles import angle_difference
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model.angles import angle_difference
+from bd_ros.core.world.simulator import Simulator
 
 #: Courses of the scenario, degrees: the second reverses the first; the third needs yet
 #: another forcing.

@@ -4,7 +4,7 @@ The dynamics node publishes every forcing as it takes effect on ``forcing_applie
 with the node-clock time it did, and its state every tick on ``pose``, stamped with the state's
 time. A log of both (``recorder_node`` records them by default) and of the node's parameters
 (its run configuration) holds all the tick needs, on any clock: from the first logged pose at or
-after the first logged ``forcing_applied``, the core's :class:`~bd_ros.core.ticker.
+after the first logged ``forcing_applied``, the core's :class:`~bd_ros.core.world.ticker.
 DynamicsTicker` applies each logged forcing at its stamp and ticks at each logged pose stamp,
 which is what the node did; the differences from the logged poses are then rounding.
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from bd_ros import config, logio
-from bd_ros.core.angles import angle_difference, yaw_from_quaternion
-from bd_ros.core.ticker import DynamicsTicker, InputError, third_name
+from bd_ros.core.model.angles import angle_difference, yaw_from_quaternion
+from bd_ros.core.world.ticker import DynamicsTicker, InputError, third_name
 
 __all__ = ['POSE_TOPIC', 'APPLIED_TOPIC', 'ReplayError', 'LoggedPose', 'ReplayLog',
            'load_log', 'logged_values', 'replay']

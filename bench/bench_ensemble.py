@@ -2,13 +2,13 @@
 
 For each N and seed, robots of distinct radii and springs (the shipped robot of
 config/bd_ros.yaml as the base build) start 50 um apart and get goals drawn uniformly within
-300 um of the origin. The plant is the core's averaged :class:`~bd_ros.core.simulator.Simulator`,
+300 um of the origin. The plant is the core's averaged :class:`~bd_ros.core.world.simulator.Simulator`,
 one per robot, all given the one commanded forcing; the planner is the core's
-:class:`~bd_ros.core.ensemble.EnsemblePlanner` (the logic a cell controller node wraps), called
+:class:`~bd_ros.core.control.ensemble.EnsemblePlanner` (the logic a cell controller node wraps), called
 every control period of simulated time. Printed per N: success rate (every robot within the
 goal tolerance), final errors, simulated time to all goals, time with some robot in the
 rotating regime, wall time per planner call; and the baseline: the single-robot
-:class:`~bd_ros.core.controller.HeadingController` steering one robot at a time to its goal
+:class:`~bd_ros.core.control.controller.HeadingController` steering one robot at a time to its goal
 through the same shared forcing (how far from their goals all robots end up).
 
 Run: ``python bench/bench_ensemble.py [--seeds 3] [--min-robots 2] [--max-robots 5]
@@ -29,11 +29,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bd_ros.config import load_params_file, robot_from_values  # noqa: E402
-from bd_ros.core.controller import HeadingController  # noqa: E402
-from bd_ros.core.ensemble import EnsemblePlanner  # noqa: E402
-from bd_ros.core.ensemble_response import ModelRobot  # noqa: E402
-from bd_ros.core.simulator import Simulator  # noqa: E402
-from bd_ros.core.steering import Steering, SteeringBounds  # noqa: E402
+from bd_ros.core.control.controller import HeadingController  # noqa: E402
+from bd_ros.core.control.ensemble import EnsemblePlanner  # noqa: E402
+from bd_ros.core.control.ensemble_response import ModelRobot  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
+from bd_ros.core.control.steering import Steering, SteeringBounds  # noqa: E402
 
 UM = 1e-6
 BOUNDS = SteeringBounds(max_amplitude_m_s2=300.0, min_stiffness_n_m=1e-7,

@@ -4,7 +4,7 @@
 Target: simulating 1000 forcing periods of the spring robot must be at least 20x
 faster than ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-10, atol 1e-13) on a right-hand side
 that solves the rate equations with ``numpy.linalg.solve`` at every call
-(:func:`bd_ros.core.full.rates_linear_system`), at the same accuracy. Measured here side by side,
+(:func:`bd_ros.core.model.full.rates_linear_system`), at the same accuracy. Measured here side by side,
 in one process, on the same case and the same tolerances:
 
 * ``baseline``: ``solve_ivp`` + ``rates_linear_system``;
@@ -38,9 +38,9 @@ from scipy.integrate import solve_ivp
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from bd_ros.core.forcing import Forcing  # noqa: E402
-from bd_ros.core.full import FullModel, rates_linear_system  # noqa: E402
-from bd_ros.core.params import Dimensionless  # noqa: E402
+from bd_ros.core.model.forcing import Forcing  # noqa: E402
+from bd_ros.core.model.full import FullModel, rates_linear_system  # noqa: E402
+from bd_ros.core.model.params import Dimensionless  # noqa: E402
 
 RTOL, ATOL = 1e-10, 1e-13           # the target's tolerances, for every contender
 REF_RTOL, REF_ATOL = 1e-13, 1e-16   # the reference run

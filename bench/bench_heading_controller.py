@@ -6,8 +6,8 @@ units of a time constant: the one the controller reports for the state it chose 
 model), and the plant's own (:func:`test_controller.plant_time_constant`: the plant's averaged
 model at the state an exact inversion chooses, independent of the controller). Feedforward only (the inverted forcing,
 held) against the closed loop, with the controller's model equal to the plant and with its
-parameters 20% off. The plant is the core's :class:`~bd_ros.core.simulator.Simulator` (the engine
-of the dynamics node), the controller the core's :class:`~bd_ros.core.controller.HeadingController`
+parameters 20% off. The plant is the core's :class:`~bd_ros.core.world.simulator.Simulator` (the engine
+of the dynamics node), the controller the core's :class:`~bd_ros.core.control.controller.HeadingController`
 (the logic of the heading controller node), so no DDS is involved and the numbers are exact.
 
 Run: ``python bench/bench_heading_controller.py [--model averaged|full] [--courses N]``.
@@ -26,11 +26,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'tests'))
 
-from bd_ros.core.angles import wrap_angle  # noqa: E402
-from bd_ros.core.controller import HeadingController  # noqa: E402
-from bd_ros.core.params import RobotParams  # noqa: E402
-from bd_ros.core.simulator import Simulator  # noqa: E402
-from bd_ros.core.steering import Steering, SteeringBounds  # noqa: E402
+from bd_ros.core.model.angles import wrap_angle  # noqa: E402
+from bd_ros.core.control.controller import HeadingController  # noqa: E402
+from bd_ros.core.model.params import RobotParams  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
+from bd_ros.core.control.steering import Steering, SteeringBounds  # noqa: E402
 from ros_helpers import harmonic_trend  # noqa: E402
 from test_controller import plant_time_constant  # noqa: E402
 

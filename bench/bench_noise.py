@@ -32,12 +32,12 @@ sys.path.insert(0, str(REPO))
 
 from bd_ros.config import (CONTROLLER_PARAMS, load_params_file,  # noqa: E402
                            robot_from_values, validate_values)
-from bd_ros.core.cell import Cell, CellRobot  # noqa: E402
-from bd_ros.core.noise import NoiseSettings  # noqa: E402
-from bd_ros.core.params import RobotParams  # noqa: E402
-from bd_ros.core.simulator import Simulator  # noqa: E402
-from bd_ros.core.tracked_loop import run_tracked_loop  # noqa: E402
-from bd_ros.core.tracker import PoseTracker, TrackerSettings  # noqa: E402
+from bd_ros.core.world.cell import Cell, CellRobot  # noqa: E402
+from bd_ros.core.model.noise import NoiseSettings  # noqa: E402
+from bd_ros.core.model.params import RobotParams  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
+from bd_ros.core.loops.tracked_loop import run_tracked_loop  # noqa: E402
+from bd_ros.core.world.tracker import PoseTracker, TrackerSettings  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_controller  # noqa: E402
 
 TICK_S = 0.02
@@ -67,7 +67,8 @@ def _time_ticks(make, tick_s: float, wall_s: float) -> float:
 @contextlib.contextmanager
 def _plain_python():
     """The averaged noisy path as it runs without numba (the kernels' plain-Python code)."""
-    from bd_ros.core import _kernels, cell, simulator
+    from bd_ros.core.model import _kernels
+    from bd_ros.core.world import cell, simulator
     saved = (_kernels.HAVE_NUMBA, cell.HAVE_NUMBA, simulator.grid_pieces, cell.grid_pieces)
     plain = getattr(_kernels.grid_pieces, 'py_func', _kernels.grid_pieces)
     _kernels.HAVE_NUMBA = cell.HAVE_NUMBA = False

@@ -125,7 +125,7 @@ def view_cost_per_frame(n: int, frames: int = 200) -> float:
     """Wall time [us] of one :meth:`FoxgloveView.show` of ``n`` robots, a client subscribed
     (trails included at their once-a-second rate)."""
     from bd_ros import config
-    from bd_ros.core.ticker import DynamicsTicker
+    from bd_ros.core.world.ticker import DynamicsTicker
     from bd_ros.view.foxglove_server import FoxgloveView
     from bd_ros.view.scene import looks_of, snapshot_of
     with tempfile.TemporaryDirectory() as d:

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bd_ros.core import Dimensionless, Forcing  # noqa: E402
-from bd_ros.core.validation import rate_errors  # noqa: E402
+from bd_ros.core.model.validation import rate_errors  # noqa: E402
 
 EPS = np.array([0.08, 0.04, 0.02, 0.01, 0.005])
 CASES = {'spring (k* = 0.2)': dict(robot_type='spring', R1=1.3, R2=0.7, k=0.2),

@@ -1,4 +1,4 @@
-"""Averaged model (bd_ros.core.averaged): closed forms, properties, rectilinear states."""
+"""Averaged model (bd_ros.core.model.averaged): closed forms, properties, rectilinear states."""
 import math
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from bd_ros.core import Dimensionless, Forcing, MeanRates, correlations, integrate_averaged
-from bd_ros.core.angles import wrap_angle
-from bd_ros.core.averaged import (averaged_rates, motion_regime, rectilinear_states,
+from bd_ros.core.model.angles import wrap_angle
+from bd_ros.core.model.averaged import (averaged_rates, motion_regime, rectilinear_states,
                                   rod_elliptic_sin_phi0, spring_elliptic_headings,
                                   spring_elliptic_Phi)
 

@@ -1,14 +1,14 @@
-"""A fluid cell of robots under one forcing (bd_ros.core.cell)."""
+"""A fluid cell of robots under one forcing (bd_ros.core.world.cell)."""
 import math
 
 import numpy as np
 import pytest
 
-from bd_ros.core.angles import angle_difference
-from bd_ros.core.averaged import MeanRates, spring_elliptic_Phi
-from bd_ros.core.cell import Cell, CellRobot
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model.angles import angle_difference
+from bd_ros.core.model.averaged import MeanRates, spring_elliptic_Phi
+from bd_ros.core.world.cell import Cell, CellRobot
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
 
 STIFFNESS = 9.5e-6
 THREE = (

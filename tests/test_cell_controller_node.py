@@ -9,7 +9,7 @@ the poses at each schedule's end; in lockstep, time waits there for the next pla
 A client node in the pytest process publishes the goals (``goals``, every robot's at once) and
 records the cell's ``poses``: every distance is measured from those poses (the plant's), never
 taken from the controller's status. Lockstep runs are also compared with the same loop run in
-this process (:class:`~bd_ros.core.ensemble_loop.ScheduleLoop`: no DDS, no clock), and with
+this process (:class:`~bd_ros.core.loops.ensemble_loop.ScheduleLoop`: no DDS, no clock), and with
 each other at other real-time factors.
 
 The robots are three times as heavy as the shipped build (nine times as fast, a ninth of the
@@ -40,7 +40,7 @@ from std_msgs.msg import String
 
 from bd_ros import conversions as conv
 from bd_ros.config import load_params_file
-from bd_ros.core.ensemble_loop import ScheduleLoop, planner_from_values
+from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
 from ros_helpers import Proc, domain_id_lease, ros_env, send_until, wait_for
 
 pytestmark = pytest.mark.timeout(240)

@@ -1,6 +1,6 @@
 """The dynamics node simulating a fluid cell (``robots``): real processes, real DDS on loopback.
 
-Expected motion is the core's single-robot :class:`~bd_ros.core.simulator.Simulator` for each
+Expected motion is the core's single-robot :class:`~bd_ros.core.world.simulator.Simulator` for each
 robot alone, re-run over the node's own tick times (the stamps it published) and forcing times
 (``forcing_applied``); never numbers copied from the node's output.
 """
@@ -23,8 +23,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
-from bd_ros.core.params import RobotParams  # noqa: E402
-from bd_ros.core.simulator import Simulator  # noqa: E402
+from bd_ros.core.model.params import RobotParams  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
 from ros_helpers import Proc, ros_env, wait_for  # noqa: E402
 from test_dynamics_node import TIMEOUT, WAIT, Client, _exe, _ros_args  # noqa: E402
 

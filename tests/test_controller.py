@@ -1,4 +1,4 @@
-"""The closed-loop heading controller (bd_ros.core.controller), run against the core's simulator.
+"""The closed-loop heading controller (bd_ros.core.control.controller), run against the core's simulator.
 
 Every judgement is made from the simulated poses. Run lengths are counted in the *plant's* own
 time constant (:func:`plant_time_constant`), computed from the plant's parameters, never in
@@ -14,13 +14,13 @@ import sys
 import numpy as np
 import pytest
 
-from bd_ros.core.angles import angle_difference, wrap_angle
-from bd_ros.core.averaged import MeanRates
-from bd_ros.core.controller import HeadingController
-from bd_ros.core.forcing import Forcing
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.steering import Steering, SteeringBounds
+from bd_ros.core.model.angles import angle_difference, wrap_angle
+from bd_ros.core.model.averaged import MeanRates
+from bd_ros.core.control.controller import HeadingController
+from bd_ros.core.model.forcing import Forcing
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.control.steering import Steering, SteeringBounds
 
 DEG = math.pi / 180
 
@@ -33,7 +33,7 @@ def plant_time_constant(plant: RobotParams, bounds: SteeringBounds, goal_kind: s
     controller with an exact model would command); the time constant is
     ``1 / |d(dphi/dt)/dphi|`` of the plant's averaged rotation rate at the stable state of
     that forcing nearest the goal, from the general harmonic computation
-    (:class:`~bd_ros.core.averaged.MeanRates`), not from the inversion's closed forms.
+    (:class:`~bd_ros.core.model.averaged.MeanRates`), not from the inversion's closed forms.
     """
     steer = Steering(plant, bounds)
     sol = steer.for_course(goal_rad) if goal_kind == 'course' else steer.for_heading(goal_rad)
@@ -49,7 +49,7 @@ def plant_time_constant(plant: RobotParams, bounds: SteeringBounds, goal_kind: s
 
 
 def test_controller_imports_no_ros():
-    code = ('import sys, bd_ros.core.controller; '
+    code = ('import sys, bd_ros.core.control.controller; '
             'sys.exit(1 if any(m.split(".")[0] in ("rclpy", "std_msgs", "geometry_msgs") '
             'for m in sys.modules) else 0)')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from bd_ros.config import CONTROLLER_PARAMS, load_params_file, robot_from_values, validate_values
-from bd_ros.core.noise import NoiseSettings
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.tracked_loop import run_tracked_loop
-from bd_ros.core.tracker import PoseTracker, TrackerSettings
+from bd_ros.core.model.noise import NoiseSettings
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.loops.tracked_loop import run_tracked_loop
+from bd_ros.core.world.tracker import PoseTracker, TrackerSettings
 from bd_ros.nodes.heading_controller_node import make_controller
 
 FAST = dict(excess_mass_kg=8e-11)       # tens of um/s: 100 s of travel is mm, so the 1 um

@@ -12,9 +12,9 @@ from visualization_msgs.msg import Marker  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
-from bd_ros.core.ticker import DynamicsTicker, ForcingLimits  # noqa: E402
-from bd_ros.core.params import RobotParams  # noqa: E402
-from bd_ros.core.simulator import Simulator  # noqa: E402
+from bd_ros.core.world.ticker import DynamicsTicker, ForcingLimits  # noqa: E402
+from bd_ros.core.model.params import RobotParams  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
 
 ANGLES = [0.0, 0.3, -0.3, 1.5, -1.5, 3.0, -3.0, math.pi, -math.pi + 1e-12, 2.5, 7.0, -7.0]
 

@@ -7,7 +7,7 @@ thread) publishes commands, calls services and records what the node publishes. 
 motion is computed with the core (``mean_rates_si``, ``integrate_averaged``, ``Simulator``),
 never copied from the node's output.
 
-The tick's rules themselves (:class:`bd_ros.core.ticker.DynamicsTicker`, long-run accuracy,
+The tick's rules themselves (:class:`bd_ros.core.world.ticker.DynamicsTicker`, long-run accuracy,
 commands between ticks, watchdog, clock jumps) are checked in-process in ``test_ticker.py``;
 the tick thread's pacing in ``test_tick_scheduler.py``.
 """
@@ -45,8 +45,8 @@ from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
-from bd_ros.core.averaged import integrate_averaged  # noqa: E402
-from bd_ros.core.simulator import Simulator, mean_rates_si  # noqa: E402
+from bd_ros.core.model.averaged import integrate_averaged  # noqa: E402
+from bd_ros.core.world.simulator import Simulator, mean_rates_si  # noqa: E402
 from ros_helpers import Proc, call_service, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

@@ -1,6 +1,6 @@
-"""Ensemble steering (bd_ros.core.ensemble and ensemble_response), closing the loop in-process.
+"""Ensemble steering (bd_ros.core.control.ensemble and ensemble_response), closing the loop in-process.
 
-The plant is the core's averaged :class:`~bd_ros.core.simulator.Simulator`, one per robot, all
+The plant is the core's averaged :class:`~bd_ros.core.world.simulator.Simulator`, one per robot, all
 given the same forcing (each robot's spring at its own ``stiffness_scale`` times the commanded
 stiffness); the planner only sees the poses. Every judgement is made from the plant's poses.
 """
@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 from bd_ros.config import load_params_file, robot_from_values
-from bd_ros.core.angles import angle_difference
-from bd_ros.core.averaged import MeanRates, spring_elliptic_headings
-from bd_ros.core.ensemble import EnsemblePlanner
-from bd_ros.core.ensemble_response import CellResponse, ModelRobot
-from bd_ros.core.forcing import Forcing
-from bd_ros.core.noise import NoiseSettings
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.steering import SteeringBounds
+from bd_ros.core.model.angles import angle_difference
+from bd_ros.core.model.averaged import MeanRates, spring_elliptic_headings
+from bd_ros.core.control.ensemble import EnsemblePlanner
+from bd_ros.core.control.ensemble_response import CellResponse, ModelRobot
+from bd_ros.core.model.forcing import Forcing
+from bd_ros.core.model.noise import NoiseSettings
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.control.steering import SteeringBounds
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'bd_ros.yaml'
 BASE = robot_from_values(load_params_file(str(CONFIG)))
@@ -289,7 +289,7 @@ def test_the_schedule_loop_reaches_the_goals_as_the_nodes_would(tmp_path):
     import yaml
 
     from bd_ros.config import load_params_file
-    from bd_ros.core.ensemble_loop import ScheduleLoop, planner_from_values
+    from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
     builds = {'r1': {}, 'r2': {'radius1_m': 24e-6, 'radius2_m': 16e-6, 'stiffness_scale': 2.0},
               'r3': {'radius1_m': 28e-6, 'radius2_m': 12e-6, 'stiffness_scale': 0.5}}
     plant = {n: dict(b, initial_x_m=x, initial_y_m=y, initial_heading_rad=h)

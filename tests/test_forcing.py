@@ -1,9 +1,9 @@
-"""Harmonics and correlations (bd_ros.core.forcing), checked against quadrature in time."""
+"""Harmonics and correlations (bd_ros.core.model.forcing), checked against quadrature in time."""
 import numpy as np
 import pytest
 
 from bd_ros.core import Dimensionless, Forcing, correlations
-from bd_ros.core.forcing import spring_lt_harmonics
+from bd_ros.core.model.forcing import spring_lt_harmonics
 
 T = np.linspace(0, 2 * np.pi, 4096, endpoint=False)   # exact for trigonometric polynomials
 

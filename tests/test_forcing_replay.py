@@ -6,7 +6,7 @@ them with the installed ``bd-sim``: on the wall clock with the heading controlle
 time. Every logged pose is reproduced to under 1e-9 m and 1e-9 rad, and the same log replayed
 with its forcings one tick late is not (the check can fail).
 
-Logs written here in-process with the core's tick (:class:`~bd_ros.core.ticker.DynamicsTicker`)
+Logs written here in-process with the core's tick (:class:`~bd_ros.core.world.ticker.DynamicsTicker`)
 check what a live run cannot control: the watchdog, a recorder that started late, a clock that
 goes back, a log that does not match its configuration, a log from before ``forcing_applied``,
 and bad input of every kind, including ``bd-sim --forcing-from`` with rclpy and every message
@@ -34,7 +34,7 @@ import ros_free  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros import forcing_replay, logio  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
-from bd_ros.core.ticker import DynamicsTicker  # noqa: E402
+from bd_ros.core.world.ticker import DynamicsTicker  # noqa: E402
 
 BD_SIM = Path(sys.executable).parent / 'bd-sim'
 #: A fast robot (10x the default excess mass): at (100, 40) m/s^2 a few um/s, so a forcing
@@ -180,7 +180,7 @@ def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
     the schedule as sent (decoded by mcap-ros2-support) and every switch on forcing_applied,
     and the replay reproduces the logged poses exactly."""
     from bd_ros.conversions import forcing_schedule_to_msg
-    from bd_ros.core.schedule import ForcingSchedule
+    from bd_ros.core.world.schedule import ForcingSchedule
     from trajectory_msgs.msg import JointTrajectory
     segments = [(1.2345, (100.0, 40.0, 9.5e-6)), (0.7662, (-80.0, 60.0, 2e-5)),
                 (1.1111, (120.0, -30.0, 5e-6))]

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 from bd_ros import config
-from bd_ros.core.angles import yaw_from_quaternion
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.ticker import DynamicsTicker
+from bd_ros.core.model.angles import yaw_from_quaternion
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.world.ticker import DynamicsTicker
 from bd_ros.view.foxglove_server import (SCENE_TOPIC, STATE_TOPIC, TF_TOPIC, FoxgloveView,
                                          ViewError)
 from bd_ros.view.scene import RobotLook, SceneState, Snapshot, Trails, looks_of, snapshot_of

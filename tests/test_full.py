@@ -1,4 +1,4 @@
-"""Full model (bd_ros.core.full) and the averaged model's convergence to it.
+"""Full model (bd_ros.core.model.full) and the averaged model's convergence to it.
 
 The full equations are the independent reference: the averaged formulas must approach them as
 ``eps`` and ``delta`` shrink (first order), and the printed formulas must not.
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from bd_ros.core import Dimensionless, Forcing, FullModel, wrap_angle
-from bd_ros.core.averaged import rectilinear_states
-from bd_ros.core.full import rates_linear_system
-from bd_ros.core.validation import rate_errors
+from bd_ros.core.model.averaged import rectilinear_states
+from bd_ros.core.model.full import rates_linear_system
+from bd_ros.core.model.validation import rate_errors
 
 MULTI_G = ({1: 1j, 2: 0.3 + 0.2j}, {1: 0.5, 2: -0.2j, 3: 0.1})
 CASES = {

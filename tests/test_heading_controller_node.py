@@ -38,7 +38,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
-from bd_ros.core.angles import wrap_angle  # noqa: E402
+from bd_ros.core.model.angles import wrap_angle  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
 from ros_helpers import (Proc, call_service, domain_id_lease, harmonic_trend, ros_env,  # noqa: E402
                          send_until, wait_for)

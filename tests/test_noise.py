@@ -1,4 +1,4 @@
-"""Thermal noise and background drift (bd_ros.core.noise, in Simulator and Cell).
+"""Thermal noise and background drift (bd_ros.core.model.noise, in Simulator and Cell).
 
 Statistical tests use fixed seeds; each tolerance is four standard errors of the estimate,
 derived in the test from the sample count N:
@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from bd_ros.core.cell import Cell, CellRobot
-from bd_ros.core.noise import (BOLTZMANN_J_K, GridNormals, NoiseSettings,
+from bd_ros.core.world.cell import Cell, CellRobot
+from bd_ros.core.model.noise import (BOLTZMANN_J_K, GridNormals, NoiseSettings,
                                diffusion_coefficients, grid_segments, noise_diagnostics)
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
 
 ROBOT = RobotParams()
 T_ROOM = 293.0
@@ -180,7 +180,7 @@ def test_the_small_example_robot_is_noise_dominated_yet_valid():
     from pathlib import Path
 
     from bd_ros import config
-    from bd_ros.core.ticker import make_simulator
+    from bd_ros.core.world.ticker import make_simulator
     path = Path(__file__).resolve().parent.parent / 'config' / 'small_robot.yaml'
     values = config.load_params_file(str(path))
     sim = make_simulator(values)
@@ -256,7 +256,7 @@ def test_batched_noisy_step_reproduces_the_per_cell_path(model, forcing, step_s,
 
 
 def test_plain_python_kernel_gives_what_the_compiled_one_gives():
-    from bd_ros.core import _kernels
+    from bd_ros.core.model import _kernels
     rng = np.random.default_rng(0)
     sim = Simulator(ROBOT, 'averaged', FORCING)
     r = sim._rates
@@ -342,11 +342,11 @@ _NOISY_RUN = '''
 import json, sys
 if sys.argv[1] == 'without':
     sys.modules['numba'] = None          # "import numba" now raises ImportError
-from bd_ros.core import _kernels
-from bd_ros.core.cell import Cell, CellRobot
-from bd_ros.core.noise import NoiseSettings
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model import _kernels
+from bd_ros.core.world.cell import Cell, CellRobot
+from bd_ros.core.model.noise import NoiseSettings
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
 noise = NoiseSettings(293.0, 5, 0.05, (1e-7, 0.0))
 sim = Simulator(RobotParams(), 'averaged', (200.0, 80.0, None), noise=noise)
 cell = Cell([CellRobot(f'r{i}', RobotParams()) for i in range(3)], 'averaged',
@@ -380,8 +380,8 @@ def test_the_noisy_averaged_model_runs_the_same_without_numba():
 
 def test_a_tick_of_many_chunks_of_cells_is_the_per_cell_path(monkeypatch):
     # A tick longer than a chunk of cells (made small here) goes to the kernel in pieces.
-    from bd_ros.core import cell as cell_module
-    from bd_ros.core import simulator as simulator_module
+    from bd_ros.core.world import cell as cell_module
+    from bd_ros.core.world import simulator as simulator_module
     monkeypatch.setattr(simulator_module, 'CHUNK_CELLS', 7)
     monkeypatch.setattr(cell_module, 'CHUNK_CELLS', 7)
     noise = NoiseSettings(T_ROOM, 6, 0.01, (1e-7, 0.0))

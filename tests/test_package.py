@@ -282,8 +282,8 @@ def test_core_and_log_tools_import_no_ros():
                        capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout.splitlines()[-1])
-    for m in ('core.params', 'core.forcing', 'core.averaged', 'core.full', 'core.simulator',
-              'cli.log', 'cli.report'):
+    for m in ('core.model.params', 'core.model.forcing', 'core.model.averaged',
+              'core.model.full', 'core.world.simulator', 'cli.log', 'cli.report'):
         assert f'bd_ros.{m}' in d['modules']
     assert 'bd_ros.logio' in d['modules']
     assert d['at_start'] == []
@@ -356,7 +356,8 @@ _FULL_MODEL_RUN = textwrap.dedent('''\
     import json, sys
     if sys.argv[1] == 'without':
         sys.modules['numba'] = None          # "import numba" now raises ImportError
-    from bd_ros.core import Dimensionless, Forcing, FullModel, _kernels
+    from bd_ros.core import Dimensionless, Forcing, FullModel
+    from bd_ros.core.model import _kernels
     p = Dimensionless(robot_type='spring', R1=1.3, R2=0.7, delta=0.05, eps=0.1, alpha=1.0, k=0.2)
     fm = FullModel(p, Forcing.elliptic(1.0, 0.4))
     state = fm.simulate(fm.initial_state(phi=0.3), [4 * 3.141592653589793])[-1]

@@ -1,4 +1,4 @@
-"""SI robot <-> the paper's dimensionless groups, and validation (bd_ros.core.params)."""
+"""SI robot <-> the paper's dimensionless groups, and validation (bd_ros.core.model.params)."""
 import math
 import warnings
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bd_ros.core import Dimensionless, Forcing, ModelValidityWarning, RobotParams
-from bd_ros.core.averaged import averaged_rates, rectilinear_states
-from bd_ros.core.full import FullModel
+from bd_ros.core.model.averaged import averaged_rates, rectilinear_states
+from bd_ros.core.model.full import FullModel
 
 
 def test_mapping_to_groups_follows_physics_md_section_1():

@@ -1,4 +1,4 @@
-"""Forcing schedules in the core: bd_ros.core.schedule and the ticker executing them.
+"""Forcing schedules in the core: bd_ros.core.world.schedule and the ticker executing them.
 
 In-process, no ROS. Trajectories are checked against the core's simulator stepped segment by
 segment on its own (no ticker, no tick grid), so a switch made inside a tick must land at its
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from bd_ros.config import DYNAMICS_PARAMS, validate_values
-from bd_ros.core.schedule import ForcingSchedule, ScheduleError
-from bd_ros.core.ticker import DynamicsTicker, InputError, make_simulator
+from bd_ros.core.world.schedule import ForcingSchedule, ScheduleError
+from bd_ros.core.world.ticker import DynamicsTicker, InputError, make_simulator
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -21,7 +21,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bd_ros import conversions as conv
-from bd_ros.core.schedule import ForcingSchedule
+from bd_ros.core.world.schedule import ForcingSchedule
 from ros_helpers import Proc, bd_sim_in_process, ros_env, wait_for
 from test_dynamics_node import FAST, TIMEOUT, WAIT, Client, _exe, _ros_args, diag_of
 

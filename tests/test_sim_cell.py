@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
 from ros_helpers import bd_sim_in_process as call
 
 CELL_YAML = Path(__file__).resolve().parent.parent / 'config' / 'cell.yaml'

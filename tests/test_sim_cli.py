@@ -145,8 +145,8 @@ def check_states(reported: list, expected: list, v_scale: float = 1.0, tol: floa
 
 # --------------------------------------------------------------------- SI runs
 def test_json_summary_fields_units_and_agreement_with_core(config_values):
-    from bd_ros.core.averaged import integrate_averaged
-    from bd_ros.core.forcing import Forcing
+    from bd_ros.core.model.averaged import integrate_averaged
+    from bd_ros.core.model.forcing import Forcing
     from bd_ros.config import robot_from_values
 
     d = run_json('--config', CONFIG, '--duration', 30, '--heading', 0.5)
@@ -316,9 +316,9 @@ def test_compare_plain_text_lists_the_models_and_differences():
 
 # --------------------------------------------------------------------- forcing file
 def test_forcing_file_elliptic_equals_flags_and_harmonics_match_core(tmp_path):
-    from bd_ros.core.averaged import rectilinear_states
-    from bd_ros.core.forcing import Forcing
-    from bd_ros.core.params import Dimensionless
+    from bd_ros.core.model.averaged import rectilinear_states
+    from bd_ros.core.model.forcing import Forcing
+    from bd_ros.core.model.params import Dimensionless
 
     ell = write(tmp_path, 'ell.yaml', '''\
         harmonics:
@@ -576,7 +576,7 @@ def test_help_explains_units():
 
 
 def test_cli_module_imports_no_ros():
-    code = ('import sys, bd_ros.cli.sim, bd_ros.config, bd_ros.core.simulator; '
+    code = ('import sys, bd_ros.cli.sim, bd_ros.config, bd_ros.core.world.simulator; '
             'bad = [m for m in sys.modules if m.split(".")[0] == "rclpy" '
             'or m.split(".")[0].endswith("_msgs")]; print(bad); sys.exit(1 if bad else 0)')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

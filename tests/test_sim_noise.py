@@ -9,9 +9,9 @@ import math
 
 import numpy as np
 
-from bd_ros.core.noise import NoiseSettings, diffusion_coefficients
-from bd_ros.core.params import RobotParams
-from bd_ros.core.simulator import Simulator
+from bd_ros.core.model.noise import NoiseSettings, diffusion_coefficients
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.simulator import Simulator
 from ros_helpers import bd_sim_in_process as call
 
 
@@ -57,7 +57,7 @@ def test_the_shipped_configuration_at_room_temperature():
     noise grid, the same trajectory as the core's Simulator built with those settings; and
     --temperature 0 gives the deterministic run."""
     from bd_ros.config import load_params_file
-    from bd_ros.core.ticker import make_simulator
+    from bd_ros.core.world.ticker import make_simulator
     from shipped import CONFIG
     values = dict(load_params_file(str(CONFIG), 'dynamics_node'), temperature_k=293.0)
     doc = call_json('--config', str(CONFIG), '--duration', 20, '--temperature', 293)

@@ -1,13 +1,13 @@
-"""The SI simulator behind the dynamics node (bd_ros.core.simulator)."""
+"""The SI simulator behind the dynamics node (bd_ros.core.world.simulator)."""
 import math
 
 import numpy as np
 import pytest
 
 from bd_ros.core import RobotParams, integrate_averaged
-from bd_ros.core.angles import angle_difference
-from bd_ros.core.forcing import Forcing
-from bd_ros.core.simulator import Simulator, mean_rates_si
+from bd_ros.core.model.angles import angle_difference
+from bd_ros.core.model.forcing import Forcing
+from bd_ros.core.world.simulator import Simulator, mean_rates_si
 
 ROBOT = RobotParams()
 

@@ -1,7 +1,7 @@
-"""The steering inversion (bd_ros.core.steering).
+"""The steering inversion (bd_ros.core.control.steering).
 
 The inversion is checked against the core's general computation of the straight-line states
-(:class:`~bd_ros.core.averaged.MeanRates` on the forcing's harmonics), never against its own
+(:class:`~bd_ros.core.model.averaged.MeanRates` on the forcing's harmonics), never against its own
 closed forms: for goals sampled around the circle and random robots and bounds, the chosen
 forcing must have a *stable* state with the wanted heading or course, the reported time
 constant and speed, and stay inside the bounds.
@@ -18,11 +18,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from bd_ros.core.angles import wrap_angle
-from bd_ros.core.averaged import MeanRates
-from bd_ros.core.forcing import Forcing
-from bd_ros.core.params import RobotParams
-from bd_ros.core.steering import Steering, SteeringBounds
+from bd_ros.core.model.angles import wrap_angle
+from bd_ros.core.model.averaged import MeanRates
+from bd_ros.core.model.forcing import Forcing
+from bd_ros.core.model.params import RobotParams
+from bd_ros.core.control.steering import Steering, SteeringBounds
 
 DEG = math.pi / 180
 PROPERTY = settings(max_examples=250, deadline=None,
@@ -111,7 +111,7 @@ def assert_state_as_reported(robot, sol):
 # ---------------------------------------------------------------- the core stays ROS-free
 
 def test_steering_imports_no_ros():
-    code = ('import sys, bd_ros.core.steering; '
+    code = ('import sys, bd_ros.core.control.steering; '
             'sys.exit(1 if any(m.split(".")[0] in ("rclpy", "std_msgs", "geometry_msgs") '
             'for m in sys.modules) else 0)')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0

@@ -1,7 +1,7 @@
-"""``bd-sweep`` and its core module :mod:`bd_ros.core.maps`.
+"""``bd-sweep`` and its core module :mod:`bd_ros.core.model.maps`.
 
 The vectorized averaged model is checked against the core's scalar
-:meth:`~bd_ros.core.averaged.MeanRates.rectilinear_states`; the table against the ``bd-sim``
+:meth:`~bd_ros.core.model.averaged.MeanRates.rectilinear_states`; the table against the ``bd-sim``
 command for the same parameters; the full-model columns against the physics (errors that fall
 as eps and delta do). The executors: the same spec serially, on a local pool and on a Dask
 ``LocalCluster`` of two worker processes gives identical tables; a worker killed mid-sweep
@@ -29,10 +29,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from bd_ros.cli import sweep as sweep_cli
-from bd_ros.core.averaged import MeanRates
-from bd_ros.core.forcing import Forcing
-from bd_ros.core.maps import GroupArrays, mean_rate_coefficients, rectilinear_map
-from bd_ros.core.params import Dimensionless
+from bd_ros.core.model.averaged import MeanRates
+from bd_ros.core.model.forcing import Forcing
+from bd_ros.core.model.maps import GroupArrays, mean_rate_coefficients, rectilinear_map
+from bd_ros.core.model.params import Dimensionless
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / 'config' / 'bd_ros.yaml'
@@ -164,7 +164,7 @@ def test_maps_equal_the_scalar_rectilinear_states(variant):
 
 
 def test_maps_is_part_of_the_ros_free_core():
-    code = ('import sys, bd_ros.core.maps; '
+    code = ('import sys, bd_ros.core.model.maps; '
             'print(sorted(m for m in sys.modules if m.split(".")[0] in '
             '("rclpy", "rosidl_runtime_py", "std_msgs", "bd_ros") and not '
             'm.startswith("bd_ros.core")))')

@@ -1,4 +1,4 @@
-"""bd_ros.core.ticker: the tick's rules, as the dynamics node and the log replay run them.
+"""bd_ros.core.world.ticker: the tick's rules, as the dynamics node and the log replay run them.
 
 In-process, no ROS: jittered tick times, commands between ticks, the watchdog, clock jumps and
 the full model's step cap, checked against the core's own integrators on the same equations.
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values
-from bd_ros.core.averaged import integrate_averaged
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.ticker import DynamicsTicker, InputError
+from bd_ros.core.model.averaged import integrate_averaged
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.world.ticker import DynamicsTicker, InputError
 
 #: A fast robot: 10x the default excess mass (a few um/s at (100, 40) m/s^2).
 FAST = {'excess_mass_kg': 8e-11}

@@ -1,4 +1,4 @@
-"""The simulated tracker (bd_ros.core.tracker) as the dynamics node's ticker drives it.
+"""The simulated tracker (bd_ros.core.world.tracker) as the dynamics node's ticker drives it.
 
 Statistical tolerances are four standard errors from the sample count N, stated at each check:
 a loss fraction p has standard error sqrt(p (1 - p) / N); a variance estimated from N
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from bd_ros.config import DYNAMICS_PARAMS, validate_values
-from bd_ros.core.simulator import Simulator
-from bd_ros.core.ticker import DynamicsTicker, make_simulator
-from bd_ros.core.tracker import PoseTracker, TrackerSettings
+from bd_ros.core.world.simulator import Simulator
+from bd_ros.core.world.ticker import DynamicsTicker, make_simulator
+from bd_ros.core.world.tracker import PoseTracker, TrackerSettings
 
 NS = 1_000_000_000
 RATE, LATENCY, SIGMA, SIGMA_H, DROPOUT = 30.0, 0.05, 1e-6, 0.01, 0.2

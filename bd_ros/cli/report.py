@@ -29,7 +29,7 @@ import numpy as np
 from bd_ros import logio
 from bd_ros.extras import require
 from bd_ros.cli.common import ArgumentParser, json_safe
-from bd_ros.core.angles import wrap_angle, yaw_from_quaternion
+from bd_ros.core.model.angles import wrap_angle, yaw_from_quaternion
 
 #: Heading tolerance used when the log holds no controller configuration, rad (1 degree).
 DEFAULT_HEADING_TOLERANCE_RAD = math.radians(1.0)

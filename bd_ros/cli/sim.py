@@ -3,12 +3,12 @@
 The robot comes from the same YAML the nodes read with ``--ros-args --params-file`` (section
 ``dynamics_node``), overridden by flags, and is built exactly as the dynamics node builds it
 (:func:`bd_ros.config.load_params_file`, :func:`bd_ros.config.robot_from_values`,
-:class:`bd_ros.core.simulator.Simulator`), so both simulate the same robot from the same initial
+:class:`bd_ros.core.world.simulator.Simulator`), so both simulate the same robot from the same initial
 state. ``--dimensionless`` runs the paper's cases in its own units instead (``R1 + R2 = 2``,
 lengths in ``L``, time in ``1/omega``, stiffness as ``k*``).
 
-The run itself uses the core's long-run integrators: :func:`~bd_ros.core.averaged.
-integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.full.
+The run itself uses the core's long-run integrators: :func:`~bd_ros.core.model.averaged.
+integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.model.full.
 FullModel.simulate` for ``full`` (which starts at rest length, as the node's does).
 
 A configuration with ``robots`` (a fluid cell) runs every robot of the cell under the one
@@ -36,9 +36,9 @@ from typing import Any, Sequence
 from bd_ros.cli.common import (ArgumentParser, json_safe, one_line, override_values,
                                progress_bar)
 from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
-from bd_ros.core.angles import wrap_angle
-from bd_ros.core.params import finite_number
-from bd_ros.core.simulator import MODELS
+from bd_ros.core.model.angles import wrap_angle
+from bd_ros.core.model.params import finite_number
+from bd_ros.core.world.simulator import MODELS
 from bd_ros.view.cli_flags import add_view_flags
 
 # Defaults of --dimensionless: physics.md section 5's measured case (the paper's robot).
@@ -218,7 +218,7 @@ def _load_forcing_file(path: str, robot_type: str):
     """The harmonics of a forcing file for the ``robot_type`` robot; :class:`UsageError` for
     a bad file, or one with a section that robot does not use."""
     from bd_ros.config import read_yaml
-    from bd_ros.core.forcing import Forcing
+    from bd_ros.core.model.forcing import Forcing
     try:
         doc = read_yaml(path)
     except ValueError as exc:
@@ -241,8 +241,8 @@ def _reject(args, names: Sequence[str], why: str) -> None:
 
 def _si_case(args) -> Case:
     from bd_ros import config
-    from bd_ros.core.simulator import Simulator
-    from bd_ros.core.ticker import initial_forcing, initial_pose, third_name
+    from bd_ros.core.world.simulator import Simulator
+    from bd_ros.core.world.ticker import initial_forcing, initial_pose, third_name
 
     _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
             'is a dimensionless group: use it with --dimensionless')
@@ -261,8 +261,8 @@ def _si_case(args) -> Case:
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
-    from bd_ros.core.noise import noise_step_problem
-    from bd_ros.core.ticker import noise_from_values
+    from bd_ros.core.model.noise import noise_step_problem
+    from bd_ros.core.world.ticker import noise_from_values
     noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
                  if args.forcing_file else None)
@@ -296,8 +296,8 @@ def _si_case(args) -> Case:
 
 
 def _dimensionless_case(args) -> Case:
-    from bd_ros.core.forcing import Forcing
-    from bd_ros.core.params import Dimensionless
+    from bd_ros.core.model.forcing import Forcing
+    from bd_ros.core.model.params import Dimensionless
 
     _reject(args, ('--config',), 'describes an SI robot: it cannot be combined with '
                                  '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)')
@@ -368,8 +368,8 @@ def run_model(case: Case, model: str, progress: _FractionBar | None = None) -> R
     """Integrate ``model`` over the case with the core's long-run integrators."""
     import numpy as np
 
-    from bd_ros.core.averaged import MeanRates, integrate_averaged
-    from bd_ros.core.full import FullModel
+    from bd_ros.core.model.averaged import MeanRates, integrate_averaged
+    from bd_ros.core.model.full import FullModel
 
     x0, y0, phi0 = case.state0
     if model == 'full':
@@ -410,7 +410,7 @@ def run_model(case: Case, model: str, progress: _FractionBar | None = None) -> R
 
 def prediction(case: Case, model: str) -> dict[str, Any]:
     """Regime and rectilinear states the averaged model in use predicts, in the case's units."""
-    from bd_ros.core.averaged import MeanRates, motion_regime
+    from bd_ros.core.model.averaged import MeanRates, motion_regime
     variant = 'printed' if model == 'printed' else 'averaged'
     rates = MeanRates(case.p, case.forcing, variant)
     found = rates.rectilinear_states()
@@ -585,7 +585,7 @@ def _run(argv: Sequence[str] | None) -> int:
             print(sim_cell.dumps(doc) if args.json else sim_cell.text_cell(doc))
             return 0
     case = build_case(args)
-    from bd_ros.core.params import ModelValidityWarning
+    from bd_ros.core.model.params import ModelValidityWarning
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always', ModelValidityWarning)
         case.p.warn_if_invalid(case.forcing.g_max)

@@ -1,6 +1,6 @@
 """``bd-sim --temperature K --runs N``: an ensemble of noisy runs of one robot, and its statistics.
 
-Run ``i`` is robot ``i`` of a :class:`~bd_ros.core.cell.Cell` of identical robots (a dilute
+Run ``i`` is robot ``i`` of a :class:`~bd_ros.core.world.cell.Cell` of identical robots (a dilute
 cell: they do not interact), so run ``i`` draws noise stream ``i`` of the seed; run 0 is the
 trajectory the dynamics node simulates with the same parameters and seed. The statistics:
 
@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from bd_ros.core.angles import wrap_angle
-from bd_ros.core.cell import Cell, CellRobot
-from bd_ros.core.noise import diffusion_coefficients
+from bd_ros.core.model.angles import wrap_angle
+from bd_ros.core.world.cell import Cell, CellRobot
+from bd_ros.core.model.noise import diffusion_coefficients
 
 __all__ = ['run_ensemble', 'ensemble_statistics', 'text_ensemble']
 

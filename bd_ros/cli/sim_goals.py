@@ -3,7 +3,7 @@
 The plant is the cell of the file's ``dynamics_node`` section (its builds, noise and seeds), the
 planner the one ``cell_controller_node`` builds from the file's ``cell_controller_node`` section
 (its model of the robots, bounds, tolerance, horizon and budget), and the loop between them the
-nodes' own in lockstep (:class:`~bd_ros.core.ensemble_loop.ScheduleLoop`): plans sent as
+nodes' own in lockstep (:class:`~bd_ros.core.loops.ensemble_loop.ScheduleLoop`): plans sent as
 forcing schedules, executed by the dynamics node's tick, re-planned from the poses at each end.
 So it gives what the two nodes give in lockstep, without ROS, as fast as the machine goes.
 
@@ -65,7 +65,7 @@ def load_goals_file(path: str, names) -> list[tuple[float, float] | None]:
 def run_goals(args) -> dict[str, Any]:
     """Run the cell of ``args.config`` to the goals of ``args.goals``; the summary."""
     from bd_ros import config
-    from bd_ros.core.ensemble_loop import ScheduleLoop, planner_from_values
+    from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
     if not args.config:
         raise ValueError('--goals needs --config (a cell with a cell_controller_node section)')
     for name in _NOT_WITH_GOALS:

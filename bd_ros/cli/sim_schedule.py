@@ -10,7 +10,7 @@ The schedule file is the ``forcing_schedule`` message in YAML::
 
 (``time_from_start`` in seconds, rounded to whole nanoseconds). The robot or cell of the config
 starts from its initial pose and forcing, the schedule starts at once, and the core's
-:class:`~bd_ros.core.ticker.DynamicsTicker` (the dynamics node's tick) makes every switch and
+:class:`~bd_ros.core.world.ticker.DynamicsTicker` (the dynamics node's tick) makes every switch and
 the end (``schedule_end`` of the config: zero or hold) exactly; ``--duration`` runs on past the
 end (default: stop there). The summary gives the pose of every robot at each switch and at the
 end, in SI units: what the dynamics node publishes given the same schedule, at any tick rate.
@@ -57,7 +57,7 @@ def load_schedule_file(path: str) -> tuple[list[str], list[tuple[int, list[float
 def run_schedule(args) -> dict[str, Any]:
     """Run ``args.schedule`` on the robot or cell of ``args.config``; the JSON-ready summary."""
     from bd_ros import config
-    from bd_ros.core.ticker import DynamicsTicker, InputError
+    from bd_ros.core.world.ticker import DynamicsTicker, InputError
     if not args.config:
         raise ValueError('--schedule needs --config (the robot or cell it drives)')
     for name in _NOT_WITH_A_SCHEDULE:

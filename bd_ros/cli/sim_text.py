@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from bd_ros.core.simulator import MODELS
+from bd_ros.core.world.simulator import MODELS
 
 if TYPE_CHECKING:
     from bd_ros.cli.sim import Case

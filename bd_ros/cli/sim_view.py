@@ -1,7 +1,7 @@
 """``bd-sim --foxglove-port P``: the run played to the live view before its summary.
 
 The robot (or cell) of the configuration and flags is stepped by the dynamics node's own tick
-(:class:`~bd_ros.core.ticker.DynamicsTicker`, ``update_rate_hz`` ticks per simulated second,
+(:class:`~bd_ros.core.world.ticker.DynamicsTicker`, ``update_rate_hz`` ticks per simulated second,
 noise and all), ``--view-speed`` simulated seconds per wall-clock second, and shown by
 :class:`~bd_ros.view.foxglove_server.FoxgloveView` as the node shows it. A stamp is the
 simulated time since the start plus 1 ns (the tick's clock starts above zero). The summary that
@@ -51,7 +51,7 @@ def view_values(args) -> dict:
 
 def play_view(args, duration_s: float) -> int:
     """Play ``duration_s`` simulated seconds of the run to the view; return the ticks run."""
-    from bd_ros.core.ticker import DynamicsTicker
+    from bd_ros.core.world.ticker import DynamicsTicker
     from bd_ros.view.foxglove_server import FoxgloveView
     from bd_ros.view.scene import looks_of, snapshot_of
     if not (math.isfinite(duration_s) and duration_s > 0):

@@ -1,20 +1,25 @@
 """ROS-free core of bd_ros: numpy/scipy only (never rclpy or message types).
 
-Modules: :mod:`angles` (the angle convention), :mod:`params` (SI robot <-> the paper's groups),
-:mod:`forcing` (harmonics and correlations), :mod:`averaged` (averaged rates, rectilinear
-states, the regime), :mod:`full` (direct simulation), :mod:`simulator` (one robot stepped in SI
-time), :mod:`steering` (Phi inversion: goal -> forcing), :mod:`controller` (closed-loop heading
-controller).
+Four rooms, each importing only the ones before it:
+
+- :mod:`.model`: the physics (robot parameters, forcing, averaged and full models, noise);
+- :mod:`.world`: robots stepped in simulated time (one robot, a cell, schedules, the tracker,
+  the dynamics node's tick);
+- :mod:`.control`: steering (Phi inversion, the heading controller, the ensemble planner),
+  which imports the model only;
+- :mod:`.loops`: closed loops of a world and a controller in one process.
+
+The names most users need are re-exported here.
 """
-from .angles import angle_difference, wrap_angle
-from .averaged import (REGIMES, MeanRates, RectilinearState, averaged_rates, integrate_averaged,
+from .model.angles import angle_difference, wrap_angle
+from .model.averaged import (REGIMES, MeanRates, RectilinearState, averaged_rates, integrate_averaged,
                        motion_regime, rectilinear_states)
-from .controller import ControlOutput, HeadingController
-from .forcing import Forcing, correlations
-from .full import FullModel
-from .params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams, finite_number
-from .simulator import MODELS, Prediction, Simulator
-from .steering import Steering, SteeringBounds, SteeringSolution
+from .control.controller import ControlOutput, HeadingController
+from .model.forcing import Forcing, correlations
+from .model.full import FullModel
+from .model.params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams, finite_number
+from .world.simulator import MODELS, Prediction, Simulator
+from .control.steering import Steering, SteeringBounds, SteeringSolution
 
 __all__ = ['wrap_angle', 'angle_difference', 'Dimensionless', 'RobotParams', 'G_SCALE',
            'ModelValidityWarning', 'finite_number', 'Forcing', 'correlations',

@@ -1,8 +1,8 @@
 """``bd_ros/Cell-v0``: N robots of one fluid cell steered by one shared forcing to their goals.
 
 The robots, their thermal noise and the tracker are those of a dynamics node's YAML; the
-simulation is the node's own tick (:class:`~bd_ros.core.ticker.DynamicsTicker` driving a
-:class:`~bd_ros.core.cell.Cell`), one tick per action, so that an episode is what the node
+simulation is the node's own tick (:class:`~bd_ros.core.world.ticker.DynamicsTicker` driving a
+:class:`~bd_ros.core.world.cell.Cell`), one tick per action, so that an episode is what the node
 would simulate for the same commands.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from bd_ros.core.ticker import DynamicsTicker
+from bd_ros.core.world.ticker import DynamicsTicker
 
 from .render import draw_scene
 from .scenario import Scenario, find_config

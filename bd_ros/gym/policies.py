@@ -1,19 +1,19 @@
 """Reference policies for the environments: the package's ensemble planner, and a random one.
 
-:class:`PlannerPolicy` is the cell controller's :class:`~bd_ros.core.ensemble.EnsemblePlanner`
+:class:`PlannerPolicy` is the cell controller's :class:`~bd_ros.core.control.ensemble.EnsemblePlanner`
 acting through an environment's observations and scaled actions: given the same robots, goals
 and control period it commands what the planner commands in an in-process loop on a
-:class:`~bd_ros.core.cell.Cell`, and so reaches the goals the same way.
+:class:`~bd_ros.core.world.cell.Cell`, and so reaches the goals the same way.
 """
 from __future__ import annotations
 
 
 import numpy as np
 
-from bd_ros.core.ensemble import EnsemblePlanner
-from bd_ros.core.ensemble_response import ModelRobot
-from bd_ros.core.steering import SteeringBounds
-from bd_ros.core.ticker import cell_robots_from_values
+from bd_ros.core.control.ensemble import EnsemblePlanner
+from bd_ros.core.control.ensemble_response import ModelRobot
+from bd_ros.core.control.steering import SteeringBounds
+from bd_ros.core.world.ticker import cell_robots_from_values
 
 from .scenario import Scenario
 

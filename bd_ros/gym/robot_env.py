@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from bd_ros.core.angles import angle_difference
-from bd_ros.core.params import finite_number
+from bd_ros.core.model.angles import angle_difference
+from bd_ros.core.model.params import finite_number
 
 from .cell_env import CellEnv
 

@@ -34,9 +34,9 @@ import numpy as np
 
 from bd_ros.config import (CELL_CONTROLLER_PARAMS, CONTROLLER_PARAMS, defaults, load_params_file,
                            read_yaml)
-from bd_ros.core.cell import CellRobot
-from bd_ros.core.params import finite_number
-from bd_ros.core.ticker import cell_robots_from_values
+from bd_ros.core.world.cell import CellRobot
+from bd_ros.core.model.params import finite_number
+from bd_ros.core.world.ticker import cell_robots_from_values
 
 __all__ = ['Scenario', 'STIFFNESS_MAPPINGS', 'OBS_COLUMNS', 'controller_values', 'find_config']
 

@@ -1,14 +1,14 @@
 """``CellVectorEnv``: many copies of ``bd_ros/Cell-v0`` stepped in one array call.
 
-A :class:`~bd_ros.core.cell.Cell` has one forcing for all its robots, and the copies of a
+A :class:`~bd_ros.core.world.cell.Cell` has one forcing for all its robots, and the copies of a
 vector environment each have their own. So the copies' robots are held here as one array of
 ``num_envs * n`` robots, each with its own forcing: the averaged rates' coefficients of all of
-them come from one call of the cell's :func:`~bd_ros.core.cell.rate_coefficients` (with
+them come from one call of the cell's :func:`~bd_ros.core.world.cell.rate_coefficients` (with
 per-robot amplitudes), and all of them advance through the cell's compiled stepper
-(:func:`~bd_ros.core._kernels.advance_averaged`: sub-stepped RK4, each robot with the cell's
+(:func:`~bd_ros.core.model._kernels.advance_averaged`: sub-stepped RK4, each robot with the cell's
 own sub-step count, the noise cells of the step as pieces), the same arithmetic a cell of the
 copy's robots does. Each copy draws its episodes and noise from its own generator, as a
-:class:`~bd_ros.core.cell.Cell` of its robots in :class:`~bd_ros.gym.cell_env.CellEnv` would.
+:class:`~bd_ros.core.world.cell.Cell` of its robots in :class:`~bd_ros.gym.cell_env.CellEnv` would.
 
 Autoreset is gymnasium's next-step mode: the step after a copy terminates or truncates resets
 it (its action is ignored, its reward is 0).
@@ -22,12 +22,12 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from bd_ros.core._kernels import advance_averaged, grid_pieces
-from bd_ros.core.angles import wrap_angle
-from bd_ros.core.cell import _MAX_TURN, rate_coefficients
-from bd_ros.core.noise import GridNormals, averaged_amplitudes
-from bd_ros.core.params import G_SCALE
-from bd_ros.core.ticker import noise_from_values
+from bd_ros.core.model._kernels import advance_averaged, grid_pieces
+from bd_ros.core.model.angles import wrap_angle
+from bd_ros.core.world.cell import _MAX_TURN, rate_coefficients
+from bd_ros.core.model.noise import GridNormals, averaged_amplitudes
+from bd_ros.core.model.params import G_SCALE
+from bd_ros.core.world.ticker import noise_from_values
 
 from .cell_env import CellEnv, action_space, observation_space
 from .scenario import Scenario, find_config

@@ -2,7 +2,7 @@
 
 All robots of a cell feel the one forcing ``(a, b, stiffness)``; robots of different build
 answer it differently, which is what steers them apart. This node hands the measured poses and
-the goals to :class:`~bd_ros.core.ensemble.EnsemblePlanner` (its model of each robot is built by
+the goals to :class:`~bd_ros.core.control.ensemble.EnsemblePlanner` (its model of each robot is built by
 the nested parameters ``NAME.radius1_m``, ``NAME.stiffness_scale``, ...) and sends the cell's
 dynamics node the next ``schedule_horizon_s`` seconds of the plan as one forcing schedule. Topic
 names are relative, like the dynamics node's:
@@ -25,11 +25,11 @@ the dynamics node stamps its first switch), and at once when the goals change. A
 in lockstep stops time at each schedule's end after publishing the poses there, so the plans
 are made from exactly where the robots are and, since the planner's budget is work
 (``planning_candidates``), a run is the same at every real-time factor, and the same as
-:class:`~bd_ros.core.ensemble_loop.ScheduleLoop` in one process. Without lockstep the
+:class:`~bd_ros.core.loops.ensemble_loop.ScheduleLoop` in one process. Without lockstep the
 schedule runs out while a plan is made, the robots stop (zero forcing) and the next plan starts
 from where they stopped. A controller that dies leaves the robots moving at most one horizon.
 
-The status JSON is the planner's (:meth:`~bd_ros.core.ensemble.EnsemblePlanner.update`:
+The status JSON is the planner's (:meth:`~bd_ros.core.control.ensemble.EnsemblePlanner.update`:
 ``mode``, ``feasible`` with ``reason`` (only what the physics or the bounds forbid),
 ``searching`` with ``search`` (no plan found yet within the tolerance), ``plan_step`` of
 ``plan_steps``, and per robot ``distance_to_goal_m``, ``reached``, ...) with each robot's
@@ -61,7 +61,7 @@ from bd_ros import conversions as conv
 from bd_ros.cli.common import json_safe
 from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params, \
     check_nested_names
-from bd_ros.core.ensemble_loop import next_schedule, planner_from_values
+from bd_ros.core.loops.ensemble_loop import next_schedule, planner_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
 from bd_ros.nodes.qos import FORCING_APPLIED_QOS
@@ -77,7 +77,7 @@ make_planner = planner_from_values
 
 
 class CellControllerNode(Node):
-    """The ROS side of :class:`~bd_ros.core.ensemble.EnsemblePlanner`: goals and poses in,
+    """The ROS side of :class:`~bd_ros.core.control.ensemble.EnsemblePlanner`: goals and poses in,
     forcing schedules out (see the module)."""
 
     def __init__(self, node_name: str = 'cell_controller_node', **kwargs):

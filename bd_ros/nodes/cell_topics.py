@@ -41,7 +41,7 @@ class CellTopics:
     Parameters
     ----------
     node : rclpy.node.Node
-    sim : bd_ros.core.cell.Cell
+    sim : bd_ros.core.world.cell.Cell
         The cell (only its names and radii are read here; the state is passed at each call).
     values : mapping
         The node's parameters (frames, ``robot_topics``).

@@ -1,6 +1,6 @@
 """The dynamics node: forcing commands in, pose, twist and odometry out.
 
-One robot of the core (:class:`~bd_ros.core.simulator.Simulator`) integrated on the node clock.
+One robot of the core (:class:`~bd_ros.core.world.simulator.Simulator`) integrated on the node clock.
 All topic names are relative, so ``--ros-args -r __ns:=/robot2`` runs a second robot beside the
 first:
 
@@ -41,7 +41,7 @@ second, each integrating as much simulated time as the factor asks; ``/diagnosti
 the achieved ``achieved_real_time_factor``, ``achieved_tick_rate_hz`` and ``stamp_interval_s``
 (and ``published_ticks``, the count of pose/twist/odom triples sent).
 
-``forcing_schedule`` carries forcings planned ahead (:mod:`bd_ros.core.schedule`): each point's
+``forcing_schedule`` carries forcings planned ahead (:mod:`bd_ros.core.world.schedule`): each point's
 ``positions`` hold from its ``time_from_start`` until the next point's (piecewise constant, not
 interpolated), ``header.stamp`` is the start on the node clock (zero: on arrival), and the last
 point is the end, where the forcing goes to zero (``schedule_end: hold`` keeps the last). Every
@@ -53,7 +53,7 @@ comes (or ``lockstep_timeout_s`` of wall time passes); ``/diagnostics`` says how
 wall time was spent waiting.
 
 The tick's rules (command timing, schedules, watchdog, clock jumps, step cap) are the core's
-:class:`~bd_ros.core.ticker.DynamicsTicker`; the tick thread's pacing is
+:class:`~bd_ros.core.world.ticker.DynamicsTicker`; the tick thread's pacing is
 :mod:`bd_ros.nodes.tick_scheduler`; this node converts messages (:mod:`bd_ros.conversions`),
 stores the latest input and publishes what each tick gives.
 
@@ -90,7 +90,7 @@ from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
 from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_nested_names
-from bd_ros.core.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
+from bd_ros.core.world.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
                                 initial_pose, make_simulator)
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
@@ -119,7 +119,7 @@ def _rejection_key(topic: str, reason: str) -> str:
 
 
 class DynamicsNode(Node):
-    """The ROS side of :class:`~bd_ros.core.ticker.DynamicsTicker`: parameters, topics, service
+    """The ROS side of :class:`~bd_ros.core.world.ticker.DynamicsTicker`: parameters, topics, service
     and the tick.
 
     The tick runs in its own thread (:class:`~bd_ros.nodes.tick_scheduler.TickScheduler`),

@@ -1,9 +1,9 @@
 """The heading controller node: steer the robot by tuning Phi.
 
 Given a wanted heading, course or point, it chooses the forcing ``(a, b, stiffness)`` whose
-stable straight-line state gives it (:class:`~bd_ros.core.steering.Steering`), commands it to the
+stable straight-line state gives it (:class:`~bd_ros.core.control.steering.Steering`), commands it to the
 dynamics node and corrects from the measured pose
-(:class:`~bd_ros.core.controller.HeadingController`). Topic names are relative, like the dynamics
+(:class:`~bd_ros.core.control.controller.HeadingController`). Topic names are relative, like the dynamics
 node's, so a namespace steers one robot of several:
 
 ========================  ==============================================  ==================
@@ -67,9 +67,9 @@ from trajectory_msgs.msg import JointTrajectory
 from bd_ros import conversions as conv
 from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
 from bd_ros.cli.common import json_safe
-from bd_ros.core.controller import HeadingController
-from bd_ros.core.schedule import ForcingSchedule, joint_names_for
-from bd_ros.core.steering import Steering, SteeringBounds
+from bd_ros.core.control.controller import HeadingController
+from bd_ros.core.world.schedule import ForcingSchedule, joint_names_for
+from bd_ros.core.control.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
 from bd_ros.nodes.qos import FORCING_APPLIED_QOS
@@ -114,7 +114,7 @@ def make_controller(values: Mapping[str, Any]) -> HeadingController:
 
 
 class HeadingControllerNode(Node):
-    """The ROS side of :class:`~bd_ros.core.controller.HeadingController`."""
+    """The ROS side of :class:`~bd_ros.core.control.controller.HeadingController`."""
 
     def __init__(self, node_name: str = 'heading_controller_node', **kwargs):
         super().__init__(node_name, **kwargs)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from bd_ros.core.schedule import ForcingSchedule
+from bd_ros.core.world.schedule import ForcingSchedule
 
 __all__ = ['SentSchedule']
 

@@ -18,7 +18,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from bd_ros.core.angles import yaw_from_quaternion
+from bd_ros.core.model.angles import yaw_from_quaternion
 from bd_ros.view.foxglove_server import FoxgloveView
 from bd_ros.view.scene import RobotLook, Snapshot, looks_of
 
@@ -101,7 +101,7 @@ class ReplayView:
     """
 
     def __init__(self, values: Mapping[str, Any], port: int, host: str):
-        from bd_ros.core.ticker import make_simulator
+        from bd_ros.core.world.ticker import make_simulator
         sim = make_simulator(values)
         self.cell = hasattr(sim, 'robots')
         self.looks: tuple[RobotLook, ...] = looks_of(sim, ('robot',), values['base_frame_id'])

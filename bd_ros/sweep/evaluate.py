@@ -5,12 +5,12 @@ values, model, duration); it is small and picklable, so a batch travels to a poo
 Dask worker as ``(problem, point indices, their varied values)`` and :func:`compute_batch`
 returns its table rows. A point is built exactly as ``bd-sim`` builds the same case: an SI
 point through :func:`bd_ros.config.robot_from_values` and
-:meth:`~bd_ros.core.params.RobotParams.dimensionless` (velocities scale by ``L omega``, times
-by ``1/omega``), a dimensionless one through :class:`~bd_ros.core.params.Dimensionless`; the
+:meth:`~bd_ros.core.model.params.RobotParams.dimensionless` (velocities scale by ``L omega``, times
+by ``1/omega``), a dimensionless one through :class:`~bd_ros.core.model.params.Dimensionless`; the
 forcing is the elliptic one, ``a`` and ``b`` in units of ``G_SCALE``.
 
-Averaged and printed models: the whole batch at once, :mod:`bd_ros.core.maps`. Full model (and
-``compare``, the same run): one :meth:`~bd_ros.core.full.FullModel.period_means` run per point
+Averaged and printed models: the whole batch at once, :mod:`bd_ros.core.model.maps`. Full model (and
+``compare``, the same run): one :meth:`~bd_ros.core.model.full.FullModel.period_means` run per point
 from the spring's periodic orbit at the initial heading; per forcing period after a warm-up,
 the measured mean rotation rate and velocity against the averaged model's at that period's
 mean heading (docs/sweep.md, "Validity columns").
@@ -23,9 +23,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from bd_ros.core.maps import (GroupArrays, mean_rate_coefficients, rectilinear_map,
+from bd_ros.core.model.maps import (GroupArrays, mean_rate_coefficients, rectilinear_map,
                               trig_eval)
-from bd_ros.core.params import G_SCALE, Dimensionless
+from bd_ros.core.model.params import G_SCALE, Dimensionless
 
 __all__ = ['Problem', 'PointError', 'resolve', 'compute_batch', 'result_columns',
            'FULL_RTOL']
@@ -197,8 +197,8 @@ def _warmup_periods(p: Dimensionless, n_total: int) -> int:
 
 def _full_point(problem: Problem, r: Resolved, i: int) -> dict[str, Any]:
     """One full-model run: per-period rates against the averaged ones, in the table's units."""
-    from bd_ros.core.forcing import Forcing
-    from bd_ros.core.full import FullModel
+    from bd_ros.core.model.forcing import Forcing
+    from bd_ros.core.model.full import FullModel
 
     p = r.params(i)
     f = Forcing.elliptic(float(r.a[i]), float(r.b[i]))

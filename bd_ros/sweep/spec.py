@@ -217,7 +217,7 @@ def _base(base: Any, path: str) -> tuple[str, str, dict]:
 
 
 def _dimensionless_robot(values: Mapping[str, Any]):
-    from bd_ros.core.params import Dimensionless
+    from bd_ros.core.model.params import Dimensionless
     return Dimensionless(robot_type=values['robot_type'], R1=values['R1'], R2=values['R2'],
                          delta=values['delta'], eps=values['eps'], alpha=values['alpha'],
                          k=values['k'])

@@ -1,7 +1,7 @@
 """What the live view shows, as plain arrays: robots, trails, goals and the forcing.
 
 ROS-free and free of any drawing library: :class:`SceneState` is fed snapshots of a
-:class:`~bd_ros.core.simulator.Simulator` or :class:`~bd_ros.core.cell.Cell` (or poses read
+:class:`~bd_ros.core.world.simulator.Simulator` or :class:`~bd_ros.core.world.cell.Cell` (or poses read
 from a log) and keeps what a picture of the scene needs. The Foxglove server
 (:mod:`bd_ros.view.foxglove_server`) and the PNG (:mod:`bd_ros.view.picture`) both draw from it,
 so the two show the same scene.
@@ -20,7 +20,7 @@ import numpy as np
 __all__ = ['RobotLook', 'Snapshot', 'Trails', 'SceneState', 'snapshot_of', 'looks_of',
            'forcing_ellipse', 'robot_colour', 'THIRD_KEYS']
 
-#: The forcing's third value, by the parameter that holds it (bd_ros.core.ticker.third_name).
+#: The forcing's third value, by the parameter that holds it (bd_ros.core.world.ticker.third_name).
 THIRD_KEYS = {'stiffness_n_m': 'stiffness', 'rod_amplitude_m': 'rod amplitude'}
 
 #: matplotlib's tab10 colours (RGB in [0, 1]): one per robot, cycled, the same in the
@@ -121,8 +121,8 @@ def looks_of(sim, names: Sequence[str] | None = None,
 
 
 def snapshot_of(sim, stamp_ns: int) -> Snapshot:
-    """The state of a :class:`~bd_ros.core.simulator.Simulator` or
-    :class:`~bd_ros.core.cell.Cell` stamped ``stamp_ns``."""
+    """The state of a :class:`~bd_ros.core.world.simulator.Simulator` or
+    :class:`~bd_ros.core.world.cell.Cell` stamped ``stamp_ns``."""
     if hasattr(sim, 'poses'):           # a Cell: arrays already
         s1, s2 = sim.sphere_centres()
         v = sim.velocities

@@ -1,9 +1,9 @@
 """The heading controller closed on a tracked pose, in-process: plant, tracker, controller.
 
 What the dynamics node (``tracked_pose``) and the heading controller node
-(``pose_source: tracked_pose``) do over DDS, without it: the :class:`~bd_ros.core.simulator.
-Simulator` advances frame by frame, the :class:`~bd_ros.core.tracker.PoseTracker` captures each
-frame, which reaches the :class:`~bd_ros.core.controller.HeadingController` after the latency
+(``pose_source: tracked_pose``) do over DDS, without it: the :class:`~bd_ros.core.world.simulator.
+Simulator` advances frame by frame, the :class:`~bd_ros.core.world.tracker.PoseTracker` captures each
+frame, which reaches the :class:`~bd_ros.core.control.controller.HeadingController` after the latency
 (lost frames never), and the controller commands the forcing every ``control_every`` frames.
 Used by tests and benchmarks of the controller under noise.
 """
@@ -13,9 +13,9 @@ from typing import Callable
 
 import numpy as np
 
-from .controller import ControlOutput, HeadingController
-from .simulator import Simulator
-from .tracker import PoseTracker
+from ..control.controller import ControlOutput, HeadingController
+from ..world.simulator import Simulator
+from ..world.tracker import PoseTracker
 
 __all__ = ['run_tracked_loop']
 

@@ -11,7 +11,7 @@ apply and when, as the points of a ``trajectory_msgs/JointTrajectory`` (ros2_con
 - ``start_ns`` (the message's ``header.stamp``) is on the executor's clock; 0 means "when it
   arrives".
 
-The executor (:class:`~bd_ros.core.ticker.DynamicsTicker`) makes every switch at its time,
+The executor (:class:`~bd_ros.core.world.ticker.DynamicsTicker`) makes every switch at its time,
 inside whatever tick it falls in, so a schedule gives the same trajectory at any tick rate.
 This module only describes and checks schedules; times are integer nanoseconds.
 """
@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-from .params import finite_number
+from ..model.params import finite_number
 
 __all__ = ['ScheduleError', 'ForcingSchedule', 'joint_names_for', 'SCHEDULE_END_CHOICES']
 

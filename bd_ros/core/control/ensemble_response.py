@@ -11,7 +11,7 @@ elliptic forcing the corrected averaged model (physics.md secs. 3 and 4) reduces
 ``psi = 2 phi`` and is solved in closed form; a segment of constant forcing then costs a
 quadrature of the velocity over the heading transient only (docs/ensemble.md, sec. 2).
 :class:`CellResponse` evaluates this for arrays of forcings and robots at once: the planner of
-:mod:`bd_ros.core.ensemble` rolls out hundreds of candidate plans per call with it.
+:mod:`bd_ros.core.control.ensemble` rolls out hundreds of candidate plans per call with it.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .params import G_SCALE, RobotParams, finite_number
+from ..model.params import G_SCALE, RobotParams, finite_number
 
 __all__ = ['ModelRobot', 'CellResponse']
 

@@ -4,7 +4,7 @@
 elliptic forcing ``(a, b, third)`` whose **stable** straight-line state gives it, and reports
 that state (heading ``phi0``, ``Phi``, course, speed, time constant) and whether the goal was
 feasible; :meth:`Steering.rate_forcing` gives a forcing for a wanted rotation rate, for the
-closed loop of :mod:`bd_ros.core.controller`. The closed forms it inverts, the degenerate goals
+closed loop of :mod:`bd_ros.core.control.controller`. The closed forms it inverts, the degenerate goals
 and the speed preference are derived in docs/model.md, sec. 6.
 """
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .angles import wrap_angle
-from .params import RobotParams, finite_number
+from ..model.angles import wrap_angle
+from ..model.params import RobotParams, finite_number
 
 __all__ = ['SPEED_MODES', 'SteeringBounds', 'SteeringSolution', 'Steering']
 

@@ -1,7 +1,7 @@
 """Closed-loop heading controller: feedforward from the steering, feedback on the measured pose.
 
 :class:`HeadingController` chooses each control period the forcing to command for a heading,
-course or goal-point goal, from the inversion of :class:`~bd_ros.core.steering.Steering` and
+course or goal-point goal, from the inversion of :class:`~bd_ros.core.control.steering.Steering` and
 the poses it is given; the loop, its measurements and the tacking to a goal point are described
 in docs/model.md, sec. 7. ROS-free: the heading controller node wires it to topics.
 """
@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .angles import angle_difference, wrap_angle
-from .params import finite_number
+from ..model.angles import angle_difference, wrap_angle
+from ..model.params import finite_number
 from .steering import Steering, SteeringSolution
 
 __all__ = ['ARRIVAL_ACTIONS', 'HeadingController', 'ControlOutput']

@@ -17,7 +17,7 @@ sigma/l``), so the 4x4 system splits into two 2x2 ones solved here in closed for
 
 :func:`rates_linear_system` assembles the same equations generically and solves them with
 ``numpy.linalg.solve``; it is the independent reference (and the benchmark baseline). The
-closed form itself lives in the compiled kernel :func:`bd_ros.core._kernels.full_rates`.
+closed form itself lives in the compiled kernel :func:`bd_ros.core.model._kernels.full_rates`.
 """
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ class FullModel:
 
     The state is ``(x, y, phi, l)`` for the spring robot and ``(x, y, phi)`` for the rod
     (whose length is prescribed). Time is dimensionless (forcing period ``2 pi``). The rates
-    and the integrator are the compiled kernels of :mod:`bd_ros.core._kernels`.
+    and the integrator are the compiled kernels of :mod:`bd_ros.core.model._kernels`.
     """
 
     def __init__(self, p: Dimensionless, f: Forcing):

@@ -3,7 +3,7 @@
 :class:`EnsemblePlanner` chooses, each call, the forcing ``(a, b, stiffness)`` to command to a
 whole cell from the measured poses: it keeps a plan (a sequence of constant forcings with
 durations), checks it against the measured state with the closed-form averaged response of
-:mod:`bd_ros.core.ensemble_response`, and refines or replaces it when the prediction misses the
+:mod:`bd_ros.core.control.ensemble_response`, and refines or replaces it when the prediction misses the
 goals. New plans come from time-sharing over a dictionary of shared forcings (non-negative least
 squares for the dwell times, with each robot's stable copy tracked and the transients corrected
 through the model) and from short plans optimised through the model for the final approach. The
@@ -20,9 +20,9 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.optimize import least_squares, nnls
 
-from .angles import wrap_angle
+from ..model.angles import wrap_angle
 from .ensemble_response import CellResponse, ModelRobot
-from .params import G_SCALE, finite_number
+from ..model.params import G_SCALE, finite_number
 from .steering import SteeringBounds
 
 __all__ = ['EnsembleCommand', 'EnsemblePlanner']

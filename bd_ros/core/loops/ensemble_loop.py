@@ -1,9 +1,9 @@
 """The cell controller's closed loop in one process: plans sent as schedules, executed exactly.
 
 :class:`ScheduleLoop` is what ``cell_controller_node`` and ``dynamics_node`` do together in
-lockstep, without ROS: the planner (:class:`~bd_ros.core.ensemble.EnsemblePlanner`) is handed
+lockstep, without ROS: the planner (:class:`~bd_ros.core.control.ensemble.EnsemblePlanner`) is handed
 the robots' poses, its next ``horizon_s`` seconds become one forcing schedule
-(:mod:`bd_ros.core.schedule`), the dynamics node's tick (:class:`~bd_ros.core.ticker.
+(:mod:`bd_ros.core.world.schedule`), the dynamics node's tick (:class:`~bd_ros.core.world.ticker.
 DynamicsTicker`) executes it to its end, and the poses there, as the node publishes them
 (:func:`as_published`), are the next update's. The
 planner's clock is the simulated time the schedules have run.
@@ -20,12 +20,12 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .angles import yaw_from_quaternion
-from .ensemble import EnsemblePlanner
-from .ensemble_response import ModelRobot
-from .schedule import ForcingSchedule
-from .steering import SteeringBounds
-from .ticker import DynamicsTicker, cell_robots_from_values
+from ..model.angles import yaw_from_quaternion
+from ..control.ensemble import EnsemblePlanner
+from ..control.ensemble_response import ModelRobot
+from ..world.schedule import ForcingSchedule
+from ..control.steering import SteeringBounds
+from ..world.ticker import DynamicsTicker, cell_robots_from_values
 
 __all__ = ['LoopResult', 'ScheduleLoop', 'next_schedule', 'planner_from_values', 'as_published',
            'DONE_MODES']

@@ -4,7 +4,7 @@ Frame ``k`` is captured at simulated time ``k / rate_hz`` (a fixed grid, like th
 noise's) and published ``latency_s`` later. Each robot's measurement of frame ``k`` is the true
 pose plus Gaussian errors (``position_noise_m`` per axis, ``heading_noise_rad``), or lost with
 probability ``dropout``; the draws come from the tracker's stream of
-:class:`~bd_ros.core.noise.GridNormals` (seeded like the noise, disjoint from it), so they are
+:class:`~bd_ros.core.model.noise.GridNormals` (seeded like the noise, disjoint from it), so they are
 a function of the seed, the robot and ``k`` only.
 """
 from __future__ import annotations
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from .angles import wrap_angle
-from .noise import TRACKER_STREAM, GridNormals
-from .params import finite_number
+from ..model.angles import wrap_angle
+from ..model.noise import TRACKER_STREAM, GridNormals
+from ..model.params import finite_number
 
 __all__ = ['TrackerSettings', 'TrackedFrame', 'PoseTracker']
 

@@ -1,6 +1,6 @@
 """The averaged model evaluated over many robots and forcings at once (numpy arrays).
 
-:class:`~bd_ros.core.averaged.MeanRates` serves one robot and forcing; a parameter map asks the
+:class:`~bd_ros.core.model.averaged.MeanRates` serves one robot and forcing; a parameter map asks the
 same questions of thousands. Here every quantity carries a leading axis of points:
 
 1. :func:`mean_rate_coefficients` gives, per point, the coefficients ``[c0, a1, b1, a2, b2]``
@@ -43,7 +43,7 @@ class GroupArrays:
     spring : ndarray of bool, shape (n,)
         True for a spring robot, False for a rod.
     R1, R2, delta, eps, alpha, k : ndarray of float, shape (n,)
-        As in :class:`~bd_ros.core.params.Dimensionless` (already validated there).
+        As in :class:`~bd_ros.core.model.params.Dimensionless` (already validated there).
     """
 
     spring: np.ndarray
@@ -117,7 +117,7 @@ def mean_rate_coefficients(g: GroupArrays, orders, gx, gy, lt, variant: str = 'a
     g : GroupArrays
         ``n`` robots.
     orders : array_like of int, shape (m,)
-        Harmonic orders ``j >= 1`` shared by all points (see :class:`~bd_ros.core.forcing.
+        Harmonic orders ``j >= 1`` shared by all points (see :class:`~bd_ros.core.model.forcing.
         Forcing`).
     gx, gy, lt : array_like of complex, shape (n, m)
         Per point, the harmonics of ``g_x``, ``g_y`` and of the rod shape ``lt`` (ignored for
@@ -182,7 +182,7 @@ def _trig_on(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
-    """To ``(-pi, pi]``, as :func:`bd_ros.core.averaged.wrap_angle`."""
+    """To ``(-pi, pi]``, as :func:`bd_ros.core.model.averaged.wrap_angle`."""
     w = np.mod(a + np.pi, 2 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)
 

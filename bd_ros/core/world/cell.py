@@ -8,14 +8,14 @@ a rod robot keeps its own length oscillation (``rod_amplitude_m`` of its build).
 
 The averaged models are vectorized over robots: when the forcing changes, the coefficients of
 the rotation rate and of the velocity along ``sigma`` (trigonometric polynomials of degree <= 2
-in the heading, as in :class:`~bd_ros.core.averaged.MeanRates`) are computed for all robots at
+in the heading, as in :class:`~bd_ros.core.model.averaged.MeanRates`) are computed for all robots at
 once from their closed forms (docs/cell.md section 1), and a step is classical RK4 on arrays
-with each robot's own sub-step count (the one :class:`~bd_ros.core.simulator.Simulator` would
+with each robot's own sub-step count (the one :class:`~bd_ros.core.world.simulator.Simulator` would
 use), so a robot of a cell moves exactly as that robot alone. With thermal noise or a
 background flow, all robots go through all the noise cells of a tick in one call of the
-compiled kernel :func:`~bd_ros.core._kernels.averaged_pieces` (the same arithmetic; without
+compiled kernel :func:`~bd_ros.core.model._kernels.averaged_pieces` (the same arithmetic; without
 numba, numpy over robots, cell by cell). The full model runs each robot through the compiled
-kernels of :mod:`bd_ros.core.full`.
+kernels of :mod:`bd_ros.core.model.full`.
 
 Dilute cells only: no hydrodynamic interaction or contact between robots is modelled;
 :meth:`Cell.close_pairs` finds the pairs for which that assumption fails.
@@ -29,14 +29,14 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._kernels import HAVE_NUMBA, advance_averaged, grid_pieces
-from .angles import wrap_angle
-from .averaged import VARIANTS, MeanRates, motion_regime
-from .forcing import Forcing
-from .full import FullModel
-from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
+from ..model._kernels import HAVE_NUMBA, advance_averaged, grid_pieces
+from ..model.angles import wrap_angle
+from ..model.averaged import VARIANTS, MeanRates, motion_regime
+from ..model.forcing import Forcing
+from ..model.full import FullModel
+from ..model.noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
                     sphere_force_amplitudes)
-from .params import G_SCALE, RobotParams, finite_number
+from ..model.params import G_SCALE, RobotParams, finite_number
 from .simulator import CHUNK_CELLS, MODELS, Prediction
 
 __all__ = ['CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
@@ -143,7 +143,7 @@ class CellPrediction:
     ----------
     regime : ndarray of str
         ``'straight'``, ``'rotating'`` or ``'still'`` (see
-        :func:`~bd_ros.core.averaged.motion_regime`).
+        :func:`~bd_ros.core.model.averaged.motion_regime`).
     stable_heading_rad, speed_m_s, course_rad, time_constant_s : ndarray of float
     """
 
@@ -173,7 +173,7 @@ class Cell:
     noise : NoiseSettings, optional
         Thermal noise and background drift (one fluid: one temperature and one background
         velocity for all). Robot ``i`` draws noise stream ``i``: it moves exactly as a
-        :class:`~bd_ros.core.simulator.Simulator` with ``robot_index=i``.
+        :class:`~bd_ros.core.world.simulator.Simulator` with ``robot_index=i``.
 
     Raises ``ValueError`` naming the robot and the value at fault. The state is kept in arrays
     of shape ``(n,)``, in the order of ``robots``.
@@ -298,7 +298,7 @@ class Cell:
                 self._set_external(None)
 
     def dimensionless(self, i: int):
-        """Robot ``i``'s :class:`~bd_ros.core.params.Dimensionless` under the current command."""
+        """Robot ``i``'s :class:`~bd_ros.core.model.params.Dimensionless` under the current command."""
         r = self.robots[i].build
         if r.robot_type == 'spring':
             return r.dimensionless(stiffness_n_m=float(self.spring_stiffness_n_m[i]))

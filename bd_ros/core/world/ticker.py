@@ -13,7 +13,7 @@
    ``/clock``) restarts it without integrating.
 4. The full model integrates at most four tick periods per tick: a model slower than the clock
    lags (:attr:`~DynamicsTicker.lag_s`) instead of making every tick longer than the last.
-5. A forcing schedule (:mod:`bd_ros.core.schedule`) makes each of its switches at its own
+5. A forcing schedule (:mod:`bd_ros.core.world.schedule`) makes each of its switches at its own
    clock time, inside whatever tick it falls in, and runs out at its end (forcing zero, or
    its last forcing held: ``schedule_end``). A new schedule replaces what is left of the old
    one from its start; one whose start has passed is applied from now, the elapsed part
@@ -33,10 +33,10 @@ watchdog's zeroing, each schedule switch and a schedule's end) is recorded with 
 
 A parameter set here is a mapping with the dynamics node's parameter names
 (``bd_ros.config.DYNAMICS_PARAMS``); the robot's names are those of
-:class:`~bd_ros.core.params.RobotParams`. Times are integer nanoseconds of the node clock.
+:class:`~bd_ros.core.model.params.RobotParams`. Times are integer nanoseconds of the node clock.
 
 With a non-empty ``robots`` list the ticker drives a fluid cell
-(:class:`~bd_ros.core.cell.Cell`) by the same rules: one forcing ``(a, b, stiffness)`` for all
+(:class:`~bd_ros.core.world.cell.Cell`) by the same rules: one forcing ``(a, b, stiffness)`` for all
 robots, each built from the nested parameters ``NAME.field`` (missing ones take the top-level
 value; see :func:`cell_robots_from_values`).
 """
@@ -48,10 +48,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .averaged import REGIMES
+from ..model.averaged import REGIMES
 from .cell import Cell, CellRobot
-from .noise import NoiseSettings, noise_diagnostics, noise_step_problem
-from .params import RobotParams, finite_number
+from ..model.noise import NoiseSettings, noise_diagnostics, noise_step_problem
+from ..model.params import RobotParams, finite_number
 from .schedule import ForcingSchedule, ScheduleError, joint_names_for
 from .simulator import Simulator
 from .tracker import PoseTracker, TrackedFrame, TrackerSettings
@@ -193,7 +193,7 @@ def tracker_from_values(values: Mapping[str, Any]) -> TrackerSettings:
 
 def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator | Cell:
     """The core's simulator for a parameter set, at its initial forcing and pose unless given
-    (``ValueError`` naming a broken rule): a :class:`~bd_ros.core.cell.Cell` if the set has
+    (``ValueError`` naming a broken rule): a :class:`~bd_ros.core.world.cell.Cell` if the set has
     ``robots`` (``pose``: shape ``(n, 3)``, one row per robot), else a :class:`Simulator`."""
     forcing = initial_forcing(values) if forcing is None else forcing
     if is_cell(values):
@@ -334,7 +334,7 @@ class DynamicsTicker:
         return warning
 
     def schedule_from_points(self, start_ns: int, joint_names, points) -> ForcingSchedule:
-        """A :class:`~bd_ros.core.schedule.ForcingSchedule` of this robot's joints (``a``,
+        """A :class:`~bd_ros.core.world.schedule.ForcingSchedule` of this robot's joints (``a``,
         ``b`` and ``stiffness`` or, for a rod robot, ``rod_amplitude``); :class:`InputError`
         naming the problem."""
         third = 'rod_amplitude' if third_name(self.values) == 'rod_amplitude_m' else 'stiffness'
@@ -472,7 +472,7 @@ class DynamicsTicker:
 
     @property
     def is_cell(self) -> bool:
-        """True if :attr:`sim` is a :class:`~bd_ros.core.cell.Cell`."""
+        """True if :attr:`sim` is a :class:`~bd_ros.core.world.cell.Cell`."""
         return isinstance(self.sim, Cell)
 
     def _set_values(self, values: Mapping[str, Any]) -> None:
@@ -658,9 +658,9 @@ class DynamicsTicker:
 
     # ------------------------------------------------------------------ outputs
     def prediction(self):
-        """The core's :class:`~bd_ros.core.simulator.Prediction` for the current forcing
+        """The core's :class:`~bd_ros.core.world.simulator.Prediction` for the current forcing
         (cached until the forcing changes); for a cell, the
-        :class:`~bd_ros.core.cell.CellPrediction` of all robots."""
+        :class:`~bd_ros.core.world.cell.CellPrediction` of all robots."""
         if self._prediction is None:
             self._prediction = (self.sim.predicted_motion() if self.is_cell
                                 else self.sim.prediction())

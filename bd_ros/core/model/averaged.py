@@ -253,7 +253,7 @@ class MeanRates:
 
         Sub-steps are small enough that the heading turns, and the linearised rate changes it,
         by at most ``max_turn`` rad per sub-step (local error ~ max_turn^5). The heading is
-        continued, not wrapped: wrap what is reported (:func:`~bd_ros.core.angles.wrap_angle`).
+        continued, not wrapped: wrap what is reported (:func:`~bd_ros.core.model.angles.wrap_angle`).
         ``extra``, if given, is a constant rate ``(dx/dt, dy/dt, dphi/dt)`` added to the mean
         rates (a background velocity, a thermal term held over a noise cell).
         """
@@ -289,7 +289,7 @@ class MeanRates:
 
         The same result as calling ``step(..., dts[k], max_turn, extra=extras[k])`` piece by
         piece (the same sub-steps and arithmetic), in one call to the compiled kernel
-        (:func:`~bd_ros.core._kernels.averaged_pieces`): what the thermal noise, constant over
+        (:func:`~bd_ros.core.model._kernels.averaged_pieces`): what the thermal noise, constant over
         each cell of its grid, costs per cell is then a few RK4 steps, not a Python call.
         """
         dts = np.ascontiguousarray(dts, dtype=float)

@@ -20,14 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import grid_pieces
-from .angles import wrap_angle
-from .averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
-from .forcing import Forcing
-from .full import FullModel
-from .noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
+from ..model._kernels import grid_pieces
+from ..model.angles import wrap_angle
+from ..model.averaged import VARIANTS, MeanRates, RectilinearState, motion_regime
+from ..model.forcing import Forcing
+from ..model.full import FullModel
+from ..model.noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
                     sphere_force_amplitudes)
-from .params import Dimensionless, RobotParams, finite_number
+from ..model.params import Dimensionless, RobotParams, finite_number
 
 __all__ = ['MODELS', 'Simulator', 'Prediction', 'mean_rates_si']
 
@@ -45,7 +45,7 @@ class Prediction:
     Attributes
     ----------
     regime : {'straight', 'rotating', 'still'}
-        See :func:`~bd_ros.core.averaged.motion_regime`.
+        See :func:`~bd_ros.core.model.averaged.motion_regime`.
     states : tuple of RectilinearState
         All rectilinear states, carrying the robot's SI scales.
     validity_problems : tuple of str
@@ -79,7 +79,7 @@ class Simulator:
         Thermal noise and background drift (default: none, the deterministic model).
     robot_index : int
         Which robot's noise stream this robot draws (robot ``i`` of a
-        :class:`~bd_ros.core.cell.Cell` draws stream ``i``).
+        :class:`~bd_ros.core.world.cell.Cell` draws stream ``i``).
     """
 
     def __init__(self, robot: RobotParams, model: str = 'averaged',
