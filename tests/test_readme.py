@@ -29,23 +29,41 @@ import rclpy
 from rclpy.node import Node
 rclpy.init()
 n = Node('readme_graph_probe')
-want = sys.argv[1:]
-deadline = time.monotonic() + 20
+# argv: JSON {node: [[name, type, direction], ...]}, the endpoints the README lists. Discovery
+# on a loaded machine brings a node's endpoints in over seconds: the probe waits until every
+# listed endpoint is seen (or 45 s), then a second more for any the README does not list.
+want = {w: {tuple(e) for e in rows} for w, rows in json.loads(sys.argv[1]).items()}
+
+
+def graph():
+    out = {}
+    for w in want:
+        out[w] = {
+            'out': n.get_publisher_names_and_types_by_node(w, '/'),
+            'in': n.get_subscriber_names_and_types_by_node(w, '/'),
+            'service': n.get_service_names_and_types_by_node(w, '/'),
+        }
+    return out
+
+
+def seen(g, w):
+    return {(name, t, d) for d, rows in g[w].items() for name, types in rows for t in types}
+
+
+deadline = time.monotonic() + 45
 out = {}
 while time.monotonic() < deadline:
     rclpy.spin_once(n, timeout_sec=0.1)
     names = {name for name, ns in n.get_node_names_and_namespaces()}
     if all(w in names for w in want):
-        time.sleep(0.5)  # let every endpoint of the found nodes arrive
-        rclpy.spin_once(n, timeout_sec=0.1)
-        for w in want:
-            out[w] = {
-                'out': n.get_publisher_names_and_types_by_node(w, '/'),
-                'in': n.get_subscriber_names_and_types_by_node(w, '/'),
-                'service': n.get_service_names_and_types_by_node(w, '/'),
-            }
-        if all(out[w]['out'] for w in want):
+        out = graph()
+        if all(want[w] <= seen(out, w) for w in want):
             break
+end = time.monotonic() + 1.0
+while time.monotonic() < end:
+    rclpy.spin_once(n, timeout_sec=0.1)
+if all(w in {name for name, ns in n.get_node_names_and_namespaces()} for w in want):
+    out = graph()
 print(json.dumps(out))
 '''
 
@@ -79,9 +97,10 @@ def test_topic_tables_match_the_running_nodes(tmp_path):
         env = ros_env(dom)
         with Proc(['dynamics_node', '--ros-args', '-p', 'publish_clock:=true'], env=env), \
                 Proc(['heading_controller_node'], env=env):
-            res = subprocess.run([sys.executable, '-c', GRAPH_SCRIPT, 'dynamics_node',
-                                  'heading_controller_node'], env=env, capture_output=True,
-                                 text=True, timeout=60)
+            expected = {node: sorted(_readme_rows(node))
+                        for node in ('dynamics_node', 'heading_controller_node')}
+            res = subprocess.run([sys.executable, '-c', GRAPH_SCRIPT, json.dumps(expected)],
+                                 env=env, capture_output=True, text=True, timeout=90)
     graph = json.loads(res.stdout.strip().splitlines()[-1])
     for node in ('dynamics_node', 'heading_controller_node'):
         live = set()
