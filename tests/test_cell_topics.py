@@ -349,11 +349,26 @@ def test_two_cells_side_by_side_and_a_close_approach(domain, client):
             return got[-1] if got else None
         st = wait_for(warned, WAIT, what='the near cell status')
         assert st.level == DiagnosticStatus.WARN and 'p and q' in st.message
-        assert values_of(st)['closest_pair'] == 'p q'
+        kv = values_of(st)
+        assert kv['closest_pair'] == 'p q'
+        # The run's closest approach so far and the pairs that have overlapped, kept in the
+        # status; both robots drift at one velocity, so their distance stays 0.5 mm.
+        assert kv['closest_approach_pair'] == 'p q'
+        assert abs(float(kv['closest_approach_m']) - 5e-4) < 1e-6
+        assert int(kv['overlapping_pairs_seen']) == 1 and kv['overlapping_pairs'] == 'p q'
         far_st = wait_for(lambda: (statuses(client, '/f/dynamics_node: cell', t) or [None])[-1],
                           WAIT, what='the far cell status')
         assert far_st.level == DiagnosticStatus.OK
+        far_kv = values_of(far_st)
+        assert int(far_kv['overlapping_pairs_seen']) == 0
+        assert abs(float(far_kv['closest_approach_m']) - 5e-3) < 1e-5
         wait_for(lambda: 'robots p and q are' in pn.stderr, WAIT, what='the warning')
+        # Said once per pair, however long the pair stays close: three more statuses (at
+        # diagnostics_rate_hz 5) and still one warning.
+        t = time.monotonic()
+        wait_for(lambda: len(statuses(client, '/n/dynamics_node: cell', t)) >= 3, WAIT,
+                 what='three more near-cell statuses')
+        assert pn.stderr.count('robots p and q are') == 1, pn.stderr
         for p in (pn, pf):
             p.send_signal(signal.SIGINT)
             assert p.wait(5) == 0, p.describe()

@@ -90,6 +90,7 @@ from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
 from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_nested_names
+from bd_ros.core.world.proximity import Proximity
 from bd_ros.core.world.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
                                 initial_pose, make_simulator)
 from bd_ros.nodes.cdr_patch import StateMessages
@@ -111,6 +112,10 @@ _SHORTFALL_FRACTION = 0.9
 #: ... in this many checks in a row, a wall-clock second apart.
 _SHORTFALL_CHECKS = 3
 _NS = 1_000_000_000
+#: Cells up to this many robots are checked for close approaches at every tick (all pairs, a
+#: few microseconds); larger ones at the diagnostics rate, where a tree query of thousands of
+#: robots costs milliseconds.
+_PROXIMITY_EVERY_TICK_MAX = 64
 
 
 def _rejection_key(topic: str, reason: str) -> str:
@@ -166,8 +171,10 @@ class DynamicsNode(Node):
         # incompatible reader is told on its own side.
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self._cell = None
+        self._proximity = None
         if self.ticker.is_cell:
             self._cell = CellTopics(self, self.ticker.sim, v, self._on_robot_initialpose)
+            self._proximity = Proximity(self.ticker.sim.names)
         else:
             self._pose_pub = self.create_publisher(PoseStamped, 'pose', 10,
                                                    event_callbacks=quiet)
@@ -362,6 +369,8 @@ class DynamicsNode(Node):
             sim = ticker.sim
             if self._cell is not None:
                 self._cell.publish_state(sim, ticker.state_ns)
+                if sim.n <= _PROXIMITY_EVERY_TICK_MAX:
+                    self._watch_proximity()
             else:
                 # Serialized once by the node: much cheaper than publishing message objects.
                 pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
@@ -627,17 +636,23 @@ class DynamicsNode(Node):
                 'lockstep_wait_s': self._lockstep.total_s(now_steady),
                 'lockstep_wait_share': self._lockstep.share(now_steady)}
 
+    def _watch_proximity(self) -> None:
+        """The closest approach so far, and a warning the first time each pair of robots
+        comes closer than the larger of their rest lengths."""
+        sim = self.ticker.sim
+        for a in self._proximity.update(sim.poses, sim.rest_length_m, self.ticker.sim_time_s):
+            self.get_logger().warning(
+                f'robots {sim.names[a.i]} and {sim.names[a.j]} are {a.distance_m:.3g} m apart '
+                f'at {a.t_s:.6g} s, closer than their rest length: the cell model ignores '
+                f'interactions between robots (said once per pair; the cell status counts '
+                f'the pairs)')
+
     def _publish_cell_diagnostics(self) -> None:
+        if self.ticker.sim.n > _PROXIMITY_EVERY_TICK_MAX:
+            self._watch_proximity()
         pairs = self.ticker.sim.close_pairs()
-        names = self.ticker.sim.names
-        if pairs:
-            i, j, d = pairs[0]
-            self._warnings.warn('close_pairs', (
-                f'robots {names[i]} and {names[j]} are {d:.3g} m apart, closer than their rest '
-                f'length ({len(pairs)} such pair(s)): the cell model ignores interactions '
-                f'between robots'))
         statuses = self._cell.statuses(self.ticker, self.get_fully_qualified_name(), pairs,
-                                       self._rate_values())
+                                       {**self._proximity.values(), **self._rate_values()})
         self._output_pubs['diagnostics'].publish(
             conv.diagnostic_array_to_msg(statuses, self.ticker.state_ns))
 
