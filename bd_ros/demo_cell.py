@@ -33,11 +33,11 @@ from bd_ros.config import load_params_file
 from bd_ros.conversions import InputError, pose_array_from_msg, pose_array_to_msg, stamp_from_msg
 from bd_ros.demo import ClientNode, GoalResult, NodeProcesses, find_config, print_table, write_report
 
-__all__ = ['TRIANGLE_GOALS_M', 'CELL_REAL_TIME_FACTOR', 'CellDemoClient', 'run_cell_scenario']
+__all__ = ['GOALS_FILE', 'triangle_goals', 'CELL_REAL_TIME_FACTOR', 'CellDemoClient', 'run_cell_scenario']
 
-#: Each robot's goal: the corners of a near-equilateral triangle (sides ~170 um) around the
-#: robots' starts (r1 at the origin, r2 50 um along x, r3 50 um along y).
-TRIANGLE_GOALS_M = {'r1': (100e-6, -35e-6), 'r2': (15e-6, 115e-6), 'r3': (-70e-6, -35e-6)}
+#: The file of each robot's goal, beside the cell's configuration: a corner 70 to 120 um
+#: from the robot's start (robots start 4 mm apart, more than two robot lengths).
+GOALS_FILE = 'cell_steering_goals.yaml'
 #: A robot is at its corner within this distance, measured from the poses once the forcing
 #: is zero (the controller stops at its goal_tolerance_m).
 CORNER_OK_M = 10e-6
@@ -147,6 +147,12 @@ class CellDemoClient(ClientNode):
                     or s.get('scheduled_time_s', 0.0) > t_max_s)
 
 
+def triangle_goals(names: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """The demo's goals, from the shipped goals file (what ``bd-sim --goals`` reads)."""
+    from bd_ros.cli.sim_goals import load_goals_file
+    return dict(zip(names, load_goals_file(str(find_config(GOALS_FILE)), names)))
+
+
 def _commands(config: Path, log_path: Path) -> dict[str, list[str]]:
     params = ['--params-file', str(config)]
     commands = {
@@ -183,7 +189,8 @@ def run_cell_scenario(run_dir: Path, env, say: Callable[..., None] = print,
     wall0 = time.monotonic()
     with nodes, CellDemoClient(names, nodes.check) as client:
         client.start()
-        k = client.send_goals(TRIANGLE_GOALS_M, dyn['odom_frame_id'])
+        goals = triangle_goals(names)
+        k = client.send_goals(goals, dyn['odom_frame_id'])
         wall_goals = time.monotonic()
         st = client.run_until_done(k, CELL_TIMEOUT_S, CELL_WALL_TIMEOUT_S)
         reached = st.get('mode') == 'reached'
@@ -191,7 +198,7 @@ def run_cell_scenario(run_dir: Path, env, say: Callable[..., None] = print,
         client.spin_until(lambda: stamp in client.samples, 10.0, 'the poses of the last update')
         ran_s = st.get('scheduled_time_s', math.nan)
         for name, (x, y) in zip(names, client.samples[stamp]):
-            gx, gy = TRIANGLE_GOALS_M[name]
+            gx, gy = goals[name]
             d = math.hypot(x - gx, y - gy)
             results.append(GoalResult(f'cell {name}', f'({gx * 1e6:.0f}, {gy * 1e6:.0f}) um',
                                       f'{d * 1e6:.1f} um away', reached and d <= CORNER_OK_M,

@@ -36,7 +36,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from bd_ros.conversions import stamp_from_msg  # noqa: E402
 from bd_ros.demo import NodeProcesses, ros_environment  # noqa: E402
-from bd_ros.demo_cell import TRIANGLE_GOALS_M, CellDemoClient  # noqa: E402
+from bd_ros.demo_cell import CellDemoClient, triangle_goals  # noqa: E402
 from bench_ensemble import BUILDS, scenario  # noqa: E402
 
 UM = 1e-6
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     config = ROOT / 'config' / 'cell_steering.yaml'
     names = ['r1', 'r2', 'r3']
     work = tmp / 'triangle'
-    r = run_loop(config, TRIANGLE_GOALS_M, names, args.factor, work)
+    r = run_loop(config, triangle_goals(names), names, args.factor, work)
     print(f'demo triangle (config/cell_steering.yaml): {r["mode"]} after {r["sim_s"]:.0f} '
           f'simulated s of schedules in {r["wall_s"]:.1f} s of wall time ({r["updates"]} '
           f'updates, planning {r["planning_s"] / r["wall_s"]:.0%} of it); errors '

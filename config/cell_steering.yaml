@@ -4,7 +4,8 @@
 #   ros2 run bd_ros cell_controller_node --ros-args --params-file config/cell_steering.yaml
 # then a goal per robot on NAME/goal_pose (RViz "2D Goal Pose" with the topic set to it).
 # The controller's model of each robot is its own copy of the builds (NAME.radius1_m, ...):
-# here the true ones. Robots that differ in the ratio of spring stiffness to R1 R2 settle on
+# here the true ones. The robots start 4 mm apart (a robot is 1.5 mm long: two lengths and
+# more). Robots that differ in the ratio of spring stiffness to R1 R2 settle on
 # different headings under one forcing; that difference is what steers them apart.
 /**/dynamics_node:
   ros__parameters:
@@ -23,13 +24,14 @@
       radius1_m: 24.0e-6
       radius2_m: 16.0e-6
       stiffness_scale: 2.0
-      initial_x_m: 50.0e-6
+      initial_x_m: 4.0e-3
       initial_heading_rad: 1.0
     r3:                       # a softer spring, more unequal spheres
       radius1_m: 28.0e-6
       radius2_m: 12.0e-6
       stiffness_scale: 0.5
-      initial_y_m: 50.0e-6
+      initial_x_m: 2.0e-3
+      initial_y_m: 3.46e-3
       initial_heading_rad: -0.5
 /**/cell_controller_node:
   ros__parameters:
