@@ -35,7 +35,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory
 
-from bd_ros.cli.common import ArgumentParser
+from bd_ros.common import ArgumentParser
 from bd_ros.config import load_params_file, robot_from_values
 from bd_ros.conversions import (InputError, forcing_schedule_from_msg, pose_stamped_from_msg,
                                 pose_stamped_to_msg, stamp_from_msg)

@@ -13,7 +13,7 @@ import sys
 from typing import Sequence
 
 from bd_ros import logio
-from bd_ros.cli.common import ArgumentParser
+from bd_ros.common import ArgumentParser
 
 
 def info_text(reader: logio.LogReader) -> str:

@@ -28,7 +28,7 @@ import numpy as np
 
 from bd_ros import logio
 from bd_ros.extras import require
-from bd_ros.cli.common import ArgumentParser, json_safe
+from bd_ros.common import ArgumentParser, json_safe
 from bd_ros.core.model.angles import wrap_angle, yaw_from_quaternion
 
 #: Heading tolerance used when the log holds no controller configuration, rad (1 degree).

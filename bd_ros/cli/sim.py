@@ -33,8 +33,8 @@ import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
-from bd_ros.cli.common import (ArgumentParser, json_safe, one_line, override_values,
-                               progress_bar)
+from bd_ros.cli.common import override_values
+from bd_ros.common import ArgumentParser, json_safe, one_line, progress_bar
 from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
 from bd_ros.core.model.angles import wrap_angle
 from bd_ros.core.model.params import finite_number
@@ -340,7 +340,7 @@ def build_case(args) -> Case:
 
 # --------------------------------------------------------------------------- running
 class _FractionBar:
-    """The full model's ``progress(fraction)`` callback on a :func:`~bd_ros.cli.common.
+    """The full model's ``progress(fraction)`` callback on a :func:`~bd_ros.common.
     progress_bar` of 100 percent."""
 
     def __init__(self, label: str):

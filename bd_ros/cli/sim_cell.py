@@ -15,7 +15,8 @@ import math
 from dataclasses import asdict
 from typing import Any
 
-from bd_ros.cli.common import json_safe, override_values
+from bd_ros.cli.common import override_values
+from bd_ros.common import json_safe
 
 __all__ = ['is_cell_config', 'run_cell', 'text_cell', 'CELL_FLAGS']
 

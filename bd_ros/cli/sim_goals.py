@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bd_ros.cli.common import json_safe
+from bd_ros.common import json_safe
 
 __all__ = ['load_goals_file', 'run_goals', 'text_goals', 'dumps']
 

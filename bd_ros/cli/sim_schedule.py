@@ -21,7 +21,8 @@ import json
 import math
 from typing import Any
 
-from bd_ros.cli.common import json_safe, override_values
+from bd_ros.cli.common import override_values
+from bd_ros.common import json_safe
 
 __all__ = ['load_schedule_file', 'run_schedule', 'text_schedule', 'dumps']
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from bd_ros.cli.common import ArgumentParser, one_line
+from bd_ros.common import ArgumentParser, one_line
 
 PROG = 'bd-sweep'
 

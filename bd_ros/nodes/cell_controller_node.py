@@ -58,7 +58,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from bd_ros import conversions as conv
-from bd_ros.cli.common import json_safe
+from bd_ros.common import json_safe
 from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params, \
     check_nested_names
 from bd_ros.core.loops.ensemble_loop import next_schedule, planner_from_values

@@ -66,7 +66,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from bd_ros import conversions as conv
 from bd_ros.config import CONTROLLER_PARAMS, robot_from_values
-from bd_ros.cli.common import json_safe
+from bd_ros.common import json_safe
 from bd_ros.core.control.controller import HeadingController
 from bd_ros.core.world.schedule import ForcingSchedule, joint_names_for
 from bd_ros.core.control.steering import Steering, SteeringBounds

@@ -26,7 +26,7 @@ import time
 from typing import Sequence
 
 from bd_ros import logio
-from bd_ros.cli.common import ArgumentParser
+from bd_ros.common import ArgumentParser
 from bd_ros.view.cli_flags import add_view_flags, check_view_port
 
 #: Replayed publishers keep at least this many messages, so fast replays lose none.

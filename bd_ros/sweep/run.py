@@ -92,7 +92,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, executor, progress: bool = True
     computed again. Raises :class:`~bd_ros.sweep.evaluate.PointError` for a point the core
     rejects, :class:`~bd_ros.sweep.store.StoreError` for a directory of another sweep.
     """
-    from bd_ros.cli.common import progress_bar
+    from bd_ros.common import progress_bar
     from .plots import base_note, plot_entry
 
     started = time.time()
@@ -144,7 +144,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, executor, progress: bool = True
         'versions': _versions(),
         'results': 'results.parquet', 'plots': [os.path.basename(p) for p in plots],
     }
-    from bd_ros.cli.common import json_safe
+    from bd_ros.common import json_safe
     path = os.path.join(out_dir, 'sweep.json')
     with open(path + '.tmp', 'w', encoding='utf-8') as f:
         json.dump(json_safe(summary), f, indent=2, allow_nan=False)

@@ -121,7 +121,7 @@ def main(argv=None) -> int:
     """``python -m bd_ros.view.picture --config F --duration S --out PNG``: the picture of
     ``docs/view.md``."""
     from bd_ros import config
-    from bd_ros.cli.common import ArgumentParser
+    from bd_ros.common import ArgumentParser
     p = ArgumentParser(prog='python -m bd_ros.view.picture',
                        description='Draw the live view\'s scene of a simulated run to PNG.')
     p.add_argument('--config', help='parameter YAML (section dynamics_node)')
