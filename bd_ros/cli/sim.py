@@ -30,12 +30,13 @@ import math
 import os
 import sys
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
 from bd_ros.cli.common import override_values
+from bd_ros.cli.sim_case import PROG, SI_FLAGS, Case, UsageError
+from bd_ros.cli.sim_text import text_compare, text_replay, text_single
 from bd_ros.common import ArgumentParser, json_safe, one_line, progress_bar
-from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
 from bd_ros.core.model.angles import wrap_angle
 from bd_ros.core.model.params import finite_number
 from bd_ros.core.world.simulator import MODELS
@@ -48,12 +49,6 @@ DEFAULT_DURATION_DIMLESS = 2 * math.pi * 1000   # 1000 forcing periods
 # Full-model runs at least this long (forcing periods, ~0.05 ms each) show progress by default.
 PROGRESS_MIN_PERIODS = 10000
 _MEAN_SAMPLES = 16      # samples of the last forcing period for the full model's mean heading
-
-SI_UNITS = {'length': 'm', 'time': 's', 'angle': 'rad', 'velocity': 'm/s',
-            'rotation_rate': 'rad/s', 'acceleration': 'm/s^2', 'stiffness': 'N/m'}
-DIMLESS_UNITS = {'length': 'L', 'time': '1/omega', 'angle': 'rad', 'velocity': 'L*omega',
-                 'rotation_rate': 'omega', 'acceleration': 'dimensionless',
-                 'stiffness': '6*pi*eta*R*omega (k*)'}
 
 _EPILOG = """\
 units: SI by default (lengths m, time s, forcing m/s^2, stiffness N/m). With --dimensionless the
@@ -74,18 +69,6 @@ node applied, each stamped with the time it took effect) and the dynamics node's
 (recorder_node records all three by default: query_nodes or run_config_file). Not in a log, so
 not replayed: initialpose, the pose part of a reset, and parameter changes made during the run.
 """
-
-
-#: Flags of an SI run of one robot: the dynamics_node parameter each overrides.
-SI_FLAGS = {'model': 'model', 'robot': 'robot_type', 'a': 'forcing_a_m_s2',
-            'b': 'forcing_b_m_s2', 'stiffness': 'stiffness_n_m',
-            'rod_amplitude': 'rod_amplitude_m', 'x': 'initial_x_m', 'y': 'initial_y_m',
-            'heading': 'initial_heading_rad', 'temperature': 'temperature_k',
-            'seed': 'noise_seed'}
-
-
-class UsageError(ValueError):
-    """Bad command-line input (reported in one line, exit status 2)."""
 
 
 def _finite(text: str) -> float:
@@ -179,41 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # --------------------------------------------------------------------------- the case
-@dataclass
-class Case:
-    """One robot, forcing and initial state, in the core's dimensionless terms, plus scales."""
-
-    mode: str                       # 'si' or 'dimensionless'
-    model: str
-    p: Any                          # core.params.Dimensionless
-    forcing: Any                    # core.forcing.Forcing
-    state0: tuple[float, float, float]  # x, y (units of L), heading
-    tau_end: float                  # dimensionless end time
-    elliptic: tuple[float, float] | None
-    robot: Any = None               # core.params.RobotParams (SI mode)
-    config: str | None = None
-    notes: list[str] = field(default_factory=list)   # warnings beyond the model's validity
-    noise: Any = None               # core.noise.NoiseSettings (SI mode)
-    length_scale: float = 1.0       # m per L (1 in dimensionless mode)
-    omega: float = 1.0              # rad/s (1 in dimensionless mode)
-
-    @property
-    def velocity_scale(self) -> float:
-        return self.length_scale * self.omega
-
-    @property
-    def units(self) -> dict[str, str]:
-        return dict(SI_UNITS if self.mode == 'si' else DIMLESS_UNITS)
-
-    @property
-    def end_time(self) -> float:
-        return self.tau_end / self.omega
-
-    @property
-    def periods(self) -> float:
-        return self.tau_end / (2 * math.pi)
-
-
 def _load_forcing_file(path: str, robot_type: str):
     """The harmonics of a forcing file for the ``robot_type`` robot; :class:`UsageError` for
     a bad file, or one with a section that robot does not use."""

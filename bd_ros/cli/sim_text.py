@@ -7,17 +7,13 @@ paper's units.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from bd_ros.cli.sim_case import PROG, Case
 from bd_ros.core.world.simulator import MODELS
 
-if TYPE_CHECKING:
-    from bd_ros.cli.sim import Case
+__all__ = ['MODEL_TEXT', 'text_single', 'text_compare', 'text_replay']
 
-__all__ = ['PROG', 'MODEL_TEXT', 'text_single', 'text_compare', 'text_replay']
-
-#: The command's name, as its output and errors start.
-PROG = 'bd-sim'
 _NS = 1_000_000_000
 
 

@@ -13,7 +13,7 @@ import math
 import sys
 import time
 
-from bd_ros.cli.sim_text import PROG
+from bd_ros.cli.sim_case import PROG, SI_FLAGS, UsageError
 from bd_ros.view.cli_flags import check_view_port
 
 __all__ = ['play_view', 'view_values']
@@ -27,7 +27,6 @@ def view_values(args) -> dict:
     from bd_ros import config
     from bd_ros.cli import sim_cell
     from bd_ros.cli.common import override_values
-    from bd_ros.cli.sim import SI_FLAGS, UsageError
     for flag in ('dimensionless', 'compare'):
         if getattr(args, flag):
             raise UsageError(f'--foxglove-port cannot be combined with --{flag} (the view '
