@@ -189,8 +189,9 @@ def _reject(args, names: Sequence[str], why: str) -> None:
 
 def _si_case(args) -> Case:
     from bd_ros import config
-    from bd_ros.core.world.simulator import Simulator
-    from bd_ros.core.world.ticker import initial_forcing, initial_pose, third_name
+    from bd_ros.core.model.noise import noise_step_problem
+    from bd_ros.core.world.ticker import (ForcingLimits, InputError, initial_forcing,
+                                          make_simulator, noise_from_values)
 
     _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
             'is a dimensionless group: use it with --dimensionless')
@@ -209,33 +210,34 @@ def _si_case(args) -> Case:
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
-    from bd_ros.core.model.noise import noise_step_problem
-    from bd_ros.core.world.ticker import noise_from_values
     noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
                  if args.forcing_file else None)
-    # The dynamics node's construction: same robot, forcing command and initial pose.
-    third = third_name(values)
-    sim = Simulator(robot, values['model'], initial_forcing(values), initial_pose(values),
-                    harmonics=harmonics)
+    # The dynamics node's construction: same robot, forcing command and initial pose; a
+    # forcing file replaces the elliptic forcing (a, b), the third value stays the command's.
+    sim = make_simulator(values)
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
     if not duration > 0:
         raise UsageError(f'--duration must be > 0 s, got {duration!r}')
     L = robot.rest_length_m
     x_m, y_m, heading = sim.pose
     notes = []
-    limits = [('forcing_a_m_s2', 'max_amplitude_m_s2'), ('forcing_b_m_s2', 'max_amplitude_m_s2'),
-              (third, 'max_rod_amplitude_m' if third == 'rod_amplitude_m'
-               else 'max_stiffness_n_m')]
-    for name, limit in limits:
-        if harmonics is None or name == third:
-            if abs(values[name]) > values[limit]:
-                notes.append(f'the dynamics node would refuse this forcing: |{name}| = '
-                             f'{abs(values[name]):g} > {limit} = {values[limit]:g}')
+    # The node's own check of a forcing command, one value at a time (a note for each value
+    # out of bounds); with a forcing file only the third value is a command.
+    limits = ForcingLimits.from_values(values)
+    a, b, third = initial_forcing(values)
+    parts = ((0.0, 0.0, third),) if harmonics is not None else (
+        (a, 0.0, 0.0), (0.0, b, 0.0), (0.0, 0.0, third))
+    for command in parts:
+        try:
+            limits.check(*command)
+        except InputError as exc:
+            notes.append(f'the dynamics node would refuse this forcing: {exc}')
     problem = noise_step_problem(robot, values['model'], noise)
     if problem:
         notes.append(problem)
-    return Case(mode='si', model=values['model'], p=sim.params, forcing=sim.forcing, notes=notes,
+    return Case(mode='si', model=values['model'], p=sim.params,
+                forcing=sim.forcing if harmonics is None else harmonics, notes=notes,
                 state0=(x_m / L, y_m / L, heading), tau_end=duration * robot.omega_rad_s,
                 elliptic=None if harmonics is not None else (values['forcing_a_m_s2'],
                                                              values['forcing_b_m_s2']),
