@@ -35,8 +35,9 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from bd_ros.conversions import stamp_from_msg  # noqa: E402
-from bd_ros.demo import NodeProcesses, ros_environment  # noqa: E402
-from bd_ros.demo_cell import TRIANGLE_GOALS_M, CellDemoClient  # noqa: E402
+from bd_ros.demo.cell import TRIANGLE_GOALS_M  # noqa: E402
+from bd_ros.demo.client import CellDemoClient  # noqa: E402
+from bd_ros.demo.processes import NodeProcesses, ros_environment  # noqa: E402
 from bench_ensemble import BUILDS, scenario  # noqa: E402
 
 UM = 1e-6
@@ -100,14 +101,14 @@ def run_loop(config: Path, goals: dict, names, factor: float, work: Path) -> dic
                           ros_environment())
     with nodes, Client(names, nodes.check) as client:
         client.start(60.0)
-        client.spin_until(lambda: client.dynamics, 10.0, 'the dynamics node\'s diagnostics')
+        client.wait_for(lambda: client.dynamics, 10.0, 'the dynamics node\'s diagnostics')
         wall0 = time.monotonic()
         d0 = client.dynamics[-1]
         k = client.send_goals(goals, 'odom')
         st = client.run_until_done(k, 20000.0, 600.0)
         wall = time.monotonic() - wall0
         done = time.monotonic()
-        client.spin_until(lambda: client.dynamics[-1][0] > done, 10.0, 'diagnostics')
+        client.wait_for(lambda: client.dynamics[-1][0] > done, 10.0, 'diagnostics')
         d1 = client.dynamics[-1]
         # Wall time spent waiting between the two diagnostics around the run.
         waited = float(d1[1]['lockstep_wait_s']) - float(d0[1]['lockstep_wait_s'])
@@ -125,9 +126,9 @@ def run_alone(config: Path, names, factor: float, work: Path, span_s: float = 3.
     nodes = NodeProcesses(commands(config, factor, work / 'log', False), work,
                           ros_environment())
     with nodes, Client(names, nodes.check) as client:
-        client.spin_until(lambda: len(client.clock) > 10, 60.0, 'the clock')
+        client.wait_for(lambda: len(client.clock) > 10, 60.0, 'the clock')
         t_end = time.monotonic() + span_s
-        client.spin_until(lambda: time.monotonic() > t_end, span_s + 5.0, 'the span')
+        client.wait_for(lambda: time.monotonic() > t_end, span_s + 5.0, 'the span')
     (w0, s0), (w1, s1) = client.clock[5], client.clock[-1]
     return (s1 - s0) / (w1 - w0)
 
