@@ -1,5 +1,5 @@
 """What only the command-line tools share: :func:`override_values` (flags over a parameter
-set). The helpers the nodes, the sweep and the view use too (``ArgumentParser``, ``one_line``,
+set) and :func:`reject_flags` (flags a kind of run cannot take). The helpers the nodes, the sweep and the view use too (``ArgumentParser``, ``one_line``,
 ``json_safe``, ``progress_bar``) are in :mod:`bd_ros.common`.
 """
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-__all__ = ['override_values']
+__all__ = ['override_values', 'reject_flags']
 
 
 def override_values(values: dict[str, Any], args: argparse.Namespace, flags: dict[str, str],
@@ -24,3 +24,14 @@ def override_values(values: dict[str, Any], args: argparse.Namespace, flags: dic
                 values[name] = specs[name].check(v)
             except ValueError as exc:
                 raise error(f'--{flag.replace("_", "-")}: {exc}') from None
+
+
+def reject_flags(args: argparse.Namespace, names, message: str,
+                 error: type[ValueError] = ValueError) -> None:
+    """Raise ``error(message)`` for the first of the flags ``names`` (attributes of ``args``)
+    that was given (a value, or a switch set), ``{flag}`` in ``message`` replaced by the
+    flag's name (``--forcing-file``)."""
+    for name in names:
+        v = getattr(args, name, None)
+        if v is not None and v is not False:
+            raise error(message.replace('{flag}', f'--{name.replace("_", "-")}'))

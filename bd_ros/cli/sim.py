@@ -33,7 +33,7 @@ import warnings
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
-from bd_ros.cli.common import override_values
+from bd_ros.cli.common import override_values, reject_flags
 from bd_ros.cli.sim_case import PROG, SI_FLAGS, Case, UsageError
 from bd_ros.cli.sim_text import text_compare, text_replay, text_single
 from bd_ros.common import ArgumentParser, json_safe, one_line, progress_bar
@@ -181,20 +181,14 @@ def _load_forcing_file(path: str, robot_type: str):
         raise UsageError(f'{path}: {exc}') from None
 
 
-def _reject(args, names: Sequence[str], why: str) -> None:
-    for name in names:
-        if getattr(args, name.lstrip('-').replace('-', '_')) is not None:
-            raise UsageError(f'{name} {why}')
-
-
 def _si_case(args) -> Case:
     from bd_ros import config
     from bd_ros.core.model.noise import noise_step_problem
     from bd_ros.core.world.ticker import (ForcingLimits, InputError, initial_forcing,
                                           make_simulator, noise_from_values)
 
-    _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
-            'is a dimensionless group: use it with --dimensionless')
+    reject_flags(args, ('eps', 'delta', 'alpha', 'R1', 'R2', 'k'),
+                 '{flag} is a dimensionless group: use it with --dimensionless', UsageError)
     if args.config:
         try:
             values = config.load_params_file(args.config, 'dynamics_node')
@@ -249,13 +243,14 @@ def _dimensionless_case(args) -> Case:
     from bd_ros.core.model.forcing import Forcing
     from bd_ros.core.model.params import Dimensionless
 
-    _reject(args, ('--config',), 'describes an SI robot: it cannot be combined with '
-                                 '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)')
-    _reject(args, ('--stiffness',), 'is in N/m: with --dimensionless give k* with --k')
-    _reject(args, ('--temperature', '--seed', '--runs'),
-            'needs an SI robot: the thermal noise is not available with --dimensionless')
-    _reject(args, ('--rod-amplitude',), 'is in m: with --dimensionless the rod amplitude '
-                                        'is --eps')
+    reject_flags(args, ('config',), '{flag} describes an SI robot: it cannot be combined with '
+                 '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)', UsageError)
+    reject_flags(args, ('stiffness',), '{flag} is in N/m: with --dimensionless give k* with --k',
+                 UsageError)
+    reject_flags(args, ('temperature', 'seed', 'runs'), '{flag} needs an SI robot: the thermal '
+                 'noise is not available with --dimensionless', UsageError)
+    reject_flags(args, ('rod_amplitude',), '{flag} is in m: with --dimensionless the rod '
+                 'amplitude is --eps', UsageError)
     kw: dict[str, Any] = {}
     for name in ('eps', 'delta', 'alpha', 'k'):
         if getattr(args, name) is not None:
@@ -442,11 +437,9 @@ _REPLAY_EXCLUSIVE = ('config', 'model', 'robot', 'a', 'b', 'forcing_file', 'stif
 
 
 def _run_replay(args) -> int:
-    given = [f'--{n.replace("_", "-")}' for n in _REPLAY_EXCLUSIVE if getattr(args, n) is not None]
-    given += [f'--{n}' for n in ('dimensionless', 'compare') if getattr(args, n)]
-    if given:
-        raise UsageError(f'{given[0]} cannot be combined with --forcing-from (the log gives '
-                         f'the robot, model, forcing and start)')
+    reject_flags(args, _REPLAY_EXCLUSIVE + ('dimensionless', 'compare'), '{flag} cannot be '
+                 'combined with --forcing-from (the log gives the robot, model, forcing and '
+                 'start)', UsageError)
     from bd_ros.forcing_replay import load_log, replay
     doc = replay(load_log(args.forcing_from))
     if doc['model'] == 'full':

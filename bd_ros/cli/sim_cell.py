@@ -15,7 +15,7 @@ import math
 from dataclasses import asdict
 from typing import Any
 
-from bd_ros.cli.common import override_values
+from bd_ros.cli.common import override_values, reject_flags
 from bd_ros.common import json_safe
 
 __all__ = ['is_cell_config', 'run_cell', 'text_cell', 'CELL_FLAGS']
@@ -37,13 +37,10 @@ def is_cell_config(path: str) -> bool:
 
 def _values(args) -> dict[str, Any]:
     from bd_ros import config
-    for name in _NOT_FOR_A_CELL:
-        if getattr(args, name) is not None:
-            raise ValueError(f'--{name.replace("_", "-")} describes one robot: a cell '
-                             f'({args.config}) gives each robot its own in the file')
-    for flag in ('compare', 'dimensionless'):
-        if getattr(args, flag):
-            raise ValueError(f'--{flag} cannot be combined with a cell ({args.config})')
+    reject_flags(args, _NOT_FOR_A_CELL, f'{{flag}} describes one robot: a cell ({args.config}) '
+                 f'gives each robot its own in the file')
+    reject_flags(args, ('compare', 'dimensionless'),
+                 f'{{flag}} cannot be combined with a cell ({args.config})')
     values = config.load_params_file(args.config, 'dynamics_node')
     override_values(values, args, CELL_FLAGS)
     return values

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from bd_ros.cli.common import reject_flags
 from bd_ros.common import json_safe
 
 __all__ = ['load_goals_file', 'run_goals', 'text_goals', 'dumps']
@@ -68,10 +69,8 @@ def run_goals(args) -> dict[str, Any]:
     from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
     if not args.config:
         raise ValueError('--goals needs --config (a cell with a cell_controller_node section)')
-    for name in _NOT_WITH_GOALS:
-        if getattr(args, name, None) is not None:
-            raise ValueError(f'--{name.replace("_", "-")} cannot be combined with --goals '
-                             '(the file gives the robots, the planner the forcing)')
+    reject_flags(args, _NOT_WITH_GOALS, '{flag} cannot be combined with --goals (the file '
+                 'gives the robots, the planner the forcing)')
     if args.dimensionless or args.compare:
         raise ValueError('--goals runs in SI units: no --dimensionless or --compare')
     dyn = config.load_params_file(args.config, 'dynamics_node')

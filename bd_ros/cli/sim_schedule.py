@@ -21,7 +21,7 @@ import json
 import math
 from typing import Any
 
-from bd_ros.cli.common import override_values
+from bd_ros.cli.common import override_values, reject_flags
 from bd_ros.common import json_safe
 
 __all__ = ['load_schedule_file', 'run_schedule', 'text_schedule', 'dumps']
@@ -61,10 +61,8 @@ def run_schedule(args) -> dict[str, Any]:
     from bd_ros.core.world.ticker import DynamicsTicker, InputError
     if not args.config:
         raise ValueError('--schedule needs --config (the robot or cell it drives)')
-    for name in _NOT_WITH_A_SCHEDULE:
-        if getattr(args, name, None) is not None:
-            raise ValueError(f'--{name.replace("_", "-")} cannot be combined with --schedule '
-                             '(the schedule gives the forcing)')
+    reject_flags(args, _NOT_WITH_A_SCHEDULE, '{flag} cannot be combined with --schedule (the '
+                 'schedule gives the forcing)')
     if args.dimensionless or args.compare:
         raise ValueError('--schedule runs in SI units, one model: no --dimensionless or '
                          '--compare')

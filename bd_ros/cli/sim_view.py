@@ -26,16 +26,10 @@ def view_values(args) -> dict:
     ``ValueError`` (one line) for input the view cannot play."""
     from bd_ros import config
     from bd_ros.cli import sim_cell
-    from bd_ros.cli.common import override_values
-    for flag in ('dimensionless', 'compare'):
-        if getattr(args, flag):
-            raise UsageError(f'--foxglove-port cannot be combined with --{flag} (the view '
-                             f'plays one SI run as the dynamics node would)')
-    for flag in ('forcing_file', 'runs'):
-        if getattr(args, flag) is not None:
-            raise UsageError(f'--foxglove-port cannot be combined with '
-                             f'--{flag.replace("_", "-")} (the view plays one SI run as the '
-                             f'dynamics node would)')
+    from bd_ros.cli.common import override_values, reject_flags
+    reject_flags(args, ('dimensionless', 'compare', 'forcing_file', 'runs'),
+                 '--foxglove-port cannot be combined with {flag} (the view plays one SI run as '
+                 'the dynamics node would)', UsageError)
     if check_view_port(args.foxglove_port):
         raise UsageError(check_view_port(args.foxglove_port))
     if not args.view_speed > 0:
