@@ -1,5 +1,5 @@
-"""What the modules of ``bd-sim`` share: its name, its usage error, the flags of an SI run and
-the :class:`Case` a run simulates.
+"""What the modules of ``bd-sim`` share: its name, its usage error, the flags of an SI run,
+the :class:`Case` a run simulates and the checks of a run from a file (:func:`check_file_run`).
 
 :mod:`bd_ros.cli.sim` (the command), :mod:`bd_ros.cli.sim_text` (its text output) and
 :mod:`bd_ros.cli.sim_view` (the live view) import these from here, so that none of them
@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
-__all__ = ['PROG', 'UsageError', 'SI_FLAGS', 'SI_UNITS', 'DIMLESS_UNITS', 'Case']
+from bd_ros.cli.common import reject_flags
+
+__all__ = ['PROG', 'UsageError', 'SI_FLAGS', 'SI_UNITS', 'DIMLESS_UNITS', 'Case',
+           'check_file_run']
 
 #: The command's name, as its output and errors start.
 PROG = 'bd-sim'
@@ -68,3 +71,16 @@ class Case:
     @property
     def periods(self) -> float:
         return self.tau_end / (2 * math.pi)
+
+
+def check_file_run(args, run: str, config_holds: str, excluded: Sequence[str], why: str,
+                   units: str = 'SI units') -> None:
+    """``ValueError`` (one line) unless the flags suit a run from a file (``run``: its flag,
+    ``--goals``): ``--config`` given (``config_holds``: what it must hold), none of the flags
+    ``excluded`` (``why``: the reason), no ``--dimensionless`` or ``--compare`` (the run is in
+    ``units``)."""
+    if not args.config:
+        raise ValueError(f'{run} needs --config ({config_holds})')
+    reject_flags(args, excluded, f'{{flag}} cannot be combined with {run} ({why})')
+    if args.dimensionless or args.compare:
+        raise ValueError(f'{run} runs in {units}: no --dimensionless or --compare')

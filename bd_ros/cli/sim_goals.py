@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bd_ros.cli.common import reject_flags
+from bd_ros.cli.sim_case import check_file_run
 from bd_ros.common import json_safe
 
 __all__ = ['load_goals_file', 'run_goals', 'text_goals', 'dumps']
@@ -67,12 +67,8 @@ def run_goals(args) -> dict[str, Any]:
     """Run the cell of ``args.config`` to the goals of ``args.goals``; the summary."""
     from bd_ros import config
     from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
-    if not args.config:
-        raise ValueError('--goals needs --config (a cell with a cell_controller_node section)')
-    reject_flags(args, _NOT_WITH_GOALS, '{flag} cannot be combined with --goals (the file '
-                 'gives the robots, the planner the forcing)')
-    if args.dimensionless or args.compare:
-        raise ValueError('--goals runs in SI units: no --dimensionless or --compare')
+    check_file_run(args, '--goals', 'a cell with a cell_controller_node section',
+                   _NOT_WITH_GOALS, 'the file gives the robots, the planner the forcing')
     dyn = config.load_params_file(args.config, 'dynamics_node')
     if not dyn['robots']:
         raise ValueError(f'{args.config}: --goals steers a cell: the file names no robots')

@@ -21,7 +21,8 @@ import json
 import math
 from typing import Any
 
-from bd_ros.cli.common import override_values, reject_flags
+from bd_ros.cli.common import override_values
+from bd_ros.cli.sim_case import check_file_run
 from bd_ros.common import json_safe
 
 __all__ = ['load_schedule_file', 'run_schedule', 'text_schedule', 'dumps']
@@ -59,13 +60,8 @@ def run_schedule(args) -> dict[str, Any]:
     """Run ``args.schedule`` on the robot or cell of ``args.config``; the JSON-ready summary."""
     from bd_ros import config
     from bd_ros.core.world.ticker import DynamicsTicker, InputError
-    if not args.config:
-        raise ValueError('--schedule needs --config (the robot or cell it drives)')
-    reject_flags(args, _NOT_WITH_A_SCHEDULE, '{flag} cannot be combined with --schedule (the '
-                 'schedule gives the forcing)')
-    if args.dimensionless or args.compare:
-        raise ValueError('--schedule runs in SI units, one model: no --dimensionless or '
-                         '--compare')
+    check_file_run(args, '--schedule', 'the robot or cell it drives', _NOT_WITH_A_SCHEDULE,
+                   'the schedule gives the forcing', 'SI units, one model')
     values = config.load_params_file(args.config, 'dynamics_node')
     override_values(values, args, _FLAGS)
     names, points = load_schedule_file(args.schedule)
