@@ -1,11 +1,12 @@
 """``bd-sim``: simulate one BD-robot offline and summarise the run.
 
 The robot comes from the same YAML the nodes read with ``--ros-args --params-file`` (section
-``dynamics_node``), overridden by flags, and is built exactly as the dynamics node builds it
-(:func:`bd_ros.config.load_params_file`, :func:`bd_ros.config.robot_from_values`,
-:class:`bd_ros.core.world.simulator.Simulator`), so both simulate the same robot from the same initial
-state. ``--dimensionless`` runs the paper's cases in its own units instead (``R1 + R2 = 2``,
-lengths in ``L``, time in ``1/omega``, stiffness as ``k*``).
+``dynamics_node``), overridden by flags, and is built and checked exactly as the dynamics node
+builds and checks it (:func:`bd_ros.config.load_params_file`,
+:func:`bd_ros.core.world.ticker.make_simulator`, :class:`bd_ros.core.world.ticker.ForcingLimits`),
+so both simulate the same robot from the same initial state. ``--dimensionless`` runs the
+paper's cases in its own units instead (``R1 + R2 = 2``, lengths in ``L``, time in ``1/omega``,
+stiffness as ``k*``).
 
 The run itself uses the core's long-run integrators: :func:`~bd_ros.core.model.averaged.
 integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.model.full.

@@ -13,7 +13,8 @@
 * :class:`ThrottledWarnings`: one warning per kind of problem per period (a flood of bad commands
   logs once a second, and a different problem is not hidden behind the first).
 * :func:`run_node`: the ``main`` of every node: ``--help`` parsed before ``rclpy.init`` (ROS
-  arguments removed first), one executor, exit status 0 within 2 s of SIGINT or SIGTERM.
+  arguments removed first), one executor, exit status 0 on SIGINT or SIGTERM (the process
+  ends at the latest ``_EXIT_DEADLINE_S``, 4 s, after the context shuts down).
 """
 from __future__ import annotations
 
