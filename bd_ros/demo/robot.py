@@ -42,7 +42,7 @@ GOAL_BEARING_FROM_COURSE_RAD = 0.6
 #: Simulated seconds the robot has to reach the goal point and stop there.
 GOAL_TIMEOUT_S = 1500.0
 #: Simulated seconds per wall second: the scenario (three courses of 750 s and the goal point,
-#: some 2500 simulated seconds) in about half a minute of wall time.
+#: some 3000 simulated seconds) in about half a minute of wall time.
 DEFAULT_REAL_TIME_FACTOR = 100.0
 #: The nodes, in the order they start (the recorder first, so that it sees every topic from
 #: the start); they stop in the reverse order.
