@@ -1,11 +1,12 @@
 """``bd-sim``: simulate one BD-robot offline and summarise the run.
 
 The robot comes from the same YAML the nodes read with ``--ros-args --params-file`` (section
-``dynamics_node``), overridden by flags, and is built exactly as the dynamics node builds it
-(:func:`bd_ros.config.load_params_file`, :func:`bd_ros.config.robot_from_values`,
-:class:`bd_ros.core.world.simulator.Simulator`), so both simulate the same robot from the same initial
-state. ``--dimensionless`` runs the paper's cases in its own units instead (``R1 + R2 = 2``,
-lengths in ``L``, time in ``1/omega``, stiffness as ``k*``).
+``dynamics_node``), overridden by flags, and is built and checked exactly as the dynamics node
+builds and checks it (:func:`bd_ros.config.load_params_file`,
+:func:`bd_ros.core.world.ticker.make_simulator`, :class:`bd_ros.core.world.ticker.ForcingLimits`),
+so both simulate the same robot from the same initial state. ``--dimensionless`` runs the
+paper's cases in its own units instead (``R1 + R2 = 2``, lengths in ``L``, time in ``1/omega``,
+stiffness as ``k*``).
 
 The run itself uses the core's long-run integrators: :func:`~bd_ros.core.model.averaged.
 integrate_averaged` for the ``averaged`` and ``printed`` models and :meth:`~bd_ros.core.model.full.
@@ -30,12 +31,13 @@ import math
 import os
 import sys
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
-from bd_ros.cli.common import (ArgumentParser, json_safe, one_line, override_values,
-                               progress_bar)
-from bd_ros.cli.sim_text import PROG, text_compare, text_replay, text_single
+from bd_ros.cli.common import override_values, reject_flags
+from bd_ros.cli.sim_case import PROG, SI_FLAGS, Case, UsageError
+from bd_ros.cli.sim_text import text_compare, text_replay, text_single
+from bd_ros.common import ArgumentParser, json_safe, one_line, progress_bar
 from bd_ros.core.model.angles import wrap_angle
 from bd_ros.core.model.params import finite_number
 from bd_ros.core.world.simulator import MODELS
@@ -48,12 +50,6 @@ DEFAULT_DURATION_DIMLESS = 2 * math.pi * 1000   # 1000 forcing periods
 # Full-model runs at least this long (forcing periods, ~0.05 ms each) show progress by default.
 PROGRESS_MIN_PERIODS = 10000
 _MEAN_SAMPLES = 16      # samples of the last forcing period for the full model's mean heading
-
-SI_UNITS = {'length': 'm', 'time': 's', 'angle': 'rad', 'velocity': 'm/s',
-            'rotation_rate': 'rad/s', 'acceleration': 'm/s^2', 'stiffness': 'N/m'}
-DIMLESS_UNITS = {'length': 'L', 'time': '1/omega', 'angle': 'rad', 'velocity': 'L*omega',
-                 'rotation_rate': 'omega', 'acceleration': 'dimensionless',
-                 'stiffness': '6*pi*eta*R*omega (k*)'}
 
 _EPILOG = """\
 units: SI by default (lengths m, time s, forcing m/s^2, stiffness N/m). With --dimensionless the
@@ -74,18 +70,6 @@ node applied, each stamped with the time it took effect) and the dynamics node's
 (recorder_node records all three by default: query_nodes or run_config_file). Not in a log, so
 not replayed: initialpose, the pose part of a reset, and parameter changes made during the run.
 """
-
-
-#: Flags of an SI run of one robot: the dynamics_node parameter each overrides.
-SI_FLAGS = {'model': 'model', 'robot': 'robot_type', 'a': 'forcing_a_m_s2',
-            'b': 'forcing_b_m_s2', 'stiffness': 'stiffness_n_m',
-            'rod_amplitude': 'rod_amplitude_m', 'x': 'initial_x_m', 'y': 'initial_y_m',
-            'heading': 'initial_heading_rad', 'temperature': 'temperature_k',
-            'seed': 'noise_seed'}
-
-
-class UsageError(ValueError):
-    """Bad command-line input (reported in one line, exit status 2)."""
 
 
 def _finite(text: str) -> float:
@@ -179,41 +163,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # --------------------------------------------------------------------------- the case
-@dataclass
-class Case:
-    """One robot, forcing and initial state, in the core's dimensionless terms, plus scales."""
-
-    mode: str                       # 'si' or 'dimensionless'
-    model: str
-    p: Any                          # core.params.Dimensionless
-    forcing: Any                    # core.forcing.Forcing
-    state0: tuple[float, float, float]  # x, y (units of L), heading
-    tau_end: float                  # dimensionless end time
-    elliptic: tuple[float, float] | None
-    robot: Any = None               # core.params.RobotParams (SI mode)
-    config: str | None = None
-    notes: list[str] = field(default_factory=list)   # warnings beyond the model's validity
-    noise: Any = None               # core.noise.NoiseSettings (SI mode)
-    length_scale: float = 1.0       # m per L (1 in dimensionless mode)
-    omega: float = 1.0              # rad/s (1 in dimensionless mode)
-
-    @property
-    def velocity_scale(self) -> float:
-        return self.length_scale * self.omega
-
-    @property
-    def units(self) -> dict[str, str]:
-        return dict(SI_UNITS if self.mode == 'si' else DIMLESS_UNITS)
-
-    @property
-    def end_time(self) -> float:
-        return self.tau_end / self.omega
-
-    @property
-    def periods(self) -> float:
-        return self.tau_end / (2 * math.pi)
-
-
 def _load_forcing_file(path: str, robot_type: str):
     """The harmonics of a forcing file for the ``robot_type`` robot; :class:`UsageError` for
     a bad file, or one with a section that robot does not use."""
@@ -233,19 +182,14 @@ def _load_forcing_file(path: str, robot_type: str):
         raise UsageError(f'{path}: {exc}') from None
 
 
-def _reject(args, names: Sequence[str], why: str) -> None:
-    for name in names:
-        if getattr(args, name.lstrip('-').replace('-', '_')) is not None:
-            raise UsageError(f'{name} {why}')
-
-
 def _si_case(args) -> Case:
     from bd_ros import config
-    from bd_ros.core.world.simulator import Simulator
-    from bd_ros.core.world.ticker import initial_forcing, initial_pose, third_name
+    from bd_ros.core.model.noise import noise_step_problem
+    from bd_ros.core.world.ticker import (ForcingLimits, InputError, initial_forcing,
+                                          make_simulator, noise_from_values)
 
-    _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
-            'is a dimensionless group: use it with --dimensionless')
+    reject_flags(args, ('eps', 'delta', 'alpha', 'R1', 'R2', 'k'),
+                 '{flag} is a dimensionless group: use it with --dimensionless', UsageError)
     if args.config:
         try:
             values = config.load_params_file(args.config, 'dynamics_node')
@@ -261,33 +205,34 @@ def _si_case(args) -> Case:
     except ValueError as exc:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
-    from bd_ros.core.model.noise import noise_step_problem
-    from bd_ros.core.world.ticker import noise_from_values
     noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
                  if args.forcing_file else None)
-    # The dynamics node's construction: same robot, forcing command and initial pose.
-    third = third_name(values)
-    sim = Simulator(robot, values['model'], initial_forcing(values), initial_pose(values),
-                    harmonics=harmonics)
+    # The dynamics node's construction: same robot, forcing command and initial pose; a
+    # forcing file replaces the elliptic forcing (a, b), the third value stays the command's.
+    sim = make_simulator(values)
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
     if not duration > 0:
         raise UsageError(f'--duration must be > 0 s, got {duration!r}')
     L = robot.rest_length_m
     x_m, y_m, heading = sim.pose
     notes = []
-    limits = [('forcing_a_m_s2', 'max_amplitude_m_s2'), ('forcing_b_m_s2', 'max_amplitude_m_s2'),
-              (third, 'max_rod_amplitude_m' if third == 'rod_amplitude_m'
-               else 'max_stiffness_n_m')]
-    for name, limit in limits:
-        if harmonics is None or name == third:
-            if abs(values[name]) > values[limit]:
-                notes.append(f'the dynamics node would refuse this forcing: |{name}| = '
-                             f'{abs(values[name]):g} > {limit} = {values[limit]:g}')
+    # The node's own check of a forcing command, one value at a time (a note for each value
+    # out of bounds); with a forcing file only the third value is a command.
+    limits = ForcingLimits.from_values(values)
+    a, b, third = initial_forcing(values)
+    parts = ((0.0, 0.0, third),) if harmonics is not None else (
+        (a, 0.0, 0.0), (0.0, b, 0.0), (0.0, 0.0, third))
+    for command in parts:
+        try:
+            limits.check(*command)
+        except InputError as exc:
+            notes.append(f'the dynamics node would refuse this forcing: {exc}')
     problem = noise_step_problem(robot, values['model'], noise)
     if problem:
         notes.append(problem)
-    return Case(mode='si', model=values['model'], p=sim.params, forcing=sim.forcing, notes=notes,
+    return Case(mode='si', model=values['model'], p=sim.params,
+                forcing=sim.forcing if harmonics is None else harmonics, notes=notes,
                 state0=(x_m / L, y_m / L, heading), tau_end=duration * robot.omega_rad_s,
                 elliptic=None if harmonics is not None else (values['forcing_a_m_s2'],
                                                              values['forcing_b_m_s2']),
@@ -299,13 +244,14 @@ def _dimensionless_case(args) -> Case:
     from bd_ros.core.model.forcing import Forcing
     from bd_ros.core.model.params import Dimensionless
 
-    _reject(args, ('--config',), 'describes an SI robot: it cannot be combined with '
-                                 '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)')
-    _reject(args, ('--stiffness',), 'is in N/m: with --dimensionless give k* with --k')
-    _reject(args, ('--temperature', '--seed', '--runs'),
-            'needs an SI robot: the thermal noise is not available with --dimensionless')
-    _reject(args, ('--rod-amplitude',), 'is in m: with --dimensionless the rod amplitude '
-                                        'is --eps')
+    reject_flags(args, ('config',), '{flag} describes an SI robot: it cannot be combined with '
+                 '--dimensionless (give --eps --delta --alpha --R1 --R2 --k)', UsageError)
+    reject_flags(args, ('stiffness',), '{flag} is in N/m: with --dimensionless give k* with --k',
+                 UsageError)
+    reject_flags(args, ('temperature', 'seed', 'runs'), '{flag} needs an SI robot: the thermal '
+                 'noise is not available with --dimensionless', UsageError)
+    reject_flags(args, ('rod_amplitude',), '{flag} is in m: with --dimensionless the rod '
+                 'amplitude is --eps', UsageError)
     kw: dict[str, Any] = {}
     for name in ('eps', 'delta', 'alpha', 'k'):
         if getattr(args, name) is not None:
@@ -340,7 +286,7 @@ def build_case(args) -> Case:
 
 # --------------------------------------------------------------------------- running
 class _FractionBar:
-    """The full model's ``progress(fraction)`` callback on a :func:`~bd_ros.cli.common.
+    """The full model's ``progress(fraction)`` callback on a :func:`~bd_ros.common.
     progress_bar` of 100 percent."""
 
     def __init__(self, label: str):
@@ -492,11 +438,9 @@ _REPLAY_EXCLUSIVE = ('config', 'model', 'robot', 'a', 'b', 'forcing_file', 'stif
 
 
 def _run_replay(args) -> int:
-    given = [f'--{n.replace("_", "-")}' for n in _REPLAY_EXCLUSIVE if getattr(args, n) is not None]
-    given += [f'--{n}' for n in ('dimensionless', 'compare') if getattr(args, n)]
-    if given:
-        raise UsageError(f'{given[0]} cannot be combined with --forcing-from (the log gives '
-                         f'the robot, model, forcing and start)')
+    reject_flags(args, _REPLAY_EXCLUSIVE + ('dimensionless', 'compare'), '{flag} cannot be '
+                 'combined with --forcing-from (the log gives the robot, model, forcing and '
+                 'start)', UsageError)
     from bd_ros.forcing_replay import load_log, replay
     doc = replay(load_log(args.forcing_from))
     if doc['model'] == 'full':

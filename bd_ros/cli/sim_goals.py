@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from bd_ros.cli.common import json_safe
+from bd_ros.cli.sim_case import check_file_run
+from bd_ros.common import json_safe
 
 __all__ = ['load_goals_file', 'run_goals', 'text_goals', 'dumps']
 
@@ -66,14 +67,8 @@ def run_goals(args) -> dict[str, Any]:
     """Run the cell of ``args.config`` to the goals of ``args.goals``; the summary."""
     from bd_ros import config
     from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
-    if not args.config:
-        raise ValueError('--goals needs --config (a cell with a cell_controller_node section)')
-    for name in _NOT_WITH_GOALS:
-        if getattr(args, name, None) is not None:
-            raise ValueError(f'--{name.replace("_", "-")} cannot be combined with --goals '
-                             '(the file gives the robots, the planner the forcing)')
-    if args.dimensionless or args.compare:
-        raise ValueError('--goals runs in SI units: no --dimensionless or --compare')
+    check_file_run(args, '--goals', 'a cell with a cell_controller_node section',
+                   _NOT_WITH_GOALS, 'the file gives the robots, the planner the forcing')
     dyn = config.load_params_file(args.config, 'dynamics_node')
     if not dyn['robots']:
         raise ValueError(f'{args.config}: --goals steers a cell: the file names no robots')
