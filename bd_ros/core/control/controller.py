@@ -3,7 +3,10 @@
 :class:`HeadingController` chooses each control period the forcing to command for a heading,
 course or goal-point goal, from the inversion of :class:`~bd_ros.core.control.steering.Steering` and
 the poses it is given; the loop, its measurements and the tacking to a goal point are described
-in docs/model.md, sec. 7. ROS-free: the heading controller node wires it to topics.
+in docs/model.md, sec. 7. This module is the loop (goals, the rate command, stepping through
+stable states when updates are sparse, arrival); the measurements' fits are
+:mod:`.pose_fit`'s, the course guidance :mod:`.guidance`'s. ROS-free: the heading controller
+node wires it to topics.
 """
 from __future__ import annotations
 
@@ -13,124 +16,15 @@ from typing import Any
 
 import numpy as np
 
-from ..model.angles import angle_difference, wrap_angle
+from ..model.angles import wrap_angle
 from ..model.params import finite_number
+from .guidance import LineOfSightGuidance
+from .pose_fit import PoseBuffer, WOBBLE_MIN_SAMPLES, position_fit, wobble_fit, wobble_resolved
 from .steering import Steering, SteeringSolution
 
 __all__ = ['ARRIVAL_ACTIONS', 'HeadingController', 'ControlOutput']
 
 ARRIVAL_ACTIONS = ('zero_forcing', 'hold')
-
-#: Samples needed before the wobble harmonics are fitted, and the largest resultant length of
-#: the sample phases (1: all in step) at which a harmonic is still fitted.
-_WOBBLE_MIN_SAMPLES = 10
-_WOBBLE_PHASE_SPREAD = 0.7
-#: Singular values of the wobble fit below this fraction of the largest are dropped.
-_WOBBLE_RCOND = 1e-9
-
-
-class _PoseBuffer:
-    """Recent poses ``(t, x, y, yaw)`` (yaw unwrapped), as rows of an array, for window fits."""
-
-    def __init__(self, horizon_s: float):
-        self.horizon = horizon_s
-        self.clear()
-
-    def clear(self):
-        self.rows: list[tuple[float, float, float, float]] = []
-        self.head = 0
-
-    def __len__(self):
-        return len(self.rows) - self.head
-
-    def append(self, t, x, y, yaw):
-        self.rows.append((t, x, y, yaw))
-        while self.head < len(self.rows) and self.rows[self.head][0] < t - self.horizon:
-            self.head += 1
-        if self.head > 1024 and self.head > len(self.rows) // 2:
-            self.rows = self.rows[self.head:]
-            self.head = 0
-
-    @property
-    def last(self):
-        return self.rows[-1]
-
-    def times(self, n: int) -> list[float]:
-        return [r[0] for r in self.rows[max(self.head, len(self.rows) - n):]]
-
-    def last_rows(self, n: int) -> np.ndarray:
-        """The last ``n`` rows (fewer if there are not so many), shape ``(m, 4)``."""
-        return np.array(self.rows[max(self.head, len(self.rows) - n):], dtype=float)
-
-    def rows_since(self, t_start: float, max_rows: int | None = None) -> np.ndarray:
-        """Rows from ``t_start`` on; evenly thinned to at most about ``2 max_rows`` (ending
-        with the last) when ``max_rows`` is given."""
-        lo, hi = self.head, len(self.rows)
-        while lo < hi:                          # bisect on time
-            mid = (lo + hi) // 2
-            if self.rows[mid][0] < t_start:
-                lo = mid + 1
-            else:
-                hi = mid
-        n = len(self.rows) - lo
-        stride = max(1, n // max_rows) if max_rows else 1
-        return np.array(self.rows[len(self.rows) - 1 - (n - 1) // stride * stride::stride],
-                        dtype=float)
-
-
-def _trend_design(t: np.ndarray, t_ref: float, omega: float) -> np.ndarray:
-    """Columns of a trend fit at sample times ``t``: ``1``, ``t - t_ref`` and, with enough
-    samples whose phases spread over the forcing period, the first two harmonics of
-    ``omega`` (see :func:`_wobble_fit`)."""
-    cols = [np.ones(len(t)), t - t_ref]
-    if len(t) >= _WOBBLE_MIN_SAMPLES:
-        for j in (1, 2):
-            ph = np.exp(1j * j * omega * t)
-            if abs(ph.mean()) < _WOBBLE_PHASE_SPREAD:
-                cols += [ph.real, ph.imag]
-    return np.column_stack(cols)
-
-
-def _wobble_fit(t: np.ndarray, values: np.ndarray, omega: float, t_eval: float
-                ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Mean trend of ``values`` (shape ``(m, k)``) sampled at times ``t``: least squares on
-    ``1, t`` and the first two harmonics of the forcing frequency ``omega``, so that the full
-    model's fast wobble is fitted out whatever the sample times. Returns the trend's value at
-    ``t_eval`` and its slope (each shape ``(k,)``), or ``None`` with fewer than two samples.
-
-    When the sample phases do not spread over the forcing period (poses in step with it) the
-    wobble cannot be told from the mean and the harmonics are left out.
-    """
-    m = len(t)
-    if m < 2 or t[-1] - t[0] <= 0:
-        return None
-    A = _trend_design(t, t_eval, omega)
-    # Sample times in a short cycle of the forcing phase (e.g. 30 Hz poses of a 20 Hz forcing)
-    # alias the second harmonic onto the first: their columns are dependent up to the
-    # rounding of the stamps, and that direction must be dropped, not fitted.
-    coef, *_ = np.linalg.lstsq(A, values, rcond=_WOBBLE_RCOND)
-    return coef[0], coef[1]
-
-
-def _position_fit(t: np.ndarray, xy: np.ndarray, omega: float
-                  ) -> tuple[float, float, float] | None:
-    """Filtered position: the trend of the positions ``xy`` (shape ``(m, 2)``) sampled at
-    times ``t``, fitted as in :func:`_wobble_fit`, at the last sample. Returns ``(x, y, se)``
-    with ``se`` the standard error of each coordinate there, from the fit's residuals (0 when
-    there are too few samples to tell), or ``None`` with fewer than two samples."""
-    m = len(t)
-    if m < 2 or t[-1] - t[0] <= 0:
-        return None
-    A = _trend_design(t, t[-1], omega)
-    coef, _, rank, _ = np.linalg.lstsq(A, xy, rcond=_WOBBLE_RCOND)
-    se = 0.0
-    if m > rank + 1:
-        resid = xy - A @ coef
-        var = float((resid ** 2).sum()) / (2 * (m - rank))     # per coordinate
-        # Variance of the intercept (the value at the last sample): var (A^T A)^+_00.
-        se = math.sqrt(max(var * float(np.linalg.pinv(A.T @ A, rcond=_WOBBLE_RCOND)[0, 0]),
-                           0.0))
-    return float(coef[0, 0]), float(coef[0, 1]), se
 
 
 @dataclass(frozen=True)
@@ -141,7 +35,7 @@ class ControlOutput:
     status: dict[str, Any]
 
 
-class HeadingController:
+class HeadingController(LineOfSightGuidance):
     """Feedforward from :class:`Steering` plus feedback on the measured pose.
 
     Each :meth:`update` returns the forcing for the current goal: the rate command
@@ -190,22 +84,6 @@ class HeadingController:
     #: Position window: the filtered position is the trend of the positions over this span,
     #: in units of 1/k (at least the heading window's poses).
     POSITION_WINDOW_TAU = 0.3
-    #: Line-of-sight guidance (course and goal-point goals; docs/noise.md, sec. 6): lookahead
-    #: time and the cross-flow observer's time constant in units of 1/k (the cross-track loop
-    #: is critically damped at a lookahead of 4/k), and the heading error (rad) within which
-    #: the track is laid and the flow estimated.
-    LOS_LOOKAHEAD_TAU = 4.0
-    LOS_OBSERVER_TAU = 4.0
-    LOS_ALIGN_RAD = math.radians(5.0)
-    #: No guidance while the updates come more than this many times the configured control
-    #: period apart (a simulation faster than the controller: see control_period_s).
-    LOS_SLOW_UPDATES = 10.0
-    #: Courses tabulated across a sector for the guidance's inversion (_lateral_branch), and
-    #: on either side of the track's course the table ends where the cross-track speed grows
-    #: at less than this fraction of its rate at the track's course (0: where it stops
-    #: growing).
-    LOS_TABLE_POINTS = 91
-    LOS_MIN_SLOPE = 0.0
     #: Goal pose: arrived when the filtered distance is within the tolerance less this many
     #: standard errors of the filtered position (so the true distance is within it).
     ARRIVAL_SIGMAS = 3.0
@@ -222,13 +100,6 @@ class HeadingController:
     #: however long the update takes).
     SLOW_PERIOD_TAU = 0.3
     SLOW_STEP_RAD = math.radians(60.0)
-    #: Largest cross flow the guidance's estimate may take, as the course offset (rad) that
-    #: cancels it: up to half the speed (asin 0.5), a background flow or a bias of the model.
-    DRIFT_OFFSET_MAX_RAD = math.asin(0.5)
-    #: Goal pose: a goal whose bearing is this close to a degenerate course is reached by
-    #: tacking (see _pose_course).
-    NO_GO_RAD = math.radians(5.0)
-
     def __init__(self, steering: Steering, control_period_s: float,
                  heading_tolerance_rad: float = math.radians(1.0),
                  course_tolerance_rad: float = math.radians(1.0),
@@ -256,9 +127,8 @@ class HeadingController:
         self.goal_kind: str | None = None
         self.goal_value: Any = None
         self._dt_measured = self.dt
-        self._samples = _PoseBuffer(self.COURSE_WINDOW_MAX_S)
+        self._samples = PoseBuffer(self.COURSE_WINDOW_MAX_S)
         self._omega = steering.robot.omega_rad_s
-        self._last_yaw: float | None = None
         self._reset_loop()
         self.last_forcing: tuple[float, float, float] | None = None
 
@@ -271,15 +141,8 @@ class HeadingController:
         self.arrived = False
         self._solution: SteeringSolution | None = None
         self._solution_key = None
-        self._tack: tuple[float, int] | None = None   # goal pose: (degenerate course, side)
-        # Line-of-sight guidance: the track (origin x, y, course, the steering solution of
-        # that course, and its _lateral_branch), the integral, the last cross-track error.
-        self._track: tuple | None = None
-        self._offset = 0.0          # cross-flow estimate: cross-track velocity to cancel [m/s]
-        self._e_hat = 0.0           # the observer's cross-track error [m]
-        self._flow = (0.0, 0.0)     # flow estimate of a previous track of the goal [m/s]
+        self._reset_guidance()
         self._rate_prev: float | None = None
-        self._cross_track: float | None = None
         self._heading_err_prev: float | None = None
         self._position: tuple[float, float, float] | None = None
 
@@ -306,7 +169,7 @@ class HeadingController:
     def carry_over(self, old: 'HeadingController') -> None:
         """Take the goal, the measured poses and the last command of ``old`` (its parameters
         changed at run time; the loop state restarts)."""
-        self._samples, self._last_yaw = old._samples, old._last_yaw
+        self._samples = old._samples
         self.goal_kind, self.goal_value = old.goal_kind, old.goal_value
         self.last_forcing = old.last_forcing
         self._reset_loop()
@@ -315,15 +178,7 @@ class HeadingController:
     # ------------------------------------------------------------------ measurements
     def add_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
         """A measured pose at time ``t_s`` (yaw unwrapped here); non-finite ones are dropped."""
-        if not all(math.isfinite(v) for v in (t_s, x_m, y_m, yaw_rad)):
-            return
-        if len(self._samples) and t_s < self._samples.last[0]:
-            self._samples.clear()       # time went backwards (replay, reset): start afresh
-            self._last_yaw = None
-        if self._last_yaw is not None:
-            yaw_rad = self._last_yaw + angle_difference(yaw_rad, self._last_yaw)
-        self._last_yaw = yaw_rad
-        self._samples.append(t_s, x_m, y_m, yaw_rad)
+        self._samples.add(t_s, x_m, y_m, yaw_rad)
 
     def _sample_interval(self) -> float | None:
         """Median interval of the recent poses (robust to a dropped one)."""
@@ -333,7 +188,7 @@ class HeadingController:
     def heading_window_samples(self) -> int:
         """Poses in the heading window: enough to span HEADING_WINDOW_PERIODS forcing periods,
         at least HEADING_WINDOW_SAMPLES, and enough to fit the wobble out when the pose rate
-        resolves it (see :func:`_wobble_fit`)."""
+        resolves it (see :func:`~.pose_fit.wobble_fit`)."""
         interval = self._sample_interval()
         if not interval or interval <= 0:
             return self.HEADING_WINDOW_SAMPLES
@@ -341,9 +196,9 @@ class HeadingController:
                 math.ceil(self.HEADING_WINDOW_PERIODS * self.period_s / interval - 1e-9))
         # Poses at phases spread over the forcing period see the wobble, and enough of them
         # fit it out (whether or not the pose rate resolves it: the frequency is known).
-        m = _WOBBLE_MIN_SAMPLES + 2
+        m = WOBBLE_MIN_SAMPLES + 2
         t = np.array(self._samples.times(m))
-        if len(t) == m and abs(np.exp(1j * self._omega * t).mean()) < _WOBBLE_PHASE_SPREAD:
+        if len(t) == m and wobble_resolved(t, self._omega):
             n = max(n, m)
         return n
 
@@ -354,7 +209,7 @@ class HeadingController:
         if not len(buf):
             return None
         rows = buf.last_rows(self.heading_window_samples())
-        fit = _wobble_fit(rows[:, 0], rows[:, 3:4], self._omega, rows[-1, 0])
+        fit = wobble_fit(rows[:, 0], rows[:, 3:4], self._omega, rows[-1, 0])
         if fit is None:
             return float(rows[-1, 3]), None
         return float(fit[0][0]), float(fit[1][0])
@@ -379,7 +234,7 @@ class HeadingController:
         if len(rows) < 3 or rows[-1, 0] - rows[0, 0] < 0.8 * span_s:
             return None
         t_mid = 0.5 * (rows[0, 0] + rows[-1, 0])
-        return _wobble_fit(rows[:, 0], rows[:, 1:4], self._omega, t_mid)
+        return wobble_fit(rows[:, 0], rows[:, 1:4], self._omega, t_mid)
 
     # ------------------------------------------------------------------ the loop
     def _solve(self, phi: float | None) -> SteeringSolution:
@@ -396,129 +251,6 @@ class HeadingController:
         self._solution_key = key
         return self._solution
 
-    def _guided_course(self, phi: float | None) -> float:
-        """The course to steer for a course or goal-pose goal: line-of-sight guidance along
-        the track once it is laid, else the goal course, or straight at (or tacking to) the
-        goal pose (docs/model.md, sec. 7; docs/noise.md, sec. 6)."""
-        self._cross_track = None
-        px, py, _ = self._position
-        if self.goal_kind == 'course':
-            c_line = self.goal_value
-        else:
-            gx, gy = self.goal_value
-            if self._track is not None:
-                c_line = self._track[2]
-                if ((gx - px) * math.cos(c_line) + (gy - py) * math.sin(c_line)) <= 0.0:
-                    # Passed the goal without arriving: aim again (keeping the flow).
-                    self._flow = (-math.sin(c_line) * self._offset,
-                                  math.cos(c_line) * self._offset)
-                    self._track = None
-            if self._track is None:
-                c_line = self._pose_course(math.atan2(gy - py, gx - px), phi)
-                if self._tack is not None:
-                    return c_line
-        if self._track is None:
-            if not self.feedback or phi is None:
-                return c_line
-            line = self.steering.for_course(c_line, phi)
-            if (not line.feasible or line.travel_side == 0 or line.speed_m_s <= 0
-                    or not self._updates_keep_up()):
-                # A course the forcing cannot give (degenerate) is steered as the nearest one
-                # the inversion offers; with updates far sparser than configured the course
-                # is left to the heading loop.
-                return c_line
-            flow = -math.sin(c_line) * self._flow[0] + math.cos(c_line) * self._flow[1]
-            rate = self._rate_prev
-            # Lay the track once the heading is on it (within the heading tolerance, at most
-            # LOS_ALIGN_RAD) and no longer turning faster than the loop would for that error.
-            align = min(self.LOS_ALIGN_RAD, max(self.heading_tol, 1e-3))
-            if (abs(wrap_angle(phi - line.heading_rad)) > align
-                    or rate is None or abs(rate) > self._gain(line) * align):
-                # Meanwhile steer off the line's course against the flow known so far.
-                return wrap_angle(c_line - math.asin(min(max(flow / line.speed_m_s, -0.5),
-                                                         0.5)))
-            self._track = (px, py, c_line, line, *self._lateral_branch(c_line, phi))
-            self._e_hat, self._offset = 0.0, flow
-        ox, oy, c_line, line, rel, lat = self._track
-        k = self._gain(line)
-        if k <= 0 or not self._updates_keep_up():
-            self._track = None
-            return c_line
-        v = line.speed_m_s
-        delta = v * self.LOS_LOOKAHEAD_TAU / k
-        e = -math.sin(c_line) * (px - ox) + math.cos(c_line) * (py - oy)
-        self._cross_track = e
-        # Cross-flow observer: the cross-track error predicted from the robot's own travel
-        # (the measured heading, the commanded state's speed) plus the flow estimate, both
-        # corrected by the measured error (double pole at the rate 1/LOS_OBSERVER_TAU k).
-        # The estimate is everything the model does not predict: a background flow across
-        # the track and any bias of the model; saturation does not wind it up.
-        prev, dt = self._solution, self._guidance_dt
-        if dt > 0 and prev is not None and prev.speed_m_s > 0 and phi is not None:
-            own = prev.speed_m_s * math.sin(phi + prev.course_rad - prev.heading_rad - c_line)
-            w_o = k / self.LOS_OBSERVER_TAU
-            r = e - self._e_hat
-            self._e_hat += (own + self._offset + 2.0 * w_o * r) * dt
-            he = self._heading_err_prev
-            if he is not None and abs(he) <= self.LOS_ALIGN_RAD:
-                lim = v * math.sin(self.DRIFT_OFFSET_MAX_RAD)
-                self._offset = min(max(self._offset + w_o * w_o * r * dt, -lim), lim)
-        # Cross-track velocity wanted of the robot's own motion: line of sight to a point
-        # delta ahead on the track, less the flow estimate.
-        u = e / delta
-        w = -v * u / math.sqrt(1.0 + u * u) - self._offset
-        return wrap_angle(c_line + float(np.interp(w, lat, rel)))
-
-    def _updates_keep_up(self) -> bool:
-        """Whether the updates come at about the configured period (see LOS_SLOW_UPDATES)."""
-        return self.control_period_s <= self.LOS_SLOW_UPDATES * self.dt
-
-    def _lateral_branch(self, c_line: float, phi: float) -> tuple[np.ndarray, np.ndarray]:
-        """The courses (relative to ``c_line``) the guidance may steer and the cross-track
-        speed each gives, ``speed(c) sin(c - c_line)`` from the steering, increasing: within
-        the sector of ``c_line`` (across a degenerate course the heading would jump by half a
-        turn) and on either side only as far as the cross-track speed still grows (beyond,
-        turning further would slow the robot more than it turns the travel)."""
-        step = math.pi / 2 if self.steering.is_rod else math.pi / 4
-        m = self.steering.bounds.margin_rad + 1e-6
-        base = step * math.floor(c_line / step)
-        rel = np.union1d(np.linspace(base + m, base + step - m, self.LOS_TABLE_POINTS)
-                         - c_line, [0.0])
-        lat = np.array([self.steering.for_course(c_line + r, phi).speed_m_s * math.sin(r)
-                        for r in rel])
-        i0 = int(np.searchsorted(rel, 0.0))
-        slope = np.diff(lat) / np.diff(rel)
-        s_min = self.LOS_MIN_SLOPE * slope[min(i0, len(slope) - 1)]
-        hi = i0
-        while hi + 1 < len(rel) and slope[hi] > s_min:
-            hi += 1
-        lo = i0
-        while lo > 0 and slope[lo - 1] > s_min:
-            lo -= 1
-        return rel[lo:hi + 1], lat[lo:hi + 1]
-
-    def _pose_course(self, bearing: float, phi: float | None) -> float:
-        """The course to steer for a goal pose at ``bearing`` from the robot: straight at
-        it, or tacking when the bearing is within NO_GO_RAD of a degenerate course (a multiple
-        of pi/4, pi/2 for the rod; docs/model.md, sec. 7)."""
-        step = math.pi / 2 if self.steering.is_rod else math.pi / 4
-        if self._tack is not None:
-            line, side = self._tack
-            off = side * wrap_angle(bearing - line)
-            if -0.5 * step <= off <= self.NO_GO_RAD:
-                return wrap_angle(line + side * 0.5 * step)
-            self._tack = None
-        line = step * round(bearing / step)
-        if abs(wrap_angle(bearing - line)) >= self.NO_GO_RAD:
-            return bearing
-        options = (1, -1)
-        if phi is not None:
-            options = sorted(options, key=lambda sd: (round(abs(wrap_angle(
-                self.steering.heading_for_course(line + sd * 0.5 * step) - phi)), 9),
-                abs(wrap_angle(line + sd * 0.5 * step - bearing))))
-        self._tack = (line, options[0])
-        return wrap_angle(line + options[0] * 0.5 * step)
-
     def position_window_s(self, sol: SteeringSolution | None) -> float:
         """Span of the position trend (see POSITION_WINDOW_TAU)."""
         k = self._gain(sol) if sol is not None else 0.0
@@ -527,7 +259,7 @@ class HeadingController:
     def filtered_position(self, span_s: float) -> tuple[float, float, float] | None:
         """``(x, y, se)``: the trend of the positions over the last ``span_s`` (at least the
         heading window's poses) at the last pose, and the standard error of each coordinate
-        (see :func:`_position_fit`)."""
+        (see :func:`~.pose_fit.position_fit`)."""
         buf = self._samples
         if not len(buf):
             return None
@@ -535,7 +267,7 @@ class HeadingController:
         n = self.heading_window_samples()
         if len(rows) < n:
             rows = buf.last_rows(n)
-        fit = _position_fit(rows[:, 0], rows[:, 1:3], self._omega)
+        fit = position_fit(rows[:, 0], rows[:, 1:3], self._omega)
         if fit is None:
             return float(rows[-1, 1]), float(rows[-1, 2]), 0.0
         return fit
