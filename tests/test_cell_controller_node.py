@@ -40,7 +40,8 @@ from std_msgs.msg import String
 
 from bd_ros import conversions as conv
 from bd_ros.config import load_params_file
-from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
+from bd_ros.core.loops.cell_controller import planner_from_values
+from bd_ros.core.loops.ensemble_loop import ScheduleLoop
 from ros_helpers import Proc, domain_id_lease, ros_env, send_until, wait_for
 
 pytestmark = pytest.mark.timeout(240)

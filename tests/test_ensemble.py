@@ -289,7 +289,8 @@ def test_the_schedule_loop_reaches_the_goals_as_the_nodes_would(tmp_path):
     import yaml
 
     from bd_ros.config import load_params_file
-    from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
+    from bd_ros.core.loops.cell_controller import planner_from_values
+    from bd_ros.core.loops.ensemble_loop import ScheduleLoop
     builds = {'r1': {}, 'r2': {'radius1_m': 24e-6, 'radius2_m': 16e-6, 'stiffness_scale': 2.0},
               'r3': {'radius1_m': 28e-6, 'radius2_m': 12e-6, 'stiffness_scale': 0.5}}
     plant = {n: dict(b, initial_x_m=x, initial_y_m=y, initial_heading_rad=h)

@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from bd_ros.config import load_params_file
-from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
+from bd_ros.core.loops.cell_controller import planner_from_values
+from bd_ros.core.loops.ensemble_loop import ScheduleLoop
 from ros_helpers import bd_sim_in_process
 
 pytestmark = pytest.mark.timeout(120)

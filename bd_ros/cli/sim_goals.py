@@ -65,7 +65,8 @@ def load_goals_file(path: str, names) -> list[tuple[float, float] | None]:
 def run_goals(args) -> dict[str, Any]:
     """Run the cell of ``args.config`` to the goals of ``args.goals``; the summary."""
     from bd_ros import config
-    from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
+    from bd_ros.core.loops.cell_controller import planner_from_values
+    from bd_ros.core.loops.ensemble_loop import ScheduleLoop
     if not args.config:
         raise ValueError('--goals needs --config (a cell with a cell_controller_node section)')
     for name in _NOT_WITH_GOALS:

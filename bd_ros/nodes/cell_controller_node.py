@@ -61,7 +61,7 @@ from bd_ros import conversions as conv
 from bd_ros.cli.common import json_safe
 from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params, \
     check_nested_names
-from bd_ros.core.loops.ensemble_loop import next_schedule, planner_from_values
+from bd_ros.core.loops.cell_controller import next_schedule, planner_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
 from bd_ros.nodes.qos import FORCING_APPLIED_QOS
