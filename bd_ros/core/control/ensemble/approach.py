@@ -17,7 +17,7 @@ __all__ = ['random_plans']
 
 def random_plans(cost: PlanCost, rng: np.random.Generator, state, targets
                  ) -> list[np.ndarray]:
-    """The N_REFINE cheapest of N_RANDOM random plans drawn from ``rng``."""
+    """The n_refine cheapest of n_random random plans drawn from ``rng``."""
     d, tuning = cost.dictionary, cost.tuning
     # At least four segments, and enough that their parameters (three a segment) outnumber
     # the 2N coordinates to set, with two segments to spare.

@@ -23,7 +23,7 @@ class PlanCost:
     """Cost of plans from a state toward targets.
 
     ``t_cap`` (the time cap, :meth:`time_cap`) and ``path_error`` (the relative path error
-    counted, PATH_ERROR_FRACTION or 0 near the goals) are set by the planner each call.
+    counted, path_error_fraction or 0 near the goals) are set by the planner each call.
     """
 
     def __init__(self, dictionary: ForcingDictionary, tolerance_m: float,
@@ -37,7 +37,7 @@ class PlanCost:
         self.path_error = tuning.path_error_fraction
 
     def time_cap(self, dist) -> float:
-        """Plan duration [s] beyond which time costs: TIME_CAP_FACTOR times what the slowest
+        """Plan duration [s] beyond which time costs: time_cap_factor times what the slowest
         robot would need at its fastest straight-line speed, plus settling."""
         speed = self.dictionary.top_speed()
         need = np.where(speed > 0, dist / np.maximum(speed, 1e-300), 0.0)
@@ -84,7 +84,7 @@ class PlanCost:
 
     def margin_residuals(self, z, margin) -> np.ndarray:
         """``B + (M N,)``: how near each segment starts a robot to an unstable heading (1 on
-        it, 0 beyond MARGIN_RAD), weighted by how much of a transient the segment has: a
+        it, 0 beyond margin_rad), weighted by how much of a transient the segment has: a
         plan must not rest on which side of one a mismatched or noisy robot falls."""
         near = np.maximum(1.0 - margin / self.tuning.margin_rad, 0.0)
         weight = 1.0 - np.exp(-np.asarray(z, float)[..., 2] / self.dictionary.tau_ref)
@@ -93,7 +93,7 @@ class PlanCost:
 
     def path_residuals(self, z) -> np.ndarray:
         """``B + (N,)``: each robot's expected miss from model error, in tolerances:
-        ``path_error`` (PATH_ERROR_FRACTION, 0 near the goals, see PATH_ERROR_BEYOND_TOLS)
+        ``path_error`` (path_error_fraction, 0 near the goals, see path_error_beyond_tols)
         times its straight-line path over plans ``z`` (speed ``eps^2 mu gamma |ab| / 2``,
         physics.md sec. 4, times the durations)."""
         a, b, _ = self.dictionary.forcing_of(z)

@@ -80,7 +80,7 @@ class ForcingDictionary:
                          axis=0, initial=0.0)
 
     def settle_time(self, j: int) -> float:
-        """How long forcing ``j`` is held to settle every robot (SETTLE_TAUS of the slowest's
+        """How long forcing ``j`` is held to settle every robot (settle_taus of the slowest's
         time constants) [s]."""
         tau = self.tau[j]
         return float(self.tuning.settle_taus * np.max(tau[np.isfinite(tau)], initial=0.0))

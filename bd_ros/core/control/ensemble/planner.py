@@ -255,7 +255,7 @@ class EnsemblePlanner:
                 z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist,
                                                        full=True)
             # Best effort: no plan found brings the robots nearer (in total squared distance),
-            # on BEST_EFFORT_TRIES calls in a row (the robots wait between them, and every
+            # on best_effort_tries calls in a row (the robots wait between them, and every
             # fresh plan draws new random candidates).
             if not self._gains(z, predicted, targets, dist):
                 self._failures += 1
@@ -366,7 +366,7 @@ class EnsemblePlanner:
     def _full_plan(self, state, targets, warm: np.ndarray | None):
         """A fresh plan: every candidate refined, best first, while the call's planning
         budget lasts (at least one); the plan under way (``warm``, refined if the budget
-        allows) is kept unless the fresh one costs less than 1 / SWITCH_GAIN of it."""
+        allows) is kept unless the fresh one costs less than 1 / switch_gain of it."""
         cost, tuning = self._cost, self.tuning
         cands = (timeshare_plans(cost, state, targets)
                  + random_plans(cost, self._rng, state, targets))
@@ -398,7 +398,7 @@ class EnsemblePlanner:
 
     def _slipped(self, z, t_s) -> bool:
         """Whether plan ``z`` from ``t_s`` ends too much later than the last fresh plan was
-        to (see SLIP_FRACTION)."""
+        to (see slip_fraction)."""
         slack = max(self.tuning.slip_fraction * self._plan_length, self.tuning.slip_taus * self.tau_ref)
         return t_s + float(np.sum(z[:, 2])) > self._plan_end + slack
 

@@ -65,7 +65,7 @@ def refine(cost: PlanCost, z0: np.ndarray, state, targets, max_nfev: int,
 def quantize(cost: PlanCost, period_s: float, z, state, targets):
     """Plan ``z`` with its durations in whole control periods (segments under half a period
     dropped), the forcings then refined for the rounded durations; the unrounded plan if
-    rounding costs more than ROUNDING_SLACK squared tolerances. ``z`` unchanged when the
+    rounding costs more than rounding_slack squared tolerances. ``z`` unchanged when the
     period is unknown (0)."""
     if period_s <= 0 or not z.shape[0]:
         return z

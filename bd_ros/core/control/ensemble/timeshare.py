@@ -35,7 +35,7 @@ def _nnls(cost: PlanCost, V, D):
 
 
 def timeshare_plans(cost: PlanCost, state, targets) -> list[np.ndarray]:
-    """Plans of the best N_PATTERNS copy patterns: the entry forcings, each held to settle,
+    """Plans of the best n_patterns copy patterns: the entry forcings, each held to settle,
     then the active dwell times in order of ellipse angle."""
     d, tuning = cost.dictionary, cost.tuning
     x, y, phi = state

@@ -31,15 +31,15 @@ class PlannerTuning:
     #: Cost of plan duration, in squared goal tolerances per second: prefers quicker plans
     #: among equally accurate ones, small enough never to outweigh a tolerance of miss.
     time_weight: float = 1e-4
-    #: ``t_cap`` is TIME_CAP_FACTOR times what the slowest robot needs at its fastest
-    #: straight-line speed, plus TIME_CAP_SETTLE_TAUS typical time constants; plans longer
-    #: than it cost OVERTIME_WEIGHT tolerances per fraction of it over (long detours against
+    #: ``t_cap`` is time_cap_factor times what the slowest robot needs at its fastest
+    #: straight-line speed, plus time_cap_settle_taus typical time constants; plans longer
+    #: than it cost overtime_weight tolerances per fraction of it over (long detours against
     #: accuracy).
     time_cap_factor: float = 3.0
     time_cap_settle_taus: float = 20.0
     overtime_weight: float = 10.0
     #: Relative error assumed of the model's straight-line displacements: a robot travelling a
-    #: path of length L ends, in expectation, PATH_ERROR_FRACTION * L off its prediction, and
+    #: path of length L ends, in expectation, path_error_fraction * L off its prediction, and
     #: each plan's cost counts that error as if it were a predicted miss. Time-sharing that
     #: detours far is ill-conditioned: a detour several times the distance, on a model a tenth
     #: off, ends further from the goals than it started, and re-planning from there diverges.
@@ -48,8 +48,8 @@ class PlannerTuning:
     #: correction may need a detour long against the miss it removes, and what it misses by
     #: is re-planned from a few tolerances, not from far away.
     path_error_beyond_tols: float = 3.0
-    #: Segments starting a robot within MARGIN_RAD of an unstable heading cost up to
-    #: MARGIN_WEIGHT^2 squared tolerances: robustness of the copy reached against accuracy.
+    #: Segments starting a robot within margin_rad of an unstable heading cost up to
+    #: margin_weight^2 squared tolerances: robustness of the copy reached against accuracy.
     margin_rad: float = 0.2
     margin_weight: float = 3.0
 
@@ -65,7 +65,7 @@ class PlannerTuning:
     #: Iterations of the NNLS per dictionary column (scipy's default is 3 per column).
     nnls_iterations_per_column: int = 20
     #: Random short plans tried for the final approach, and how many are refined; each
-    #: segment at most RANDOM_SEGMENT_TAUS typical time constants long.
+    #: segment at most random_segment_taus typical time constants long.
     n_random: int = 384
     n_refine: int = 3
     random_segment_taus: float = 4.0
@@ -88,7 +88,7 @@ class PlannerTuning:
 
     # -- the receding horizon (sec. 4, receding horizon and stopping)
     #: A plan is kept (not re-optimised) while each robot's predicted final error is below
-    #: the larger of KEEP_TOL_FRACTION tolerances and KEEP_DIST_FRACTION of its distance.
+    #: the larger of keep_tol_fraction tolerances and keep_dist_fraction of its distance.
     keep_tol_fraction: float = 0.4
     keep_dist_fraction: float = 0.03
     #: A plan that misses by less than the larger of one tolerance and this fraction of the
@@ -108,7 +108,7 @@ class PlannerTuning:
     #: re-plan even if that misses the goals (simulated seconds).
     on_course_max_s: float = 60.0
     #: A refinement may put the plan's end later than the end planned by at most this fraction
-    #: of the planned duration (or SLIP_TAUS typical time constants, if more); beyond it the
+    #: of the planned duration (or slip_taus typical time constants, if more); beyond it the
     #: plan is re-made from fresh candidates only. A model that is wrong about a long detour
     #: otherwise keeps extending the segment under way and never arrives.
     slip_fraction: float = 0.25
