@@ -291,21 +291,29 @@ def test_rod_heading_beyond_the_amplitude_bound_is_infeasible():
 
 # ---------------------------------------------------------------- feedback primitive
 
+def _check_rate_forcing(steer, sol, phi, frac, third_name):
+    """The forcing for ``frac`` of the authority at ``phi`` is safe and gives, under the
+    general model (its third component as ``third_name``), the rate it reports, turning the
+    way asked."""
+    robot = steer.robot
+    p_rate = sol.authority_rad_s * frac
+    forcing, rate = steer.rate_forcing(sol, phi, p_rate)
+    assert steer.safe(forcing) == forcing
+    a, b_, third = forcing
+    p = robot.dimensionless(**{third_name: third})
+    general = MeanRates(p, Forcing.elliptic(a, b_)).rotation_rate(phi) * robot.omega_rad_s
+    assert rate == pytest.approx(general, rel=1e-9, abs=1e-9 * sol.authority_rad_s)
+    if abs(p_rate) > 1e-6 * sol.authority_rad_s:
+        assert rate * p_rate > 0                   # never turns the wrong way
+
+
 @settings(max_examples=150, deadline=None)
 @given(robot_and_bounds(), angles, angles, st.floats(-1.0, 1.0))
 def test_rate_forcing_realises_the_asked_rate(rb, goal, phi, frac):
     robot, b = rb
     steer = Steering(robot, b)
     sol = steer.for_course(goal)
-    p_rate = sol.authority_rad_s * frac
-    forcing, rate = steer.rate_forcing(sol, phi, p_rate)
-    assert steer.safe(forcing) == forcing
-    a, b_, third = forcing
-    p = robot.dimensionless(stiffness_n_m=third)
-    general = MeanRates(p, Forcing.elliptic(a, b_)).rotation_rate(phi) * robot.omega_rad_s
-    assert rate == pytest.approx(general, rel=1e-9, abs=1e-9 * sol.authority_rad_s)
-    if abs(p_rate) > 1e-6 * sol.authority_rad_s:
-        assert rate * p_rate > 0                   # never turns the wrong way
+    _check_rate_forcing(steer, sol, phi, frac, 'stiffness_n_m')
     # At the state itself, zero rate is the feedforward forcing.
     f0, r0 = steer.rate_forcing(sol, sol.heading_rad, 0.0)
     np.testing.assert_allclose(f0, sol.forcing, rtol=1e-9, atol=1e-9 * b.max_amplitude_m_s2)
@@ -317,15 +325,7 @@ def test_rod_rate_forcing_realises_the_asked_rate(robot, amplitude, goal, phi, f
     steer = Steering(robot, SteeringBounds(amplitude))
     sol = steer.for_course(goal)
     assume(sol.speed_m_s != 0.0)      # an amplitude bound that cannot tilt this rod
-    p_rate = sol.authority_rad_s * frac
-    forcing, rate = steer.rate_forcing(sol, phi, p_rate)
-    assert steer.safe(forcing) == forcing
-    a, b_, third = forcing
-    p = robot.dimensionless(rod_amplitude_m=third)
-    general = MeanRates(p, Forcing.elliptic(a, b_)).rotation_rate(phi) * robot.omega_rad_s
-    assert rate == pytest.approx(general, rel=1e-9, abs=1e-9 * sol.authority_rad_s)
-    if abs(p_rate) > 1e-6 * sol.authority_rad_s:
-        assert rate * p_rate > 0
+    _check_rate_forcing(steer, sol, phi, frac, 'rod_amplitude_m')
     # Near the state, on the feedforward's (stable) branch: same forcing at zero rate.
     f0, _ = steer.rate_forcing(sol, sol.heading_rad, 0.0)
     np.testing.assert_allclose(f0, sol.forcing, rtol=1e-9, atol=1e-9 * amplitude)

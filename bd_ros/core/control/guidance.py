@@ -59,10 +59,6 @@ class LineOfSightGuidance:
         self._flow = (0.0, 0.0)     # flow estimate of a previous track of the goal [m/s]
         self._cross_track: float | None = None
 
-    def _degenerate_step(self) -> float:
-        """Spacing of the degenerate courses: pi/4, pi/2 for the rod (docs/model.md, sec. 6)."""
-        return math.pi / 2 if self.steering.is_rod else math.pi / 4
-
     def _guided_course(self, phi: float | None) -> float:
         """The course to steer for a course or goal-pose goal: line-of-sight guidance along
         the track once it is laid, else the goal course, or straight at (or tacking to) the
@@ -146,7 +142,7 @@ class LineOfSightGuidance:
         the sector of ``c_line`` (across a degenerate course the heading would jump by half a
         turn) and on either side only as far as the cross-track speed still grows (beyond,
         turning further would slow the robot more than it turns the travel)."""
-        step = self._degenerate_step()
+        step = self.steering.degenerate_step_rad
         m = self.steering.bounds.margin_rad + 1e-6
         base = step * math.floor(c_line / step)
         rel = np.union1d(np.linspace(base + m, base + step - m, self.LOS_TABLE_POINTS)
@@ -168,7 +164,7 @@ class LineOfSightGuidance:
         """The course to steer for a goal pose at ``bearing`` from the robot: straight at
         it, or tacking when the bearing is within NO_GO_RAD of a degenerate course (a multiple
         of pi/4, pi/2 for the rod; docs/model.md, sec. 7)."""
-        step = self._degenerate_step()
+        step = self.steering.degenerate_step_rad
         if self._tack is not None:
             line, side = self._tack
             off = side * wrap_angle(bearing - line)

@@ -4,8 +4,8 @@
 elliptic forcing ``(a, b, third)`` whose **stable** straight-line state gives it, and reports
 that state (heading ``phi0``, ``Phi``, course, speed, time constant) and whether the goal was
 feasible; :meth:`Steering.rate_forcing` gives a forcing for a wanted rotation rate, for the
-closed loop of :mod:`bd_ros.core.control.controller`. The closed forms it inverts, the degenerate goals
-and the speed preference are derived in docs/model.md, sec. 6.
+closed loop of :mod:`bd_ros.core.control.controller`. The closed forms it inverts, the
+degenerate goals and the speed preference are derived in docs/model.md, sec. 6.
 """
 from __future__ import annotations
 
@@ -171,6 +171,9 @@ class Steering:
             raise ValueError(f'bounds must be a SteeringBounds, got {type(bounds).__name__}')
         self.robot, self.bounds = robot, bounds
         self.is_rod = robot.robot_type == 'rod'
+        #: Spacing of the degenerate courses, those whose heading lies on a forcing axis or
+        #: diagonal (rod: on an axis): pi/4 (rod: pi/2).
+        self.degenerate_step_rad = math.pi / 2 if self.is_rod else math.pi / 4
         p = robot.dimensionless()
         self._p = p
         self._omega = robot.omega_rad_s
@@ -286,9 +289,8 @@ class Steering:
         if why:
             return self._nothing('course', c, why)
         m = self.bounds.margin_rad
-        # Degenerate courses: those whose heading lies on a forcing axis or diagonal
-        # (rod: on an axis), i.e. courses at multiples of pi/4 (rod: pi/2).
-        step = math.pi / 2 if self.is_rod else math.pi / 4
+        # Degenerate courses: at multiples of degenerate_step_rad.
+        step = self.degenerate_step_rad
         nearest = step * round(c / step)
         reason = ''
         target = c
