@@ -1,12 +1,12 @@
 """Closed-loop heading controller: feedforward from the steering, feedback on the measured pose.
 
 :class:`HeadingController` chooses each control period the forcing to command for a heading,
-course or goal-point goal, from the inversion of :class:`~bd_ros.core.control.steering.Steering` and
-the poses it is given; the loop, its measurements and the tacking to a goal point are described
-in docs/model.md, sec. 7. This module is the loop (goals, the rate command, stepping through
-stable states when updates are sparse, arrival); the measurements' fits are
-:mod:`.pose_fit`'s, the course guidance :mod:`.guidance`'s. ROS-free: the heading controller
-node wires it to topics.
+course or goal-point goal, from the inversion of
+:class:`~bd_ros.core.control.steering.Steering` and the poses it is given; the loop, its
+measurements and the tacking to a goal point are described in docs/model.md, sec. 7. This
+module is the loop (goals, the rate command, stepping through stable states when updates are
+sparse, arrival); the measurements' fits are :mod:`.pose_fit`'s, the course guidance
+:mod:`.guidance`'s. ROS-free: the heading controller node wires it to topics.
 """
 from __future__ import annotations
 

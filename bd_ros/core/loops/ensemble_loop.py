@@ -1,12 +1,13 @@
 """The cell controller's closed loop in one process: plans sent as schedules, executed exactly.
 
 :class:`ScheduleLoop` is what ``cell_controller_node`` and ``dynamics_node`` do together in
-lockstep, without ROS: the planner (:class:`~bd_ros.core.control.ensemble.EnsemblePlanner`) is handed
-the robots' poses, its next ``horizon_s`` seconds become one forcing schedule
-(:mod:`bd_ros.core.world.schedule`; the node's rules, :func:`.cell_controller.next_schedule`), the dynamics node's tick (:class:`~bd_ros.core.world.ticker.
-DynamicsTicker`) executes it to its end, and the poses there, as the node publishes them
-(:func:`as_published`), are the next update's. The
-planner's clock is the simulated time the schedules have run.
+lockstep, without ROS: the planner
+(:class:`~bd_ros.core.control.ensemble.EnsemblePlanner`) is handed the robots' poses, its next
+``horizon_s`` seconds become one forcing schedule (:mod:`bd_ros.core.world.schedule`, by the
+node's rule :func:`.cell_controller.next_schedule`), the dynamics node's tick
+(:class:`~bd_ros.core.world.ticker.DynamicsTicker`) executes it to its end, and the poses there,
+as the node publishes them (:func:`as_published`), are the next update's. The planner's clock
+is the simulated time the schedules have run.
 
 So a lockstep run of the nodes and this loop, from the same configuration, goals and seeds,
 end at the same positions (noise-free: to rounding), at any real-time factor.

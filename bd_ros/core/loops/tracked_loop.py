@@ -1,10 +1,11 @@
 """The heading controller closed on a tracked pose, in-process: plant, tracker, controller.
 
 What the dynamics node (``tracked_pose``) and the heading controller node
-(``pose_source: tracked_pose``) do over DDS, without it: the :class:`~bd_ros.core.world.simulator.
-Simulator` advances frame by frame, the :class:`~bd_ros.core.world.tracker.PoseTracker` captures each
-frame, which reaches the :class:`~bd_ros.core.control.controller.HeadingController` after the latency
-(lost frames never), and the controller commands the forcing every ``control_every`` frames.
+(``pose_source: tracked_pose``) do over DDS, without it: the
+:class:`~bd_ros.core.world.simulator.Simulator` advances frame by frame, the
+:class:`~bd_ros.core.world.tracker.PoseTracker` captures each frame, which reaches the
+:class:`~bd_ros.core.control.controller.HeadingController` after the latency (lost frames
+never), and the controller commands the forcing every ``control_every`` frames.
 Used by tests and benchmarks of the controller under noise.
 """
 from __future__ import annotations

@@ -324,9 +324,15 @@ class EnsemblePlanner:
         if loose:
             limit = np.maximum(self.tol, self.tuning.refine_dist_fraction * dist)
         else:
-            limit = np.maximum(self.tuning.keep_tol_fraction * self.tol, self.tuning.keep_dist_fraction * dist)
+            limit = self._keep_limit(dist)
         limit = np.where(has_goal, limit, np.maximum(limit, self.tol))
         return bool(np.all(err <= limit))
+
+    def _keep_limit(self, dist) -> np.ndarray:
+        """Per robot, the miss a plan kept unchanged may be predicted to make: the larger of
+        keep_tol_fraction tolerances and keep_dist_fraction of the distance ``dist``."""
+        return np.maximum(self.tuning.keep_tol_fraction * self.tol,
+                          self.tuning.keep_dist_fraction * dist)
 
     def _gains(self, z, X, targets, dist) -> bool:
         """Whether plan ``z`` ending at ``X`` lowers the total squared distance enough."""
@@ -393,13 +399,13 @@ class EnsemblePlanner:
         if self._plan_X0 is None or t_s - self._last_full_t > self.tuning.on_course_max_s:
             return False
         drift = np.hypot(*(X - self._plan_X0).T)
-        return bool(np.all(drift <= np.maximum(self.tuning.keep_tol_fraction * self.tol,
-                                               self.tuning.keep_dist_fraction * dist)))
+        return bool(np.all(drift <= self._keep_limit(dist)))
 
     def _slipped(self, z, t_s) -> bool:
         """Whether plan ``z`` from ``t_s`` ends too much later than the last fresh plan was
         to (see slip_fraction)."""
-        slack = max(self.tuning.slip_fraction * self._plan_length, self.tuning.slip_taus * self.tau_ref)
+        slack = max(self.tuning.slip_fraction * self._plan_length,
+                    self.tuning.slip_taus * self.tau_ref)
         return t_s + float(np.sum(z[:, 2])) > self._plan_end + slack
 
     def _set_plan(self, z, t_s, cost, new: bool, X=None):
