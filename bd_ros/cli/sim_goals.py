@@ -66,7 +66,8 @@ def load_goals_file(path: str, names) -> list[tuple[float, float] | None]:
 def run_goals(args) -> dict[str, Any]:
     """Run the cell of ``args.config`` to the goals of ``args.goals``; the summary."""
     from bd_ros import config
-    from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
+    from bd_ros.core.loops.cell_controller import planner_from_values
+    from bd_ros.core.loops.ensemble_loop import ScheduleLoop
     check_file_run(args, '--goals', 'a cell with a cell_controller_node section',
                    _NOT_WITH_GOALS, 'the file gives the robots, the planner the forcing')
     dyn = config.load_params_file(args.config, 'dynamics_node')
