@@ -40,8 +40,9 @@ def _yaw(q: dict) -> float:
 
 
 @dataclasses.dataclass
-class GoalResult:
-    """One goal held from ``start_s`` to ``end_s`` (log time from the log start, s)."""
+class HeldGoal:
+    """A heading or course goal held from ``start_s`` to ``end_s`` (log time from the log
+    start, s), and what the robot reached by its end."""
 
     start_s: float
     end_s: float
@@ -86,8 +87,8 @@ class RunAnalysis:
     pose: Series | None               # x_m, y_m, heading_rad
     distance_m: float
     mean_speed_m_s: float
-    heading_goals: list[GoalResult]
-    course_goals: list[GoalResult]
+    heading_goals: list[HeldGoal]
+    course_goals: list[HeldGoal]
     forcing: Series | None            # a_m_s2, b_m_s2, stiffness_n_m
     phi0: Series | None               # phi0_rad
     robot: dict[str, Any]             # radius1_m, radius2_m, rest_length_m if logged
@@ -275,7 +276,7 @@ def _status_goal_kinds(reader) -> list[tuple[float, str]]:
 
 
 def _goal_results(reader, basename, pose, end_s, tolerance, course,
-                  other_goals_s=np.empty(0)) -> list[GoalResult]:
+                  other_goals_s=np.empty(0)) -> list[HeldGoal]:
     topic = _find_topic(reader, basename, ['std_msgs/msg/Float64'])
     if not topic or pose is None or len(pose.t_s) == 0:
         return []
@@ -304,7 +305,7 @@ def _goal_results(reader, basename, pose, end_s, tolerance, course,
         else:
             reached = float(pose.values['heading_rad'][inside[-1]])
         err = float(wrap_angle(reached - goal))
-        out.append(GoalResult(float(start), float(end), float(goal),
+        out.append(HeldGoal(float(start), float(end), float(goal),
                               float(wrap_angle(reached)), err, abs(err) <= tolerance))
     return out
 
