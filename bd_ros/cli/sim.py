@@ -140,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help='steer the cell of --config to the goals of YAML file G (robot name: '
                           '[x_m, y_m]) with the cell controller\'s planner, in one process, as '
                           'the two nodes do in lockstep; --duration: the most simulated time')
+    sch.add_argument('--log', metavar='PATH',
+                     help='with --goals: write the run as the nodes\' cell log (poses at every '
+                          'tick, goals, forcing_applied, schedules, the controller\'s status, '
+                          'the configuration): a bag directory, or a bare .mcap file if PATH '
+                          'ends in .mcap; bd-report PATH draws it')
     rep = ap.add_argument_group('replay of a recorded run')
     rep.add_argument('--forcing-from', metavar='LOG',
                      help='re-simulate the forcing commands of a log (bag directory or .mcap '
@@ -502,6 +507,9 @@ def _progress_for(case: Case, args, model: str) -> _FractionBar | None:
 
 def _run(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    if args.log is not None and args.goals is None:
+        raise UsageError('--log writes a --goals run only (the nodes\' recorder_node logs the '
+                         'others)')
     if args.forcing_from is not None:
         if args.foxglove_port:
             raise UsageError('--foxglove-port cannot be combined with --forcing-from (the '

@@ -87,8 +87,19 @@ def run_goals(args) -> dict[str, Any]:
         raise ValueError(f'--duration must be > 0 s, got {args.duration!r}')
     loop = ScheduleLoop(dyn, planner_from_values(ctl), ctl['schedule_horizon_s'],
                         1.0 / ctl['control_rate_hz'])
+    log = None
+    if getattr(args, 'log', None):
+        from bd_ros.cli.goals_log import GoalsLog
+        log = GoalsLog(args.log, names, goals, dyn, ctl, {
+            'config': args.config, 'goals_file': args.goals, 'duration_s': t_max,
+            'goals': {n: list(g) if g else None for n, g in zip(names, goals)}})
+        log.attach(loop)
     wall0 = time.perf_counter()
-    result = loop.run(goals, t_max)
+    try:
+        result = loop.run(goals, t_max)
+    finally:
+        if log is not None:
+            log.close()
     wall = time.perf_counter() - wall0
     tol = ctl['goal_tolerance_m']
     robots = []
@@ -113,6 +124,7 @@ def run_goals(args) -> dict[str, Any]:
                             'max': float(walls.max()), 'total': float(walls.sum())},
         'wall_s': wall, 'robots': robots,
         'feasible': result.status.get('feasible'), 'reason': result.status.get('reason', ''),
+        'log': None if log is None else log.path,
     }
 
 
