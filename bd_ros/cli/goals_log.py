@@ -16,7 +16,8 @@ topic                              type                                   when
 =================================  =====================================  ======================
 
 Log times are the node clock of the loop (simulated, from 1 s), as a recorder with
-``use_sim_time`` logs them. The poses are taken at every tick period of the dynamics node
+``use_sim_time`` logs them; a ``forcing_applied`` is logged at the time it took effect (its
+stamp). The poses are taken at every tick period of the dynamics node
 (``1 / update_rate_hz``) inside each schedule and at its end: in lockstep the state does not
 depend on where the ticks fall (rule 6 of :mod:`bd_ros.core.world.ticker`), so the run is the one
 without a log. The ``full`` model is the exception (a tick there integrates at most four tick
@@ -139,7 +140,7 @@ class GoalsLog:
         for a in self._ticker.take_applied():
             self._write('/forcing_applied',
                         self._conv.forcing_applied_to_msg(a.t_ns, a.forcing, self.frame),
-                        t_ns, a.t_ns)
+                        a.t_ns)
         self._write('/poses', self._conv.pose_array_to_msg(self._ticker.sim.poses, t_ns,
                                                            self.frame), t_ns)
 

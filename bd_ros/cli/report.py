@@ -6,11 +6,14 @@ Prints the duration, per-topic message counts and rates, distance travelled, mea
 each heading (course) goal, the heading (course) reached; writes ``trajectory.png`` (path in
 micrometres with the dumbbell drawn at a few instants, to the logged robot's proportions),
 ``heading.png`` (heading, heading goals and the controller's commanded ``phi0`` against time) and
-``forcing.png`` (a, b and stiffness against time). For a fluid cell (a ``poses`` topic,
+``forcing.png`` (a, b and stiffness against time: the ``forcing`` commands, else the forcings the
+dynamics node applied, ``forcing_applied``). For a fluid cell (a ``poses`` topic,
 ``geometry_msgs/PoseArray``), ``trajectory.png`` draws every robot's path, one colour each, with a
 legend of the robots' names (those of the logged ``robots`` parameter; each path from its own start
-when the robots are far apart for how far they travel), and the table gives each robot's distance
-and mean speed.
+when the robots are far apart for how far they travel) and, from the latest ``goals``
+(``PoseArray``, robots in order), each robot's goal as a cross of its colour; the table gives each
+robot's distance and mean speed and, with goals, its distance from its goal at the end. A cell
+log of the nodes and one of ``bd-sim --goals --log`` are drawn alike.
 
 The numbers come from :func:`analyse`, which needs only :mod:`bd_ros.logio` (no ROS); the plots
 from :func:`plot`. A bad log gives a one-line error and exit status 2.
@@ -59,12 +62,20 @@ class Series:
 
 @dataclasses.dataclass
 class CellPaths:
-    """The robots of a cell from its ``poses`` topic: ``xy_m`` has shape ``(len(t_s), n, 2)``."""
+    """The robots of a cell from its ``poses`` topic: ``xy_m`` has shape ``(len(t_s), n, 2)``;
+    ``goals_m`` (shape ``(n, 2)``, NaN for a robot without one) the latest ``goals``, if logged."""
 
     topic: str
     names: list[str]
     t_s: np.ndarray
     xy_m: np.ndarray
+    goals_m: np.ndarray | None = None
+
+    def goal_distances_m(self) -> np.ndarray | None:
+        """Each robot's distance from its goal at the end (NaN: no goal; None: no goals)."""
+        if self.goals_m is None:
+            return None
+        return np.hypot(*(self.xy_m[-1] - self.goals_m).T)
 
     def distances_m(self) -> np.ndarray:
         return np.sum(np.hypot(*np.diff(self.xy_m, axis=0).transpose(2, 0, 1)), axis=0)
@@ -94,6 +105,7 @@ class RunAnalysis:
     software: dict[str, Any]
     heading_tolerance_rad: float
     cell: CellPaths | None = None
+    forcing_topic: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         out = {
@@ -110,6 +122,12 @@ class RunAnalysis:
                 {'name': n, 'distance_m': float(d), 'mean_speed_m_s': float(v)}
                 for n, d, v in zip(self.cell.names, self.cell.distances_m(),
                                    self.cell.mean_speeds_m_s())]}
+            to_goal = self.cell.goal_distances_m()
+            if to_goal is not None:
+                for r, g, d in zip(out['cell']['robots'], self.cell.goals_m, to_goal):
+                    ok = bool(np.all(np.isfinite(g)))
+                    r['goal_m'] = [float(g[0]), float(g[1])] if ok else None
+                    r['final_distance_to_goal_m'] = float(d) if ok else None
         return out
 
 
@@ -210,6 +228,19 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
             a = np.array(rows, dtype=float)
             forcing = Series(a[:, 0], {'a_m_s2': a[:, 1], 'b_m_s2': a[:, 2],
                                        'stiffness_n_m': a[:, 3]})
+    if forcing is None:
+        # No commands (a cell steered by schedules): the forcings the dynamics node applied.
+        ftopic = _find_topic(reader, 'forcing_applied', ['geometry_msgs/msg/Vector3Stamped'])
+        rows = [[(m.log_time_ns - t0) / 1e9, d['vector']['x'], d['vector']['y'],
+                 d['vector']['z']] for m, d in reader.decoded(ftopic)] if ftopic else []
+        # Of forcings applied at one instant (a schedule's end, the next one's start) the
+        # last holds: the others held for no time.
+        rows = [r for r, nxt in zip(rows, rows[1:] + [None]) if nxt is None or nxt[0] != r[0]]
+        if rows:
+            a = np.array(rows, dtype=float)
+            forcing = Series(a[:, 0], {'a_m_s2': a[:, 1], 'b_m_s2': a[:, 2],
+                                       'stiffness_n_m': a[:, 3]})
+    forcing_topic = ftopic if forcing is not None else None
 
     phi0 = None
     stopic = _find_topic(reader, 'status', ['std_msgs/msg/String'])
@@ -231,7 +262,8 @@ def analyse(reader: logio.LogReader) -> RunAnalysis:
     software.pop('topics_resolved', None)
     return RunAnalysis(str(reader.bag_dir or reader.path), end_s, reader.message_count, topics,
                        pose_topic, pose, distance, speed, heading_goals, course_goals, forcing,
-                       phi0, robot, software, tolerance, _cell_paths(reader, robot, t0))
+                       phi0, robot, software, tolerance, _cell_paths(reader, robot, t0),
+                       forcing_topic)
 
 
 def _cell_paths(reader: logio.LogReader, robot: dict[str, Any], t0: int) -> CellPaths | None:
@@ -253,8 +285,14 @@ def _cell_paths(reader: logio.LogReader, robot: dict[str, Any], t0: int) -> Cell
     names = robot.get('robots')
     if not (isinstance(names, list) and len(names) == n):
         names = [f'robot {i + 1}' for i in range(n)]
+    goals = None
+    gtopic = _find_topic(reader, 'goals', ['geometry_msgs/msg/PoseArray'])
+    for _, d in reader.decoded(gtopic) if gtopic else ():
+        if len(d['poses']) == n:
+            goals = np.array([(p['position']['x'], p['position']['y']) for p in d['poses']],
+                             dtype=float)
     return CellPaths(topic, [str(x) for x in names], np.array(t, dtype=float),
-                     np.array(rows, dtype=float))
+                     np.array(rows, dtype=float), goals)
 
 
 def _status_goal_kinds(reader) -> list[tuple[float, str]]:
@@ -336,8 +374,15 @@ def format_table(a: RunAnalysis) -> str:
         w = max(len('robot'), *(len(n) for n in a.cell.names))
         lines.append(f'cell of {len(a.cell.names)} robots (from {a.cell.topic}):')
         lines.append(f'  {"robot":<{w}}  {"distance (um)":>14}  {"mean speed (um/s)":>18}')
-        for n, d, v in zip(a.cell.names, a.cell.distances_m(), a.cell.mean_speeds_m_s()):
+        to_goal = a.cell.goal_distances_m()
+        if to_goal is not None:
+            lines[-1] += f'  {"to goal at end (um)":>19}'
+        for i, (n, d, v) in enumerate(zip(a.cell.names, a.cell.distances_m(),
+                                          a.cell.mean_speeds_m_s())):
             lines.append(f'  {n:<{w}}  {d * 1e6:>14.4f}  {v * 1e6:>18.4f}')
+            if to_goal is not None:
+                g = f'{to_goal[i] * 1e6:.4f}' if math.isfinite(to_goal[i]) else '-'
+                lines[-1] += f'  {g:>19}'
     for title, goals in (('heading', a.heading_goals), ('course', a.course_goals)):
         if not goals:
             continue
@@ -441,7 +486,8 @@ def plot(a: RunAnalysis, out_dir: Path) -> list[Path]:
         _say_missing(ax, 'no forcing topic in the log')
         ax.set_ylabel('forcing amplitude (m/s^2)')
     ax.set_xlabel('time since log start (s)')
-    ax.set_title('Forcing commands')
+    ax.set_title('Forcing applied (forcing_applied)' if a.forcing_topic
+                 and a.forcing_topic.endswith('forcing_applied') else 'Forcing commands')
     written.append(_save(fig, out_dir / 'forcing.png', plt))
     return written
 
@@ -468,12 +514,19 @@ def _draw_cell(ax, cell: CellPaths, plt) -> bool:
     relative = spread > _SPREAD_OVER_PATH * path
     if relative:
         xy = xy - starts
+    drew_goal = False
     for i, name in enumerate(cell.names):
         colour = cmap(i if n <= 20 else i / max(n - 1, 1))
         x, y = xy[:, i, 0], xy[:, i, 1]
         ax.plot(x, y, '-', color=colour, lw=1.6, label=name if n <= _LEGEND_MAX else None)
         ax.plot(x[0], y[0], 'o', color=colour, ms=5)
         ax.plot(x[-1], y[-1], 's', color=colour, ms=6)
+        if cell.goals_m is not None and np.all(np.isfinite(cell.goals_m[i])):
+            g = cell.goals_m[i] * 1e6 - (starts[i] if relative else 0.0)
+            ax.plot(g[0], g[1], 'x', color=colour, ms=11, mew=2.2, zorder=6)
+            drew_goal = True
+    if drew_goal:
+        ax.plot([], [], 'x', color='0.3', ms=9, mew=2, label='goal (robot\'s colour)')
     ax.set_aspect('equal', adjustable='datalim')
     return relative
 
