@@ -16,6 +16,12 @@ A robot not named has no goal (the planner holds it near its start). The summary
 robot, the final distance to its goal and whether and when (simulated seconds) it was first
 within the tolerance; the simulated time to all goals, the closest approach of any two robots
 at an update, and the planning time (wall seconds per update and in all).
+
+``--log PATH`` writes the run as the nodes' cell log as well (:mod:`bd_ros.cli.goals_log`: the
+``poses`` of every dynamics tick, the ``goals``, ``forcing_applied``, the schedules, the
+controller's status and the file's two sections as run), which ``bd-report PATH`` draws as a log
+of the nodes: every robot's path and goal, and the forcing against time. The path is checked
+before the run: an unwritable one is a one-line ``ValueError`` (exit 2) and nothing is written.
 """
 from __future__ import annotations
 
