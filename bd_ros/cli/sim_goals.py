@@ -16,6 +16,12 @@ A robot not named has no goal (the planner holds it near its start). The summary
 robot, the final distance to its goal and whether and when (simulated seconds) it was first
 within the tolerance; the simulated time to all goals, the closest approach of any two robots
 at an update, and the planning time (wall seconds per update and in all).
+
+``--log PATH`` writes the run as the nodes' cell log as well (:mod:`bd_ros.cli.goals_log`: the
+``poses`` of every dynamics tick, the ``goals``, ``forcing_applied``, the schedules, the
+controller's status and the file's two sections as run), which ``bd-report PATH`` draws as a log
+of the nodes: every robot's path and goal, and the forcing against time. The path is checked
+before the run: an unwritable one is a one-line ``ValueError`` (exit 2) and nothing is written.
 """
 from __future__ import annotations
 
@@ -88,8 +94,19 @@ def run_goals(args) -> dict[str, Any]:
         raise ValueError(f'--duration must be > 0 s, got {args.duration!r}')
     loop = ScheduleLoop(dyn, planner_from_values(ctl), ctl['schedule_horizon_s'],
                         1.0 / ctl['control_rate_hz'])
+    log = None
+    if getattr(args, 'log', None):
+        from bd_ros.cli.goals_log import GoalsLog
+        log = GoalsLog(args.log, names, goals, dyn, ctl, {
+            'config': args.config, 'goals_file': args.goals, 'duration_s': t_max,
+            'goals': {n: list(g) if g else None for n, g in zip(names, goals)}})
+        log.attach(loop)
     wall0 = time.perf_counter()
-    result = loop.run(goals, t_max)
+    try:
+        result = loop.run(goals, t_max)
+    finally:
+        if log is not None:
+            log.close()
     wall = time.perf_counter() - wall0
     tol = ctl['goal_tolerance_m']
     robots = []
@@ -114,6 +131,7 @@ def run_goals(args) -> dict[str, Any]:
                             'max': float(walls.max()), 'total': float(walls.sum())},
         'wall_s': wall, 'robots': robots,
         'feasible': result.status.get('feasible'), 'reason': result.status.get('reason', ''),
+        'log': None if log is None else log.path,
     }
 
 
