@@ -9,8 +9,8 @@ result (:data:`HAVE_NUMBA` says which); ``bench/bench_full_model.py`` measures t
 kernels.
 
 The integrator is DOP853 exactly as ``scipy.integrate.solve_ivp(method='DOP853')`` does it
-(Hairer's tableau from scipy, the same error norm and step-size control), without dense output:
-steps are shortened to land on the requested output times.
+(Hairer's tableau, owned in :mod:`bd_ros.core.model.dop853`; the same error norm and step-size
+control), without dense output: steps are shortened to land on the requested output times.
 
 :func:`averaged_pieces` advances the averaged model through a run of pieces of time (the noise
 cells a tick covers), each with its own constant extra rate, with exactly the arithmetic of
@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate._ivp import dop853_coefficients as _dop
+
+from . import dop853 as _dop
 
 try:  # numba is an accelerator, not a requirement
     from numba import njit
@@ -40,9 +41,9 @@ __all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate
            'averaged_pieces', 'advance_averaged', 'grid_pieces']
 
 _NS = _dop.N_STAGES                      # 12 stages, plus the FSAL stage used by the error norm
-_A = np.ascontiguousarray(_dop.A[:_NS, :_NS])
+_A = np.ascontiguousarray(_dop.A)
 _B = np.ascontiguousarray(_dop.B)
-_C = np.ascontiguousarray(_dop.C[:_NS])
+_C = np.ascontiguousarray(_dop.C)
 _E3 = np.ascontiguousarray(_dop.E3)
 _E5 = np.ascontiguousarray(_dop.E5)
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0   # scipy's step-control constants
