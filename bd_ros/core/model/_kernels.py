@@ -16,7 +16,8 @@ control), without dense output: steps are shortened to land on the requested out
 cells a tick covers), each with its own constant extra rate, with exactly the arithmetic of
 ``MeanRates.step(..., extra=...)`` called piece by piece (the same sub-step counts, the same
 RK4 in the same order): one call per tick instead of one Python call per noise cell.
-:func:`grid_pieces` cuts a tick at the noise grid exactly as ``noise.grid_segments`` does.
+:func:`grid_pieces` cuts a tick at the noise grid by the rule ``noise.grid_segments`` cuts by
+(:func:`grid_cut`, the one place it is written).
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
         return lambda f: f
 
 __all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate_dop853',
-           'averaged_pieces', 'advance_averaged', 'grid_pieces']
+           'averaged_pieces', 'advance_averaged', 'grid_cut', 'grid_pieces']
 
 _NS = _dop.N_STAGES                      # 12 stages, plus the FSAL stage used by the error norm
 _A = np.ascontiguousarray(_dop.A)
@@ -287,27 +288,41 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
 
 
 @njit(cache=True)
+def grid_cut(t, t1, h):
+    """``(j, end)``: the noise cell ``j`` of the piece of ``[t, t1]`` that starts at ``t`` and
+    where it ends (the next grid point ``(j + 1) h``, or ``t1``). A time within ``1e-9 h`` of a
+    grid point counts as on it (accumulated tick times are not exact multiples of ``h``). The
+    one cutting rule of :func:`grid_pieces` and ``noise.grid_segments``."""
+    j = math.floor(t / h)
+    if (j + 1) * h - t <= 1e-9 * h:
+        j += 1
+    end = min((j + 1) * h, t1)
+    if t1 - end <= 1e-9 * h:
+        end = t1
+    return max(j, 0), end
+
+
+#: :func:`grid_cut` as plain Python (for callers in Python: no boxing, the same arithmetic).
+grid_cut_py = getattr(grid_cut, 'py_func', grid_cut)
+
+
+@njit(cache=True)
 def grid_pieces(t0, t1, h):
-    """``(cells, durations)``: the pieces of ``[t0, t1]`` cut at the grid ``j h``, as arrays:
-    the cells ``j`` that ``noise.grid_segments`` yields and the durations ``end - start`` of
-    its pieces (the same arithmetic: each start is the previous end)."""
+    """``(cells, durations)``: the pieces of ``[t0, t1]`` cut at the grid ``j h`` by
+    :func:`grid_cut`, as arrays: the cells ``j`` that ``noise.grid_segments`` yields and the
+    durations ``end - start`` of its pieces (each start is the previous end)."""
     m = max(1, int(math.ceil((t1 - t0) / h)) + 2)
     js = np.empty(m, dtype=np.int64)
     dts = np.empty(m)
     t = t0
     k = 0
     while t1 - t > 1e-9 * h:
-        j = math.floor(t / h)
-        if (j + 1) * h - t <= 1e-9 * h:
-            j += 1
-        end = min((j + 1) * h, t1)
-        if t1 - end <= 1e-9 * h:
-            end = t1
+        j, end = grid_cut(t, t1, h)
         if k == m:   # never expected: grow rather than fail
             js = np.concatenate((js, np.empty(m, dtype=np.int64)))
             dts = np.concatenate((dts, np.empty(m)))
             m *= 2
-        js[k] = max(j, 0)
+        js[k] = j
         dts[k] = end - t
         t = end
         k += 1

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .angles import wrap_angle
 from .params import Dimensionless
 from .averaged import REGIMES, ROOT_ZERO_ULPS
 
@@ -181,12 +182,6 @@ def _trig_on(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return c @ np.vstack([np.ones_like(phi), cs, sn, cs * cs - sn * sn, 2 * sn * cs])
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """To ``(-pi, pi]``, as :func:`bd_ros.core.model.averaged.wrap_angle`."""
-    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
-
-
 @dataclass(frozen=True)
 class RectilinearMap:
     """Regime and stable rectilinear state of each point (the paper's units).
@@ -260,7 +255,7 @@ def _roots(w: np.ndarray):
     all_phi = np.concatenate([roots, grid[ec], mid[first_tangent[tp]]])
     has_turn = np.any(w[:, 1:] != 0, axis=1)    # else no heading is singled out
     keep = has_turn[all_pts]
-    return all_pts[keep], _wrap(all_phi[keep])
+    return all_pts[keep], wrap_angle(all_phi[keep])
 
 
 def rectilinear_map(w: np.ndarray, v: np.ndarray) -> RectilinearMap:
@@ -274,12 +269,12 @@ def rectilinear_map(w: np.ndarray, v: np.ndarray) -> RectilinearMap:
     dup = np.zeros(pts.size, dtype=bool)
     if pts.size > 1:
         same_pt = pts[1:] == pts[:-1]
-        dup[1:] = same_pt & (np.abs(_wrap(phi[1:] - phi[:-1])) < _SAME_ROOT)
+        dup[1:] = same_pt & (np.abs(wrap_angle(phi[1:] - phi[:-1])) < _SAME_ROOT)
         # The first and last roots of a point may be the same heading across +-pi.
         first = np.r_[True, ~same_pt]
         last = np.r_[~same_pt, True]
         fi, li = np.nonzero(first)[0], np.nonzero(last)[0]
-        wrap_dup = (li > fi) & (np.abs(_wrap(phi[li] - phi[fi])) < _SAME_ROOT)
+        wrap_dup = (li > fi) & (np.abs(wrap_angle(phi[li] - phi[fi])) < _SAME_ROOT)
         dup[li[wrap_dup]] = True
     pts, phi = pts[~dup], phi[~dup]
     slope = trig_slope(w[pts], phi)

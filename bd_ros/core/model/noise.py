@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._kernels import grid_cut_py
 from .params import RobotParams, finite_number
 
 __all__ = ['BOLTZMANN_J_K', 'DEFAULT_NOISE_STEP_S', 'NOISE_STREAM', 'TRACKER_STREAM',
@@ -163,17 +164,12 @@ def grid_segments(t0: float, t1: float, h: float):
     """The pieces of ``[t0, t1]`` cut at the grid ``j h``: pairs ``(j, end)``, in order.
 
     A time within ``1e-9 h`` of a grid point counts as on it (accumulated tick times are not
-    exact multiples of ``h``).
+    exact multiples of ``h``): the rule of :func:`~bd_ros.core.model._kernels.grid_cut`.
     """
     t = t0
     while t1 - t > 1e-9 * h:
-        j = math.floor(t / h)
-        if (j + 1) * h - t <= 1e-9 * h:
-            j += 1
-        end = min((j + 1) * h, t1)
-        if t1 - end <= 1e-9 * h:
-            end = t1
-        yield max(j, 0), end
+        j, end = grid_cut_py(t, t1, h)
+        yield j, end
         t = end
 
 
