@@ -261,8 +261,8 @@ def test_plain_python_kernel_gives_what_the_compiled_one_gives():
     sim = Simulator(ROBOT, 'averaged', FORCING)
     r = sim._rates
     n, m = 3, 50
-    W = np.vstack([r._W, r._W * 0.5, np.zeros((1, 5))])
-    V = np.vstack([r._V, r._V * 2.0, np.zeros((1, 5))])
+    W = np.vstack([r.table.W, r.table.W * 0.5, np.zeros((1, 5))])
+    V = np.vstack([r.table.V, r.table.V * 2.0, np.zeros((1, 5))])
     rb, sb = np.abs(W).sum(axis=1), np.abs(W).sum(axis=1) * 1.5
     moving = np.array([True, True, False])
     dts = rng.uniform(0.0, 20.0, m)

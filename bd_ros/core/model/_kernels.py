@@ -12,10 +12,10 @@ The integrator is DOP853 exactly as ``scipy.integrate.solve_ivp(method='DOP853')
 (Hairer's tableau, owned in :mod:`bd_ros.core.model.dop853`; the same error norm and step-size
 control), without dense output: steps are shortened to land on the requested output times.
 
-:func:`averaged_pieces` advances the averaged model through a run of pieces of time (the noise
-cells a tick covers), each with its own constant extra rate, with exactly the arithmetic of
-``MeanRates.step(..., extra=...)`` called piece by piece (the same sub-step counts, the same
-RK4 in the same order): one call per tick instead of one Python call per noise cell.
+:func:`averaged_pieces` is the averaged model's one integrator (sub-stepped classical RK4): it
+advances robots through a run of pieces of time (one piece, or the noise cells a tick covers),
+each with its own constant extra rate, in one call per tick instead of one Python call per
+noise cell; :func:`trig` is the one evaluation of the rates' trigonometric polynomials.
 :func:`grid_pieces` cuts a tick at the noise grid by the rule ``noise.grid_segments`` cuts by
 (:func:`grid_cut`, the one place it is written).
 """
@@ -39,7 +39,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
         return lambda f: f
 
 __all__ = ['HAVE_NUMBA', 'pack_params', 'pack_forcing', 'full_rates', 'integrate_dop853',
-           'averaged_pieces', 'advance_averaged', 'grid_cut', 'grid_pieces']
+           'averaged_pieces', 'advance_averaged', 'grid_cut', 'grid_pieces', 'trig',
+           'trig_py']
 
 _NS = _dop.N_STAGES                      # 12 stages, plus the FSAL stage used by the error norm
 _A = np.ascontiguousarray(_dop.A)
@@ -223,12 +224,24 @@ def integrate_dop853(y0, t0, t_out, c, h, rtol, atol, h_abs):
 
 
 @njit(cache=True)
+def trig(c0, c1, c2, c3, c4, cs, sn):
+    """``c0 + c1 cos + c2 sin + c3 cos 2 + c4 sin 2`` of a heading from its cosine ``cs`` and
+    sine ``sn``: the one evaluation of the averaged rates' trigonometric polynomials (plain
+    Python, :data:`trig_py`, on floats or numpy arrays alike)."""
+    return c0 + c1 * cs + c2 * sn + c3 * (cs * cs - sn * sn) + c4 * (2 * sn * cs)
+
+
+#: :func:`trig` as plain Python: on floats, or elementwise on arrays (one robot per entry).
+trig_py = getattr(trig, 'py_func', trig)
+
+
+@njit(cache=True)
 def _mean_rates(p, w0, w1, w2, w3, w4, v0, v1, v2, v3, v4, ex, ey, ep):
-    """``MeanRates.rhs`` at heading ``p`` (the same arithmetic) plus the extra rates."""
+    """``(dx/dt, dy/dt, dphi/dt)`` of the averaged model at heading ``p`` plus the extra
+    rates: the rotation rate ``trig(w)`` and the velocity ``trig(v) sigma``."""
     cs, sn = math.cos(p), math.sin(p)
-    c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-    vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-    return (-vs * sn + ex, vs * cs + ey, w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2 + ep)
+    vs = trig(v0, v1, v2, v3, v4, cs, sn)
+    return (-vs * sn + ex, vs * cs + ey, trig(w0, w1, w2, w3, w4, cs, sn) + ep)
 
 
 @njit(cache=True)
@@ -237,12 +250,14 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
 
     Robot ``i`` has the state ``x[i], y[i], phi[i]``, the coefficients ``W[i]`` of ``dphi/dt``
     and ``V[i]`` of the velocity along ``sigma`` (``[c0, a1, b1, a2, b2]``, as
-    ``MeanRates._wt``, ``_vt``), the bounds ``rate_bound[i]``, ``slope_bound[i]`` and
+    the rows of ``averaged.RateTable``), the bounds ``rate_bound[i]``, ``slope_bound[i]`` and
     ``moving[i]`` (False where all its coefficients are zero). Piece ``k`` lasts ``dts[k]``
     (dimensionless) with the constant extra rates ``E[k][i] = (ex, ey, ephi)`` added.
 
-    Each piece is ``MeanRates.step(x, y, phi, dts[k], max_turn, extra=E[k][i])``, operation
-    for operation. Indexing is ``A[i][j]`` so that the plain-Python fallback can be given
+    This is the averaged models' one integrator: classical RK4, ``n`` equal sub-steps per
+    piece with ``n`` the least for which the heading turns, and the linearised rate changes it,
+    by at most ``max_turn`` rad per sub-step (``MeanRates.step``, ``Cell.advance`` and the
+    vectorized gym environment all step through it). Indexing is ``A[i][j]`` so that the plain-Python fallback can be given
     lists (float arithmetic, faster there than numpy scalars).
     """
     for i in range(len(x)):
@@ -270,7 +285,6 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
             n = max(1, math.ceil(abs(dt) * max(rb + abs(ep), sb) / max_turn))
             h = dt / n
             for _ in range(n):
-                # k1 .. k4 of MeanRates.rhs plus the extra rates (MeanRates._step_extra).
                 k1x, k1y, k1p = _mean_rates(ph, w0, w1, w2, w3, w4, v0, v1, v2, v3, v4,
                                             ex, ey, ep)
                 k2x, k2y, k2p = _mean_rates(ph + 0.5 * h * k1p, w0, w1, w2, w3, w4,

@@ -26,12 +26,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from ._kernels import advance_averaged
+from ._kernels import advance_averaged, trig_py
 from .angles import wrap_angle
 from .forcing import Forcing, correlations
 from .params import Dimensionless
 
-__all__ = ['VARIANTS', 'REGIMES', 'averaged_rates', 'MeanRates', 'RectilinearState',
+__all__ = ['VARIANTS', 'REGIMES', 'MAX_TURN', 'averaged_rates', 'RateTable', 'MeanRates',
+           'RectilinearState',
            'rectilinear_states', 'motion_regime', 'integrate_averaged', 'spring_elliptic_Phi',
            'spring_elliptic_headings', 'rod_elliptic_sin_phi0']
 
@@ -41,6 +42,8 @@ VARIANTS = ('averaged', 'printed')
 ROOT_ZERO_ULPS = 8
 #: What the averaged model predicts for a forcing (see :func:`motion_regime`).
 REGIMES = ('straight', 'rotating', 'still')
+#: Largest heading change [rad] of one RK4 sub-step (the default of :meth:`MeanRates.step`).
+MAX_TURN = 0.01
 
 
 def _check_variant(variant: str) -> str:
@@ -166,17 +169,51 @@ def _trig_projection(n: int) -> np.ndarray:
                       (2.0 / n) * np.cos(2 * t), (2.0 / n) * np.sin(2 * t)])
 
 
-def _rk4(f, x: float, y: float, phi: float, h: float, n: int) -> tuple[float, float, float]:
-    """``n`` classical RK4 steps of ``h`` of ``(x, y, phi)' = f(phi)``."""
-    for _ in range(n):
-        k1 = f(phi)
-        k2 = f(phi + 0.5 * h * k1[2])
-        k3 = f(phi + 0.5 * h * k2[2])
-        k4 = f(phi + h * k3[2])
-        x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        y += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        phi += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-    return x, y, phi
+class RateTable:
+    """The averaged rates of ``n`` robots in the one form every integrator steps with.
+
+    Per robot, ``dphi/dt`` and the velocity along ``sigma = (-sin phi, cos phi)`` are
+    ``c0 + a1 cos phi + b1 sin phi + a2 cos 2phi + b2 sin 2phi``; :attr:`W` and :attr:`V` hold
+    their coefficients ``[c0, a1, b1, a2, b2]``, one row per robot, round-off residues below
+    ``1e-15`` of a row's largest coefficient set to zero. :attr:`rate_bound` and
+    :attr:`slope_bound` bound ``|dphi/dt|`` and ``|d2phi/dt dphi|`` (they choose the RK4
+    sub-steps); :attr:`moving` is False for a robot whose coefficients all vanish.
+
+    Parameters
+    ----------
+    W, V : array_like, shape (n, 5)
+    """
+
+    def __init__(self, W, V):
+        W = np.array(W, dtype=float, ndmin=2)
+        V = np.array(V, dtype=float, ndmin=2)
+        for c in (W, V):
+            scale = np.maximum(np.abs(c).max(axis=1, keepdims=True), 1e-300)
+            c[np.abs(c) < 1e-15 * scale] = 0.0
+        self.W, self.V = np.ascontiguousarray(W), np.ascontiguousarray(V)
+        self.n = W.shape[0]
+        self.rate_bound = np.abs(W).sum(axis=1)
+        self.slope_bound = np.abs(W[:, 1:3]).sum(axis=1) + 2 * np.abs(W[:, 3:5]).sum(axis=1)
+        self.moving = np.any(W != 0, axis=1) | np.any(V != 0, axis=1)
+
+    def rates(self, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(dx/dt, dy/dt, dphi/dt)`` of every robot at its heading ``phi`` (shape ``(n,)``)."""
+        cs, sn = np.cos(phi), np.sin(phi)
+        vs = trig_py(*self.V.T, cs, sn)
+        return -vs * sn, vs * cs, trig_py(*self.W.T, cs, sn)
+
+    def advance(self, x, y, phi, dts, extras, max_turn: float = MAX_TURN):
+        """New arrays ``(x, y, phi)``: every robot through consecutive pieces, piece ``k``
+        lasting ``dts[k]`` with the constant extra rates ``extras[k, i] = (dx/dt, dy/dt,
+        dphi/dt)`` of robot ``i`` (shape ``(m, n, 3)``), by the one RK4
+        (:func:`~bd_ros.core.model._kernels.averaged_pieces`)."""
+        dts = np.ascontiguousarray(dts, dtype=float)
+        if dts.size == 0:
+            return (np.array(x, dtype=float), np.array(y, dtype=float),
+                    np.array(phi, dtype=float))
+        E = np.ascontiguousarray(extras, dtype=float).reshape(dts.size, self.n, 3)
+        return advance_averaged(x, y, phi, self.W, self.V, self.rate_bound, self.slope_bound,
+                                self.moving, max_turn, dts, E)
 
 
 class MeanRates:
@@ -195,38 +232,21 @@ class MeanRates:
         phi = 2 * np.pi * np.arange(self._N) / self._N
         dphi, v = averaged_rates(p, f, phi, variant)
         v_sigma = -v[:, 0] * np.sin(phi) + v[:, 1] * np.cos(phi)
-        self._w = self._coefficients(dphi)
-        self._v = self._coefficients(v_sigma)
-        # Plain floats for the per-step arithmetic (numpy scalars cost several times more).
+        #: The coefficients, in the one form the integrators use (one robot).
+        self.table = RateTable(self._PROJECTION @ dphi, self._PROJECTION @ v_sigma)
+        self._w, self._v = self.table.W[0], self.table.V[0]
+        # Plain floats for the per-call arithmetic (numpy scalars cost several times more).
         self._wt = tuple(float(c) for c in self._w)
         self._vt = tuple(float(c) for c in self._v)
-        self.is_zero = not (np.any(self._w) or np.any(self._v))
-        # Bounds on |dphi/dt| and |d2phi/dt dphi|, to choose integration steps.
-        self.rate_bound = float(np.sum(np.abs(self._w)))
-        self.slope_bound = float(np.abs(self._w[1:3]).sum() + 2 * np.abs(self._w[3:5]).sum())
-        # The same, packed for the compiled kernel (one robot).
-        self._W = np.array([self._wt])
-        self._V = np.array([self._vt])
-        self._bounds = (np.array([self.rate_bound]), np.array([self.slope_bound]))
-        self._moving = np.array([not self.is_zero])
+        self.is_zero = not self.table.moving[0]
+        self.rate_bound = float(self.table.rate_bound[0])
+        self.slope_bound = float(self.table.slope_bound[0])
 
     #: Rows project N equally spaced samples onto 1, cos, sin, cos 2, sin 2 (the real DFT).
     _PROJECTION = _trig_projection(_N)
 
-    @classmethod
-    def _coefficients(cls, samples: np.ndarray) -> np.ndarray:
-        """``[c0, a1, b1, a2, b2]`` of ``c0 + a1 cos + b1 sin + a2 cos2 + b2 sin2``."""
-        c = cls._PROJECTION @ samples
-        c[np.abs(c) < 1e-15 * max(1e-300, np.abs(c).max())] = 0.0
-        return c
-
-    @staticmethod
-    def _trig(c, phi):
-        cs, sn = math.cos(phi), math.sin(phi)
-        return c[0] + c[1] * cs + c[2] * sn + c[3] * (cs * cs - sn * sn) + c[4] * (2 * sn * cs)
-
     def rotation_rate(self, phi: float) -> float:
-        return self._trig(self._wt, phi)
+        return trig_py(*self._wt, math.cos(phi), math.sin(phi))
 
     def slope(self, phi: float) -> float:
         w = self._wt
@@ -234,20 +254,18 @@ class MeanRates:
                 - 2 * w[3] * math.sin(2 * phi) + 2 * w[4] * math.cos(2 * phi))
 
     def velocity(self, phi: float) -> tuple[float, float]:
-        vs = self._trig(self._vt, phi)
-        return -vs * math.sin(phi), vs * math.cos(phi)
+        cs, sn = math.cos(phi), math.sin(phi)
+        vs = trig_py(*self._vt, cs, sn)
+        return -vs * sn, vs * cs
 
     def rhs(self, phi: float) -> tuple[float, float, float]:
         """``(dx/dt, dy/dt, dphi/dt)`` at ``phi`` (one cosine and one sine)."""
         cs, sn = math.cos(phi), math.sin(phi)
-        c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-        w0, w1, w2, w3, w4 = self._wt
-        v0, v1, v2, v3, v4 = self._vt
-        vs = v0 + v1 * cs + v2 * sn + v3 * c2 + v4 * s2
-        return -vs * sn, vs * cs, w0 + w1 * cs + w2 * sn + w3 * c2 + w4 * s2
+        vs = trig_py(*self._vt, cs, sn)
+        return -vs * sn, vs * cs, trig_py(*self._wt, cs, sn)
 
     def step(self, x: float, y: float, phi: float, dt: float,
-             max_turn: float = 0.01, extra: tuple[float, float, float] | None = None
+             max_turn: float = MAX_TURN, extra: tuple[float, float, float] | None = None
              ) -> tuple[float, float, float]:
         """Advance the state by ``dt`` with classical RK4 sub-steps.
 
@@ -257,47 +275,20 @@ class MeanRates:
         ``extra``, if given, is a constant rate ``(dx/dt, dy/dt, dphi/dt)`` added to the mean
         rates (a background velocity, a thermal term held over a noise cell).
         """
-        if extra is not None:
-            return self._step_extra(x, y, phi, dt, max_turn, extra)
-        if dt == 0.0 or self.is_zero:
-            return x, y, phi
-        n = max(1, math.ceil(abs(dt) * max(self.rate_bound, self.slope_bound) / max_turn))
-        h = dt / n
-        f = self.rhs
-        return _rk4(f, x, y, phi, h, n)
-
-    def _step_extra(self, x, y, phi, dt, max_turn, extra):
-        ex, ey, ep = extra
-        if dt == 0.0:
-            return x, y, phi
-        if self.is_zero:
-            return x + ex * dt, y + ey * dt, phi + ep * dt
-        n = max(1, math.ceil(abs(dt) * max(self.rate_bound + abs(ep), self.slope_bound)
-                             / max_turn))
-        h = dt / n
-        rhs = self.rhs
-
-        def f(p):
-            vx, vy, w = rhs(p)
-            return vx + ex, vy + ey, w + ep
-        return _rk4(f, x, y, phi, h, n)
+        return self.step_pieces(x, y, phi, (dt,), ((0.0, 0.0, 0.0) if extra is None
+                                                   else extra,), max_turn)
 
     def step_pieces(self, x: float, y: float, phi: float, dts, extras,
-                    max_turn: float = 0.01) -> tuple[float, float, float]:
+                    max_turn: float = MAX_TURN) -> tuple[float, float, float]:
         """:meth:`step` through consecutive pieces: piece ``k`` lasts ``dts[k]`` with the
         constant extra rate ``extras[k] = (dx/dt, dy/dt, dphi/dt)``.
 
         The same result as calling ``step(..., dts[k], max_turn, extra=extras[k])`` piece by
-        piece (the same sub-steps and arithmetic), in one call to the compiled kernel
-        (:func:`~bd_ros.core.model._kernels.averaged_pieces`): what the thermal noise, constant over
-        each cell of its grid, costs per cell is then a few RK4 steps, not a Python call.
+        piece, in one call of the one RK4 (:meth:`RateTable.advance`): what the thermal noise,
+        constant over each cell of its grid, costs per cell is then a few RK4 steps, not a
+        Python call.
         """
-        dts = np.ascontiguousarray(dts, dtype=float)
-        if dts.size == 0:
-            return x, y, phi
-        E = np.ascontiguousarray(extras, dtype=float).reshape(dts.size, 1, 3)
-        X, Y, P = advance_averaged((x,), (y,), (phi,), self._W, self._V, self._bounds[0],
-                                   self._bounds[1], self._moving, max_turn, dts, E)
+        X, Y, P = self.table.advance((x,), (y,), (phi,), dts, extras, max_turn)
         return float(X[0]), float(Y[0]), float(P[0])
 
     def rectilinear_states(self) -> list[RectilinearState]:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._kernels import trig_py
 from .angles import wrap_angle
 from .params import Dimensionless
 from .averaged import REGIMES, ROOT_ZERO_ULPS
@@ -161,11 +162,9 @@ def mean_rate_coefficients(g: GroupArrays, orders, gx, gy, lt, variant: str = 'a
 
 def trig_eval(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """``c0 + c1 cos + c2 sin + c3 cos 2 + c4 sin 2`` at ``phi``; ``c`` is ``(n, 5)``, ``phi``
-    is ``(n,)`` or ``(n, q)``."""
+    is ``(n,)`` or ``(n, q)`` (:func:`~bd_ros.core.model._kernels.trig`)."""
     c = c if phi.ndim == 1 else c[:, None, :]
-    cs, sn = np.cos(phi), np.sin(phi)
-    return (c[..., 0] + c[..., 1] * cs + c[..., 2] * sn + c[..., 3] * (cs * cs - sn * sn)
-            + c[..., 4] * (2 * sn * cs))
+    return trig_py(*np.moveaxis(c, -1, 0), np.cos(phi), np.sin(phi))
 
 
 def trig_slope(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
