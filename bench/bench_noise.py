@@ -68,16 +68,14 @@ def _time_ticks(make, tick_s: float, wall_s: float) -> float:
 def _plain_python():
     """The averaged noisy path as it runs without numba (the kernels' plain-Python code)."""
     from bd_ros.core.model import _kernels
-    from bd_ros.core.world import cell, simulator
-    saved = (_kernels.HAVE_NUMBA, cell.HAVE_NUMBA, simulator.grid_pieces, cell.grid_pieces)
-    plain = getattr(_kernels.grid_pieces, 'py_func', _kernels.grid_pieces)
-    _kernels.HAVE_NUMBA = cell.HAVE_NUMBA = False
-    simulator.grid_pieces = cell.grid_pieces = plain
+    from bd_ros.core.world import cell
+    saved = (_kernels.HAVE_NUMBA, cell.grid_pieces)
+    _kernels.HAVE_NUMBA = False
+    cell.grid_pieces = getattr(_kernels.grid_pieces, 'py_func', _kernels.grid_pieces)
     try:
         yield
     finally:
-        (_kernels.HAVE_NUMBA, cell.HAVE_NUMBA, simulator.grid_pieces,
-         cell.grid_pieces) = saved
+        _kernels.HAVE_NUMBA, cell.grid_pieces = saved
 
 
 def cost(repeat: int, wall_s: float) -> list[dict]:

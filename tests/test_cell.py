@@ -217,3 +217,36 @@ def test_closed_form_predictions_equal_the_general_ones(model):
             assert fast.time_constant_s[i] == pytest.approx(s.time_constant_s, rel=1e-6)
     assert {'straight', 'rotating'} <= set(Cell(robots, model, (-150.0, 140.0, 3 * STIFFNESS))
                                            .predicted_motion().regime)
+
+
+@pytest.mark.parametrize('model', ['averaged', 'printed', 'full'])
+@pytest.mark.parametrize('noisy', [False, True])
+def test_a_single_robot_is_its_cell_of_one_bit_for_bit(model, noisy):
+    """One stepper: a Simulator and each robot of a cell, placed, commanded and advanced
+    alike, are the same to the last bit (the robot drawing the cell's noise stream ``i`` as
+    ``robot_index=i``), whatever the other robots of the cell."""
+    from bd_ros.core.model.noise import NoiseSettings
+    noise = NoiseSettings(293.0, 11, 0.02, (1e-7, -5e-8)) if noisy else NoiseSettings()
+    dt, ticks = (0.05, 4) if model == 'full' else (0.37, 30)
+    cell = Cell(THREE, model, COMMANDS[0][1], noise=noise)
+    sims = []
+    for i, r in enumerate(THREE):
+        a, b, k = COMMANDS[0][1]
+        third = (r.stiffness_scale * k if r.build.robot_type == 'spring'
+                 else r.build.rod_amplitude_m)
+        sims.append(Simulator(r.build, model, forcing=(a, b, third), pose=r.initial_pose,
+                              noise=noise, robot_index=i))
+    for k in range(ticks):
+        if k == ticks // 2:
+            cell.set_forcing(*COMMANDS[1][1])
+            for r, s in zip(THREE, sims):
+                command_alone(s, r, COMMANDS[1][1])
+        cell.advance(dt)
+        for s in sims:
+            s.advance(dt)
+    for i, s in enumerate(sims):
+        assert tuple(cell.poses[i]) == s.pose, THREE[i].name
+        assert tuple(cell.velocities[i]) == s.velocity, THREE[i].name
+        assert cell.lengths_m[i] == s.length_m, THREE[i].name
+        one = s.cell                          # the Simulator's own cell of one
+        assert one.n == 1 and one.poses.tolist() == [list(s.pose)]

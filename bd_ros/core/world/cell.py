@@ -29,20 +29,48 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..model._kernels import HAVE_NUMBA, advance_averaged, grid_pieces
+from ..model._kernels import grid_pieces, trig_py
 from ..model.angles import wrap_angle
-from ..model.averaged import VARIANTS, MeanRates, motion_regime
+from ..model.averaged import (MAX_TURN, VARIANTS, MeanRates, RateTable, RectilinearState,
+                              motion_regime)
 from ..model.forcing import Forcing
 from ..model.full import FullModel
 from ..model.noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
-                    sphere_force_amplitudes)
+                           sphere_force_amplitudes)
 from ..model.params import G_SCALE, RobotParams, finite_number
-from .simulator import CHUNK_CELLS, MODELS, Prediction
 
-__all__ = ['CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
+__all__ = ['MODELS', 'Prediction', 'CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
 
-#: Largest heading change [rad] of one RK4 sub-step, as in MeanRates.step.
-_MAX_TURN = 0.01
+#: The models a simulation can run: the averaged variants and the full equations.
+MODELS = VARIANTS + ('full',)
+#: Most noise cells per robot handed to the compiled kernel at once (a long tick on a fine
+#: grid goes in chunks, so its normals need not all be held at once).
+CHUNK_CELLS = 4096
+#: Largest heading change [rad] of one RK4 sub-step (MeanRates.step's default).
+_MAX_TURN = MAX_TURN
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the averaged model predicts for the current forcing.
+
+    Attributes
+    ----------
+    regime : {'straight', 'rotating', 'still'}
+        See :func:`~bd_ros.core.model.averaged.motion_regime`.
+    states : tuple of RectilinearState
+        All rectilinear states, carrying the robot's SI scales.
+    validity_problems : tuple of str
+        Small parameters that are not small (empty: the averaged model holds).
+    """
+
+    regime: str
+    states: tuple[RectilinearState, ...]
+    validity_problems: tuple[str, ...]
+
+    @property
+    def stable_states(self) -> tuple[RectilinearState, ...]:
+        return tuple(s for s in self.states if s.stable)
 
 
 @dataclass(frozen=True)
@@ -154,11 +182,6 @@ class CellPrediction:
     time_constant_s: np.ndarray
 
 
-def _trig(c: np.ndarray, cs, sn, c2, s2):
-    """``c0 + a1 cos + b1 sin + a2 cos2 + b2 sin2`` per robot (columns of ``c``)."""
-    return c[:, 0] + c[:, 1] * cs + c[:, 2] * sn + c[:, 3] * c2 + c[:, 4] * s2
-
-
 class Cell:
     """Robots of different build in one fluid, under one forcing, advanced in SI time.
 
@@ -172,8 +195,14 @@ class Cell:
         ``build.stiffness_n_m``).
     noise : NoiseSettings, optional
         Thermal noise and background drift (one fluid: one temperature and one background
-        velocity for all). Robot ``i`` draws noise stream ``i``: it moves exactly as a
-        :class:`~bd_ros.core.world.simulator.Simulator` with ``robot_index=i``.
+        velocity for all). Robot ``i`` draws noise stream ``streams[i]``.
+    harmonics : Forcing, optional
+        A general periodic forcing (dimensionless harmonics, amplitudes in m/s^2) used instead
+        of the elliptic ``(a, b)``; commands then only change the stiffness. Its rates come
+        from :class:`~bd_ros.core.model.averaged.MeanRates` robot by robot, the elliptic
+        forcing's from their closed forms (:func:`rate_coefficients`) for all robots at once.
+    streams : sequence of int, optional
+        The noise stream of each robot (default ``0 .. n-1``).
 
     Raises ``ValueError`` naming the robot and the value at fault. The state is kept in arrays
     of shape ``(n,)``, in the order of ``robots``.
@@ -181,7 +210,8 @@ class Cell:
 
     def __init__(self, robots: Sequence[CellRobot], model: str = 'averaged',
                  forcing: tuple[float, float, float | None] = (0.0, 0.0, None),
-                 noise: NoiseSettings | None = None):
+                 noise: NoiseSettings | None = None, harmonics: Forcing | None = None,
+                 streams: Sequence[int] | None = None):
         robots = tuple(robots)
         if model not in MODELS:
             raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -200,6 +230,11 @@ class Cell:
                         f'robot {robots[0].name}\'s {getattr(first, field)!r} (one fluid)')
         self.robots, self.model, self.names = robots, model, tuple(names)
         self.n = len(robots)
+        self.streams = tuple(range(self.n)) if streams is None else tuple(int(i) for i in streams)
+        if len(self.streams) != self.n:
+            raise ValueError(f'streams must name one noise stream per robot ({self.n}), got '
+                             f'{len(self.streams)}')
+        self._harmonics = harmonics
         self.omega_rad_s = float(first.omega_rad_s)
         self._groups()
         self.tau = 0.0
@@ -224,7 +259,7 @@ class Cell:
             width = 4 if self.model == 'full' else 3
             if (self._normals is None or self._normals.seed != noise.seed
                     or self._normals.width != width):
-                self._normals = GridNormals(noise.seed, range(self.n), width)
+                self._normals = GridNormals(noise.seed, self.streams, width)
             amp = sphere_force_amplitudes if self.model == 'full' else averaged_amplitudes
             self._amplitudes = np.array([amp(r.build, noise) for r in self.robots])
         else:
@@ -272,20 +307,19 @@ class Cell:
         """Apply a command (checked first: a bad one raises and changes nothing)."""
         self.check_forcing(a, b, stiffness)
         self.forcing_command = (float(a), float(b), float(stiffness))
-        self.forcing = Forcing.elliptic(a, b)
+        self.forcing = (self._harmonics if self._harmonics is not None
+                        else Forcing.elliptic(a, b))
         self.spring_stiffness_n_m = self.stiffness_scale * float(stiffness)
         self._K = 2.0 * (self.spring_stiffness_n_m / self._stiffness_unit) / self._kappa
-        variant = 'printed' if self.model == 'printed' else 'averaged'
-        a_d, b_d = float(a) / G_SCALE, float(b) / G_SCALE
-        self._w, self._v = rate_coefficients(self.is_spring, self._eps, self._gamma, self._mu,
-                                             self._K, a_d, b_d, variant)
-        for c in (self._w, self._v):        # as MeanRates: round-off residues are zero
-            scale = np.abs(c).max(axis=1, keepdims=True)
-            c[np.abs(c) < 1e-15 * np.maximum(scale, 1e-300)] = 0.0
-        self._rate_bound = np.abs(self._w).sum(axis=1)
-        self._slope_bound = np.abs(self._w[:, 1:3]).sum(axis=1) + 2 * np.abs(
-            self._w[:, 3:5]).sum(axis=1)
-        self._moving = np.any(self._w != 0, axis=1) | np.any(self._v != 0, axis=1)
+        if self._harmonics is not None:
+            rows = [MeanRates(self.dimensionless(i), self.forcing, self._variant).table
+                    for i in range(self.n)]
+            self._table = RateTable(np.vstack([t.W for t in rows]),
+                                    np.vstack([t.V for t in rows]))
+        else:
+            self._table = RateTable(*rate_coefficients(
+                self.is_spring, self._eps, self._gamma, self._mu, self._K,
+                float(a) / G_SCALE, float(b) / G_SCALE, self._variant))
         self._predictions = None
         if self.model == 'full':
             states = None if self._steppers is None else [s.y for s in self._steppers]
@@ -296,6 +330,20 @@ class Cell:
             self._steppers = [m.integrator(s, self.tau) for m, s in zip(self._full, states)]
             if getattr(self, 'noise', None) is not None:
                 self._set_external(None)
+
+    @property
+    def _variant(self) -> str:
+        return 'printed' if self.model == 'printed' else 'averaged'
+
+    @property
+    def _w(self) -> np.ndarray:
+        """Shape ``(n, 5)``: the coefficients of each robot's rotation rate."""
+        return self._table.W
+
+    @property
+    def _v(self) -> np.ndarray:
+        """Shape ``(n, 5)``: the coefficients of each robot's velocity along sigma."""
+        return self._table.V
 
     def dimensionless(self, i: int):
         """Robot ``i``'s :class:`~bd_ros.core.model.params.Dimensionless` under the current command."""
@@ -360,14 +408,14 @@ class Cell:
                 return
             raise ValueError(f'dt_s must be >= 0, got {dt_s!r}')
         dtau = dt_s * self.omega_rad_s
-        if self.noise.thermal or self.noise.drifting:
-            self._advance_noisy(dtau)
+        if self.model == 'full' and (self.noise.thermal or self.noise.drifting):
+            self._advance_full_noisy(dtau)
         elif self.model == 'full':
             for i, s in enumerate(self._steppers):
                 s.advance_to(self.tau + dtau)
                 self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
         else:
-            self._rk4(dtau)
+            self._advance_averaged(dtau)
         self.tau += dtau
 
     def _set_external(self, forces) -> None:
@@ -412,78 +460,21 @@ class Cell:
             xi[:, :, :2] += bg  # (bg_x + xi_x, bg_y + xi_y, xi_phi), as _segments' pieces
             yield dts[a:b], xi
 
-    def _advance_noisy(self, dtau: float) -> None:
-        if self.model != 'full' and HAVE_NUMBA:
-            # All robots through all the noise cells in one compiled call; without numba the
-            # numpy loop below (vectorized over robots, cell by cell) is the faster one.
-            for dts, extras in self._pieces(dtau):
-                self._x, self._y, self._phi = advance_averaged(
-                    self._x, self._y, self._phi, self._w, self._v, self._rate_bound,
-                    self._slope_bound, self._moving, _MAX_TURN, dts, extras)
-            return
-        t = self.tau
-        bg = self._background
+    def _advance_averaged(self, dtau: float) -> None:
+        """Every robot through the pieces of the next ``dtau`` (one, or its noise cells) by
+        the one RK4 (:meth:`~bd_ros.core.model.averaged.RateTable.advance`)."""
+        for dts, extras in self._pieces(dtau):
+            self._x, self._y, self._phi = self._table.advance(self._x, self._y, self._phi,
+                                                              dts, extras, _MAX_TURN)
+
+    def _advance_full_noisy(self, dtau: float) -> None:
         for xi, end in self._segments(dtau):
-            if self.model == 'full':
-                self._set_external(np.zeros((self.n, 4)) if xi is None else xi)
-                for s in self._steppers:
-                    s.advance_to(end)
-            else:
-                extra = (bg[:, 0], bg[:, 1], np.zeros(self.n)) if xi is None else (
-                    bg[:, 0] + xi[:, 0], bg[:, 1] + xi[:, 1], xi[:, 2])
-                self._rk4(end - t, extra)
-            t = end
-        if self.model == 'full':
-            self._set_external(None)
-            for i, s in enumerate(self._steppers):
-                self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
-
-    def _rhs(self, phi):
-        cs, sn = np.cos(phi), np.sin(phi)
-        c2, s2 = cs * cs - sn * sn, 2 * sn * cs
-        vs = _trig(self._v, cs, sn, c2, s2)
-        return -vs * sn, vs * cs, _trig(self._w, cs, sn, c2, s2)
-
-    def _rk4(self, dtau: float, extra=None) -> None:
-        """RK4 with robot ``i`` taking ``n_i`` equal sub-steps, the count MeanRates.step uses
-        (heading change <= 0.01 rad per sub-step). ``extra``: constant rates ``(ex, ey, ep)``
-        (arrays of shape ``(n,)``) added to the mean rates, as in MeanRates.step."""
-        if extra is not None:
-            ex, ey, ep = extra
-            n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound + np.abs(ep),
-                                                        self._slope_bound) / _MAX_TURN))
-            # A robot without mean rates moves by the constant rates alone (exactly).
-            n = np.where(self._moving, n, 0)
-            still = ~self._moving
-            self._x = np.where(still, self._x + ex * dtau, self._x)
-            self._y = np.where(still, self._y + ey * dtau, self._y)
-            self._phi = np.where(still, self._phi + ep * dtau, self._phi)
-        else:
-            n = np.maximum(1, np.ceil(dtau * np.maximum(self._rate_bound, self._slope_bound)
-                                      / _MAX_TURN))
-            n = np.where(self._moving, n, 0)
-        n_max = int(n.max())
-        if n_max == 0:
-            return
-        h_all = dtau / np.maximum(n, 1)
-        uniform = bool(n.min() == n_max)
-        x, y, phi = self._x, self._y, self._phi
-        rhs = self._rhs
-        if extra is not None:
-            def rhs(p):
-                vx, vy, w = self._rhs(p)
-                return vx + ex, vy + ey, w + ep
-        for k in range(n_max):
-            # A robot whose sub-steps are done takes steps of zero length (exactly no change).
-            h = h_all if uniform else np.where(n > k, h_all, 0.0)
-            k1 = rhs(phi)
-            k2 = rhs(phi + 0.5 * h * k1[2])
-            k3 = rhs(phi + 0.5 * h * k2[2])
-            k4 = rhs(phi + h * k3[2])
-            x = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            y = y + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            phi = phi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        self._x, self._y, self._phi = x, y, phi
+            self._set_external(np.zeros((self.n, 4)) if xi is None else xi)
+            for s in self._steppers:
+                s.advance_to(end)
+        self._set_external(None)
+        for i, s in enumerate(self._steppers):
+            self._x[i], self._y[i], self._phi[i] = s.y[0], s.y[1], s.y[2]
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -508,7 +499,7 @@ class Cell:
             r = np.array([m.rates(self.tau, s.y)[:3] for m, s in zip(self._full,
                                                                       self._steppers)])
             return r[:, 0], r[:, 1], r[:, 2]
-        vx, vy, w = self._rhs(self._phi)
+        vx, vy, w = self._table.rates(self._phi)
         return vx + self._background[:, 0], vy + self._background[:, 1], w
 
     @property
@@ -592,9 +583,9 @@ class Cell:
         any_stable = stable[rows, pick]
         phi = np.where(any_stable, cand[rows, pick], np.nan)
         cs, sn = np.cos(phi), np.sin(phi)
-        vs = _trig(self._v, cs, sn, cs * cs - sn * sn, 2 * sn * cs)
+        vs = trig_py(*self._v.T, cs, sn)
         V = self.velocity_scale_m_s
-        regime = np.where(~self._moving, 'still', np.where(any_stable, 'straight', 'rotating'))
+        regime = np.where(~self._table.moving, 'still', np.where(any_stable, 'straight', 'rotating'))
         with np.errstate(divide='ignore'):
             tc = 1.0 / np.abs(slope[rows, pick]) / self.omega_rad_s
         return CellPrediction(
