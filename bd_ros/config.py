@@ -551,11 +551,14 @@ def cell_values(params: Mapping[str, Any], values: Mapping[str, Any],
     return validate_values(schema, {k: v for k, v in params.items() if k in known})
 
 
-def robot_from_values(values: Mapping[str, Any]):
-    """The core's :class:`~bd_ros.core.model.params.RobotParams` from parameter values (see
-    :func:`bd_ros.core.world.ticker.robot_from_values`)."""
-    from bd_ros.core.world.ticker import robot_from_values as build   # the core loads on first use
-    return build(values)
+def __getattr__(name: str):
+    """``robot_from_values`` is the core's :func:`bd_ros.core.world.build.robot_from_values`
+    (the robot from parameter values), here for the nodes and tools: the core loads on its
+    first use, not with the schema."""
+    if name == 'robot_from_values':
+        from bd_ros.core.world.build import robot_from_values
+        return robot_from_values
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
 
 
 def markdown_table(schema: Iterable[ParamSpec]) -> str:

@@ -13,7 +13,7 @@ Message side: ``geometry_msgs``, ``nav_msgs``, ``visualization_msgs``, ``diagnos
 ``std_msgs`` types, following REP 103/105 (SI units, yaw counter-clockwise, poses in ``odom``,
 twists in the child frame).
 
-Readers raise :class:`~bd_ros.core.world.ticker.InputError` (a ``ValueError``) whose message says
+Readers raise :class:`~bd_ros.core.world.limits.InputError` (a ``ValueError``) whose message says
 what was wrong, so nodes can reject a command and log the reason; builders never raise for
 finite inputs.
 """
@@ -34,7 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from bd_ros.core.model.angles import quaternion_from_yaw, yaw_from_quaternion
 from bd_ros.core.model.params import finite_number
 from bd_ros.core.world.schedule import ForcingSchedule
-from bd_ros.core.world.ticker import ForcingLimits, InputError
+from bd_ros.core.world.limits import ForcingLimits, InputError
 
 __all__ = [
     'InputError', 'FORCING_LAYOUT',

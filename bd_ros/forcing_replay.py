@@ -24,7 +24,9 @@ from typing import Any
 
 from bd_ros import config, logio
 from bd_ros.core.model.angles import angle_difference, yaw_from_quaternion
-from bd_ros.core.world.ticker import DynamicsTicker, InputError, third_name
+from bd_ros.core.world.build import third_name
+from bd_ros.core.world.limits import InputError
+from bd_ros.core.world.ticker import DynamicsTicker
 
 __all__ = ['POSE_TOPIC', 'APPLIED_TOPIC', 'ReplayError', 'LoggedPose', 'ReplayLog',
            'load_log', 'logged_values', 'replay']

@@ -14,7 +14,7 @@ import numpy as np
 
 from bd_ros import config
 from bd_ros.core.model.noise import noise_diagnostics
-from bd_ros.core.world.ticker import initial_forcing, make_simulator
+from bd_ros.core.world.build import initial_forcing, make_simulator
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402

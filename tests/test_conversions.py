@@ -12,7 +12,8 @@ from visualization_msgs.msg import Marker  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, validate_values  # noqa: E402
-from bd_ros.core.world.ticker import DynamicsTicker, ForcingLimits  # noqa: E402
+from bd_ros.core.world.limits import ForcingLimits  # noqa: E402
+from bd_ros.core.world.ticker import DynamicsTicker  # noqa: E402
 from bd_ros.core.model.params import RobotParams  # noqa: E402
 from bd_ros.core.world.simulator import Simulator  # noqa: E402
 

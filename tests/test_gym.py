@@ -19,7 +19,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import bd_ros.gym
-from bd_ros.core.world.ticker import make_simulator
+from bd_ros.core.world.build import make_simulator
 from bd_ros.gym import CellEnv, CellVectorEnv, PlannerPolicy, RobotEnv, make_reference_planner
 
 UM = 1e-6

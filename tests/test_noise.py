@@ -180,7 +180,7 @@ def test_the_small_example_robot_is_noise_dominated_yet_valid():
     from pathlib import Path
 
     from bd_ros import config
-    from bd_ros.core.world.ticker import make_simulator
+    from bd_ros.core.world.build import make_simulator
     path = Path(__file__).resolve().parent.parent / 'config' / 'small_robot.yaml'
     values = config.load_params_file(str(path))
     sim = make_simulator(values)

@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, load_params_file  # noqa: E402
-from bd_ros.core.world.ticker import make_simulator  # noqa: E402
+from bd_ros.core.world.build import make_simulator  # noqa: E402
 from closed_loop import CONFIG, run_closed_loop  # noqa: E402
 from ros_helpers import (Proc, domain_id_lease, helper_command, python_module,  # noqa: E402
                          ros_env, wait_for, wait_for_output)

@@ -14,7 +14,9 @@ import pytest
 
 from bd_ros.config import DYNAMICS_PARAMS, validate_values
 from bd_ros.core.world.schedule import ForcingSchedule, ScheduleError
-from bd_ros.core.world.ticker import DynamicsTicker, InputError, make_simulator
+from bd_ros.core.world.build import make_simulator
+from bd_ros.core.world.limits import InputError
+from bd_ros.core.world.ticker import DynamicsTicker
 
 pytestmark = pytest.mark.timeout(60)
 

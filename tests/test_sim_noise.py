@@ -57,7 +57,7 @@ def test_the_shipped_configuration_at_room_temperature():
     noise grid, the same trajectory as the core's Simulator built with those settings; and
     --temperature 0 gives the deterministic run."""
     from bd_ros.config import load_params_file
-    from bd_ros.core.world.ticker import make_simulator
+    from bd_ros.core.world.build import make_simulator
     from shipped import CONFIG
     values = dict(load_params_file(str(CONFIG), 'dynamics_node'), temperature_k=293.0)
     doc = call_json('--config', str(CONFIG), '--duration', 20, '--temperature', 293)

@@ -14,7 +14,8 @@ import pytest
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values
 from bd_ros.core.model.averaged import integrate_averaged
 from bd_ros.core.world.simulator import Simulator
-from bd_ros.core.world.ticker import DynamicsTicker, InputError
+from bd_ros.core.world.limits import InputError
+from bd_ros.core.world.ticker import DynamicsTicker
 
 #: A fast robot: 10x the default excess mass (a few um/s at (100, 40) m/s^2).
 FAST = {'excess_mass_kg': 8e-11}

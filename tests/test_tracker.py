@@ -11,7 +11,8 @@ import pytest
 
 from bd_ros.config import DYNAMICS_PARAMS, validate_values
 from bd_ros.core.world.simulator import Simulator
-from bd_ros.core.world.ticker import DynamicsTicker, make_simulator
+from bd_ros.core.world.build import make_simulator
+from bd_ros.core.world.ticker import DynamicsTicker
 from bd_ros.core.world.tracker import PoseTracker, TrackerSettings
 
 NS = 1_000_000_000

@@ -242,7 +242,7 @@ def _reject(args, names: Sequence[str], why: str) -> None:
 def _si_case(args) -> Case:
     from bd_ros import config
     from bd_ros.core.world.simulator import Simulator
-    from bd_ros.core.world.ticker import initial_forcing, initial_pose, third_name
+    from bd_ros.core.world.build import initial_forcing, initial_pose, third_name
 
     _reject(args, ('--eps', '--delta', '--alpha', '--R1', '--R2', '--k'),
             'is a dimensionless group: use it with --dimensionless')
@@ -262,7 +262,7 @@ def _si_case(args) -> Case:
         where = f'{args.config}: ' if args.config else ''
         raise UsageError(f'{where}invalid robot: {exc}') from None
     from bd_ros.core.model.noise import noise_step_problem
-    from bd_ros.core.world.ticker import noise_from_values
+    from bd_ros.core.world.build import noise_from_values
     noise = noise_from_values(values)
     harmonics = (_load_forcing_file(args.forcing_file, values['robot_type'])
                  if args.forcing_file else None)

@@ -2,7 +2,7 @@
 
 A configuration with ``robots`` (the dynamics node's cell) is run by the core's
 :class:`~bd_ros.core.world.cell.Cell`, built exactly as the node builds it
-(:func:`bd_ros.core.world.ticker.make_simulator`), under the initial forcing ``(a, b, stiffness)`` of
+(:func:`bd_ros.core.world.build.make_simulator`), under the initial forcing ``(a, b, stiffness)`` of
 the file (or ``--a``, ``--b``, ``--stiffness``) for ``--duration`` seconds. The output gives, per
 robot, its build, the averaged model's prediction for it (regime, rectilinear states), and where
 the run took it; and the pairs closer than their rest length at the end (where the dilute-cell
@@ -58,7 +58,7 @@ def _state(s, velocity_scale: float, time_scale: float) -> dict[str, Any]:
 def run_cell(args, duration_s: float) -> dict[str, Any]:
     """Run the cell of ``args.config`` for ``duration_s`` simulated seconds; the JSON-ready
     summary (SI units)."""
-    from bd_ros.core.world.ticker import make_simulator
+    from bd_ros.core.world.build import make_simulator
     if not duration_s > 0:
         raise ValueError(f'--duration must be > 0 s, got {duration_s!r}')
     values = _values(args)

@@ -57,7 +57,8 @@ def load_schedule_file(path: str) -> tuple[list[str], list[tuple[int, list[float
 def run_schedule(args) -> dict[str, Any]:
     """Run ``args.schedule`` on the robot or cell of ``args.config``; the JSON-ready summary."""
     from bd_ros import config
-    from bd_ros.core.world.ticker import DynamicsTicker, InputError
+    from bd_ros.core.world.limits import InputError
+    from bd_ros.core.world.ticker import DynamicsTicker
     if not args.config:
         raise ValueError('--schedule needs --config (the robot or cell it drives)')
     for name in _NOT_WITH_A_SCHEDULE:

@@ -13,7 +13,7 @@ import numpy as np
 from bd_ros.core.control.ensemble import EnsemblePlanner
 from bd_ros.core.control.ensemble_response import ModelRobot
 from bd_ros.core.control.steering import SteeringBounds
-from bd_ros.core.world.ticker import cell_robots_from_values
+from bd_ros.core.world.build import cell_robots_from_values
 
 from .scenario import Scenario
 

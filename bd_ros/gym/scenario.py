@@ -36,7 +36,7 @@ from bd_ros.config import (CELL_CONTROLLER_PARAMS, CONTROLLER_PARAMS, defaults, 
                            read_yaml)
 from bd_ros.core.world.cell import CellRobot
 from bd_ros.core.model.params import finite_number
-from bd_ros.core.world.ticker import cell_robots_from_values
+from bd_ros.core.world.build import cell_robots_from_values
 
 __all__ = ['Scenario', 'STIFFNESS_MAPPINGS', 'OBS_COLUMNS', 'controller_values', 'find_config']
 

@@ -27,7 +27,7 @@ from bd_ros.core.model.angles import wrap_angle
 from bd_ros.core.world.cell import _MAX_TURN, rate_coefficients
 from bd_ros.core.model.noise import GridNormals, averaged_amplitudes
 from bd_ros.core.model.params import G_SCALE
-from bd_ros.core.world.ticker import noise_from_values
+from bd_ros.core.world.build import noise_from_values
 
 from .cell_env import CellEnv, action_space, observation_space
 from .scenario import Scenario, find_config

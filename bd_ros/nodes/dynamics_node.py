@@ -90,8 +90,9 @@ from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
 from bd_ros.config import DYNAMICS_PARAMS, cell_params, check_nested_names
-from bd_ros.core.world.ticker import (DynamicsTicker, ForcingLimits, InputError, initial_forcing,
-                                initial_pose, make_simulator)
+from bd_ros.core.world.build import initial_forcing, initial_pose, make_simulator
+from bd_ros.core.world.limits import ForcingLimits, InputError
+from bd_ros.core.world.ticker import DynamicsTicker
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node

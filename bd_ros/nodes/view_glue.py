@@ -101,7 +101,7 @@ class ReplayView:
     """
 
     def __init__(self, values: Mapping[str, Any], port: int, host: str):
-        from bd_ros.core.world.ticker import make_simulator
+        from bd_ros.core.world.build import make_simulator
         sim = make_simulator(values)
         self.cell = hasattr(sim, 'robots')
         self.looks: tuple[RobotLook, ...] = looks_of(sim, ('robot',), values['base_frame_id'])

@@ -175,7 +175,7 @@ class FoxgloveView:
                    name: str = 'bd_ros') -> 'FoxgloveView':
         """The view of robots ``looks`` with the frame, forcing limit and third value of the
         dynamics-node parameters ``values`` (a mapping, ``bd_ros.config.DYNAMICS_PARAMS``)."""
-        from bd_ros.core.world.ticker import third_name
+        from bd_ros.core.world.build import third_name
         return cls(looks, port=port, host=host, odom_frame_id=values['odom_frame_id'],
                    third_key=third_name(values),
                    reference_amplitude_m_s2=max(values['max_amplitude_m_s2'], 1e-9),

@@ -97,7 +97,7 @@ def run_and_draw(values, duration_s: float, path: str, frames: int = 150,
     """Simulate the dynamics-node parameters ``values`` (the node's simulator, from its
     initial state) for ``duration_s`` simulated seconds, feeding a scene ``frames`` times as the
     view would, and draw it to ``path`` with its series."""
-    from bd_ros.core.world.ticker import make_simulator, third_name
+    from bd_ros.core.world.build import make_simulator, third_name
     from bd_ros.view.scene import looks_of, snapshot_of
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f'duration_s: must be > 0 s, got {duration_s!r}')

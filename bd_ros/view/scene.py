@@ -20,7 +20,7 @@ import numpy as np
 __all__ = ['RobotLook', 'Snapshot', 'Trails', 'SceneState', 'snapshot_of', 'looks_of',
            'forcing_ellipse', 'robot_colour', 'THIRD_KEYS']
 
-#: The forcing's third value, by the parameter that holds it (bd_ros.core.world.ticker.third_name).
+#: The forcing's third value, by the parameter that holds it (bd_ros.core.world.build.third_name).
 THIRD_KEYS = {'stiffness_n_m': 'stiffness', 'rod_amplitude_m': 'rod amplitude'}
 
 #: matplotlib's tab10 colours (RGB in [0, 1]): one per robot, cycled, the same in the

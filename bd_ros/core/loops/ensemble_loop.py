@@ -25,7 +25,8 @@ from ..control.ensemble import EnsemblePlanner
 from ..control.ensemble_response import ModelRobot
 from ..world.schedule import ForcingSchedule
 from ..control.steering import SteeringBounds
-from ..world.ticker import DynamicsTicker, cell_robots_from_values
+from ..world.build import cell_robots_from_values
+from ..world.ticker import DynamicsTicker
 
 __all__ = ['LoopResult', 'ScheduleLoop', 'next_schedule', 'planner_from_values', 'as_published',
            'DONE_MODES']

@@ -257,8 +257,9 @@ def averaged_pieces(x, y, phi, W, V, rate_bound, slope_bound, moving, max_turn, 
     This is the averaged models' one integrator: classical RK4, ``n`` equal sub-steps per
     piece with ``n`` the least for which the heading turns, and the linearised rate changes it,
     by at most ``max_turn`` rad per sub-step (``MeanRates.step``, ``Cell.advance`` and the
-    vectorized gym environment all step through it). Indexing is ``A[i][j]`` so that the plain-Python fallback can be given
-    lists (float arithmetic, faster there than numpy scalars).
+    vectorized gym environment all step through it). Indexing is ``A[i][j]`` so that the
+    plain-Python fallback can be given lists (float arithmetic, faster there than numpy
+    scalars).
     """
     for i in range(len(x)):
         xi = x[i]

@@ -585,7 +585,8 @@ class Cell:
         cs, sn = np.cos(phi), np.sin(phi)
         vs = trig_py(*self._v.T, cs, sn)
         V = self.velocity_scale_m_s
-        regime = np.where(~self._table.moving, 'still', np.where(any_stable, 'straight', 'rotating'))
+        regime = np.where(~self._table.moving, 'still',
+                          np.where(any_stable, 'straight', 'rotating'))
         with np.errstate(divide='ignore'):
             tc = 1.0 / np.abs(slope[rows, pick]) / self.omega_rad_s
         return CellPrediction(

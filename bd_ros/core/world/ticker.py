@@ -32,13 +32,16 @@ watchdog's zeroing, each schedule switch and a schedule's end) is recorded with 
 (:meth:`~DynamicsTicker.take_applied`): what the node publishes on ``forcing_applied``.
 
 A parameter set here is a mapping with the dynamics node's parameter names
-(``bd_ros.config.DYNAMICS_PARAMS``); the robot's names are those of
-:class:`~bd_ros.core.model.params.RobotParams`. Times are integer nanoseconds of the node clock.
+(``bd_ros.config.DYNAMICS_PARAMS``), from which :mod:`bd_ros.core.world.build` builds the world;
+:mod:`bd_ros.core.world.limits` bounds the commands. Times are integer nanoseconds of the node
+clock.
 
 With a non-empty ``robots`` list the ticker drives a fluid cell
-(:class:`~bd_ros.core.world.cell.Cell`) by the same rules: one forcing ``(a, b, stiffness)`` for all
-robots, each built from the nested parameters ``NAME.field`` (missing ones take the top-level
-value; see :func:`cell_robots_from_values`).
+(:class:`~bd_ros.core.world.cell.Cell`) by the same rules: one forcing ``(a, b, stiffness)`` for
+all robots, each built from the nested parameters ``NAME.field`` (missing ones take the
+top-level value; see :func:`~bd_ros.core.world.build.cell_robots_from_values`). A single robot
+is a cell of one (:class:`~bd_ros.core.world.simulator.Simulator`), with its own forcing's third
+value (the rod amplitude, for a rod) and topics.
 """
 from __future__ import annotations
 
@@ -49,162 +52,21 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..model.averaged import REGIMES
-from .cell import Cell, CellRobot
-from ..model.noise import NoiseSettings, noise_diagnostics, noise_step_problem
+from ..model.noise import noise_diagnostics, noise_step_problem
 from ..model.params import RobotParams, finite_number
+from .build import (NOISE_FIELDS, ROBOT_FIELDS, TRACKER_FIELDS, initial_forcing, initial_pose,
+                    make_simulator, noise_from_values, third_name, tracker_from_values)
+from .cell import Cell
+from .limits import ForcingLimits, InputError
 from .schedule import ForcingSchedule, ScheduleError, joint_names_for
-from .simulator import Simulator
-from .tracker import PoseTracker, TrackedFrame, TrackerSettings
+from .tracker import PoseTracker, TrackedFrame
 
-__all__ = ['InputError', 'ForcingLimits', 'AppliedForcing', 'DynamicsTicker', 'ROBOT_FIELDS',
-           'third_name', 'initial_forcing', 'initial_pose', 'robot_from_values',
-           'make_simulator', 'is_cell', 'cell_robots_from_values', 'NOISE_FIELDS',
-           'TRACKER_FIELDS', 'noise_from_values', 'tracker_from_values']
+__all__ = ['AppliedForcing', 'DynamicsTicker']
 
-#: Parameters that describe the physical robot or the model: changing one rebuilds the
-#: simulator (keeping the pose and the forcing command).
-ROBOT_FIELDS = frozenset({'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
-                          'omega_rad_s', 'excess_mass_kg', 'model'})
-#: Parameters of the thermal noise and the background flow (applied without a rebuild).
-NOISE_FIELDS = frozenset({'temperature_k', 'noise_seed', 'noise_step_s',
-                          'background_velocity_m_s'})
-#: Parameters of the simulated tracker (changing one restarts it).
-TRACKER_FIELDS = frozenset({'tracking_rate_hz', 'tracking_position_noise_m',
-                            'tracking_heading_noise_rad', 'tracking_latency_s',
-                            'tracking_dropout'})
 _NS = 1_000_000_000
 #: Tick periods of simulated time that one full-model tick integrates at most, and that an
 #: owned clock may run ahead of the state.
 _LEAD_TICKS = 4
-
-
-class InputError(ValueError):
-    """An input (a command, a message) that cannot be used; the message says why."""
-
-
-@dataclass(frozen=True)
-class ForcingLimits:
-    """Bounds on a forcing command: ``|a|, |b| <= max_amplitude_m_s2``, ``0 <= third <=
-    max_third`` (``third_name`` and ``third_units`` name it in messages)."""
-
-    max_amplitude_m_s2: float
-    max_third: float
-    third_name: str = 'stiffness'
-    third_units: str = 'N/m'
-
-    @classmethod
-    def from_values(cls, values: Mapping[str, Any]) -> 'ForcingLimits':
-        """The limits a parameter set configures (``max_amplitude_m_s2`` and, by
-        ``robot_type``, ``max_stiffness_n_m`` or ``max_rod_amplitude_m``)."""
-        if values.get('robot_type', 'spring') == 'rod' and not is_cell(values):
-            return cls(values['max_amplitude_m_s2'], values['max_rod_amplitude_m'],
-                       'rod amplitude', 'm')
-        return cls(values['max_amplitude_m_s2'], values['max_stiffness_n_m'])
-
-    def check(self, a: float, b: float, third: float) -> None:
-        """Raise :class:`InputError` naming the first value outside the limits."""
-        for name, v in (('a', a), ('b', b)):
-            if abs(v) > self.max_amplitude_m_s2:
-                raise InputError(f'forcing {name} = {v:g} m/s^2 exceeds max_amplitude_m_s2 = '
-                                 f'{self.max_amplitude_m_s2:g} m/s^2')
-        if third < 0:
-            raise InputError(f'{self.third_name} = {third:g} {self.third_units} is negative')
-        if third > self.max_third:
-            raise InputError(f'{self.third_name} = {third:g} {self.third_units} exceeds the '
-                             f'maximum {self.max_third:g} {self.third_units}')
-
-
-def is_cell(values: Mapping[str, Any]) -> bool:
-    """True if the parameters describe a fluid cell (a non-empty ``robots`` list)."""
-    return bool(values.get('robots'))
-
-
-def third_name(values: Mapping[str, Any]) -> str:
-    """The parameter holding the forcing's third value: ``stiffness_n_m`` or, for the rod
-    robot (not in a cell, whose third value is always the stiffness), ``rod_amplitude_m``."""
-    if values['robot_type'] == 'rod' and not is_cell(values):
-        return 'rod_amplitude_m'
-    return 'stiffness_n_m'
-
-
-def initial_forcing(values: Mapping[str, Any]) -> tuple[float, float, float]:
-    """The forcing ``(a, b, third)`` the parameters start (and reset) with."""
-    return (values['forcing_a_m_s2'], values['forcing_b_m_s2'], values[third_name(values)])
-
-
-def initial_pose(values: Mapping[str, Any]) -> tuple[float, float, float]:
-    """The pose ``(x_m, y_m, heading_rad)`` the parameters start (and reset) with."""
-    return values['initial_x_m'], values['initial_y_m'], values['initial_heading_rad']
-
-
-#: The parameters that make up the physical robot, named as :class:`RobotParams`' fields.
-_ROBOT_NAMES = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'viscosity_pa_s',
-                'omega_rad_s', 'excess_mass_kg', 'stiffness_n_m', 'rod_amplitude_m')
-
-
-def robot_from_values(values: Mapping[str, Any]) -> RobotParams:
-    """The core's robot from a parameter set (``ValueError`` naming a broken rule)."""
-    return RobotParams(**{name: values[name] for name in _ROBOT_NAMES})
-
-
-#: The nested parameters of a cell's robot that build its RobotParams (the fluid is the cell's).
-_CELL_BUILD_NAMES = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
-                     'rod_amplitude_m')
-
-
-def cell_robots_from_values(values: Mapping[str, Any]) -> list[CellRobot]:
-    """The robots of a cell: for each name in ``values['robots']``, the nested parameters
-    ``NAME.field`` (``NAME.stiffness_scale``, ``NAME.initial_x_m``, ... and the build), each
-    defaulting to the top-level ``field`` (``stiffness_scale``: 1). ``ValueError`` naming the
-    robot and the broken rule."""
-    out = []
-    for name in values['robots']:
-        def get(field, default=None):
-            return values.get(f'{name}.{field}', values.get(field, default))
-        try:
-            build = RobotParams(**{f: (get(f) if f in _CELL_BUILD_NAMES else values[f])
-                                   for f in _ROBOT_NAMES})
-            # A controller's model of a robot has no start pose: (0, 0, 0) then.
-            out.append(CellRobot(name, build, get('stiffness_scale', 1.0),
-                                 (get('initial_x_m', 0.0), get('initial_y_m', 0.0),
-                                  get('initial_heading_rad', 0.0))))
-        except ValueError as exc:
-            text = str(exc)     # CellRobot's own messages name the robot already
-            raise ValueError(text if text.startswith(f'robot {name}: ')
-                             else f'robot {name}: {text}') from None
-    return out
-
-
-def noise_from_values(values: Mapping[str, Any]) -> NoiseSettings:
-    """The thermal noise and background flow a parameter set configures (defaults: none)."""
-    return NoiseSettings(values.get('temperature_k', 0.0), values.get('noise_seed', 0),
-                         values.get('noise_step_s', NoiseSettings.step_s),
-                         tuple(values.get('background_velocity_m_s', (0.0, 0.0))))
-
-
-def tracker_from_values(values: Mapping[str, Any]) -> TrackerSettings:
-    """The simulated tracker a parameter set configures (default: off)."""
-    return TrackerSettings(values.get('tracking_rate_hz', 0.0),
-                           values.get('tracking_position_noise_m', 0.0),
-                           values.get('tracking_heading_noise_rad', 0.0),
-                           values.get('tracking_latency_s', 0.0),
-                           values.get('tracking_dropout', 0.0))
-
-
-def make_simulator(values: Mapping[str, Any], forcing=None, pose=None) -> Simulator | Cell:
-    """The core's simulator for a parameter set, at its initial forcing and pose unless given
-    (``ValueError`` naming a broken rule): a :class:`~bd_ros.core.world.cell.Cell` if the set has
-    ``robots`` (``pose``: shape ``(n, 3)``, one row per robot), else a :class:`Simulator`."""
-    forcing = initial_forcing(values) if forcing is None else forcing
-    if is_cell(values):
-        cell = Cell(cell_robots_from_values(values), values['model'], forcing,
-                    noise=noise_from_values(values))
-        if pose is not None:
-            cell.set_poses(pose)
-        return cell
-    return Simulator(robot_from_values(values), values['model'], forcing=forcing,
-                     pose=initial_pose(values) if pose is None else pose,
-                     noise=noise_from_values(values))
 
 
 @dataclass(frozen=True)
@@ -276,7 +138,7 @@ class DynamicsTicker:
         # A cell's check does not depend on the robots' builds (and is not worth rebuilding
         # thousands of robots for).
         sim = self.sim if values is None or self.is_cell else make_simulator(
-            values, (a, b, third), self.sim.pose)
+            values, (a, b, third), self.sim.poses)
         try:
             sim.check_forcing(a, b, third)
         except ValueError as exc:
@@ -420,16 +282,13 @@ class DynamicsTicker:
         self._set_values(values)
         if changed & ROBOT_FIELDS or any('.' in name for name in changed):
             old = self.sim
-            pose = old.poses if self.is_cell else old.pose
-            sim = make_simulator(self.values, old.forcing_command, pose)
+            poses = old.poses
+            sim = make_simulator(self.values, old.forcing_command, poses)
             # The rebuilt robots carry on at the same simulated time: their noise (a function
             # of simulated time) goes on instead of starting again, and the full model's
             # forcing phase with it (placing them again restarts the full model there).
             sim.tau = old.tau
-            if self.is_cell:
-                sim.set_poses(pose)
-            else:
-                sim.set_pose(*pose)
+            sim.set_poses(poses)
             self.sim = sim
             self._prediction = None
         elif changed & NOISE_FIELDS:
@@ -452,8 +311,7 @@ class DynamicsTicker:
 
     def _make_tracker(self) -> None:
         settings = tracker_from_values(self.values)
-        self.tracker = (PoseTracker(settings, self.values.get('noise_seed', 0),
-                                    self.sim.n if self.is_cell else 1)
+        self.tracker = (PoseTracker(settings, self.values.get('noise_seed', 0), self.sim.n)
                         if settings.on else None)
         self._next_frame = None if self.tracker is None else self.tracker.next_index(
             self.sim_ns)
@@ -561,8 +419,7 @@ class DynamicsTicker:
             if capture > self.sim_ns + (t_ns - self.state_ns):
                 break
             self._advance_by(capture - self.sim_ns)
-            frame = self.tracker.capture(self._next_frame, self.sim.poses if self.is_cell
-                                         else [self.sim.pose])
+            frame = self.tracker.capture(self._next_frame, self.sim.poses)
             if frame.seen.any():
                 self._tracked.append((self.state_ns, frame))
             self._next_frame += 1
