@@ -4,8 +4,8 @@ A :class:`~bd_ros.core.world.cell.Cell` has one forcing for all its robots, and 
 vector environment each have their own. So the copies' robots are held here as one array of
 ``num_envs * n`` robots, each with its own forcing: the averaged rates' coefficients of all of
 them come from one call of the cell's :func:`~bd_ros.core.world.cell.rate_coefficients` (with
-per-robot amplitudes), and all of them advance through the cell's compiled stepper
-(:func:`~bd_ros.core.model._kernels.advance_averaged`: sub-stepped RK4, each robot with the cell's
+per-robot amplitudes), and all of them advance through the cell's one stepper
+(:class:`~bd_ros.core.model.averaged.RateTable`: sub-stepped RK4, each robot with the cell's
 own sub-step count, the noise cells of the step as pieces), the same arithmetic a cell of the
 copy's robots does. Each copy draws its episodes and noise from its own generator, as a
 :class:`~bd_ros.core.world.cell.Cell` of its robots in :class:`~bd_ros.gym.cell_env.CellEnv` would.
@@ -22,7 +22,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from bd_ros.core.model._kernels import advance_averaged, grid_pieces
+from bd_ros.core.model._kernels import grid_pieces
+from bd_ros.core.model.averaged import RateTable
 from bd_ros.core.model.angles import wrap_angle
 from bd_ros.core.world.cell import _MAX_TURN, rate_coefficients
 from bd_ros.core.model.noise import GridNormals, averaged_amplitudes
@@ -33,10 +34,6 @@ from .cell_env import CellEnv, action_space, observation_space
 from .scenario import Scenario, find_config
 
 __all__ = ['CellVectorEnv']
-
-#: Coefficients below this fraction of a robot's largest are round-off, zeroed (as the Cell
-#: and MeanRates do).
-_RESIDUE = 1e-15
 
 
 class CellVectorEnv(VectorEnv):
@@ -224,19 +221,12 @@ class CellVectorEnv(VectorEnv):
         a = np.repeat(forcing[:, 0], n) / G_SCALE
         b = np.repeat(forcing[:, 1], n) / G_SCALE
         K = self._K_per_stiffness * np.repeat(forcing[:, 2], n)
-        W, V = rate_coefficients(self._spring, self._eps, self._gamma, self._mu, K, a, b,
-                                 self._variant)
-        for c in (W, V):
-            scale = np.abs(c).max(axis=1, keepdims=True)
-            c[np.abs(c) < _RESIDUE * np.maximum(scale, 1e-300)] = 0.0
-        rate_bound = np.abs(W).sum(axis=1)
-        slope_bound = np.abs(W[:, 1:3]).sum(axis=1) + 2 * np.abs(W[:, 3:5]).sum(axis=1)
-        moving = np.any(W != 0, axis=1) | np.any(V != 0, axis=1)
+        table = RateTable(*rate_coefficients(self._spring, self._eps, self._gamma, self._mu,
+                                             K, a, b, self._variant))
         dtau = self.scenario.control_period_s * self._omega
         dts, extras = self._pieces(dtau)
-        x, y, phi = advance_averaged(self._x.ravel(), self._y.ravel(), self._phi.ravel(),
-                                     W, V, rate_bound, slope_bound, moving, _MAX_TURN,
-                                     dts, extras)
+        x, y, phi = table.advance(self._x.ravel(), self._y.ravel(), self._phi.ravel(), dts,
+                                  extras, _MAX_TURN)
         shape = self._x.shape
         self._x, self._y, self._phi = x.reshape(shape), y.reshape(shape), phi.reshape(shape)
         self._tau += dtau

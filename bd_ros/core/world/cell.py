@@ -8,14 +8,15 @@ a rod robot keeps its own length oscillation (``rod_amplitude_m`` of its build).
 
 The averaged models are vectorized over robots: when the forcing changes, the coefficients of
 the rotation rate and of the velocity along ``sigma`` (trigonometric polynomials of degree <= 2
-in the heading, as in :class:`~bd_ros.core.model.averaged.MeanRates`) are computed for all robots at
-once from their closed forms (docs/cell.md section 1), and a step is classical RK4 on arrays
-with each robot's own sub-step count (the one :class:`~bd_ros.core.world.simulator.Simulator` would
-use), so a robot of a cell moves exactly as that robot alone. With thermal noise or a
-background flow, all robots go through all the noise cells of a tick in one call of the
-compiled kernel :func:`~bd_ros.core.model._kernels.averaged_pieces` (the same arithmetic; without
-numba, numpy over robots, cell by cell). The full model runs each robot through the compiled
-kernels of :mod:`bd_ros.core.model.full`.
+in the heading) are computed for all robots at once from their closed forms (docs/cell.md
+section 1; a general periodic forcing's robot by robot by
+:class:`~bd_ros.core.model.averaged.MeanRates`), in the one form the integrator takes
+(:class:`~bd_ros.core.model.averaged.RateTable`). A tick takes all robots through its pieces
+(one, or the noise cells with thermal noise or a background flow) in one call of the one RK4,
+:func:`~bd_ros.core.model._kernels.averaged_pieces`, each robot with its own sub-step count:
+robot ``i`` moves as it would alone, to the last bit (the single-robot
+:class:`~bd_ros.core.world.simulator.Simulator` is a cell of one). The full model runs each
+robot through the compiled kernels of :mod:`bd_ros.core.model.full`.
 
 Dilute cells only: no hydrodynamic interaction or contact between robots is modelled;
 :meth:`Cell.close_pairs` finds the pairs for which that assumption fails.
