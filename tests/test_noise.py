@@ -351,11 +351,18 @@ noise = NoiseSettings(293.0, 5, 0.05, (1e-7, 0.0))
 sim = Simulator(RobotParams(), 'averaged', (200.0, 80.0, None), noise=noise)
 cell = Cell([CellRobot(f'r{i}', RobotParams()) for i in range(3)], 'averaged',
             (200.0, 80.0, None), noise=noise)
+# Without noise the same one RK4 steps (one piece per tick).
+quiet_sim = Simulator(RobotParams(), 'printed', (200.0, 80.0, None), pose=(0.0, 0.0, 0.5))
+quiet_cell = Cell([CellRobot(f'r{i}', RobotParams(), 1.0, (0.0, 0.0, 0.5 * i))
+                   for i in range(3)], 'averaged', (200.0, 80.0, None))
 for _ in range(30):
-    sim.advance(0.37)
-    cell.advance(0.37)
+    for s in (sim, cell, quiet_sim, quiet_cell):
+        s.advance(0.37)
 print(json.dumps({'numba': _kernels.HAVE_NUMBA, 'sim': [sim._x, sim._y, sim._phi],
-                  'cell': [cell._x.tolist(), cell._y.tolist(), cell._phi.tolist()]}))
+                  'cell': [cell._x.tolist(), cell._y.tolist(), cell._phi.tolist()],
+                  'quiet_sim': [quiet_sim._x, quiet_sim._y, quiet_sim._phi],
+                  'quiet_cell': [quiet_cell._x.tolist(), quiet_cell._y.tolist(),
+                                 quiet_cell._phi.tolist()]}))
 '''
 
 
@@ -370,7 +377,7 @@ def test_the_noisy_averaged_model_runs_the_same_without_numba():
         assert r.returncode == 0, f'{mode} numba:\n{r.stderr[-3000:]}'
         runs[mode] = json.loads(r.stdout.splitlines()[-1])
     assert runs['without']['numba'] is False
-    for what in ('sim', 'cell'):
+    for what in ('sim', 'cell', 'quiet_sim', 'quiet_cell'):
         a, b = np.array(runs['with'][what]), np.array(runs['without'][what])
         assert np.all(np.abs(a - b) <= 1e-12 * np.abs(b).max())
     # Robot 0 of the cell is the single robot (index 0), either way.
