@@ -202,6 +202,13 @@ class RateTable:
         vs = trig_py(*self.V.T, cs, sn)
         return -vs * sn, vs * cs, trig_py(*self.W.T, cs, sn)
 
+    def rates_of(self, i: int, phi) -> tuple[float, float, float]:
+        """:meth:`rates` of robot ``i`` alone at its heading ``phi`` (numpy scalars: the same
+        operations)."""
+        cs, sn = np.cos(phi), np.sin(phi)
+        vs = trig_py(*self.V[i], cs, sn)
+        return -vs * sn, vs * cs, trig_py(*self.W[i], cs, sn)
+
     def advance(self, x, y, phi, dts, extras, max_turn: float = MAX_TURN):
         """New arrays ``(x, y, phi)``: every robot through consecutive pieces, piece ``k``
         lasting ``dts[k]`` with the constant extra rates ``extras[k, i] = (dx/dt, dy/dt,

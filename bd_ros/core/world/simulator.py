@@ -26,6 +26,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..model.angles import wrap_angle
 from ..model.averaged import MeanRates
 from ..model.forcing import Forcing
 from ..model.noise import NoiseSettings
@@ -232,9 +233,11 @@ class Simulator:
 
     @property
     def pose(self) -> tuple[float, float, float]:
-        """``(x_m, y_m, heading_rad)``: centre of reaction and axis angle in ``(-pi, pi]``."""
-        x, y, heading = self.cell.poses[0]
-        return float(x), float(y), float(heading)
+        """``(x_m, y_m, heading_rad)``: centre of reaction and axis angle in ``(-pi, pi]`` (the
+        cell's ``poses[0]``, computed on scalars: the same operations, less overhead)."""
+        c = self.cell
+        L = c.rest_length_m[0]
+        return float(c._x[0] * L), float(c._y[0] * L), wrap_angle(c._phi[0])
 
     @property
     def poses(self) -> np.ndarray:
@@ -245,8 +248,14 @@ class Simulator:
     def velocity(self) -> tuple[float, float, float]:
         """World-frame ``(vx_m_s, vy_m_s, yaw_rate_rad_s)``: mean rates (averaged models) or
         instantaneous ones (full model)."""
-        vx, vy, w = self.cell.velocities[0]
-        return float(vx), float(vy), float(w)
+        c = self.cell
+        if self.model == 'full':
+            vx, vy, w = c.velocities[0]
+            return float(vx), float(vy), float(w)
+        # The cell's velocities[0] on scalars (the same operations, less overhead).
+        vx, vy, w = c._table.rates_of(0, c._phi[0])
+        V, bg = c.velocity_scale_m_s[0], c._background[0]
+        return float((vx + bg[0]) * V), float((vy + bg[1]) * V), float(w * c.omega_rad_s)
 
     @property
     def body_twist(self) -> tuple[float, float, float]:
