@@ -24,7 +24,7 @@ Dilute cells only: no hydrodynamic interaction or contact between robots is mode
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -295,6 +295,14 @@ class Cell:
         self._stiffness_unit = 6 * math.pi * eta * R * om       # k* = stiffness / this
         self.velocity_scale_m_s = L * om
 
+    def _set_build(self, i: int, build: RobotParams) -> None:
+        """Robot ``i`` of another build from now on (its state and the command kept; the
+        command applied next takes the build into account)."""
+        robots = list(self.robots)
+        robots[i] = replace(robots[i], build=build)
+        self.robots = tuple(robots)
+        self._groups()
+
     # ------------------------------------------------------------------ commands
     def check_forcing(self, a: float, b: float, stiffness: float) -> None:
         """Raise ``ValueError`` naming the bad value unless the command can be applied."""
@@ -428,8 +436,8 @@ class Cell:
                            None if forces is None else forces[i])
 
     def _segments(self, dtau: float):
-        """``(thermal rates or None, end)`` pieces of the next ``dtau``: noise cells, or one
-        piece (as Simulator._segments, for every robot)."""
+        """``(thermal forces or None, end)`` pieces of the next ``dtau`` (full model): noise
+        cells, or one piece."""
         if self._normals is None:
             yield None, self.tau + dtau
             return

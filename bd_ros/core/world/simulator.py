@@ -136,11 +136,9 @@ class Simulator:
         """Apply a forcing command (validated first: a bad one raises and changes nothing)."""
         p, f = self.check_forcing(a, b, third)
         build = self._build(third)
-        cell = self.cell
-        if build != cell.robots[0].build:
-            cell.robots = (replace(cell.robots[0], build=build),)
-            cell._groups()
-        cell.set_forcing(a, b, third)
+        if build != self.cell.robots[0].build:
+            self.cell._set_build(0, build)      # a rod's amplitude is the command's
+        self.cell.set_forcing(a, b, third)
         self.params, self.forcing = p, f
 
     @property
