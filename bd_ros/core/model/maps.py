@@ -25,7 +25,7 @@ import numpy as np
 from ._kernels import trig_py
 from .angles import wrap_angle
 from .params import Dimensionless
-from .averaged import REGIMES, ROOT_ZERO_ULPS
+from .averaged import REGIMES, ROOT_ZERO_ULPS, RateTable
 
 __all__ = ['GroupArrays', 'mean_rate_coefficients', 'trig_eval', 'trig_slope',
            'rectilinear_map', 'RectilinearMap', 'REGIMES']
@@ -100,13 +100,12 @@ _SAMPLE_PHI = 2 * np.pi * np.arange(_SAMPLES) / _SAMPLES
 
 
 def _coefficients(samples: np.ndarray) -> np.ndarray:
-    """``(n, 5)`` coefficients of ``(n, 8)`` samples; relative 1e-15 round-off set to zero."""
+    """``(n, 5)`` coefficients of ``(n, 8)`` samples (round-off is zeroed by the caller's
+    :class:`~bd_ros.core.model.averaged.RateTable`)."""
     # An explicit sum in a fixed order (no BLAS): the same result whatever n is.
     c = np.zeros((samples.shape[0], 5))
     for j in range(_SAMPLES):
         c += samples[:, j, None] * _PROJECTION[:, j]
-    scale = np.maximum(1e-300, np.abs(c).max(axis=1, keepdims=True))
-    c[np.abs(c) < 1e-15 * scale] = 0.0
     return c
 
 
@@ -157,7 +156,8 @@ def mean_rate_coefficients(g: GroupArrays, orders, gx, gy, lt, variant: str = 'a
     else:
         dphi = e2 * gamma * (U - gamma * G)                 # eq. X-phi-final, as printed
         v_sigma = -e2 * mu * U
-    return _coefficients(dphi), _coefficients(v_sigma)
+    table = RateTable(_coefficients(dphi), _coefficients(v_sigma))   # the one form
+    return table.W, table.V
 
 
 def trig_eval(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
