@@ -180,7 +180,7 @@ def test_the_small_example_robot_is_noise_dominated_yet_valid():
     from pathlib import Path
 
     from bd_ros import config
-    from bd_ros.core.world.ticker import make_simulator
+    from bd_ros.core.world.build import make_simulator
     path = Path(__file__).resolve().parent.parent / 'config' / 'small_robot.yaml'
     values = config.load_params_file(str(path))
     sim = make_simulator(values)
@@ -261,8 +261,8 @@ def test_plain_python_kernel_gives_what_the_compiled_one_gives():
     sim = Simulator(ROBOT, 'averaged', FORCING)
     r = sim._rates
     n, m = 3, 50
-    W = np.vstack([r._W, r._W * 0.5, np.zeros((1, 5))])
-    V = np.vstack([r._V, r._V * 2.0, np.zeros((1, 5))])
+    W = np.vstack([r.table.W, r.table.W * 0.5, np.zeros((1, 5))])
+    V = np.vstack([r.table.V, r.table.V * 2.0, np.zeros((1, 5))])
     rb, sb = np.abs(W).sum(axis=1), np.abs(W).sum(axis=1) * 1.5
     moving = np.array([True, True, False])
     dts = rng.uniform(0.0, 20.0, m)
@@ -351,11 +351,18 @@ noise = NoiseSettings(293.0, 5, 0.05, (1e-7, 0.0))
 sim = Simulator(RobotParams(), 'averaged', (200.0, 80.0, None), noise=noise)
 cell = Cell([CellRobot(f'r{i}', RobotParams()) for i in range(3)], 'averaged',
             (200.0, 80.0, None), noise=noise)
+# Without noise the same one RK4 steps (one piece per tick).
+quiet_sim = Simulator(RobotParams(), 'printed', (200.0, 80.0, None), pose=(0.0, 0.0, 0.5))
+quiet_cell = Cell([CellRobot(f'r{i}', RobotParams(), 1.0, (0.0, 0.0, 0.5 * i))
+                   for i in range(3)], 'averaged', (200.0, 80.0, None))
 for _ in range(30):
-    sim.advance(0.37)
-    cell.advance(0.37)
+    for s in (sim, cell, quiet_sim, quiet_cell):
+        s.advance(0.37)
 print(json.dumps({'numba': _kernels.HAVE_NUMBA, 'sim': [sim._x, sim._y, sim._phi],
-                  'cell': [cell._x.tolist(), cell._y.tolist(), cell._phi.tolist()]}))
+                  'cell': [cell._x.tolist(), cell._y.tolist(), cell._phi.tolist()],
+                  'quiet_sim': [quiet_sim._x, quiet_sim._y, quiet_sim._phi],
+                  'quiet_cell': [quiet_cell._x.tolist(), quiet_cell._y.tolist(),
+                                 quiet_cell._phi.tolist()]}))
 '''
 
 
@@ -370,7 +377,7 @@ def test_the_noisy_averaged_model_runs_the_same_without_numba():
         assert r.returncode == 0, f'{mode} numba:\n{r.stderr[-3000:]}'
         runs[mode] = json.loads(r.stdout.splitlines()[-1])
     assert runs['without']['numba'] is False
-    for what in ('sim', 'cell'):
+    for what in ('sim', 'cell', 'quiet_sim', 'quiet_cell'):
         a, b = np.array(runs['with'][what]), np.array(runs['without'][what])
         assert np.all(np.abs(a - b) <= 1e-12 * np.abs(b).max())
     # Robot 0 of the cell is the single robot (index 0), either way.

@@ -3,7 +3,7 @@
 The robot comes from the same YAML the nodes read with ``--ros-args --params-file`` (section
 ``dynamics_node``), overridden by flags, and is built and checked exactly as the dynamics node
 builds and checks it (:func:`bd_ros.config.load_params_file`,
-:func:`bd_ros.core.world.ticker.make_simulator`, :class:`bd_ros.core.world.ticker.ForcingLimits`),
+:func:`bd_ros.core.world.build.make_simulator`, :class:`bd_ros.core.world.limits.ForcingLimits`),
 so both simulate the same robot from the same initial state. ``--dimensionless`` runs the
 paper's cases in its own units instead (``R1 + R2 = 2``, lengths in ``L``, time in ``1/omega``,
 stiffness as ``k*``).
@@ -190,8 +190,8 @@ def _load_forcing_file(path: str, robot_type: str):
 def _si_case(args) -> Case:
     from bd_ros import config
     from bd_ros.core.model.noise import noise_step_problem
-    from bd_ros.core.world.ticker import (ForcingLimits, InputError, initial_forcing,
-                                          make_simulator, noise_from_values)
+    from bd_ros.core.world.build import initial_forcing, make_simulator, noise_from_values
+    from bd_ros.core.world.limits import ForcingLimits, InputError
 
     reject_flags(args, ('eps', 'delta', 'alpha', 'R1', 'R2', 'k'),
                  '{flag} is a dimensionless group: use it with --dimensionless', UsageError)

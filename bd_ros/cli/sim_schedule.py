@@ -59,7 +59,8 @@ def load_schedule_file(path: str) -> tuple[list[str], list[tuple[int, list[float
 def run_schedule(args) -> dict[str, Any]:
     """Run ``args.schedule`` on the robot or cell of ``args.config``; the JSON-ready summary."""
     from bd_ros import config
-    from bd_ros.core.world.ticker import DynamicsTicker, InputError
+    from bd_ros.core.world.limits import InputError
+    from bd_ros.core.world.ticker import DynamicsTicker
     check_file_run(args, '--schedule', 'the robot or cell it drives', _NOT_WITH_A_SCHEDULE,
                    'the schedule gives the forcing', 'SI units, one model')
     values = config.load_params_file(args.config, 'dynamics_node')

@@ -13,7 +13,7 @@ from ..control.ensemble import EnsemblePlanner
 from ..control.ensemble_response import ModelRobot
 from ..control.steering import SteeringBounds
 from ..world.schedule import ForcingSchedule
-from ..world.ticker import cell_robots_from_values
+from ..world.build import cell_robots_from_values
 
 __all__ = ['planner_from_values', 'next_schedule', 'DONE_MODES', 'HOLD_HORIZONS']
 

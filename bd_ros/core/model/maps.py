@@ -22,8 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._kernels import trig_py
+from .angles import wrap_angle
 from .params import Dimensionless
-from .averaged import REGIMES, ROOT_ZERO_ULPS
+from .averaged import REGIMES, ROOT_ZERO_ULPS, RateTable
 
 __all__ = ['GroupArrays', 'mean_rate_coefficients', 'trig_eval', 'trig_slope',
            'rectilinear_map', 'RectilinearMap', 'REGIMES']
@@ -98,13 +100,12 @@ _SAMPLE_PHI = 2 * np.pi * np.arange(_SAMPLES) / _SAMPLES
 
 
 def _coefficients(samples: np.ndarray) -> np.ndarray:
-    """``(n, 5)`` coefficients of ``(n, 8)`` samples; relative 1e-15 round-off set to zero."""
+    """``(n, 5)`` coefficients of ``(n, 8)`` samples (round-off is zeroed by the caller's
+    :class:`~bd_ros.core.model.averaged.RateTable`)."""
     # An explicit sum in a fixed order (no BLAS): the same result whatever n is.
     c = np.zeros((samples.shape[0], 5))
     for j in range(_SAMPLES):
         c += samples[:, j, None] * _PROJECTION[:, j]
-    scale = np.maximum(1e-300, np.abs(c).max(axis=1, keepdims=True))
-    c[np.abs(c) < 1e-15 * scale] = 0.0
     return c
 
 
@@ -155,16 +156,15 @@ def mean_rate_coefficients(g: GroupArrays, orders, gx, gy, lt, variant: str = 'a
     else:
         dphi = e2 * gamma * (U - gamma * G)                 # eq. X-phi-final, as printed
         v_sigma = -e2 * mu * U
-    return _coefficients(dphi), _coefficients(v_sigma)
+    table = RateTable(_coefficients(dphi), _coefficients(v_sigma))   # the one form
+    return table.W, table.V
 
 
 def trig_eval(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """``c0 + c1 cos + c2 sin + c3 cos 2 + c4 sin 2`` at ``phi``; ``c`` is ``(n, 5)``, ``phi``
-    is ``(n,)`` or ``(n, q)``."""
+    is ``(n,)`` or ``(n, q)`` (:func:`~bd_ros.core.model._kernels.trig`)."""
     c = c if phi.ndim == 1 else c[:, None, :]
-    cs, sn = np.cos(phi), np.sin(phi)
-    return (c[..., 0] + c[..., 1] * cs + c[..., 2] * sn + c[..., 3] * (cs * cs - sn * sn)
-            + c[..., 4] * (2 * sn * cs))
+    return trig_py(*np.moveaxis(c, -1, 0), np.cos(phi), np.sin(phi))
 
 
 def trig_slope(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -179,12 +179,6 @@ def _trig_on(c: np.ndarray, phi: np.ndarray) -> np.ndarray:
     of zero may land on either side, and the bracketed root is the same either way."""
     cs, sn = np.cos(phi), np.sin(phi)
     return c @ np.vstack([np.ones_like(phi), cs, sn, cs * cs - sn * sn, 2 * sn * cs])
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """To ``(-pi, pi]``, as :func:`bd_ros.core.model.averaged.wrap_angle`."""
-    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 @dataclass(frozen=True)
@@ -260,7 +254,7 @@ def _roots(w: np.ndarray):
     all_phi = np.concatenate([roots, grid[ec], mid[first_tangent[tp]]])
     has_turn = np.any(w[:, 1:] != 0, axis=1)    # else no heading is singled out
     keep = has_turn[all_pts]
-    return all_pts[keep], _wrap(all_phi[keep])
+    return all_pts[keep], wrap_angle(all_phi[keep])
 
 
 def rectilinear_map(w: np.ndarray, v: np.ndarray) -> RectilinearMap:
@@ -274,12 +268,12 @@ def rectilinear_map(w: np.ndarray, v: np.ndarray) -> RectilinearMap:
     dup = np.zeros(pts.size, dtype=bool)
     if pts.size > 1:
         same_pt = pts[1:] == pts[:-1]
-        dup[1:] = same_pt & (np.abs(_wrap(phi[1:] - phi[:-1])) < _SAME_ROOT)
+        dup[1:] = same_pt & (np.abs(wrap_angle(phi[1:] - phi[:-1])) < _SAME_ROOT)
         # The first and last roots of a point may be the same heading across +-pi.
         first = np.r_[True, ~same_pt]
         last = np.r_[~same_pt, True]
         fi, li = np.nonzero(first)[0], np.nonzero(last)[0]
-        wrap_dup = (li > fi) & (np.abs(_wrap(phi[li] - phi[fi])) < _SAME_ROOT)
+        wrap_dup = (li > fi) & (np.abs(wrap_angle(phi[li] - phi[fi])) < _SAME_ROOT)
         dup[li[wrap_dup]] = True
     pts, phi = pts[~dup], phi[~dup]
     slope = trig_slope(w[pts], phi)
