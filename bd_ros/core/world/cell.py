@@ -28,7 +28,6 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..model._kernels import grid_pieces, trig_py
 from ..model.angles import wrap_angle
@@ -39,6 +38,7 @@ from ..model.full import FullModel
 from ..model.noise import (GridNormals, NoiseSettings, averaged_amplitudes, grid_segments,
                            sphere_force_amplitudes)
 from ..model.params import G_SCALE, RobotParams, finite_number
+from .proximity import overlapping_pairs
 
 __all__ = ['MODELS', 'Prediction', 'CellRobot', 'Cell', 'CellPrediction', 'rate_coefficients']
 
@@ -607,16 +607,4 @@ class Cell:
         """Pairs ``(i, j, distance_m)``, ``i < j``, whose centres of reaction are closer than
         the larger of their rest lengths: there the dilute-cell assumption (no interaction)
         fails. Sorted by distance."""
-        if self.n < 2:
-            return []
-        xy = self.poses[:, :2]
-        L = self.rest_length_m
-        pairs = cKDTree(xy).query_pairs(float(L.max()), output_type='ndarray')
-        if pairs.size == 0:
-            return []
-        i, j = pairs[:, 0], pairs[:, 1]
-        d = np.hypot(*(xy[i] - xy[j]).T)
-        keep = d < np.maximum(L[i], L[j])
-        i, j, d = np.minimum(i, j)[keep], np.maximum(i, j)[keep], d[keep]
-        order = np.argsort(d, kind='stable')
-        return [(int(i[k]), int(j[k]), float(d[k])) for k in order]
+        return overlapping_pairs(self.poses[:, :2], self.rest_length_m)
