@@ -22,12 +22,11 @@ import json
 import math
 import os
 import signal
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ros_helpers import Proc, python_module, ros_env, wait_for
+from ros_helpers import Proc, RosClient, python_module, ros_env, wait_for
 from shipped import NOISE_FREE_CONFIG
 
 # The shipped configuration without thermal noise: the loop's timing and replay are compared
@@ -75,43 +74,28 @@ def _ros_params(params: dict) -> list[str]:
     return out
 
 
-class _Probe:
-    """This process's node: /clock receipt times, the controller's status, the course goal."""
+class _Probe(RosClient):
+    """This process's node (:class:`ros_helpers.RosClient`): /clock receipt times, the
+    controller's status, the course goal."""
 
     def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64, String
 
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('closed_loop_probe', context=self.context)
+        super().__init__(domain_id, 'closed_loop_probe')
         self.clock: list[tuple[float, float]] = []      # (wall s, simulated s)
         self.status: dict | None = None
         self.wanted: float | None = None        # the course goal sent
         self.taken_at: float | None = None      # status stamp (s) first showing it
         self.settled_at: float | None = None    # ... and first settled (see _on_status)
-        self.node.create_subscription(
-            Clock, '/clock', self._on_clock,
-            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.node.create_subscription(String, STATUS_TOPIC, self._on_status, 10)
-        self.goal_pub = self.node.create_publisher(Float64, 'course_goal', 10)
+        with self.lock:
+            self.node.create_subscription(
+                Clock, '/clock', self._on_clock,
+                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            self.node.create_subscription(String, STATUS_TOPIC, self._on_status, 10)
+        self.goal_pub = self.publisher('course_goal', Float64)
         self._float = Float64
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        with contextlib.suppress(Exception):       # the context shuts down at close()
-            self.executor.spin()
 
     def _on_clock(self, msg):
         self.clock.append((time.monotonic(), msg.clock.sec + msg.clock.nanosec * 1e-9))
@@ -145,12 +129,6 @@ class _Probe:
             self.goal_pub.publish(self._float(data=course_rad))
             return False
         wait_for(taken, timeout, interval=0.2, what='the controller to take the course goal')
-
-    def close(self):
-        self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
 
 
 def _slope(samples: list[tuple[float, float]]) -> float:

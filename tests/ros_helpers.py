@@ -6,6 +6,10 @@
   the repository on ``PYTHONPATH`` and the venv on ``AMENT_PREFIX_PATH``.
 * :func:`wait_for` polls a condition with a timeout (tests never sleep a fixed time).
 * :class:`Proc` runs a child with its output in files (a full pipe never blocks it).
+* :class:`RosClient` is the test's own node in the pytest process (its own rclpy context, spun
+  by a thread): it records topics, publishes, calls services; the node-test files' clients
+  are it or subclasses of it.
+* :func:`console_script` is the path of an installed console script (``dynamics_node``...).
 
 Run as a script, ``python tests/ros_helpers.py fake-system ...`` plays the topics of the dynamics
 node and the heading controller with deterministic content (see :func:`fake_message`), so the
@@ -23,6 +27,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Callable, Iterator
@@ -164,6 +169,124 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     finally:
         with guard:
             node.destroy_client(cli)
+
+
+def console_script(name: str) -> str:
+    """The installed console script ``name`` (what ``ros2 run bd_ros <name>`` starts)."""
+    import shutil
+    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
+    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
+    return exe
+
+
+class RosClient:
+    """A node in the pytest process, in its own rclpy context on ``domain_id`` (loopback
+    discovery), spun by a daemon thread from construction on.
+
+    It records any topic (:meth:`sub`: ``(monotonic s, msg)`` in ``msgs[topic]``), publishes
+    once the topic has a subscriber (:meth:`pub`), calls services and sets parameters with
+    :func:`call_service`'s resends, and shuts its context down on :meth:`close`. Subclasses
+    add their own subscriptions (``self.node.create_subscription``) and keep what they receive
+    under ``self.lock``. ``wait_s``: the default wall timeout once the graph is up.
+    """
+
+    def __init__(self, domain_id: int, name: str = 'test_client', wait_s: float = 10.0):
+        import collections
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ.pop('ROS_LOCALHOST_ONLY', None)
+        self._rclpy = rclpy
+        self.wait_s = wait_s
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list] = collections.defaultdict(list)
+        self._pubs: dict[str, object] = {}
+        self._subs: dict[str, object] = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        with contextlib.suppress(Exception):       # the context shuts down at close()
+            self.executor.spin()
+
+    # -- topics
+
+    def sub(self, topic: str, cls, qos=100):
+        """Record ``topic`` (once): ``(time.monotonic(), msg)`` appended to ``msgs[topic]``."""
+        if topic in self._subs:
+            return
+
+        def cb(msg, topic=topic):
+            self.msgs[topic].append((time.monotonic(), msg))
+        with self.lock:
+            self._subs[topic] = self.node.create_subscription(cls, topic, cb, qos)
+
+    def publisher(self, topic: str, cls, qos=10):
+        """The client's publisher on ``topic`` (created once)."""
+        with self.lock:
+            if topic not in self._pubs:
+                self._pubs[topic] = self.node.create_publisher(cls, topic, qos)
+            return self._pubs[topic]
+
+    def pub(self, topic: str, msg, wait_subscriber: bool = True, timeout: float | None = None):
+        """Publish ``msg`` on ``topic``, first waiting (``timeout``, default ``wait_s``) for a
+        subscriber unless ``wait_subscriber`` is false."""
+        p = self.publisher(topic, type(msg))
+        if wait_subscriber:
+            wait_for(lambda: p.get_subscription_count() > 0,
+                     self.wait_s if timeout is None else timeout, what=f'subscriber on {topic}')
+        p.publish(msg)
+
+    def since(self, topic: str, t0: float) -> list:
+        """The messages recorded on ``topic`` received at or after monotonic ``t0``."""
+        return [m for t, m in list(self.msgs[topic]) if t >= t0]
+
+    def latest(self, topic: str):
+        return self.msgs[topic][-1][1] if self.msgs[topic] else None
+
+    def wait_msgs(self, topic: str, n: int, t0: float = 0.0, timeout: float | None = None,
+                  pred=None) -> list:
+        """At least ``n`` messages on ``topic`` since ``t0`` (satisfying ``pred``)."""
+        def enough():
+            got = [m for m in self.since(topic, t0) if pred is None or pred(m)]
+            return got if len(got) >= n else None
+        return wait_for(enough, self.wait_s if timeout is None else timeout,
+                        what=f'{n} messages on {topic}')
+
+    # -- services
+
+    def call(self, srv_type, name: str, request, timeout: float | None = None):
+        return call_service(self.node, srv_type, name, request,
+                            self.wait_s if timeout is None else timeout, lock=self.lock)
+
+    def set_params(self, node_fqn: str, **params):
+        """Set parameters through ``node_fqn``'s SetParameters service; the list of results."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        req = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()])
+        return self.call(SetParameters, f'{node_fqn}/set_parameters', req).results
+
+    def close(self):
+        self._rclpy.try_shutdown(context=self.context)     # wakes the spinning thread
+        self._thread.join(5.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 class Proc:

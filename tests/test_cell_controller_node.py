@@ -19,29 +19,23 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import signal
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from bd_ros import conversions as conv
 from bd_ros.config import load_params_file
 from bd_ros.core.loops.ensemble_loop import ScheduleLoop, planner_from_values
-from ros_helpers import Proc, domain_id_lease, ros_env, send_until, wait_for
+from ros_helpers import (Proc, RosClient, console_script, domain_id_lease, ros_env, send_until,
+                         wait_for)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -67,10 +61,7 @@ THREE_STARTS = {'r1': (0.0, 0.0, 0.3), 'r2': (50 * UM, 0.0, 1.0), 'r3': (0.0, 50
 THREE_GOALS = {'r1': (120 * UM, 0.0), 'r2': (-60 * UM, 80 * UM), 'r3': (20 * UM, -100 * UM)}
 
 
-def _exe(name: str) -> str:
-    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
-    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
-    return exe
+_exe = console_script
 
 
 def _nested(builds: dict, starts: dict | None = None) -> dict:
@@ -134,38 +125,23 @@ def in_process(tmp: Path, dyn: dict, ctl: dict, goals: dict, t_max_s: float):
     return loop.run([goals[n] for n in dyn['robots']], t_max_s)
 
 
-class Client:
-    """A node in the pytest process: records the cell's poses and the controller's status,
-    publishes goals."""
+class Client(RosClient):
+    """The test's node (:class:`ros_helpers.RosClient`): records the cell's poses and the
+    controller's status, publishes goals."""
 
     def __init__(self, domain_id: int):
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('test_cell_client', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.lock = threading.Lock()
+        super().__init__(domain_id, 'test_cell_client', wait_s=WAIT)
         #: Every received ``poses``: stamp (ns) -> (N, 3).
         self.poses: dict[int, np.ndarray] = {}
         self.latest_ns: int | None = None
         self.status: list[dict] = []
         self.diagnostics: list = []         # the cell controller's statuses
-        self.node.create_subscription(PoseArray, 'poses', self._on_poses, 1000)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
-        self.node.create_subscription(String, 'cell_controller_node/status',
-                                      self._on_status, 1000)
-        self._goals_pub = self.node.create_publisher(PoseArray, 'goals', 10)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context is shut down at the end
-            pass
+        with self.lock:
+            self.node.create_subscription(PoseArray, 'poses', self._on_poses, 1000)
+            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
+            self.node.create_subscription(String, 'cell_controller_node/status',
+                                          self._on_status, 1000)
+        self.publisher('goals', PoseArray)     # discovered while the nodes start
 
     def _on_poses(self, msg):
         poses = np.array(conv.pose_array_from_msg(msg))
@@ -183,16 +159,9 @@ class Client:
             self.diagnostics += [st for st in msg.status if st.name.endswith('cell controller')]
 
     def send_goals(self, names, goals: dict, frame: str = 'odom') -> None:
-        wait_for(lambda: self._goals_pub.get_subscription_count() > 0, WAIT,
-                 what='the controller subscribing to goals')
-        self._goals_pub.publish(conv.pose_array_to_msg(
+        """Publish one goal per robot of ``names``, once the controller subscribes."""
+        self.pub('goals', conv.pose_array_to_msg(
             [(goals[n][0], goals[n][1], 0.0) for n in names], 0, frame))
-
-    def close(self):
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
 
 
 class System:
@@ -425,7 +394,7 @@ def test_bad_goals_are_rejected_and_change_nothing(tmp_path):
         sysm.send_goals(TWO_GOALS)
         sysm.client.send_goals(sysm.names, {'r1': (math.nan, 0.0), 'r2': (0.0, 0.0)})
         sysm.client.send_goals(sysm.names, TWO_GOALS, frame='map')
-        sysm.client._goals_pub.publish(conv.pose_array_to_msg([(0.0, 0.0, 0.0)], 0, 'odom'))
+        sysm.client.pub('goals', conv.pose_array_to_msg([(0.0, 0.0, 0.0)], 0, 'odom'))
         wait_for(lambda: sysm.controller.stderr.count('rejected goals') >= 3, WAIT,
                  what='the rejection warnings')
         assert "in frame 'map'" in sysm.controller.stderr

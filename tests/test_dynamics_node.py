@@ -13,13 +13,9 @@ the tick thread's pacing in ``test_tick_scheduler.py``.
 """
 from __future__ import annotations
 
-import collections
 import math
 import os
-import shutil
 import signal
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -27,17 +23,11 @@ import numpy as np
 import pytest
 import yaml
 
-import rclpy  # noqa: E402
-
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TwistStamped,  # noqa: E402
                                Vector3Stamped)
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
@@ -47,7 +37,7 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, robot_from_values, validate_values  # noqa: E402
 from bd_ros.core.model.averaged import integrate_averaged  # noqa: E402
 from bd_ros.core.world.simulator import Simulator, mean_rates_si  # noqa: E402
-from ros_helpers import Proc, call_service, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, RosClient, console_script, ros_env, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 #: A fast robot for tests: 10x the default excess mass, so that at a forcing of (100, 40) m/s^2
@@ -59,9 +49,7 @@ WAIT = 8.0              # s, for anything once the graph is up
 
 
 def _exe() -> str:
-    exe = shutil.which('dynamics_node') or str(Path(sys.executable).parent / 'dynamics_node')
-    assert Path(exe).exists(), 'dynamics_node is not installed (pip install -e .)'
-    return exe
+    return console_script('dynamics_node')
 
 
 def _ros_args(params: dict, ns: str | None = None) -> list[str]:
@@ -87,76 +75,12 @@ def core_sim(values: dict, forcing, pose=(0.0, 0.0, 0.0), model='averaged') -> S
 
 # --------------------------------------------------------------------------- the client node
 
-class Client:
-    """A node in the pytest process: records topics, publishes, calls services."""
+class Client(RosClient):
+    """The test's node (:class:`ros_helpers.RosClient`): records topics, publishes, calls
+    services; ``WAIT`` for anything once the graph is up."""
 
     def __init__(self, domain_id: int, name: str = 'test_client'):
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.msgs: dict[str, list] = collections.defaultdict(list)
-        self._pubs: dict[str, object] = {}
-        self._subs: dict[str, object] = {}
-        self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - shutdown at the end of the tests
-            pass
-
-    def sub(self, topic: str, cls, qos=100):
-        if topic in self._subs:
-            return
-
-        def cb(msg, topic=topic):
-            self.msgs[topic].append((time.monotonic(), msg))
-        with self._lock:
-            self._subs[topic] = self.node.create_subscription(cls, topic, cb, qos)
-
-    def pub(self, topic: str, msg, wait_subscriber: bool = True):
-        if topic not in self._pubs:
-            with self._lock:
-                self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
-        p = self._pubs[topic]
-        if wait_subscriber:
-            wait_for(lambda: p.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
-        p.publish(msg)
-
-    def since(self, topic: str, t0: float) -> list:
-        return [m for t, m in list(self.msgs[topic]) if t >= t0]
-
-    def latest(self, topic: str):
-        return self.msgs[topic][-1][1] if self.msgs[topic] else None
-
-    def wait_msgs(self, topic: str, n: int, t0: float = 0.0, timeout: float = WAIT,
-                  pred=None) -> list:
-        def enough():
-            got = [m for m in self.since(topic, t0) if pred is None or pred(m)]
-            return got if len(got) >= n else None
-        return wait_for(enough, timeout, what=f'{n} messages on {topic}')
-
-    def call(self, srv_type, name: str, request, timeout: float = WAIT):
-        return call_service(self.node, srv_type, name, request, timeout, lock=self._lock)
-
-    def set_params(self, node_fqn: str, **params):
-        """Set parameters one by one through the SetParameters service; list of results."""
-        req = SetParameters.Request(
-            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()])
-        return self.call(SetParameters, f'{node_fqn}/set_parameters', req).results
-
-    def close(self):
-        rclpy.try_shutdown(context=self.context)      # wakes the spinning thread
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        super().__init__(domain_id, name, wait_s=WAIT)
 
 
 def diag_of(client: Client, node_fqn: str, t0: float = 0.0, pred=None, timeout=WAIT) -> dict:

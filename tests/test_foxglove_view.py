@@ -12,13 +12,10 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +29,8 @@ from bd_ros.view.foxglove_server import (SCENE_TOPIC, STATE_TOPIC, TF_TOPIC, Fox
                                          ViewError)
 from bd_ros.view.scene import RobotLook, SceneState, Snapshot, Trails, looks_of, snapshot_of
 from foxglove_client import FoxgloveClient
-from ros_helpers import (Proc, fake_position, record_fake_run, ros_env,
-                         wait_for, wait_for_output)
+from ros_helpers import (Proc, RosClient, console_script, fake_position, record_fake_run,
+                         ros_env, wait_for, wait_for_output)
 
 REPO = Path(__file__).resolve().parent.parent
 TOPICS = (SCENE_TOPIC, TF_TOPIC, STATE_TOPIC)
@@ -234,35 +231,18 @@ def test_the_picture_is_drawn_from_the_same_scene(tmp_path):
 
 # --------------------------------------------------------------------------- real processes
 
-class PoseClient:
-    """A node in the pytest process recording ``PoseStamped`` topics and publishing goals."""
+class PoseClient(RosClient):
+    """The test's node (:class:`ros_helpers.RosClient`) recording ``PoseStamped`` topics and
+    publishing goals."""
 
     def __init__(self, domain_id: int, topics):
-        import rclpy
         from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('view_test_client', context=self.context)
+        super().__init__(domain_id, 'view_test_client')
         self.poses: dict[str, dict[int, tuple[float, float, float]]] = {t: {} for t in topics}
-        for topic in topics:
-            self.node.create_subscription(PoseStamped, topic,
-                                          lambda m, t=topic: self._on_pose(t, m), 100)
-        self._lock = threading.Lock()
-        self._pubs = {}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - shutdown at the end of the test
-            pass
+        with self.lock:
+            for topic in topics:
+                self.node.create_subscription(PoseStamped, topic,
+                                              lambda m, t=topic: self._on_pose(t, m), 100)
 
     def _on_pose(self, topic, m):
         q = m.pose.orientation
@@ -272,27 +252,14 @@ class PoseClient:
 
     def goal(self, topic: str, x: float, y: float) -> None:
         from geometry_msgs.msg import PoseStamped
-        with self._lock:
-            if topic not in self._pubs:
-                self._pubs[topic] = self.node.create_publisher(PoseStamped, topic, 10)
         msg = PoseStamped()
         msg.header.frame_id = 'odom'
         msg.pose.position.x, msg.pose.position.y = x, y
         msg.pose.orientation.w = 1.0
-        self._pubs[topic].publish(msg)
-
-    def close(self):
-        import rclpy
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        self.pub(topic, msg, wait_subscriber=False)
 
 
-def _exe(name: str) -> str:
-    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
-    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
-    return exe
+_exe = console_script
 
 
 def _node_args(params: dict, ns: str) -> list[str]:

@@ -14,25 +14,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import signal
 import subprocess
-import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import rclpy  # noqa: E402
-
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -40,8 +30,8 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
 from bd_ros.core.model.angles import wrap_angle  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
-from ros_helpers import (Proc, call_service, domain_id_lease, harmonic_trend, ros_env,  # noqa: E402
-                         send_until, wait_for)
+from ros_helpers import (Proc, RosClient, console_script, domain_id_lease,  # noqa: E402
+                         harmonic_trend, ros_env, send_until, wait_for)
 from test_controller import plant_time_constant  # noqa: E402
 
 DEG = math.pi / 180
@@ -58,10 +48,7 @@ UPDATE_HZ = {'averaged': 5.0, 'full': 12.5}
 CONTROL_HZ = 2.5
 
 
-def _exe(name: str) -> str:
-    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
-    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
-    return exe
+_exe = console_script
 
 
 def _yaml_value(v) -> str:
@@ -84,70 +71,48 @@ def write_params(path: Path, dynamics: dict, controller: dict) -> Path:
 
 # --------------------------------------------------------------------------- the client
 
-class Client:
-    """A node in the pytest process: records poses, status, forcing; publishes goals."""
+class Client(RosClient):
+    """The test's node (:class:`ros_helpers.RosClient`): records poses, status, forcing;
+    publishes goals."""
 
     def __init__(self, domain_id: int):
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('test_heading_client', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._lock = threading.Lock()
+        super().__init__(domain_id, 'test_heading_client', wait_s=WAIT)
         self.poses: list[tuple[float, float, float, float]] = []   # (t_s, x, y, yaw)
         self.status: list[dict] = []
         self.forcing: list[tuple[float, ...]] = []
         self.diagnostics: list = []
-        self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
-        self.node.create_subscription(String, 'heading_controller_node/status',
-                                      self._on_status, 1000)
-        self.node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_forcing,
-                                      1000)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
-        self._pubs = {}
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context is shut down at the end
-            pass
+        with self.lock:
+            self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
+            self.node.create_subscription(String, 'heading_controller_node/status',
+                                          self._on_status, 1000)
+            self.node.create_subscription(JointTrajectory, 'forcing_schedule',
+                                          self._on_forcing, 1000)
+            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
 
     def _on_pose(self, msg):
         x, y, yaw = conv.pose_stamped_from_msg(msg)
-        with self._lock:
+        with self.lock:
             self.poses.append((conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw))
 
     def _on_status(self, msg):
-        with self._lock:
+        with self.lock:
             self.status.append(json.loads(msg.data))
 
     def _on_forcing(self, msg):
         # Each command is a one-segment schedule: its first point's (a, b, third).
-        with self._lock:
+        with self.lock:
             self.forcing.append(tuple(msg.points[0].positions))
 
     def _on_diag(self, msg):
-        with self._lock:
+        with self.lock:
             self.diagnostics.append(msg)
 
-    def publish(self, topic: str, msg) -> None:
-        if topic not in self._pubs:
-            self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
-        pub = self._pubs[topic]
-        wait_for(lambda: pub.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
-        pub.publish(msg)
-
     def sim_now(self) -> float:
-        with self._lock:
+        with self.lock:
             return self.poses[-1][0] if self.poses else 0.0
 
     def pose_array(self, t0: float, t1: float = math.inf) -> np.ndarray:
-        with self._lock:
+        with self.lock:
             rows = [p for p in self.poses if t0 <= p[0] <= t1]
         return np.array(rows).reshape(-1, 4)
 
@@ -158,7 +123,7 @@ class Client:
 
     def find_status(self, pred, since: int = 0) -> dict | None:
         """The first status received so far (from index ``since``) satisfying ``pred``."""
-        with self._lock:
+        with self.lock:
             for s in self.status[since:]:
                 if pred(s):
                     return s
@@ -171,18 +136,6 @@ class Client:
                     raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
             return self.sim_now() >= t
         wait_for(reached, timeout, interval=0.05, what=f'simulated time {t:.1f} s')
-
-    def set_params(self, node_fqn: str, **params):
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                for k, v in params.items()])
-        return call_service(self.node, SetParameters, f'{node_fqn}/set_parameters', req,
-                            WAIT, lock=self._lock).results
-
-    def close(self):
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
 
 
 # --------------------------------------------------------------------------- the system
@@ -240,7 +193,7 @@ class System:
         of the controller that has taken it."""
         n = len(self.client.status)
         return send_until(
-            lambda: self.client.publish(topic, msg),
+            lambda: self.client.pub(topic, msg),
             lambda: self.client.find_status(
                 lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None, n),
             WAIT, self.GOAL_RESEND_S, what=f'controller taking the goal on {topic}')
@@ -419,8 +372,8 @@ def test_non_finite_goal_is_rejected_and_the_goal_kept(averaged_system):
               lambda g: g.get('kind') == 'course' and abs(g['rad'] - c) < 1e-9)
     n = len(sysm.client.status)
     for bad in (math.nan, math.inf):
-        sysm.client.publish('course_goal', Float64(data=bad))
-        sysm.client.publish('heading_goal', Float64(data=bad))
+        sysm.client.pub('course_goal', Float64(data=bad))
+        sysm.client.pub('heading_goal', Float64(data=bad))
     wait_for(lambda: 'rejected' in sysm.controller.stderr, WAIT, what='a rejection warning')
     assert 'keeping the current goal' in sysm.controller.stderr
     # Later statuses still carry the course goal.
@@ -481,7 +434,7 @@ def test_control_rate_changed_at_run_time_takes_effect(averaged_system):
                  WAIT, what='the applied parameter in the log')
         t0 = sysm.client.sim_now() + 1.0
         sysm.run_for(t0 + 10.0)
-        with sysm.client._lock:
+        with sysm.client.lock:
             stamps = [x['stamp_s'] for x in sysm.client.status if t0 <= x['stamp_s']]
         return (len(stamps) - 1) / (stamps[-1] - stamps[0])
 
@@ -533,7 +486,7 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
     # simulated seconds (the controller's own window is its last 2 wall seconds, some 24
     # simulated seconds at this factor: on a loaded machine the rate varies between the two
     # windows, hence 30 %), and not above the one configured.
-    with sysm.client._lock:
+    with sysm.client.lock:
         stamps = [x['stamp_s'] for x in sysm.client.status if s['stamp_s'] - 20.0 < x['stamp_s']
                   <= s['stamp_s']]
     counted = (len(stamps) - 1) / (stamps[-1] - stamps[0])

@@ -49,7 +49,7 @@ def test_course_and_goal_point_on_a_tracked_pose_with_noise(tmp_path):
         goal = PoseStamped()
         goal.header.frame_id = 'odom'
         goal.pose.position.x, goal.pose.position.y = gx, gy
-        sysm.client.publish('goal_pose', goal)
+        sysm.client.pub('goal_pose', goal)
         arrived = sysm.client.wait_status(lambda s: s.get('arrived'), 120.0,
                                           what='arrival at the goal point')
         t_arr = arrived['stamp_s']
