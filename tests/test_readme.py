@@ -2,6 +2,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 from bd_ros.config import NODE_SCHEMAS, markdown_table
 
 README = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
@@ -23,32 +25,6 @@ def test_quick_start_is_two_commands_and_ci_runs_the_second():
     assert lines[1] in ci
 
 
-GRAPH_SCRIPT = r'''
-import json, sys, time
-import rclpy
-from rclpy.node import Node
-rclpy.init()
-n = Node('readme_graph_probe')
-want = sys.argv[1:]
-deadline = time.monotonic() + 20
-out = {}
-while time.monotonic() < deadline:
-    rclpy.spin_once(n, timeout_sec=0.1)
-    names = {name for name, ns in n.get_node_names_and_namespaces()}
-    if all(w in names for w in want):
-        time.sleep(0.5)  # let every endpoint of the found nodes arrive
-        rclpy.spin_once(n, timeout_sec=0.1)
-        for w in want:
-            out[w] = {
-                'out': n.get_publisher_names_and_types_by_node(w, '/'),
-                'in': n.get_subscriber_names_and_types_by_node(w, '/'),
-                'service': n.get_service_names_and_types_by_node(w, '/'),
-            }
-        if all(out[w]['out'] for w in want):
-            break
-print(json.dumps(out))
-'''
-
 #: Endpoints every rclpy node has; the README documents the package's own.
 _STANDARD = {'/rosout', '/parameter_events'}
 
@@ -68,34 +44,49 @@ def _readme_rows(node):
     return rows
 
 
-def test_topic_tables_match_the_running_nodes(tmp_path):
-    import json
-    import subprocess
-    import sys
+def _live_rows(client, node):
+    """The node's own endpoints in the graph ``client`` sees: (name, type, direction)."""
+    graph = client.node
+    live = set()
+    for direction, endpoints in (
+            ('out', graph.get_publisher_names_and_types_by_node(node, '/')),
+            ('in', graph.get_subscriber_names_and_types_by_node(node, '/')),
+            ('service', graph.get_service_names_and_types_by_node(node, '/'))):
+        for name, types in endpoints:
+            if name in _STANDARD or name.startswith(f'/{node}/') and name.endswith(
+                    ('_parameters', '_parameter_types', '_parameters_atomically',
+                     'describe_parameters', 'get_type_description')):
+                continue
+            live.update((name, t, direction) for t in types)
+    return live
 
-    from ros_helpers import Proc, domain_id_lease, ros_env
 
+def test_topic_tables_match_the_running_nodes():
+    """The graph the running nodes show, as soon as discovery has brought all of it (on a
+    loaded machine a node's endpoints arrive over seconds, one by one: the test waits for
+    the README's set, then compares, so a missing or extra endpoint still fails)."""
+    from ros_helpers import Proc, RosClient, domain_id_lease, ros_env, wait_for
+
+    nodes = ('dynamics_node', 'heading_controller_node')
+    want = {node: _readme_rows(node) for node in nodes}
     with domain_id_lease() as dom:
         env = ros_env(dom)
         with Proc(['dynamics_node', '--ros-args', '-p', 'publish_clock:=true'], env=env), \
-                Proc(['heading_controller_node'], env=env):
-            res = subprocess.run([sys.executable, '-c', GRAPH_SCRIPT, 'dynamics_node',
-                                  'heading_controller_node'], env=env, capture_output=True,
-                                 text=True, timeout=60)
-    graph = json.loads(res.stdout.strip().splitlines()[-1])
-    for node in ('dynamics_node', 'heading_controller_node'):
-        live = set()
-        for direction in ('out', 'in', 'service'):
-            for name, types in graph[node][direction]:
-                if name in _STANDARD or name.startswith(f'/{node}/') and name.endswith(
-                        ('_parameters', '_parameter_types', '_parameters_atomically',
-                         'describe_parameters', 'get_type_description')):
-                    continue
-                for t in types:
-                    live.add((name, t, direction))
-        assert live == _readme_rows(node), (
-            f'{node}: README lists {sorted(_readme_rows(node) - live)} that the node lacks; '
-            f'the node has {sorted(live - _readme_rows(node))} that the README lacks')
+                Proc(['heading_controller_node'], env=env), \
+                RosClient(dom, 'readme_graph_probe') as client:
+            def names():
+                return {name for name, _ in client.node.get_node_names_and_namespaces()}
+            wait_for(lambda: set(nodes) <= names(), 30.0, what='both nodes in the graph')
+            try:
+                wait_for(lambda: all(_live_rows(client, n) == want[n] for n in nodes), 20.0,
+                         interval=0.1, what='the README endpoints')
+            except AssertionError:
+                pass            # compared below, with the difference in the message
+            live = {node: _live_rows(client, node) for node in nodes}
+    for node in nodes:
+        assert live[node] == want[node], (
+            f'{node}: README lists {sorted(want[node] - live[node])} that the node lacks; '
+            f'the node has {sorted(live[node] - want[node])} that the README lacks')
 
 
 def _bd_sim_examples():
@@ -110,15 +101,29 @@ def _bd_sim_examples():
     return cmds
 
 
-def test_readme_bd_sim_examples_run():
-    import shlex
-    import subprocess
+def test_readme_has_bd_sim_examples():
+    assert len(_bd_sim_examples()) >= 3
 
-    cmds = _bd_sim_examples()
-    assert len(cmds) >= 3
-    root = Path(__file__).resolve().parent.parent
-    for cmd in cmds:
-        res = subprocess.run(shlex.split(cmd), cwd=root, capture_output=True, text=True,
-                             timeout=300)
-        assert res.returncode == 0, f'{cmd}\n{res.stderr}'
-        assert res.stdout.strip(), cmd
+
+#: Examples that take long (simulated time resolved every tick in Python, or the planner):
+#: their own xdist group, so the other worker runs them beside the rest of this file.
+_LONG = ('--goals', '--model full', '--dimensionless', '--runs')
+
+
+@pytest.mark.parametrize('cmd', [
+    pytest.param(c, marks=pytest.mark.xdist_group('test_readme_b')) if any(k in c for k in _LONG)
+    else c for c in _bd_sim_examples()])
+def test_readme_bd_sim_example_runs(cmd, monkeypatch):
+    """A ``bd-sim`` line of the README, as written, exits 0 with output: run through the
+    console script's ``main`` in this process, from the repository (the commands' relative
+    paths), without an interpreter start-up and its imports."""
+    import shlex
+
+    from ros_helpers import bd_sim_in_process
+
+    args = shlex.split(cmd)
+    assert args[0] == 'bd-sim'
+    monkeypatch.chdir(Path(__file__).resolve().parent.parent)
+    res = bd_sim_in_process(*args[1:])
+    assert res.returncode == 0, f'{cmd}\n{res.stderr}'
+    assert res.stdout.strip(), cmd
