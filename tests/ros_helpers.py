@@ -104,21 +104,25 @@ def send_until(send: Callable[[], None], taken: Callable[[], object], timeout: f
                 raise
 
 
-def bd_sim_in_process(*args) -> subprocess.CompletedProcess:
-    """Run ``bd-sim``'s ``main`` in this process (no interpreter start-up, ~1.5 s less per run).
-
-    The console script is ``sys.exit(main())``; argparse's exits arrive as ``SystemExit``.
-    """
+def main_in_process(main: Callable, prog: str, *args) -> subprocess.CompletedProcess:
+    """Run a console script's ``main`` (``sys.exit(main())``) in this process: no interpreter
+    start-up and imports, a second or more per run on a loaded machine. argparse's exits
+    arrive as ``SystemExit``; the output is captured."""
     import io
 
-    from bd_ros.cli.sim import main
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main([str(a) for a in args])
         except SystemExit as exc:
             code = exc.code
-    return subprocess.CompletedProcess(['bd-sim', *args], code, out.getvalue(), err.getvalue())
+    return subprocess.CompletedProcess([prog, *args], code, out.getvalue(), err.getvalue())
+
+
+def bd_sim_in_process(*args) -> subprocess.CompletedProcess:
+    """Run ``bd-sim``'s ``main`` in this process (:func:`main_in_process`)."""
+    from bd_ros.cli.sim import main
+    return main_in_process(main, 'bd-sim', *args)
 
 
 def harmonic_trend(t, values, omega: float):

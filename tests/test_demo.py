@@ -26,11 +26,31 @@ def test_demo_reaches_every_goal_and_writes_log_and_plots(tmp_path):
         _readme_log_commands_run_on(tmp_path / 'run' / 'log', ros_env(dom))
 
 
+#: The console scripts of the README's log examples that need no ROS graph: run through their
+#: ``main`` in this process (the same code, no interpreter start-up and imports per command).
+_IN_PROCESS = {'bd-report': 'bd_ros.cli.report', 'bd-log': 'bd_ros.cli.log',
+               'bd-sim': 'bd_ros.cli.sim'}
+#: Log seconds the README's replay example republishes: the log's last ones (its
+#: ``--start-offset`` skips the rest). At the example's ``--rate 100`` the whole demo log took
+#: half a minute of publishing; the replay's timing and content are judged on whole logs in
+#: tests/test_replay_node.py, and every other example here reads the whole log.
+REPLAY_LAST_S = 30.0
+
+
+def _log_duration_s(log) -> float:
+    import yaml
+    meta = yaml.safe_load((log / 'metadata.yaml').read_text())
+    return meta['rosbag2_bagfile_information']['duration']['nanoseconds'] * 1e-9
+
+
 def _readme_log_commands_run_on(log, env):
     """The README's log examples (all but the ros2 ones) work on a real run's log."""
+    import importlib
     import re
     import shlex
     from pathlib import Path
+
+    from ros_helpers import main_in_process
 
     readme = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
     block = re.search(r'Logs \(the demo writes one.*?```bash\n(.*?)```', readme, re.S).group(1)
@@ -41,7 +61,14 @@ def _readme_log_commands_run_on(log, env):
         args = [str(log) if a == 'runs/my_run' else
                 str(log) + '_report' if a == 'runs/my_run_report' else a
                 for a in shlex.split(cmd)]
-        res = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
+        if args[0] in _IN_PROCESS:
+            main = importlib.import_module(_IN_PROCESS[args[0]]).main
+            res = main_in_process(main, *args)
+        else:
+            if args[0] == 'replay_node':
+                offset = max(0.0, _log_duration_s(log) - REPLAY_LAST_S)
+                args += ['--start-offset', f'{offset:.3f}']
+            res = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, f'{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}'
 
 
