@@ -38,6 +38,9 @@ from ros_helpers import (Proc, RosClient, console_script, domain_id_lease, ros_e
                          wait_for)
 
 pytestmark = pytest.mark.timeout(240)
+#: The three-robot cases: a second xdist group, so that the other worker runs them beside the
+#: rest of this file (every case starts its own processes: nothing is shared between them).
+THREE_ROBOT_GROUP = pytest.mark.xdist_group('test_cell_controller_node_b')
 
 UM = 1e-6
 STARTUP = 40.0         # s wall: imports and discovery on a loaded 2-core machine
@@ -319,6 +322,7 @@ def test_two_robots_without_lockstep_at_1000x_still_arrive(tmp_path):
              WAIT, what='the arrival in the log')
 
 
+@THREE_ROBOT_GROUP
 @pytest.mark.parametrize('lockstep', [True, False], ids=['lockstep', 'free'])
 def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lockstep):
     """Within 10 um (the tolerance is 4 um); the status calls every goal feasible all along
@@ -340,6 +344,7 @@ def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lo
         np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9)
 
 
+@THREE_ROBOT_GROUP
 def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path):
     """Re-planning from the measured poses brings every robot within 10 um although the plant
     is at room temperature (a 50 ms noise grid, far below the robots' turning times) and the
