@@ -13,25 +13,33 @@ def domain():
         yield d
 
 
-#: Rough seconds each long group takes on the 2-core CI machine (``--durations``): xdist
+#: Rough seconds each long group takes on the 2-core CI machine (``--durations``; the
+#: CPU-bound in-process files grow most on a loaded machine): xdist
 #: (``--dist loadgroup --no-loadscope-reorder``, pytest.ini) hands the groups to the workers
 #: in collection order, so the longest are collected first and the short files fill in at the
 #: end; a long group handed out last would leave the other worker idle while it runs. Groups
 #: not listed (a few seconds each) keep their file order after these.
 GROUP_COST_S = {
     'test_demo': 140,
-    'test_cell_controller_node': 130,
-    'test_cell_controller_node_b': 120,
-    'test_heading_controller_node': 100,
-    'test_readme': 50,
+    'test_controller_noise': 110,
+    'test_cell_controller_node': 110,
+    'test_cell_controller_node_b': 100,
+    'test_ensemble': 100,
+    'test_heading_controller_node': 90,
+    'test_readme': 45,
     'test_readme_b': 45,
-    'test_controller_noise': 90,
-    'test_ensemble': 80,
-    'test_real_time': 60,
+    'test_real_time': 45,
     'test_tracked_controller_node': 40,
     'test_dynamics_node': 40,
-    'test_schedule_node': 35,
+    'test_sweep': 35,
     'test_cell_topics': 30,
+    'test_sim_cli': 25,
+    'test_schedule_node': 25,
+    'test_forcing_replay': 25,
+    'test_sim_goals': 20,
+    'test_log_fuzz': 20,
+    'test_package': 20,
+    'test_foxglove_view': 20,
 }
 
 
