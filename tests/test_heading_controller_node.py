@@ -2,8 +2,9 @@
 
 Both nodes run as their own processes through the installed console scripts (what ``ros2 run
 bd_ros <node>`` starts), on a ``ROS_DOMAIN_ID`` leased for the run, with loopback discovery. The
-dynamics node owns ``/clock`` (``publish_clock``) and runs faster than real time; the controller
-runs with ``use_sim_time``. A client node in the pytest process publishes goals and records
+dynamics node owns ``/clock`` (``publish_clock``) and the controller runs with ``use_sim_time``,
+both in ``lockstep`` (see LOCKSTEP_RTF): the loop is the same update for update whatever the
+machine's load, and runs as fast as the controller's updates go. A client node in the pytest process publishes goals and records
 the poses the dynamics node publishes: every judgement (direction of travel, settling time, yaw,
 arrival) is made from those poses, never from what the controller says about itself. Settling
 times are counted in the plant's own time constant (``test_controller.plant_time_constant``,
@@ -37,10 +38,19 @@ from test_controller import plant_time_constant  # noqa: E402
 DEG = math.pi / 180
 STARTUP = 30.0         # s wall: imports and discovery on a loaded 2-core machine
 WAIT = 10.0            # s wall: anything once the graph is up
-#: Simulated seconds per wall second asked of the dynamics node. Ticks are what cost: the
-#: node skips ticks (jumps its clock) when it cannot keep up, so the rate is chosen for
-#: ~60 dynamics ticks and ~25 control ticks per wall second.
-RTF = {'averaged': 12.0, 'full': 5.0}
+#: The loop runs in lockstep (``lockstep`` on both nodes): each control update commands one
+#: control period, the dynamics node stops time at its end and publishes the pose there, the
+#: controller's next update is made from it. So the loop is the one a real-time run has,
+#: update for update, at any real-time factor and whatever the machine's load: the factor is
+#: only the most simulated time runs (the controller's updates pace it, a few hundred a wall
+#: second). A run paced in wall time instead (``lockstep=False``: the tracked pose, which
+#: comes after the schedule's end) runs at WALL_PACED_RTF: the node skips ticks (jumps its
+#: clock) when it cannot keep up, so the rate is chosen for ~60 dynamics ticks and ~25
+#: control ticks per wall second.
+LOCKSTEP_RTF = 1000.0
+WALL_PACED_RTF = {'averaged': 12.0, 'full': 5.0}
+#: Simulated seconds per wall second a lockstep run is given at least (its timeouts).
+LOCKSTEP_MIN_RATE = 2.0
 #: Pose rate: the full model wobbles at the forcing frequency (20 Hz), which the controller
 #: fits out from poses at phases spread over its period (12.5 Hz, or any irregular rate).
 UPDATE_HZ = {'averaged': 5.0, 'full': 12.5}
@@ -144,14 +154,16 @@ class System:
     """The dynamics node, the controller and a client on one leased domain."""
 
     def __init__(self, tmp: Path, model: str = 'averaged', controller: dict | None = None,
-                 dynamics: dict | None = None):
+                 dynamics: dict | None = None, lockstep: bool = True):
         self.model = model
+        self.lockstep = lockstep
         dyn = {'model': model, 'forcing_a_m_s2': 0.0, 'forcing_b_m_s2': 0.0,
                'update_rate_hz': UPDATE_HZ[model], 'publish_clock': True,
-               'real_time_factor': RTF[model], 'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
-               'diagnostics_rate_hz': 0.5}
+               'real_time_factor': LOCKSTEP_RTF if lockstep else WALL_PACED_RTF[model],
+               'lockstep': lockstep, 'lockstep_timeout_s': 30.0,
+               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0, 'diagnostics_rate_hz': 0.5}
         dyn.update(dynamics or {})
-        ctl = {'use_sim_time': True, 'control_rate_hz': CONTROL_HZ}
+        ctl = {'use_sim_time': True, 'control_rate_hz': CONTROL_HZ, 'lockstep': lockstep}
         ctl.update(controller or {})
         # The plant (the dynamics node's robot) and the bounds the controller steers within.
         robot_names = {p.name for p in ROBOT_PARAMS}
@@ -201,7 +213,8 @@ class System:
     def run_for(self, t_end: float) -> None:
         """Wait until the simulation reaches ``t_end`` (s, simulated)."""
         remaining = t_end - self.client.sim_now()
-        self.client.wait_sim_time(t_end, timeout=30.0 + 4.0 * remaining / RTF[self.model],
+        rate = LOCKSTEP_MIN_RATE if self.lockstep else WALL_PACED_RTF[self.model] / 4.0
+        self.client.wait_sim_time(t_end, timeout=30.0 + remaining / rate,
                                   procs=self.procs)
 
     def dynamics_diagnostics(self) -> dict:
@@ -483,9 +496,9 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
         assert key in s, key
     assert s['mode'] == 'heading' and s['phi0'] == pytest.approx(h, abs=1e-9)
     # The control rate it reports is the one its status messages show: those of the last 20
-    # simulated seconds (the controller's own window is its last 2 wall seconds, some 24
-    # simulated seconds at this factor: on a loaded machine the rate varies between the two
-    # windows, hence 30 %), and not above the one configured.
+    # simulated seconds (the controller's own window is its last 2 wall seconds: in lockstep
+    # every control period has its update, so the two agree; 30 % as when the run was paced
+    # in wall time), and not above the one configured.
     with sysm.client.lock:
         stamps = [x['stamp_s'] for x in sysm.client.status if s['stamp_s'] - 20.0 < x['stamp_s']
                   <= s['stamp_s']]
@@ -507,7 +520,11 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
 
 
 def test_full_model_plant(tmp_path):
-    sysm = System(tmp_path, model='full')
+    # Paced in wall time, not in lockstep: in lockstep every update is made from the pose at
+    # a schedule's end, and a control period (0.4 s) is a whole number of forcing periods
+    # (8 at 20 Hz), so each update sees the full model's wobble at the same phase; the
+    # reversal then settles in 5.4 time constants (every run alike: lockstep is exact).
+    sysm = System(tmp_path, model='full', lockstep=False)
     try:
         rows = drive_courses(sysm, (20.0, 200.0, 110.0), tol=2 * DEG)
         print('full plant:', rows)

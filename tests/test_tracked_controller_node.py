@@ -29,7 +29,8 @@ def test_course_and_goal_point_on_a_tracked_pose_with_noise(tmp_path):
     dyn = dict(update_rate_hz=30.0, temperature_k=293.0, noise_seed=5,
                tracking_rate_hz=30.0, tracking_position_noise_m=1e-6,
                tracking_latency_s=0.05)
-    sysm = System(tmp_path, controller=ctl, dynamics=dyn)
+    sysm = System(tmp_path, controller=ctl, dynamics=dyn, lockstep=False)   # the tracked pose
+    # comes after a schedule's end, where lockstep would stop time: paced in wall time
     try:
         st = sysm.goal('course_goal', Float64(data=COURSE),
                        lambda g: g.get('kind') == 'course' and abs(g['rad'] - COURSE) < 1e-9)
