@@ -25,7 +25,7 @@ GROUP_COST_S = {
     'test_cell_controller_node': 110,
     'test_cell_controller_node_b': 100,
     'test_ensemble': 100,
-    'test_heading_controller_node': 90,
+    'test_heading_controller_node': 60,
     'test_readme': 45,
     'test_readme_b': 45,
     'test_real_time': 45,
