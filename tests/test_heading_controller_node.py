@@ -2,8 +2,9 @@
 
 Both nodes run as their own processes through the installed console scripts (what ``ros2 run
 bd_ros <node>`` starts), on a ``ROS_DOMAIN_ID`` leased for the run, with loopback discovery. The
-dynamics node owns ``/clock`` (``publish_clock``) and runs faster than real time; the controller
-runs with ``use_sim_time``. A client node in the pytest process publishes goals and records
+dynamics node owns ``/clock`` (``publish_clock``) and the controller runs with ``use_sim_time``,
+both in ``lockstep`` (see LOCKSTEP_RTF): the loop is the same update for update whatever the
+machine's load, and runs as fast as the controller's updates go. A client node in the pytest process publishes goals and records
 the poses the dynamics node publishes: every judgement (direction of travel, settling time, yaw,
 arrival) is made from those poses, never from what the controller says about itself. Settling
 times are counted in the plant's own time constant (``test_controller.plant_time_constant``,
@@ -14,25 +15,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import signal
 import subprocess
-import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import rclpy  # noqa: E402
-
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -40,17 +31,26 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
 from bd_ros.core.model.angles import wrap_angle  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
-from ros_helpers import (Proc, call_service, domain_id_lease, harmonic_trend, ros_env,  # noqa: E402
-                         send_until, wait_for)
+from ros_helpers import (Proc, RosClient, console_script, domain_id_lease,  # noqa: E402
+                         harmonic_trend, ros_env, send_until, wait_for)
 from test_controller import plant_time_constant  # noqa: E402
 
 DEG = math.pi / 180
 STARTUP = 30.0         # s wall: imports and discovery on a loaded 2-core machine
 WAIT = 10.0            # s wall: anything once the graph is up
-#: Simulated seconds per wall second asked of the dynamics node. Ticks are what cost: the
-#: node skips ticks (jumps its clock) when it cannot keep up, so the rate is chosen for
-#: ~60 dynamics ticks and ~25 control ticks per wall second.
-RTF = {'averaged': 12.0, 'full': 5.0}
+#: The loop runs in lockstep (``lockstep`` on both nodes): each control update commands one
+#: control period, the dynamics node stops time at its end and publishes the pose there, the
+#: controller's next update is made from it. So the loop is the one a real-time run has,
+#: update for update, at any real-time factor and whatever the machine's load: the factor is
+#: only the most simulated time runs (the controller's updates pace it, a few hundred a wall
+#: second). A run paced in wall time instead (``lockstep=False``: the tracked pose, which
+#: comes after the schedule's end) runs at WALL_PACED_RTF: the node skips ticks (jumps its
+#: clock) when it cannot keep up, so the rate is chosen for ~60 dynamics ticks and ~25
+#: control ticks per wall second.
+LOCKSTEP_RTF = 1000.0
+WALL_PACED_RTF = {'averaged': 12.0, 'full': 5.0}
+#: Simulated seconds per wall second a lockstep run is given at least (its timeouts).
+LOCKSTEP_MIN_RATE = 2.0
 #: Pose rate: the full model wobbles at the forcing frequency (20 Hz), which the controller
 #: fits out from poses at phases spread over its period (12.5 Hz, or any irregular rate).
 UPDATE_HZ = {'averaged': 5.0, 'full': 12.5}
@@ -58,10 +58,7 @@ UPDATE_HZ = {'averaged': 5.0, 'full': 12.5}
 CONTROL_HZ = 2.5
 
 
-def _exe(name: str) -> str:
-    exe = shutil.which(name) or str(Path(sys.executable).parent / name)
-    assert Path(exe).exists(), f'{name} is not installed (pip install -e .)'
-    return exe
+_exe = console_script
 
 
 def _yaml_value(v) -> str:
@@ -84,70 +81,48 @@ def write_params(path: Path, dynamics: dict, controller: dict) -> Path:
 
 # --------------------------------------------------------------------------- the client
 
-class Client:
-    """A node in the pytest process: records poses, status, forcing; publishes goals."""
+class Client(RosClient):
+    """The test's node (:class:`ros_helpers.RosClient`): records poses, status, forcing;
+    publishes goals."""
 
     def __init__(self, domain_id: int):
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('test_heading_client', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._lock = threading.Lock()
+        super().__init__(domain_id, 'test_heading_client', wait_s=WAIT)
         self.poses: list[tuple[float, float, float, float]] = []   # (t_s, x, y, yaw)
         self.status: list[dict] = []
         self.forcing: list[tuple[float, ...]] = []
         self.diagnostics: list = []
-        self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
-        self.node.create_subscription(String, 'heading_controller_node/status',
-                                      self._on_status, 1000)
-        self.node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_forcing,
-                                      1000)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
-        self._pubs = {}
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context is shut down at the end
-            pass
+        with self.lock:
+            self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
+            self.node.create_subscription(String, 'heading_controller_node/status',
+                                          self._on_status, 1000)
+            self.node.create_subscription(JointTrajectory, 'forcing_schedule',
+                                          self._on_forcing, 1000)
+            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
 
     def _on_pose(self, msg):
         x, y, yaw = conv.pose_stamped_from_msg(msg)
-        with self._lock:
+        with self.lock:
             self.poses.append((conv.stamp_from_msg(msg.header.stamp) * 1e-9, x, y, yaw))
 
     def _on_status(self, msg):
-        with self._lock:
+        with self.lock:
             self.status.append(json.loads(msg.data))
 
     def _on_forcing(self, msg):
         # Each command is a one-segment schedule: its first point's (a, b, third).
-        with self._lock:
+        with self.lock:
             self.forcing.append(tuple(msg.points[0].positions))
 
     def _on_diag(self, msg):
-        with self._lock:
+        with self.lock:
             self.diagnostics.append(msg)
 
-    def publish(self, topic: str, msg) -> None:
-        if topic not in self._pubs:
-            self._pubs[topic] = self.node.create_publisher(type(msg), topic, 10)
-        pub = self._pubs[topic]
-        wait_for(lambda: pub.get_subscription_count() > 0, WAIT, what=f'subscriber on {topic}')
-        pub.publish(msg)
-
     def sim_now(self) -> float:
-        with self._lock:
+        with self.lock:
             return self.poses[-1][0] if self.poses else 0.0
 
     def pose_array(self, t0: float, t1: float = math.inf) -> np.ndarray:
-        with self._lock:
+        with self.lock:
             rows = [p for p in self.poses if t0 <= p[0] <= t1]
         return np.array(rows).reshape(-1, 4)
 
@@ -158,7 +133,7 @@ class Client:
 
     def find_status(self, pred, since: int = 0) -> dict | None:
         """The first status received so far (from index ``since``) satisfying ``pred``."""
-        with self._lock:
+        with self.lock:
             for s in self.status[since:]:
                 if pred(s):
                     return s
@@ -172,18 +147,6 @@ class Client:
             return self.sim_now() >= t
         wait_for(reached, timeout, interval=0.05, what=f'simulated time {t:.1f} s')
 
-    def set_params(self, node_fqn: str, **params):
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                for k, v in params.items()])
-        return call_service(self.node, SetParameters, f'{node_fqn}/set_parameters', req,
-                            WAIT, lock=self._lock).results
-
-    def close(self):
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-
 
 # --------------------------------------------------------------------------- the system
 
@@ -191,14 +154,16 @@ class System:
     """The dynamics node, the controller and a client on one leased domain."""
 
     def __init__(self, tmp: Path, model: str = 'averaged', controller: dict | None = None,
-                 dynamics: dict | None = None):
+                 dynamics: dict | None = None, lockstep: bool = True):
         self.model = model
+        self.lockstep = lockstep
         dyn = {'model': model, 'forcing_a_m_s2': 0.0, 'forcing_b_m_s2': 0.0,
                'update_rate_hz': UPDATE_HZ[model], 'publish_clock': True,
-               'real_time_factor': RTF[model], 'marker_rate_hz': 0.0, 'path_rate_hz': 0.0,
-               'diagnostics_rate_hz': 0.5}
+               'real_time_factor': LOCKSTEP_RTF if lockstep else WALL_PACED_RTF[model],
+               'lockstep': lockstep, 'lockstep_timeout_s': 30.0,
+               'marker_rate_hz': 0.0, 'path_rate_hz': 0.0, 'diagnostics_rate_hz': 0.5}
         dyn.update(dynamics or {})
-        ctl = {'use_sim_time': True, 'control_rate_hz': CONTROL_HZ}
+        ctl = {'use_sim_time': True, 'control_rate_hz': CONTROL_HZ, 'lockstep': lockstep}
         ctl.update(controller or {})
         # The plant (the dynamics node's robot) and the bounds the controller steers within.
         robot_names = {p.name for p in ROBOT_PARAMS}
@@ -240,7 +205,7 @@ class System:
         of the controller that has taken it."""
         n = len(self.client.status)
         return send_until(
-            lambda: self.client.publish(topic, msg),
+            lambda: self.client.pub(topic, msg),
             lambda: self.client.find_status(
                 lambda s: match(s.get('goal') or {}) and s.get('time_constant_s') is not None, n),
             WAIT, self.GOAL_RESEND_S, what=f'controller taking the goal on {topic}')
@@ -248,7 +213,8 @@ class System:
     def run_for(self, t_end: float) -> None:
         """Wait until the simulation reaches ``t_end`` (s, simulated)."""
         remaining = t_end - self.client.sim_now()
-        self.client.wait_sim_time(t_end, timeout=30.0 + 4.0 * remaining / RTF[self.model],
+        rate = LOCKSTEP_MIN_RATE if self.lockstep else WALL_PACED_RTF[self.model] / 4.0
+        self.client.wait_sim_time(t_end, timeout=30.0 + remaining / rate,
                                   procs=self.procs)
 
     def dynamics_diagnostics(self) -> dict:
@@ -419,8 +385,8 @@ def test_non_finite_goal_is_rejected_and_the_goal_kept(averaged_system):
               lambda g: g.get('kind') == 'course' and abs(g['rad'] - c) < 1e-9)
     n = len(sysm.client.status)
     for bad in (math.nan, math.inf):
-        sysm.client.publish('course_goal', Float64(data=bad))
-        sysm.client.publish('heading_goal', Float64(data=bad))
+        sysm.client.pub('course_goal', Float64(data=bad))
+        sysm.client.pub('heading_goal', Float64(data=bad))
     wait_for(lambda: 'rejected' in sysm.controller.stderr, WAIT, what='a rejection warning')
     assert 'keeping the current goal' in sysm.controller.stderr
     # Later statuses still carry the course goal.
@@ -481,7 +447,7 @@ def test_control_rate_changed_at_run_time_takes_effect(averaged_system):
                  WAIT, what='the applied parameter in the log')
         t0 = sysm.client.sim_now() + 1.0
         sysm.run_for(t0 + 10.0)
-        with sysm.client._lock:
+        with sysm.client.lock:
             stamps = [x['stamp_s'] for x in sysm.client.status if t0 <= x['stamp_s']]
         return (len(stamps) - 1) / (stamps[-1] - stamps[0])
 
@@ -502,7 +468,12 @@ def test_goal_pose_arrives_and_stops(averaged_system):
     n = len(sysm.client.status)
     st = sysm.goal('goal_pose', msg, lambda g: g.get('kind') == 'pose'
                    and g['x_m'] == pytest.approx(gx) and g['y_m'] == pytest.approx(gy))
-    assert st['distance_to_goal_m'] == pytest.approx(50e-6, rel=0.05)
+    # 50 um when sent; the controller's distance is the one from the pose of its update (in
+    # lockstep simulated time runs on while the goal is in flight, and the robot with it).
+    with sysm.client.lock:
+        _, xs, ys, _ = min(sysm.client.poses, key=lambda p: abs(p[0] - st['stamp_s']))
+    assert math.hypot(gx - x, gy - y) == pytest.approx(50e-6, rel=1e-9)
+    assert st['distance_to_goal_m'] == pytest.approx(math.hypot(gx - xs, gy - ys), rel=0.05)
     arrived = sysm.client.wait_status(lambda s: s.get('arrived'), 90.0, what='arrival',
                                       since=n)
     wait_for(lambda: sysm.client.forcing and sysm.client.forcing[-1][:2] == (0.0, 0.0), WAIT,
@@ -530,10 +501,10 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
         assert key in s, key
     assert s['mode'] == 'heading' and s['phi0'] == pytest.approx(h, abs=1e-9)
     # The control rate it reports is the one its status messages show: those of the last 20
-    # simulated seconds (the controller's own window is its last 2 wall seconds, some 24
-    # simulated seconds at this factor: on a loaded machine the rate varies between the two
-    # windows, hence 30 %), and not above the one configured.
-    with sysm.client._lock:
+    # simulated seconds (the controller's own window is its last 2 wall seconds: in lockstep
+    # every control period has its update, so the two agree; 30 % as when the run was paced
+    # in wall time), and not above the one configured.
+    with sysm.client.lock:
         stamps = [x['stamp_s'] for x in sysm.client.status if s['stamp_s'] - 20.0 < x['stamp_s']
                   <= s['stamp_s']]
     counted = (len(stamps) - 1) / (stamps[-1] - stamps[0])
@@ -554,7 +525,11 @@ def test_status_and_diagnostics_carry_the_state(averaged_system):
 
 
 def test_full_model_plant(tmp_path):
-    sysm = System(tmp_path, model='full')
+    # Paced in wall time, not in lockstep: in lockstep every update is made from the pose at
+    # a schedule's end, and a control period (0.4 s) is a whole number of forcing periods
+    # (8 at 20 Hz), so each update sees the full model's wobble at the same phase; the
+    # reversal then settles in 5.4 time constants (every run alike: lockstep is exact).
+    sysm = System(tmp_path, model='full', lockstep=False)
     try:
         rows = drive_courses(sysm, (20.0, 200.0, 110.0), tol=2 * DEG)
         print('full plant:', rows)
@@ -567,7 +542,9 @@ def test_twenty_percent_mismatch(tmp_path):
     20% larger than the plant's (its model turns slower and predicts headings a few degrees
     off): the courses still settle within five of the plant's own time constants."""
     mismatch = {'viscosity_pa_s': 1.2e-3, 'excess_mass_kg': 6.4e-12, 'radius1_m': 31.2e-6}
-    sysm = System(tmp_path, controller=mismatch)
+    # Paced in wall time: one lockstep run of it (of three) missed the 20 degree course by
+    # 1.6 degrees (see the report of the lockstep change); to be looked at before it moves.
+    sysm = System(tmp_path, controller=mismatch, lockstep=False)
     try:
         rows = drive_courses(sysm, COURSES_DEG, tol=1 * DEG)
         print('mismatched model:', rows)
