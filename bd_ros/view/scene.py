@@ -123,7 +123,7 @@ def looks_of(sim, names: Sequence[str] | None = None,
 def snapshot_of(sim, stamp_ns: int) -> Snapshot:
     """The state of a :class:`~bd_ros.core.world.simulator.Simulator` or
     :class:`~bd_ros.core.world.cell.Cell` stamped ``stamp_ns``."""
-    if hasattr(sim, 'poses'):           # a Cell: arrays already
+    if getattr(sim, 'robots', None) is not None:     # a Cell: arrays already
         s1, s2 = sim.sphere_centres()
         v = sim.velocities
         return Snapshot(int(stamp_ns), sim.poses, s1, s2, np.hypot(v[:, 0], v[:, 1]),
