@@ -231,7 +231,7 @@ class CellControllerNode(Node):
         sent = self._sent
         if sent is None or sent.ended_by(stamp_ns):
             self._update()
-        elif sent.lost:
+        elif sent.lost_by(stamp_ns):
             self._warnings.warn('not_started', (
                 f'the dynamics node did not start the schedule sent {START_TIMEOUT_S:g} s '
                 'ago (no forcing_applied of its first forcing; rejected? see its log): '

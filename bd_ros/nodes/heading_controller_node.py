@@ -225,7 +225,7 @@ class HeadingControllerNode(Node):
         if not self.params.values['lockstep'] or self.controller.goal_kind is None:
             return
         sent = self._sent
-        if sent is None or sent.ended_by(stamp_ns) or sent.lost:
+        if sent is None or sent.ended_by(stamp_ns) or sent.lost_by(stamp_ns):
             self._update(stamp_ns)
 
     def _on_applied(self, msg: Vector3Stamped) -> None:

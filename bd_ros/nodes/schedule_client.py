@@ -48,10 +48,19 @@ class SentSchedule:
         """Whether poses stamped ``stamp_ns`` are from at or after the end."""
         return self.start_ns is not None and stamp_ns >= self.start_ns + self.duration_ns
 
-    @property
-    def lost(self) -> bool:
-        """Not started after :data:`START_TIMEOUT_S` wall seconds."""
-        return self.start_ns is None and time.monotonic() - self.wall_s > START_TIMEOUT_S
+    def lost_by(self, stamp_ns: int) -> bool:
+        """Not started although the clock has moved past the poses it was planned from
+        (``stamp_ns``, the latest poses' stamp, is later than :attr:`from_ns`) and
+        :data:`START_TIMEOUT_S` wall seconds have passed since it was sent.
+
+        Both must hold: in lockstep the dynamics node's clock waits at the poses a schedule
+        was planned from until the schedule starts, however long a loaded machine takes to
+        deliver it, so a slow delivery never counts as a loss (a plan made twice from the
+        same poses would change the run); a schedule the node rejected lets the clock go on
+        (at its lockstep time-out, or at once without lockstep).
+        """
+        return (self.start_ns is None and stamp_ns > self.from_ns
+                and time.monotonic() - self.wall_s > START_TIMEOUT_S)
 
     def executed_s(self, stamp_ns: int) -> float:
         """Simulated seconds of it the robots had felt at ``stamp_ns`` (all of it once it has
