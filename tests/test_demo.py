@@ -1,5 +1,6 @@
 """The quick start's main job, end to end: real node processes, DDS, log and report; and the
 verdict and the node processes' lifetime on their own."""
+import math
 import os
 import signal
 import subprocess
@@ -105,3 +106,18 @@ def test_node_processes_stop_every_node_and_close_their_files(tmp_path):
     assert nodes.exit_codes == {'sleeper': -signal.SIGINT, 'quitter': 3}
     assert (tmp_path / 'quitter.out').read_text() == 'bye\n'
     assert len(os.listdir('/proc/self/fd')) == fds_before
+
+
+def test_the_cell_scenario_reports_the_closest_approach_of_its_robots():
+    """Over every poses message received, the closest two robots came (and a pair closer than
+    its rest length named): here q passes p at 1 mm, robots 1.5 mm long."""
+    from bd_ros.demo.cell import closest_approach_text
+
+    far = [(0.0, 0.0), (4e-3, 0.0), (1.5e-3, 3.46e-3)]
+    near = [(0.0, 0.0), (1e-3, 0.0), (1.5e-3, 3.46e-3)]
+    samples = {2_000_000_000: near, 1_000_000_000: far, 3_000_000_000: far}
+    text = closest_approach_text(['p', 'q', 'r'], [1.5e-3] * 3, samples)
+    assert text == ('closest approach of two robots: 1.00 mm (p q at 2 s); closer than their '
+                    'rest length: p q')
+    assert closest_approach_text(['p', 'q', 'r'], [1.5e-3] * 3, {0: far}) == (
+        f'closest approach of two robots: {math.hypot(1.5e-3, 3.46e-3) * 1e3:.2f} mm (p r at 0 s)')

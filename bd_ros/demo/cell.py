@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 from bd_ros.config import load_params_file
+from bd_ros.core.world.build import cell_robots_from_values
 from bd_ros.demo.client import CellDemoClient
 from bd_ros.demo.processes import NodeProcesses, find_config
 from bd_ros.demo.report import GoalResult, print_summary, write_report
@@ -47,6 +48,25 @@ CELL_NODE_NAMES = ('recorder_node', 'dynamics_node', 'cell_controller_node')
 CELL_TOPICS = ('poses', 'goals', 'forcing_schedule', 'forcing_applied', '/diagnostics', '/clock',
                'cell_controller_node/status')
 
+
+
+def closest_approach_text(names, rest_lengths_m, samples) -> str:
+    """How close two robots came in the poses received (``samples``: stamp [ns] -> the robots'
+    ``(x, y)``), and the pairs that came closer than their rest length, if any."""
+    import numpy as np
+
+    from bd_ros.core.world.proximity import Proximity
+    prox = Proximity(names)
+    for stamp in sorted(samples):
+        prox.update(np.array(samples[stamp]), rest_lengths_m, stamp * 1e-9)
+    v = prox.values()
+    if not math.isfinite(v['closest_approach_m']):
+        return 'closest approach of two robots: no poses'
+    text = (f'closest approach of two robots: {v["closest_approach_m"] * 1e3:.2f} mm '
+            f'({v["closest_approach_pair"]} at {v["closest_approach_time_s"]:.0f} s)')
+    if v['overlapping_pairs_seen']:
+        text += f'; closer than their rest length: {v["overlapping_pairs"]}'
+    return text
 
 
 def triangle_goals(names) -> dict[str, tuple[float, float]]:
@@ -107,6 +127,8 @@ def run_cell_scenario(run_dir: Path, env, say: Callable[..., None] = print,
         say(f'[demo]   {st.get("mode")} after {ran_s:.0f} simulated s of schedules '
             f'({time.monotonic() - wall_goals:.1f} s wall from the goals, '
             f'{time.monotonic() - wall0:.0f} s in all)')
+        rest = [r.build.rest_length_m for r in cell_robots_from_values(dyn)]
+        say('[demo]   ' + closest_approach_text(names, rest, client.samples))
     report_dir = cell_dir / 'report'
     report = write_report(log_path, report_dir)
     return print_summary(results, log_path, report_dir, report, nodes.exit_codes,
