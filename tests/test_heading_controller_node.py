@@ -555,8 +555,11 @@ def test_twenty_percent_mismatch(tmp_path):
 def test_rod_robot(tmp_path):
     """The rod robot (sin phi0 = -gamma b): course goals, and a heading beyond what the
     amplitude bound can tilt it to, reported infeasible with the nearest heading commanded."""
+    # Paced in wall time: in lockstep one fresh-clone run settled the 110 deg course in 5.7
+    # time constants (the others within 5), so a heading-controller lockstep run is not yet
+    # the same in every run; the full model's test says why lockstep alone is not enough.
     sysm = System(tmp_path, dynamics={'robot_type': 'rod'},
-                  controller={'robot_type': 'rod', 'max_amplitude_m_s2': 100.0})
+                  controller={'robot_type': 'rod', 'max_amplitude_m_s2': 100.0}, lockstep=False)
     try:
         # Within |sin phi0| <= gamma * 100 ~ 0.49: headings near the forcing axis, so courses
         # near +-90 deg (a reversal).
