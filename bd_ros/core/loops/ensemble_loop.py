@@ -23,6 +23,7 @@ import numpy as np
 
 from ..control.ensemble import EnsemblePlanner
 from ..model.angles import yaw_from_quaternion
+from ..world.proximity import closest_pair
 from ..world.ticker import DynamicsTicker
 from .cell_controller import DONE_MODES, next_schedule
 
@@ -92,7 +93,8 @@ class ScheduleLoop:
         times, history = [], []
         while True:
             poses = as_published(self.ticker.sim.poses)
-            closest = min(closest, _closest_pair_m(poses))
+            pair = closest_pair(poses[:, :2])
+            closest = min(closest, pair[2] if pair else math.inf)
             elapsed = (self._t_ns - t0) / _NS
             times.append(elapsed)
             history.append(poses)
@@ -120,12 +122,3 @@ def as_published(poses: np.ndarray) -> np.ndarray:
     out[:, 2] = [yaw_from_quaternion(0.0, 0.0, z, w)
                  for z, w in zip(np.sin(half), np.cos(half))]
     return out
-
-
-def _closest_pair_m(poses: np.ndarray) -> float:
-    """Least distance between the centres of reaction of any two robots."""
-    p = np.asarray(poses, float)[:, :2]
-    if len(p) < 2:
-        return math.inf
-    d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
-    return float(d[np.triu_indices(len(p), 1)].min())
