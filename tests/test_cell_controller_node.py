@@ -341,13 +341,11 @@ def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lo
     for s in planning:
         assert not s['search'] or 'robot r' in s['search']
     if lockstep:
-        # Measured: after its first schedule the node's run and the in-process loop differ by
-        # about 1e-13 rad in the headings (a difference in the node's execution of the
-        # schedule, not yet explained), which the planner's refinement carries to 0.95-1.4e-9 m
-        # at the end, in two outcomes that depend on the machine's load. 1e-8 m states that;
-        # the node's runs among themselves are held to 1e-9 m by the two-robot test.
+        # The same schedules executed by the same tick: the same positions to 1e-9 m (the
+        # issue's bound; the runs measured here agree to the last bit).
         ref = in_process(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
-        np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-8)
+        print('node - in-process:', np.abs(poses[:, :2] - ref.poses[:, :2]).max(), 'm')
+        np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9)
 
 
 @THREE_ROBOT_GROUP

@@ -216,3 +216,49 @@ def test_status_before_pose_and_goal_publishes_nothing():
     ctl.set_heading_goal(0.3)
     out = ctl.update(0.1)
     assert out.forcing is None and out.status['reason'] == 'no pose received yet'
+
+
+def _course_from_rest(gap_s: float, started: bool, period_s: float = 0.4):
+    """A course goal of 20 deg given to a robot at rest; its first command takes effect
+    ``gap_s`` later (the robot still at rest meanwhile, poses coming in), then every command
+    holds one control period. Returns the headings at the updates after the first command."""
+    plant = RobotParams()
+    ctl = HeadingController(Steering(plant, SteeringBounds(300.0, 1e-8, 1e-3)), period_s,
+                            travel_side=1)
+    sim = Simulator(plant, 'averaged', forcing=(0.0, 0.0, 1e-5), pose=(0.0, 0.0, 0.0))
+    t = 0.0
+
+    def advance(dt):
+        nonlocal t
+        sim.advance(dt)
+        t += dt
+        ctl.add_pose(t, *sim.pose)
+
+    for _ in range(10):
+        advance(0.2)
+    ctl.set_course_goal(math.radians(20.0))
+    out = ctl.update(t)
+    for _ in range(int(round(gap_s / 0.2))):
+        advance(0.2)
+    if started:
+        ctl.command_started(t)
+    headings = []
+    for _ in range(int(60.0 / period_s)):
+        sim.set_forcing(*out.forcing)
+        advance(period_s / 2)
+        advance(period_s / 2)
+        out = ctl.update(t)
+        headings.append(sim.pose[2])
+    return np.array(headings)
+
+
+def test_a_command_that_took_effect_late_counts_its_period_from_its_start():
+    """A simulation faster than the wall clock may start the first command seconds of
+    simulated time after the update that made it. Told when it took effect, the controller
+    steers as if it had been at once (the poses at rest in its windows aside); left to count
+    the interval from the update, it measures a long control period and steers otherwise."""
+    ref = _course_from_rest(0.0, True)
+    late = _course_from_rest(40.0, True)
+    unaware = _course_from_rest(40.0, False)
+    assert np.max(np.abs(late - ref)) < 1e-9           # rad
+    assert np.max(np.abs(unaware - ref)) > 0.1

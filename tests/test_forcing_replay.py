@@ -186,9 +186,21 @@ def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
                 (1.1111, (120.0, -30.0, 5e-6))]
 
     def publish(node, rec):
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
         pub = node.create_publisher(JointTrajectory, 'forcing_schedule', 10)
         rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
                     what='the node and the recorder subscribed to forcing_schedule')
+        # The recorder's pose subscription must be delivering before the schedule starts (a
+        # log whose first pose comes after the first switch replays from that pose on): this
+        # node's own, made after the recorder's, receiving poses says the publisher is matched.
+        got = []
+        node.create_subscription(PoseStamped, 'pose', lambda msg: got.append(msg), 10)
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        rh.wait_for(lambda: executor.spin_once(timeout_sec=0.05) or len(got) >= 3, timeout=10,
+                    what='poses received')
+        executor.remove_node(node)
         pub.publish(forcing_schedule_to_msg(ForcingSchedule.from_segments(segments)))
         time.sleep(1.5)      # the 3.1 s schedule at 50x, then time waits (lockstep)
 

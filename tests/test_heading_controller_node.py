@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped, Vector3Stamped  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -31,6 +31,7 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import CONTROLLER_PARAMS, ROBOT_PARAMS, defaults, robot_from_values  # noqa: E402
 from bd_ros.core.model.angles import wrap_angle  # noqa: E402
 from bd_ros.nodes.heading_controller_node import make_steering  # noqa: E402
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS  # noqa: E402
 from ros_helpers import (Proc, RosClient, console_script, domain_id_lease,  # noqa: E402
                          harmonic_trend, ros_env, send_until, wait_for)
 from test_controller import plant_time_constant  # noqa: E402
@@ -91,7 +92,10 @@ class Client(RosClient):
         self.status: list[dict] = []
         self.forcing: list[tuple[float, ...]] = []
         self.diagnostics: list = []
+        self.applied: list[tuple[float, tuple]] = []    # (t_s, forcing) as it took effect
         with self.lock:
+            self.node.create_subscription(Vector3Stamped, 'forcing_applied', self._on_applied,
+                                          FORCING_APPLIED_QOS)
             self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 1000)
             self.node.create_subscription(String, 'heading_controller_node/status',
                                           self._on_status, 1000)
@@ -112,6 +116,11 @@ class Client(RosClient):
         # Each command is a one-segment schedule: its first point's (a, b, third).
         with self.lock:
             self.forcing.append(tuple(msg.points[0].positions))
+
+    def _on_applied(self, msg):
+        t_ns, forcing = conv.forcing_applied_from_msg(msg)
+        with self.lock:
+            self.applied.append((t_ns * 1e-9, tuple(forcing)))
 
     def _on_diag(self, msg):
         with self.lock:
@@ -187,6 +196,19 @@ class System:
             self.close()
             raise AssertionError('system did not start\ndynamics:\n' + self.dynamics.describe()
                                  + '\ncontroller:\n' + self.controller.describe()) from None
+
+    def effect_time(self, status: dict) -> float:
+        """When the command of a goal's first status took effect [s, simulated]: the
+        dynamics node's ``forcing_applied`` of it. In lockstep that is the status's own stamp
+        (time waits there for the command), except for the first goal: before the first
+        schedule the clock runs freely, and the command starts when it arrives."""
+        forcing = tuple(status['forcing'])
+
+        def applied():
+            with self.client.lock:
+                return next((t for t, f in self.client.applied
+                             if t >= status['stamp_s'] - 1e-9 and f == forcing), None)
+        return wait_for(applied, WAIT, what=f'forcing_applied of {forcing}')
 
     def plant_tau(self, goal_kind: str, goal_rad: float) -> float:
         """The plant's own time constant [s] for a goal (independent of the controller)."""
@@ -333,7 +355,7 @@ def drive_courses(system: System, courses_deg, tol: float, settle_tau_max: float
         st = system.goal('course_goal', Float64(data=c),
                          lambda g: g.get('kind') == 'course' and abs(g['rad'] - c) < 1e-9)
         assert st['feasible'], st
-        tau, t0 = system.plant_tau('course', c), st['stamp_s']
+        tau, t0 = system.plant_tau('course', c), system.effect_time(st)
         w = course_window(tau)
         settle, final, _ = hold_until_settled(
             system, t0, tau, lambda poses: travel_errors(poses, c, w, w / 5), tol, w)
@@ -365,7 +387,7 @@ def test_heading_goals_settle(averaged_system):
         h = math.radians(h_deg)
         st = sysm.goal('heading_goal', Float64(data=h),
                        lambda g: g.get('kind') == 'heading' and abs(g['rad'] - h) < 1e-9)
-        tau, t0 = sysm.plant_tau('heading', h), st['stamp_s']
+        tau, t0 = sysm.plant_tau('heading', h), sysm.effect_time(st)
         if h_deg == 60.0:
             # At 60 deg the robot can only travel along -sigma: travel_side 1 is reported as
             # infeasible, and the heading is held all the same.

@@ -235,3 +235,21 @@ def test_in_lockstep_where_the_ticks_fall_changes_nothing_to_the_last_bit():
     for off in (2.3, 4.0, 7.05):
         t.tick(T0 + int(round(off * _NS)))
     assert np.array_equal(np.array(t.sim.pose), a)
+
+
+@pytest.mark.parametrize('idle_s', [0.0, 1.0, 123.456789, 2_345.678901])
+def test_in_lockstep_the_time_a_schedule_starts_at_changes_nothing_to_the_last_bit(idle_s):
+    """A controller's first schedule arrives whenever its plan is ready: the robot has sat at
+    rest (zero forcing) for a simulated time that depends on the machine's load. The schedule
+    then runs from a different absolute simulated time, and its state at the end must be the
+    same bit for bit as from a start at the first tick."""
+    def end_pose(idle):
+        t = ticker(lockstep=True, publish_clock=True)       # zero forcing until the schedule
+        t.tick(T0)
+        start = T0 + int(round(idle * _NS))
+        t.tick(start)       # idle: the state at rest, the simulated time going on
+        t.command_schedule(schedule(), start)
+        t.tick(start + int(round(7.05 * _NS)))
+        return np.array(t.sim.pose)
+
+    assert np.array_equal(end_pose(idle_s), end_pose(0.0))

@@ -256,6 +256,10 @@ class HeadingControllerNode(Node):
         self._apply_parameters()
         steady_ns = time.monotonic_ns()
         self._update_rates.record(steady_ns, now_ns)
+        sent = self._sent
+        if self.params.values['lockstep'] and sent is not None and sent.start_ns is not None:
+            # The last command ran from when the dynamics node started it.
+            self.controller.command_started(sent.start_ns * 1e-9)
         out = self.controller.update(now_ns * 1e-9)
         if out.forcing is not None:
             v = self.params.values

@@ -175,6 +175,17 @@ class HeadingController(LineOfSightGuidance):
         self._reset_loop()
         self.arrived = old.arrived
 
+    def command_started(self, t_s: float) -> None:
+        """The last command took effect at ``t_s``, later than the update that made it.
+
+        A simulation that runs faster than the wall clock and starts a command on arrival
+        (lockstep's first schedule, while its clock still runs freely) leaves the robot under
+        the old forcing meanwhile: that interval is not one of the loop's, and must not count
+        as a control period (it would widen the measured period, cut the gain and wind up the
+        integral). The next update's interval then counts from ``t_s``."""
+        if self._t_prev is not None and t_s > self._t_prev:
+            self._t_prev = t_s
+
     # ------------------------------------------------------------------ measurements
     def add_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
         """A measured pose at time ``t_s`` (yaw unwrapped here); non-finite ones are dropped."""

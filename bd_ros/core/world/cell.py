@@ -454,7 +454,9 @@ class Cell:
         if self._normals is None:
             extras = np.zeros((1, self.n, 3))
             extras[0, :, :2] = bg
-            yield np.array([end - self.tau]), extras
+            # ``dtau`` itself, not ``end - tau``: the step must not depend on the absolute
+            # time it starts at (a schedule started a little later would round differently).
+            yield np.array([dtau]), extras
             return
         h = self.noise.step_s * self.omega_rad_s
         js, dts = grid_pieces(self.tau, end, h)
