@@ -564,9 +564,7 @@ def test_twenty_percent_mismatch(tmp_path):
     20% larger than the plant's (its model turns slower and predicts headings a few degrees
     off): the courses still settle within five of the plant's own time constants."""
     mismatch = {'viscosity_pa_s': 1.2e-3, 'excess_mass_kg': 6.4e-12, 'radius1_m': 31.2e-6}
-    # Paced in wall time: one lockstep run of it (of three) missed the 20 degree course by
-    # 1.6 degrees (see the report of the lockstep change); to be looked at before it moves.
-    sysm = System(tmp_path, controller=mismatch, lockstep=False)
+    sysm = System(tmp_path, controller=mismatch)
     try:
         rows = drive_courses(sysm, COURSES_DEG, tol=1 * DEG)
         print('mismatched model:', rows)
@@ -577,11 +575,8 @@ def test_twenty_percent_mismatch(tmp_path):
 def test_rod_robot(tmp_path):
     """The rod robot (sin phi0 = -gamma b): course goals, and a heading beyond what the
     amplitude bound can tilt it to, reported infeasible with the nearest heading commanded."""
-    # Paced in wall time: in lockstep one fresh-clone run settled the 110 deg course in 5.7
-    # time constants (the others within 5), so a heading-controller lockstep run is not yet
-    # the same in every run; the full model's test says why lockstep alone is not enough.
     sysm = System(tmp_path, dynamics={'robot_type': 'rod'},
-                  controller={'robot_type': 'rod', 'max_amplitude_m_s2': 100.0}, lockstep=False)
+                  controller={'robot_type': 'rod', 'max_amplitude_m_s2': 100.0})
     try:
         # Within |sin phi0| <= gamma * 100 ~ 0.49: headings near the forcing axis, so courses
         # near +-90 deg (a reversal).
