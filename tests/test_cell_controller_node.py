@@ -297,7 +297,8 @@ def sizes_off_by_10_percent(builds: dict) -> dict:
 
 def test_two_robots_in_lockstep_end_where_the_in_process_loop_does_at_every_factor(tmp_path):
     """Lockstep twice at 1000x and once at 10x: the same final positions to 1e-9 m, and the
-    same as the loop in this process; every robot within 5 um of its goal."""
+    same as the loop in this process; every robot within its 1.5 um tolerance (the issue asks
+    for 5 um) at the first status that says so, measured on the poses it was made from."""
     assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(300 * UM, rel=0.03)
     ref = None
     for k, factor in enumerate((1000.0, 1000.0, 10.0)):
@@ -307,7 +308,7 @@ def test_two_robots_in_lockstep_end_where_the_in_process_loop_does_at_every_fact
             assert ref.reached, ref.status
         st, poses, sysm = run_case(tmp_path / f'run{k}', dyn, ctl, TWO_GOALS, 3000.0)
         assert st['mode'] == 'reached', sysm.failure(st, poses, TWO_GOALS)
-        assert np.all(distances(poses, TWO_GOALS, sysm.names) < 5 * UM)
+        assert np.all(distances(poses, TWO_GOALS, sysm.names) <= 1.5 * UM)
         np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9,
                                    err_msg=f'factor {factor:g}, run {k}')
         assert st['scheduled_time_s'] == pytest.approx(ref.time_s, abs=1e-6)
@@ -318,7 +319,7 @@ def test_two_robots_without_lockstep_at_1000x_still_arrive(tmp_path):
     dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, 1000.0, lockstep=False)
     st, poses, sysm = run_case(tmp_path, dyn, ctl, TWO_GOALS, 3000.0)
     d = distances(poses, TWO_GOALS, sysm.names)
-    assert st['mode'] == 'reached' and np.all(d < 5 * UM), sysm.failure(st, poses, TWO_GOALS)
+    assert st['mode'] == 'reached' and np.all(d <= 1.5 * UM), sysm.failure(st, poses, TWO_GOALS)
     wait_for(lambda: 'reached: every robot with a goal within' in sysm.controller.stderr,
              WAIT, what='the arrival in the log')
 
@@ -326,15 +327,16 @@ def test_two_robots_without_lockstep_at_1000x_still_arrive(tmp_path):
 @THREE_ROBOT_GROUP
 @pytest.mark.parametrize('lockstep', [True, False], ids=['lockstep', 'free'])
 def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lockstep):
-    """Within 10 um (the tolerance is 4 um); the status calls every goal feasible all along
-    (the search's misses are reported as such, with the robots' names)."""
+    """Within the 4 um tolerance (the issue asks for 10 um) on the poses of the first status
+    that says so; the status calls every goal feasible all along (the search's misses are
+    reported as such, with the robots' names)."""
     # The free run reads each robot's NAME/pose; the lockstep run the cell's poses, as the
     # in-process loop it is compared with does.
     dyn, ctl = node_params(THREE, THREE_STARTS, 4 * UM, 1000.0, lockstep=lockstep,
                            pose_source='poses' if lockstep else 'pose')
     st, poses, sysm = run_case(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
-    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+    assert st['mode'] == 'reached' and np.all(d <= 4 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
     planning = [s for s in sysm.client.status if s.get('mode') == 'planning']
     assert planning and all(s['feasible'] is True for s in planning)
@@ -350,7 +352,8 @@ def test_three_robots_of_different_build_reach_their_goals_at_1000x(tmp_path, lo
 
 @THREE_ROBOT_GROUP
 def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path):
-    """Re-planning from the measured poses brings every robot within 10 um although the plant
+    """Re-planning from the measured poses brings every robot within the 4 um tolerance (on
+    the poses of the first status that says so) although the plant
     is at room temperature (a 50 ms noise grid, far below the robots' turning times) and the
     controller's model of every robot's size is 10% off (a spring 10% off is closed
     in-process in test_ensemble.py)."""
@@ -360,7 +363,7 @@ def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path
                            model=sizes_off_by_10_percent(THREE))
     st, poses, sysm = run_case(tmp_path, dyn, ctl, THREE_GOALS, 3000.0)
     d = distances(poses, THREE_GOALS, sysm.names)
-    assert st['mode'] == 'reached' and np.all(d < 10 * UM), \
+    assert st['mode'] == 'reached' and np.all(d <= 4 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
 
 

@@ -185,6 +185,29 @@ def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():
     assert np.all(distances(poses, THREE_GOALS) <= 4 * UM)
 
 
+def test_the_compiled_rollout_is_the_numpy_one():
+    """The planner's rollouts run compiled (numba, the extra bd_ros[fast]); they are the numpy
+    formulas element by element: random plans of six segments whose robots lock, rotate or
+    stand still (no forcing) agree to rounding, positions and headings and start margins."""
+    model = CellResponse(THREE)
+    rng = np.random.default_rng(3)
+    f = np.empty((40, 6, 4))
+    f[..., :2] = rng.uniform(-300.0, 300.0, (40, 6, 2))
+    f[..., 2] = np.exp(rng.uniform(math.log(1e-8), math.log(1e-3), (40, 6)))
+    f[..., 3] = rng.uniform(0.0, 300.0, (40, 6))
+    f[0, 2, :2] = 0.0
+    start = ([0.0, 50 * UM, 0.0], [0.0, 0.0, 50 * UM], [0.3, 1.0, -0.5])
+    ref = model._rollout_numpy(*start, f, True)
+    out = model._rollout_compiled(*start, f, True)
+    lock = model.coefficients(f[..., 0], f[..., 1], f[..., 2])
+    rotating = np.abs(lock['wpsi']) > np.abs(lock['nu'])
+    assert 0.2 < rotating.mean() < 0.8          # both regimes are exercised
+    for r, o in zip(ref[:2], out[:2]):
+        np.testing.assert_allclose(o, r, rtol=0, atol=1e-15)        # m, of ~1e-4 m
+    np.testing.assert_allclose(out[2], ref[2], rtol=0, atol=1e-9)   # rad, of up to ~1e2
+    np.testing.assert_array_equal(out[3], ref[3])
+
+
 def test_detours_are_costed_by_the_model_error_they_would_accumulate():
     """The model's sizes 10% off and room-temperature noise, every candidate refined (no
     budget: the run does not depend on the machine). The most accurate plan on the model was

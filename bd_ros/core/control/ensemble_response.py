@@ -22,6 +22,8 @@ from typing import Sequence
 import numpy as np
 
 from ..model.params import G_SCALE, RobotParams, finite_number
+from . import _response_kernel as _kernel
+from ._response_kernel import HAVE_NUMBA
 
 __all__ = ['ModelRobot', 'CellResponse']
 
@@ -207,6 +209,13 @@ class CellResponse:
         ``margin``, also the start margins of :meth:`advance`, shape ``B + (M, N)``.
         """
         f = np.asarray(forcings, float)
+        if HAVE_NUMBA and f.shape[-2] > 0:
+            return self._rollout_compiled(x, y, phi, f, margin)
+        return self._rollout_numpy(x, y, phi, f, margin)
+
+    def _rollout_numpy(self, x, y, phi, f, margin: bool):
+        """:meth:`rollout` segment by segment through :meth:`advance` (numpy over plans and
+        robots at once)."""
         margins = []
         for j in range(f.shape[-2]):
             res = self.advance(x, y, phi, f[..., j, 0], f[..., j, 1], f[..., j, 2],
@@ -217,6 +226,23 @@ class CellResponse:
         if margin:
             return x, y, phi, np.stack(margins, axis=-2)
         return x, y, phi
+
+    def _rollout_compiled(self, x, y, phi, f, margin: bool):
+        """:meth:`rollout` by the compiled loop of :mod:`._response_kernel` (the same
+        formulas, element by element)."""
+        batch = f.shape[:-2]
+        shape = batch + (self.n,)
+        B = int(np.prod(batch, dtype=int))
+        x0, y0, p0 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), shape)
+                                           ).reshape(B, self.n) for v in (x, y, phi))
+        X, Y, PHI, MARGIN = _kernel.rollout(
+            x0, y0, p0, np.ascontiguousarray(f.reshape((B,) + f.shape[-2:])), G_SCALE,
+            self.omega, self.K_per_stiffness, self.eps2, self.gamma, self.mu,
+            self.velocity_scale, _QN, _QW, SETTLE_LOG, _RHO_MAX)
+        out = (X.reshape(shape), Y.reshape(shape), PHI.reshape(shape))
+        if margin:
+            return out + (MARGIN.reshape(batch + MARGIN.shape[1:]),)
+        return out
 
 
 def _velocity(phi, P, Q):
