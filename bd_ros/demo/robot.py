@@ -34,15 +34,15 @@ COURSE_TOLERANCE_DEG = 1.0
 #: is measured: 100 s, long against the robot's turning (time constants of a few to ~25 s) and
 #: against its thermal diffusion at room temperature (about 1 um in 100 s, across some 65 um
 #: of travel).
-COURSE_TIME_S = 750.0
+COURSE_TIME_S = 400.0
 WINDOW_S = 100.0
 #: The goal point: this far from the robot, at this angle (CCW) from its course at the time.
 GOAL_DISTANCE_M = 100e-6
 GOAL_BEARING_FROM_COURSE_RAD = 0.6
 #: Simulated seconds the robot has to reach the goal point and stop there.
 GOAL_TIMEOUT_S = 1500.0
-#: Simulated seconds per wall second: the scenario (three courses of 750 s and the goal point,
-#: some 3000 simulated seconds) in about half a minute of wall time.
+#: Simulated seconds per wall second: the scenario (three courses of 400 s and the goal point,
+#: some 1500 to 2000 simulated seconds) in a quarter of a minute of wall time.
 DEFAULT_REAL_TIME_FACTOR = 100.0
 #: The nodes, in the order they start (the recorder first, so that it sees every topic from
 #: the start); they stop in the reverse order.

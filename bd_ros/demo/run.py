@@ -1,4 +1,4 @@
-"""bd-demo: the whole product, end to end, in one to two minutes of wall time.
+"""bd-demo: the whole product, end to end, in under a minute of wall time.
 
 Runs the single-robot scenario (:mod:`bd_ros.demo.robot`: the dynamics node, the heading
 controller and the recorder as separate processes, as ``ros2 run`` would, with the shipped
