@@ -32,6 +32,8 @@ from ros_helpers import (Proc, domain_id_lease, helper_command, python_module,  
 from test_dynamics_node import Client, diag_of, state  # noqa: E402
 
 TIMEOUT = 20.0          # s, start-up on a loaded machine
+#: The window over which the dynamics node measures its achieved rates (RateMeter's default).
+RATE_WINDOW_S = 2.0
 FACTOR_TOLERANCE = 0.1  # the issue's "within 10 %"
 MAX_TICK_RATE_HZ = next(p.default for p in DYNAMICS_PARAMS if p.name == 'max_tick_rate_hz')
 
@@ -48,6 +50,19 @@ def client(domain):
     c.sub('/diagnostics', DiagnosticArray)
     yield c
     c.close()
+
+
+def all_diags(client, node_fqn: str, t0: float) -> list[dict]:
+    """Key/values of every /diagnostics status of ``node_fqn`` received after ``t0``, in
+    order (with ``_stamp_ns``, the array's stamp)."""
+    out = []
+    for arr in client.since('/diagnostics', t0):
+        for st in arr.status:
+            if st.name == f'{node_fqn}: dynamics':
+                kv = {k.key: k.value for k in st.values}
+                kv['_stamp_ns'] = conv.stamp_from_msg(arr.header.stamp)
+                out.append(kv)
+    return out
 
 
 def shipped_node(*params: str) -> list[str]:
@@ -238,15 +253,23 @@ def test_on_the_wall_clock_the_node_reports_the_tick_rate_it_achieves(domain, cl
                             pred=lambda kv: kv['achieved_tick_rate_hz'] != 'nan')
         except AssertionError:
             raise AssertionError(proc.describe()) from None
+        t_first = time.monotonic()
         time.sleep(3.0)
         last = diag_of(client, '/dynamics_node', time.monotonic(), timeout=5.0)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0, proc.describe()
-    # On the wall clock the diagnostics' stamps are wall-clock times.
+    # The node's rate is measured over its last RATE_WINDOW_S of wall time: count its published
+    # ticks over the same window, between the last diagnostics and the one nearest that
+    # window's start (on the wall clock the diagnostics' stamps are wall-clock times). Rates
+    # over different windows of a loaded machine may differ by far more than the meter errs.
+    earlier = [kv for kv in all_diags(client, '/dynamics_node', t_first)
+               if kv['_stamp_ns'] <= last['_stamp_ns'] - 0.5 * RATE_WINDOW_S * 1e9]
+    assert earlier, 'no diagnostics a window before the last'
+    first = min(earlier, key=lambda kv: abs(kv['_stamp_ns'] - last['_stamp_ns']
+                                            + RATE_WINDOW_S * 1e9))
     counted = (int(last['published_ticks']) - int(first['published_ticks'])) / (
         (last['_stamp_ns'] - first['_stamp_ns']) * 1e-9)
-    # Two measurements over different windows (the node's last 2 s, ~3 s here) of a loaded
-    # machine: within 20 %.
+    # The same window, up to a diagnostics period at its start: within 20 %.
     assert float(last['achieved_tick_rate_hz']) == pytest.approx(counted, rel=0.2)
     assert float(last['achieved_real_time_factor']) == pytest.approx(1.0, rel=FACTOR_TOLERANCE)
     assert float(last['stamp_interval_s']) == pytest.approx(
