@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 
@@ -177,3 +178,17 @@ def test_path_is_in_the_given_frame():
     poses = [conv.pose_stamped_to_msg((i * 1e-6, 0.0, 0.0), i, 'odom') for i in range(5)]
     path = conv.path_to_msg(poses, 10, 'odom')
     assert path.header.frame_id == 'odom' and len(path.poses) == 5
+
+
+def test_wrap_angle_lies_in_minus_pi_pi_and_scalars_wrap_as_arrays_do():
+    """``(-pi, pi]`` also at odd multiples of pi, where the arithmetic rounds a hair past
+    either end; a Python float wraps to the same bits as the same value in an array."""
+    from bd_ros.core.model.angles import wrap_angle
+    xs = np.concatenate([np.random.default_rng(0).uniform(-1e3, 1e3, 10_000),
+                         np.arange(-51, 52) * math.pi])
+    wrapped = wrap_angle(xs)
+    assert np.all(wrapped > -math.pi) and np.all(wrapped <= math.pi)
+    assert np.array_equal(wrapped, [wrap_angle(float(x)) for x in xs])
+    assert np.allclose(np.cos(wrapped), np.cos(xs), atol=1e-9)
+    assert np.allclose(np.sin(wrapped), np.sin(xs), atol=1e-9)
+    assert wrap_angle(-math.pi) == math.pi and isinstance(wrap_angle(3), float)

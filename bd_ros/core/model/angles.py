@@ -16,10 +16,16 @@ __all__ = ['wrap_angle', 'angle_difference', 'yaw_from_quaternion', 'quaternion_
 
 def wrap_angle(a):
     """``a`` wrapped to ``(-pi, pi]``; a float for a scalar, an array for an array."""
+    if isinstance(a, (float, int)):
+        # The same arithmetic on a Python float (the controllers wrap scalars at every update,
+        # where numpy's cost per call is most of the time).
+        w = a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
+        return float(w + 2.0 * math.pi if w <= -math.pi else min(w, math.pi))
     w = np.asarray(a, dtype=float)
     w = w - 2.0 * np.pi * np.ceil((w - np.pi) / (2.0 * np.pi))
-    # Rounding can leave -pi (or a hair below) for inputs at odd multiples of pi.
-    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    # Rounding can leave -pi (or a hair below), or a hair above pi, for inputs at odd
+    # multiples of pi.
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, np.minimum(w, np.pi))
     return float(w) if w.ndim == 0 else w
 
 
