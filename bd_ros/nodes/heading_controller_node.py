@@ -39,7 +39,10 @@ Each update's forcing goes out as a forcing schedule of one segment: it holds fo
 stalls leaves the robot moving at most that long; the next update replaces it first. With
 ``lockstep`` (beside a dynamics node in lockstep) each segment is exactly one control period and
 the next update is made from the pose stamped at its end, where the dynamics node stops time to
-wait for it: the loop is then the one a real-time run has, at any real-time factor.
+wait for it: the loop is then the one a real-time run has, at any real-time factor. Before the
+first schedule the dynamics node's clock runs freely, so the first command starts when it
+arrives, some simulated time after the update that made it; the controller learns that start
+from ``forcing_applied`` and counts the next control period from it, not from the update.
 
 On simulated time faster than the wall clock the timer fires at most once per ``/clock``
 message, so a simulator stepping its clock fewer than ``real_time_factor * control_rate_hz``
