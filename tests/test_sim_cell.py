@@ -1,18 +1,25 @@
 """``bd-sim --config CELL.yaml``: a fluid cell offline, one summary per robot."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
+from bd_ros.config import load_params_file
+from bd_ros.core.loops.cell_controller import planner_from_values
 from bd_ros.core.model.params import RobotParams
+from bd_ros.core.world.proximity import closest_pair
 from bd_ros.core.world.simulator import Simulator
 from ros_helpers import bd_sim_in_process as call
 
 CELL_YAML = Path(__file__).resolve().parent.parent / 'config' / 'cell.yaml'
+TEN_YAML = CELL_YAML.with_name('cell_ten.yaml')
+TEN_GOALS = CELL_YAML.with_name('cell_ten_goals.yaml')
 _BUILD = ('robot_type', 'radius1_m', 'radius2_m', 'rest_length_m', 'excess_mass_kg',
           'rod_amplitude_m', 'viscosity_pa_s', 'omega_rad_s')
 
@@ -94,3 +101,29 @@ def test_bad_cells_exit_2_with_one_line(tmp_path, edit, flags, reason):
     res = call('--config', f, *flags)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and reason in res.stderr, res.stderr
+
+
+def test_the_shipped_ten_robot_cell_is_physical_and_steerable_apart():
+    """config/cell_ten.yaml: both nodes' sections load, the controller's model is the true
+    builds, the steering ratios differ by a fifth or more, starts and goals stay two robot
+    lengths apart and every goal is 0.3 to 1 mm from its start."""
+    robots, _ = robots_of(TEN_YAML)
+    assert len(robots) == 10
+    dyn = load_params_file(str(TEN_YAML), 'dynamics_node')
+    planner = planner_from_values(load_params_file(str(TEN_YAML), 'cell_controller_node'))
+    assert planner.names == dyn['robots'] == list(robots)
+    for model, (build, scale, _) in zip(planner.model.robots, robots.values()):
+        assert model.stiffness_scale == scale
+        assert dataclasses.replace(model.params, stiffness_n_m=build.stiffness_n_m) == build
+    ratios = np.sort(planner.model.K_per_stiffness)
+    assert np.all(ratios[1:] / ratios[:-1] > 1.2)
+    length = max(b.rest_length_m for b, _, _ in robots.values())
+    starts = np.array([pose[:2] for _, _, pose in robots.values()])
+    goals = yaml.safe_load(TEN_GOALS.read_text())
+    goals = np.array([goals[name] for name in robots])
+    assert closest_pair(starts)[2] >= 2 * length and closest_pair(goals)[2] >= 2 * length
+    away = np.hypot(*(goals - starts).T)
+    assert np.all((away >= 3e-4) & (away <= 1e-3))
+    res = call('--config', TEN_YAML, '--duration', '10', '--json')
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)['close_pairs_at_end'] == []
