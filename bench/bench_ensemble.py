@@ -1,18 +1,29 @@
-"""Benchmark: ensemble steering of N = 2..5 robots of distinct builds to seeded random goals.
+"""Benchmark: ensemble steering of N robots of distinct builds to seeded random goals, in a
+physical cell.
 
-For each N and seed, robots of distinct radii and springs (the shipped robot of
-config/bd_ros.yaml as the base build) start 50 um apart and get goals drawn uniformly within
-300 um of the origin. The plant is the core's averaged :class:`~bd_ros.core.world.simulator.Simulator`,
-one per robot, all given the one commanded forcing; the planner is the core's
-:class:`~bd_ros.core.control.ensemble.EnsemblePlanner` (the logic a cell controller node wraps), called
-every control period of simulated time. Printed per N: success rate (every robot within the
-goal tolerance), final errors, simulated time to all goals, time with some robot in the
-rotating regime, wall time per planner call; and the baseline: the single-robot
-:class:`~bd_ros.core.control.controller.HeadingController` steering one robot at a time to its goal
-through the same shared forcing (how far from their goals all robots end up).
+The robots: for N up to 5, the shipped robot of config/bd_ros.yaml with the radii and springs
+of :data:`BUILDS`, starting on a row 4 mm apart; for N = 10, the ten robots of
+config/cell_ten.yaml (builds and starts read from the file). A robot is 1.5 mm long, so the
+starts are more than two lengths apart. Each seed draws the headings at random and a goal set:
+each goal 0.3 to 1 mm from its start (uniform over that ring), the goals at least two lengths
+(3 mm) from one another (a set that breaks this is drawn again from the same generator). The
+plant is the core's averaged :class:`~bd_ros.core.world.simulator.Simulator`, one per robot,
+all given the one commanded forcing; the planner is the core's
+:class:`~bd_ros.core.control.ensemble.EnsemblePlanner` (the logic a cell controller node
+wraps), the model exact, called every control period of simulated time. Its budget is work
+(``planning_candidates``), so a run is a function of its seed.
 
-Run: ``python bench/bench_ensemble.py [--seeds 3] [--min-robots 2] [--max-robots 5]
-[--period 2]``.
+Printed per run and per N: success (every robot within the goal tolerance), final errors,
+simulated time to all goals and its ratio to the straight-line bound (the longest of the
+robots' distances over their top speeds, at ``|a| = |b|`` = the amplitude bound), time with
+some robot in the rotating regime, the closest approach of any two robots, and the wall time
+of the planner per call (mean, p95, max) and in all per run; and the baseline: the
+single-robot :class:`~bd_ros.core.control.controller.HeadingController` steering one robot at
+a time to its goal through the same shared forcing (how far from their goals all robots end
+up).
+
+Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--period 2]
+[--t-max 60000]``.
 """
 from __future__ import annotations
 
@@ -31,32 +42,69 @@ sys.path.insert(0, str(ROOT))
 from bd_ros.config import load_params_file, robot_from_values  # noqa: E402
 from bd_ros.core.control.controller import HeadingController  # noqa: E402
 from bd_ros.core.control.ensemble import EnsemblePlanner  # noqa: E402
-from bd_ros.core.control.ensemble_response import ModelRobot  # noqa: E402
-from bd_ros.core.world.simulator import Simulator  # noqa: E402
+from bd_ros.core.control.ensemble_response import CellResponse, ModelRobot  # noqa: E402
 from bd_ros.core.control.steering import Steering, SteeringBounds  # noqa: E402
+from bd_ros.core.model.params import G_SCALE  # noqa: E402
+from bd_ros.core.world.build import cell_robots_from_values  # noqa: E402
+from bd_ros.core.world.proximity import Proximity, closest_pair  # noqa: E402
+from bd_ros.core.world.simulator import Simulator  # noqa: E402
 
 UM = 1e-6
+MM = 1e-3
 BOUNDS = SteeringBounds(max_amplitude_m_s2=300.0, min_stiffness_n_m=1e-7,
                         max_stiffness_n_m=1e-4)
 TOLERANCE_M = 5 * UM
-#: Distinct builds: sphere radii [um] (mean radius kept) and stiffness_scale.
+#: Distinct builds for N <= 5: sphere radii [um] (mean radius kept) and stiffness_scale.
 BUILDS = [(26, 14, 1.0), (24, 16, 2.0), (28, 12, 0.5), (25, 15, 1.4), (27, 13, 0.7)]
-T_MAX_S = 8000.0
+#: The ten-robot cell, for N = 10.
+CELL_TEN = ROOT / 'config' / 'cell_ten.yaml'
+#: Spacing of the starts for N <= 5 [m].
+START_PITCH_M = 4 * MM
+#: Goals lie this far from their starts [m].
+GOAL_RING_M = (0.3 * MM, 1.0 * MM)
+#: Least distance between two goals: two robot lengths [m].
+GOAL_SPACING_M = 3 * MM
+#: Goal sets drawn before giving up on the spacing.
+GOAL_DRAWS = 10000
 
 
-def cell(n: int) -> list[ModelRobot]:
+def cell(n: int) -> tuple[list[ModelRobot], np.ndarray]:
+    """The robots of an ``n``-robot bench cell and their start positions (shape ``(n, 2)``)."""
+    if n == 10:
+        robots = cell_robots_from_values(load_params_file(str(CELL_TEN)))
+        return ([ModelRobot(r.build, r.stiffness_scale) for r in robots],
+                np.array([r.initial_pose[:2] for r in robots]))
+    if not 1 <= n <= len(BUILDS):
+        raise ValueError(f'the bench has cells of 1 to {len(BUILDS)} robots and of 10, got {n}')
     base = robot_from_values(load_params_file(str(ROOT / 'config' / 'bd_ros.yaml')))
-    return [ModelRobot(dataclasses.replace(base, radius1_m=r1 * UM, radius2_m=r2 * UM), k)
-            for r1, r2, k in BUILDS[:n]]
+    return ([ModelRobot(dataclasses.replace(base, radius1_m=r1 * UM, radius2_m=r2 * UM), k)
+             for r1, r2, k in BUILDS[:n]],
+            np.array([(START_PITCH_M * i, 0.0) for i in range(n)]))
 
 
 def scenario(n: int, seed: int):
+    """Starts ``[(x, y, heading)]`` and goals ``[(x, y)]`` of seed ``seed`` for ``n`` robots."""
+    _, xy = cell(n)
     rng = np.random.default_rng(seed)
-    starts = [(50 * UM * i, 0.0, float(rng.uniform(-math.pi, math.pi))) for i in range(n)]
-    r = 300 * UM * np.sqrt(rng.uniform(0, 1, n))
-    ang = rng.uniform(-math.pi, math.pi, n)
-    goals = [(float(x), float(y)) for x, y in zip(r * np.cos(ang), r * np.sin(ang))]
-    return starts, goals
+    starts = [(float(x), float(y), float(rng.uniform(-math.pi, math.pi))) for x, y in xy]
+    lo, hi = GOAL_RING_M
+    for _ in range(GOAL_DRAWS):
+        r = np.sqrt(rng.uniform(lo ** 2, hi ** 2, n))
+        ang = rng.uniform(-math.pi, math.pi, n)
+        goals = xy + np.stack([r * np.cos(ang), r * np.sin(ang)], axis=-1)
+        pair = closest_pair(goals)
+        if pair is None or pair[2] >= GOAL_SPACING_M:
+            return starts, [(float(x), float(y)) for x, y in goals]
+    raise RuntimeError(f'no goal set {GOAL_SPACING_M / MM:g} mm apart in {GOAL_DRAWS} draws')
+
+
+def straight_line_bound(robots, starts, goals) -> float:
+    """The longest of the robots' straight-line times to their goals at their top speed
+    (``|a| = |b|`` = the amplitude bound, physics.md sec. 4) [s]."""
+    ab = (BOUNDS.max_amplitude_m_s2 / G_SCALE) ** 2
+    speed = CellResponse(robots).speed_per_ab * ab
+    dist = np.hypot(*(np.array(goals) - np.array(starts)[:, :2]).T)
+    return float(np.max(dist / speed))
 
 
 def plants(robots, starts):
@@ -71,28 +119,33 @@ def apply(robots, sims, forcing, dt):
         sim.advance(dt)
 
 
-def run_ensemble(robots, starts, goals, period):
+def run_ensemble(robots, starts, goals, period, t_max):
     planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=TOLERANCE_M,
                               control_period_s=period)
     sims = plants(robots, starts)
+    proximity = Proximity([f'r{i + 1}' for i in range(len(robots))])
+    lengths = [r.params.rest_length_m for r in robots]
     t, rotating, walls = 0.0, 0.0, []
     while True:
+        poses = np.array([s.pose for s in sims])
+        proximity.update(poses, lengths, t)
         w0 = time.perf_counter()
-        cmd = planner.update(t, [s.pose for s in sims], goals)
+        cmd = planner.update(t, poses, goals)
         walls.append(time.perf_counter() - w0)
-        if cmd.status['mode'] not in ('planning', 'waiting') or t >= T_MAX_S:
+        if cmd.status['mode'] not in ('planning', 'waiting') or t >= t_max:
             break
         if any(r['regime'] == 'rotating' for r in cmd.status['robots']):
             rotating += period
         apply(robots, sims, cmd.forcing, period)
         t += period
-    err = np.hypot(*(np.array([s.pose[:2] for s in sims]) - np.array(goals)).T)
+    err = np.hypot(*(poses[:, :2] - np.array(goals)).T)
     return {'ok': cmd.status['mode'] == 'reached', 'err': err, 't': t, 'rot': rotating,
-            'walls': walls,
+            'walls': np.array(walls), 'closest': proximity.values(),
+            'bound': straight_line_bound(robots, starts, goals),
             'mode': cmd.status['mode'], 'reason': cmd.status['reason']}
 
 
-def run_baseline(robots, starts, goals, period):
+def run_baseline(robots, starts, goals, period, t_max):
     """One robot at a time with the single-robot heading controller (its exact model)."""
     sims = plants(robots, starts)
     t = 0.0
@@ -103,7 +156,7 @@ def run_baseline(robots, starts, goals, period):
                              BOUNDS.max_stiffness_n_m * k)
         ctl = HeadingController(Steering(r.params, own), period, goal_tolerance_m=TOLERANCE_M)
         ctl.set_goal_pose(*goals[i])
-        t_end = t + T_MAX_S / len(robots)
+        t_end = t + t_max / len(robots)
         while t < t_end and not ctl.arrived:
             x, y, yaw = sims[i].pose
             ctl.add_pose(t, x, y, yaw)
@@ -116,42 +169,81 @@ def run_baseline(robots, starts, goals, period):
     return {'err': err, 't': t}
 
 
+def robot_counts(text: str) -> list[int]:
+    try:
+        out = [int(v) for v in text.split(',')]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'a comma-separated list of robot counts, got '
+                                         f'{text!r}') from None
+    bad = [n for n in out if not (1 <= n <= len(BUILDS) or n == 10)]
+    if bad:
+        raise argparse.ArgumentTypeError(f'robot counts are 1 to {len(BUILDS)} or 10, got '
+                                         f'{bad[0]}')
+    return out
+
+
+def print_run(seed, r, b):
+    c = r['closest']
+    print(f"  seed {seed:>3}: {r['mode']:>11} t {r['t']:>7.0f} s, bound {r['bound']:>5.0f} s "
+          f"(x{r['t'] / r['bound']:.1f}), err max {r['err'].max() / UM:.1f} um, closest "
+          f"{c['closest_approach_m'] / MM:.2f} mm ({c['closest_approach_pair']}), planning "
+          f"{r['walls'].sum():.1f} s in {len(r['walls'])} calls (max "
+          f"{1e3 * r['walls'].max():.0f} ms); baseline err max {b['err'].max() / UM:.0f} um",
+          flush=True)
+    if not r['ok']:
+        print(f"     miss: errors {np.round(r['err'] / UM, 1)} um; {r['reason'][:160]}",
+              flush=True)
+
+
+def print_summary(n, res, base):
+    errs = np.concatenate([r['err'] for r in res]) / UM
+    berrs = np.concatenate([b['err'] for b in base]) / UM
+    ok = [r for r in res if r['ok']]
+    walls = np.concatenate([r['walls'] for r in res])
+    t_ok = np.mean([r['t'] for r in ok]) if ok else math.nan
+    ratio = np.mean([r['t'] / r['bound'] for r in ok]) if ok else math.nan
+    closest = min(r['closest']['closest_approach_m'] for r in res) / MM
+    plan = (f'{1e3 * np.mean(walls):.1f}/{1e3 * np.percentile(walls, 95):.0f}/'
+            f'{1e3 * walls.max():.0f}')
+    print(f"{n:>2} {f'{len(ok)}/{len(res)}':>8} "
+          f"{f'{np.median(errs):.1f}/{errs.max():.1f}':>15} {t_ok:>9.0f} {ratio:>7.1f} "
+          f"{np.mean([r['rot'] for r in res]):>10.0f} {closest:>10.2f} {plan:>20} "
+          f"{np.mean([r['walls'].sum() for r in res]):>10.1f} | "
+          f"{f'{np.median(berrs):.0f}/{berrs.max():.0f}':>23} "
+          f"{np.mean([b['t'] for b in base]):>7.0f}", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--robots', type=robot_counts, default=[2, 3, 4, 5],
+                    help='robot counts, comma-separated (1 to 5, and 10: config/cell_ten.yaml)')
     ap.add_argument('--seeds', type=int, default=3)
-    ap.add_argument('--max-robots', type=int, default=5)
     ap.add_argument('--period', type=float, default=2.0, help='control period [s]')
-    ap.add_argument('--min-robots', type=int, default=2)
+    ap.add_argument('--t-max', type=float, default=60000.0,
+                    help='longest run [simulated s]')
     args = ap.parse_args(argv)
     print(f'goal tolerance {TOLERANCE_M / UM:g} um, control period {args.period:g} s, '
           f'|a|,|b| <= {BOUNDS.max_amplitude_m_s2:g} m/s^2, stiffness '
           f'{BOUNDS.min_stiffness_n_m:g}..{BOUNDS.max_stiffness_n_m:g} N/m, '
-          f'{args.seeds} seeds per N, at most {T_MAX_S:g} s simulated')
-    print(f"{'N':>2} {'success':>8} {'err med/max um':>15} {'t goals s':>10} "
-          f"{'rotating s':>10} {'plan ms mean/p95/max':>21} | {'baseline err med/max um':>24} "
-          f"{'t s':>7}")
-    for n in range(args.min_robots, args.max_robots + 1):
-        robots = cell(n)
+          f'{args.seeds} seeds per N, at most {args.t_max:g} s simulated; goals '
+          f'{GOAL_RING_M[0] / MM:g} to {GOAL_RING_M[1] / MM:g} mm from the starts, '
+          f'{GOAL_SPACING_M / MM:g} mm apart or more', flush=True)
+    rows = []
+    for n in args.robots:
+        robots, _ = cell(n)
+        print(f'N = {n}', flush=True)
         res, base = [], []
         for seed in range(args.seeds):
             starts, goals = scenario(n, 1000 * n + seed)
-            res.append(run_ensemble(robots, starts, goals, args.period))
-            base.append(run_baseline(robots, starts, goals, args.period))
-        errs = np.concatenate([r['err'] for r in res]) / UM
-        berrs = np.concatenate([b['err'] for b in base]) / UM
-        ok = [r for r in res if r['ok']]
-        walls = np.concatenate([r['walls'] for r in res])
-        t_ok = np.mean([r['t'] for r in ok]) if ok else math.nan
-        print(f"{n:>2} {len(ok):>4}/{len(res):<3} {np.median(errs):>7.1f}/{errs.max():<7.1f} "
-              f"{t_ok:>10.0f} {np.mean([r['rot'] for r in res]):>10.0f} "
-              f"{1e3 * np.mean(walls):>7.1f}/{1e3 * np.percentile(walls, 95):.0f}/"
-              f"{1e3 * walls.max():<8.0f} | "
-              f"{np.median(berrs):>11.1f}/{berrs.max():<12.1f} "
-              f"{np.mean([b['t'] for b in base]):>7.0f}")
-        for r in res:
-            if not r['ok']:
-                print(f"     miss: mode {r['mode']}, errors {np.round(r['err'] / UM, 1)} um, "
-                      f"after {r['t']:.0f} s; {r['reason'][:160]}")
+            res.append(run_ensemble(robots, starts, goals, args.period, args.t_max))
+            base.append(run_baseline(robots, starts, goals, args.period, args.t_max))
+            print_run(seed, res[-1], base[-1])
+        rows.append((n, res, base))
+    print(f"{'N':>2} {'success':>8} {'err med/max um':>15} {'t goals s':>9} {'x bound':>7} "
+          f"{'rotating s':>10} {'closest mm':>10} {'plan ms mean/p95/max':>20} "
+          f"{'plan s/run':>10} | {'baseline err med/max um':>23} {'t s':>7}")
+    for row in rows:
+        print_summary(*row)
 
 
 if __name__ == '__main__':
