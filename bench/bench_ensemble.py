@@ -120,10 +120,11 @@ def apply(robots, sims, forcing, dt):
 
 
 def run_ensemble(robots, starts, goals, period, t_max):
+    names = [f'r{i + 1}' for i in range(len(robots))]
     planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=TOLERANCE_M,
-                              control_period_s=period)
+                              control_period_s=period, names=names)
     sims = plants(robots, starts)
-    proximity = Proximity([f'r{i + 1}' for i in range(len(robots))])
+    proximity = Proximity(names)
     lengths = [r.params.rest_length_m for r in robots]
     t, rotating, walls = 0.0, 0.0, []
     while True:
@@ -142,7 +143,8 @@ def run_ensemble(robots, starts, goals, period, t_max):
     return {'ok': cmd.status['mode'] == 'reached', 'err': err, 't': t, 'rot': rotating,
             'walls': np.array(walls), 'closest': proximity.values(),
             'bound': straight_line_bound(robots, starts, goals),
-            'mode': cmd.status['mode'], 'reason': cmd.status['reason']}
+            'mode': cmd.status['mode'], 'reason': cmd.status['reason'],
+            'search': cmd.status['search']}
 
 
 def run_baseline(robots, starts, goals, period, t_max):
@@ -191,8 +193,9 @@ def print_run(seed, r, b):
           f"{1e3 * r['walls'].max():.0f} ms); baseline err max {b['err'].max() / UM:.0f} um",
           flush=True)
     if not r['ok']:
-        print(f"     miss: errors {np.round(r['err'] / UM, 1)} um; {r['reason'][:160]}",
-              flush=True)
+        why = (f"infeasible: {r['reason']}" if r['reason']
+               else f"feasible, a planner miss: {r['search']}")
+        print(f"     miss: errors {np.round(r['err'] / UM, 1)} um; {why[:240]}", flush=True)
 
 
 def print_summary(n, res, base):
