@@ -89,6 +89,11 @@ def test_topic_tables_match_the_running_nodes():
             f'the node has {sorted(live[node] - want[node])} that the README lacks')
 
 
+#: README examples that run for minutes on purpose (the ten-robot cell to its goals): the same
+#: command is in the README with a ``--duration`` cap, which the test runs.
+_MINUTES = ('bd-sim --config config/cell_ten.yaml --goals config/cell_ten_goals.yaml',)
+
+
 def _bd_sim_examples():
     blocks = re.findall(r'```bash\n(.*?)```', README, re.S)
     cmds = []
@@ -96,7 +101,8 @@ def _bd_sim_examples():
         text = block.replace('\\\n', ' ')
         for line in text.splitlines():
             line = line.split('#')[0].strip()
-            if line.startswith('bd-sim ') and '--forcing-from' not in line:
+            if (line.startswith('bd-sim ') and '--forcing-from' not in line
+                    and line not in _MINUTES):
                 cmds.append(line)
     return cmds
 
