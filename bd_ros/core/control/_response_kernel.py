@@ -8,7 +8,7 @@ formulas as scalar loops (Adler's equation locked or rotating, the Gauss-Legendr
 of the velocity over the transient, the settled tail), for numba to compile: with the extra
 ``bd_ros[fast]`` the rollout runs compiled, without it ``CellResponse`` keeps its numpy form
 (this loop in plain Python would be slower than numpy). The two agree to rounding
-(tests/test_ensemble_response.py).
+(tests/test_ensemble.py).
 """
 from __future__ import annotations
 
@@ -38,6 +38,14 @@ def _unit(yv, xv):
     """``(sin, cos)`` of ``atan2(yv, xv)`` without the angle."""
     r = math.sqrt(xv * xv + yv * yv)
     return yv / r, xv / r
+
+
+@njit(cache=True)
+def _rotating_phase(theta0, Om, t):
+    """``(m, tr)``: the rotating phase ``theta0 + Om t / 2`` as ``m pi + tr``, ``|tr| <= pi/2``."""
+    th = theta0 + 0.5 * Om * t
+    m = np.rint(th / math.pi)
+    return m, th - m * math.pi
 
 
 @njit(cache=True)
@@ -120,9 +128,7 @@ def rollout(x0, y0, phi0, F, g_scale, omega, k_per_s, eps2, gamma, mu, vscale,
                     for q in range(qn.shape[0]):
                         # The heading m pi + atan2(sD sin tr - rp cos tr, cos tr): its sine
                         # and cosine change sign with m.
-                        th = theta0 + 0.5 * Om * (Tq * qn[q])
-                        m = np.rint(th / math.pi)
-                        tr = th - m * math.pi
+                        m, tr = _rotating_phase(theta0, Om, Tq * qn[q])
                         st = math.sin(tr)
                         ct = math.cos(tr)
                         sp, cp = _unit(sD * st - rp * ct, ct)
@@ -133,9 +139,7 @@ def rollout(x0, y0, phi0, F, g_scale, omega, k_per_s, eps2, gamma, mu, vscale,
                         dy += qw[q] * vy
                     tx, ty = 0.0, 0.0
                     tail = 0.0
-                    th = theta0 + 0.5 * Om * T
-                    m = np.rint(th / math.pi)
-                    tr = th - m * math.pi
+                    m, tr = _rotating_phase(theta0, Om, T)
                     phi_end = m * math.pi + math.atan2(sD * math.sin(tr) - rp * math.cos(tr),
                                                        math.cos(tr))
                 else:
