@@ -11,15 +11,37 @@ Four rooms, each importing only the ones before it:
 
 The names most users need are re-exported here.
 """
-from .model.angles import angle_difference, wrap_angle
-from .model.averaged import (REGIMES, MeanRates, RectilinearState, averaged_rates, integrate_averaged,
-                       motion_regime, rectilinear_states)
-from .control.controller import ControlOutput, HeadingController
-from .model.forcing import Forcing, correlations
-from .model.full import FullModel
-from .model.params import G_SCALE, Dimensionless, ModelValidityWarning, RobotParams, finite_number
-from .world.simulator import MODELS, Prediction, Simulator
-from .control.steering import Steering, SteeringBounds, SteeringSolution
+from importlib import import_module
+
+#: Where each re-exported name lives. They are imported on first use (PEP 562), so that a
+#: process importing one room (a node importing the world) does not import the others and
+#: their scipy subpackages, which are slow to import.
+_EXPORTS = {
+    '.model.angles': ('angle_difference', 'wrap_angle'),
+    '.model.averaged': ('REGIMES', 'MeanRates', 'RectilinearState', 'averaged_rates',
+                        'integrate_averaged', 'motion_regime', 'rectilinear_states'),
+    '.control.controller': ('ControlOutput', 'HeadingController'),
+    '.model.forcing': ('Forcing', 'correlations'),
+    '.model.full': ('FullModel',),
+    '.model.params': ('G_SCALE', 'Dimensionless', 'ModelValidityWarning', 'RobotParams',
+                      'finite_number'),
+    '.world.simulator': ('MODELS', 'Prediction', 'Simulator'),
+    '.control.steering': ('Steering', 'SteeringBounds', 'SteeringSolution'),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(import_module(_WHERE[name], __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))
+
 
 __all__ = ['wrap_angle', 'angle_difference', 'Dimensionless', 'RobotParams', 'G_SCALE',
            'ModelValidityWarning', 'finite_number', 'Forcing', 'correlations',

@@ -35,7 +35,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from bd_ros.config import ParamSpec, robot_from_values, validate_values
+from bd_ros.config import ParamSpec, validate_values
 
 __all__ = ['parameter_descriptor', 'declare_from_schema', 'check_values',
            'SchemaParameters', 'ThrottledWarnings', 'schema_help', 'make_arg_parser',
@@ -137,6 +137,9 @@ def check_values(schema: Sequence[ParamSpec], values: Mapping[str, Any],
     """
     out = validate_values(schema, values)
     if 'radius1_m' in out:
+        # Imported here: the recorder and replay nodes never describe a robot, and the core's
+        # world (its compiled kernels) is slow to import.
+        from bd_ros.config import robot_from_values
         robot = robot_from_values(out)          # RobotParams checks the SI rules ...
         robot.dimensionless()                   # ... Dimensionless the paper's groups
     if extra_check is not None:

@@ -23,8 +23,6 @@ from dataclasses import dataclass, replace
 from typing import Iterable
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
 from ._kernels import advance_averaged, trig_py
 from .angles import wrap_angle
@@ -308,6 +306,7 @@ class MeanRates:
         # A sample within rounding of zero is a root: the rate at +-pi evaluates to a few ulps
         # of opposite signs, so a root there shows no sign change in either end cell.
         zero = ROOT_ZERO_ULPS * np.finfo(float).eps * scale
+        from scipy.optimize import brentq   # imported where used (see integrate_averaged)
         roots = []
         for i in range(len(grid) - 1):
             a, b, fa, fb = grid[i], grid[i + 1], vals[i], vals[i + 1]
@@ -374,6 +373,9 @@ def integrate_averaged(p: Dimensionless, f: Forcing, state0, t_end: float, t_eva
     y : ndarray, shape (3, n)
         ``x, y`` and the heading wrapped to ``(-pi, pi]``.
     """
+    # scipy is imported where it is used: its subpackages are slow to import, and the node
+    # processes that import this module never need them.
+    from scipy.integrate import solve_ivp
     rates = MeanRates(p, f, variant)
 
     def rhs(_t, s):

@@ -16,6 +16,7 @@ import numpy as np
 from ..model.noise import NoiseSettings
 from ..model.params import RobotParams
 from .cell import Cell, CellRobot
+from .limits import is_cell
 from .simulator import Simulator
 from .tracker import TrackerSettings
 
@@ -34,11 +35,6 @@ NOISE_FIELDS = frozenset({'temperature_k', 'noise_seed', 'noise_step_s',
 TRACKER_FIELDS = frozenset({'tracking_rate_hz', 'tracking_position_noise_m',
                             'tracking_heading_noise_rad', 'tracking_latency_s',
                             'tracking_dropout'})
-
-
-def is_cell(values: Mapping[str, Any]) -> bool:
-    """True if the parameters describe a fluid cell (a non-empty ``robots`` list)."""
-    return bool(values.get('robots'))
 
 
 def third_name(values: Mapping[str, Any]) -> str:

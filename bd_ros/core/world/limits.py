@@ -5,9 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from .build import is_cell
+__all__ = ['InputError', 'ForcingLimits', 'is_cell']
 
-__all__ = ['InputError', 'ForcingLimits']
+
+def is_cell(values: Mapping[str, Any]) -> bool:
+    """True if the parameters describe a fluid cell (a non-empty ``robots`` list)."""
+    return bool(values.get('robots'))
 
 
 class InputError(ValueError):

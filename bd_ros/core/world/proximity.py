@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ['Approach', 'Proximity', 'closest_pair', 'overlapping_pairs']
 
@@ -37,6 +36,7 @@ def closest_pair(xy: np.ndarray) -> tuple[int, int, float] | None:
         k = int(np.argmin(d))
         i, j = divmod(k, n)
         return i, j, float(d[i, j])
+    from scipy.spatial import cKDTree   # imported where used: scipy.spatial is slow to import
     dist, idx = cKDTree(xy).query(xy, k=2)
     i = int(np.argmin(dist[:, 1]))
     j = int(idx[i, 1])
@@ -48,6 +48,7 @@ def overlapping_pairs(xy: np.ndarray, rest_length_m: np.ndarray) -> list[tuple[i
     sorted by distance."""
     if len(xy) < 2:
         return []
+    from scipy.spatial import cKDTree
     L = np.asarray(rest_length_m, float)
     pairs = cKDTree(xy).query_pairs(float(L.max()), output_type='ndarray')
     if pairs.size == 0:

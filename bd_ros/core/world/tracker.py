@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from ..model.angles import wrap_angle
 from ..model.noise import TRACKER_STREAM, GridNormals
@@ -96,6 +95,7 @@ class PoseTracker:
 
     def capture(self, index: int, true_poses) -> TrackedFrame:
         """Frame ``index`` of robots at ``true_poses`` (shape ``(n, 3)``)."""
+        from scipy.special import ndtr   # imported where used: scipy.special is slow to import
         s = self.settings
         z = self._normals.cell(index)
         poses = np.array(true_poses, dtype=float).reshape(self.n, 3)
