@@ -205,7 +205,7 @@ def test_fastest_maximises_speed_times_convergence_rate():
         sol = steer.for_heading(h)
         merit = sol.speed_m_s / sol.time_constant_s
         assert max(abs(sol.forcing[0]), abs(sol.forcing[1])) == pytest.approx(300.0)
-        for f in (0.7, 1.4):   # other stiffnesses, same heading, at the box
+        for f in (0.7, 0.99, 1.01, 1.4):   # other stiffnesses, same heading, at the box
             nb = dataclasses.replace(b, min_stiffness_n_m=sol.forcing[2] * f,
                                      max_stiffness_n_m=sol.forcing[2] * f)
             other = Steering(robot, nb).for_heading(h)

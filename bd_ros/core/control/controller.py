@@ -128,6 +128,7 @@ class HeadingController(LineOfSightGuidance):
         self.goal_value: Any = None
         self._dt_measured = self.dt
         self._samples = PoseBuffer(self.COURSE_WINDOW_MAX_S)
+        self._window_n: tuple = (None, None, None)    # (buffer id, its version, poses)
         self._omega = steering.robot.omega_rad_s
         self._reset_loop()
         self.last_forcing: tuple[float, float, float] | None = None
@@ -194,12 +195,25 @@ class HeadingController(LineOfSightGuidance):
     def _sample_interval(self) -> float | None:
         """Median interval of the recent poses (robust to a dropped one)."""
         t = self._samples.times(17)
-        return float(np.median(np.diff(t))) if len(t) >= 2 else None
+        if len(t) < 2:
+            return None
+        d = sorted(b - a for a, b in zip(t, t[1:]))
+        m = len(d) // 2
+        return d[m] if len(d) % 2 else 0.5 * (d[m - 1] + d[m])
 
     def heading_window_samples(self) -> int:
         """Poses in the heading window: enough to span HEADING_WINDOW_PERIODS forcing periods,
         at least HEADING_WINDOW_SAMPLES, and enough to fit the wobble out when the pose rate
-        resolves it (see :func:`~.pose_fit.wobble_fit`)."""
+        resolves it (see :func:`~.pose_fit.wobble_fit`). Kept until a pose comes in: an
+        update asks twice."""
+        buf = self._samples
+        if self._window_n[:2] == (id(buf), buf.version):
+            return self._window_n[2]
+        n = self._heading_window_samples()
+        self._window_n = (id(buf), buf.version, n)
+        return n
+
+    def _heading_window_samples(self) -> int:
         interval = self._sample_interval()
         if not interval or interval <= 0:
             return self.HEADING_WINDOW_SAMPLES

@@ -26,16 +26,19 @@ WOBBLE_RCOND = 1e-9
 
 class PoseBuffer:
     """Recent poses ``(t, x, y, yaw)`` as rows of an array, for window fits; the yaw is
-    unwrapped as poses come in (:meth:`add`)."""
+    unwrapped as poses come in (:meth:`add`). ``version`` changes with every change of the
+    rows, so that what is computed from them can be kept until it does."""
 
     def __init__(self, horizon_s: float):
         self.horizon = horizon_s
+        self.version = 0
         self.clear()
 
     def clear(self):
         self.rows: list[tuple[float, float, float, float]] = []
         self.head = 0
         self.last_yaw: float | None = None
+        self.version += 1
 
     def __len__(self):
         return len(self.rows) - self.head
@@ -55,6 +58,7 @@ class PoseBuffer:
 
     def append(self, t, x, y, yaw):
         self.rows.append((t, x, y, yaw))
+        self.version += 1
         while self.head < len(self.rows) and self.rows[self.head][0] < t - self.horizon:
             self.head += 1
         if self.head > 1024 and self.head > len(self.rows) // 2:

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from ..model.angles import wrap_angle
 from ..model.params import RobotParams, finite_number
@@ -146,12 +145,6 @@ def _json_float(v: float) -> float | None:
 
 def _sign(x: float) -> int:
     return 1 if x > 0 else (-1 if x < 0 else 0)
-
-
-def _q(w):
-    """``sqrt(1 + w^2) - w`` without cancellation: ``|b/a|`` when the heading needs
-    ``tan 2th = sin 2phi0 / K`` and ``w = K / |sin 2 phi0|``."""
-    return 1.0 / (np.sqrt(1.0 + np.square(w)) + w)
 
 
 class Steering:
@@ -417,25 +410,26 @@ class Steering:
 
     def _fastest_K(self, s_abs: float) -> float:
         """``K`` in the bounds maximising speed x convergence rate at the box,
-        ``q(K/|s|)^2 K^2 / (1 + K^2)`` (both scale with the same amplitude factor)."""
+        ``q(K/|s|)^2 K^2 / (1 + K^2)`` (both scale with the same amplitude factor).
+
+        With ``w = K / |s|`` and ``r = sqrt(1 + w^2)`` (so ``q = r - w``), the merit's
+        logarithmic derivative in ``w`` vanishes where ``1 / (r (r + w)) = K^2 / (1 + K^2)``.
+        The left side falls from 1 to 0 and the right rises from 0 to 1, so there is one
+        maximum; squaring away the root leaves ``K^4 (K^2 + 2) = s^2``, a cubic in ``K^2``
+        with one positive root. The best ``K`` in the bounds is that maximum clipped to them."""
         lo, hi = self._Kmin, self._Kmax
         if hi <= lo or s_abs == 0.0:
             return hi
-
-        def merit(K):
-            return np.square(_q(K / s_abs)) * K * K / (1.0 + K * K)
-
-        lo_pos = lo if lo > 0 else min(hi * 1e-9, s_abs * 1e-6)
-        grid = np.geomspace(lo_pos, hi, 97)
-        vals = merit(grid)
-        i = int(np.argmax(vals))
-        a_, b_ = math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)])
-        if b_ > a_:
-            res = minimize_scalar(lambda x: -merit(math.exp(x)), bounds=(a_, b_),
-                                  method='bounded', options={'xatol': 1e-10})
-            if res.success and -res.fun >= vals[i]:
-                return float(min(max(math.exp(res.x), lo), hi))
-        return float(grid[i])
+        s2 = s_abs * s_abs
+        # Newton on v^3 + 2 v^2 - s^2, convex for v > 0: from v = |s| / sqrt(2), where it is
+        # positive, the iterates fall monotonically to the root.
+        v = s_abs / math.sqrt(2.0)
+        for _ in range(100):
+            step = (v * v * (v + 2.0) - s2) / (v * (3.0 * v + 4.0))
+            if not step > 0.0:
+                break
+            v -= step
+        return float(min(max(math.sqrt(v), lo), hi))
 
     # -- rod
     def _solve_rod(self, h: float, kind: str, goal: float,
