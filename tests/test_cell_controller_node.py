@@ -2,7 +2,7 @@
 
 Both nodes run as their own processes through the installed console scripts, on a leased
 ``ROS_DOMAIN_ID`` with loopback discovery: the dynamics node owns ``/clock`` (``publish_clock``)
-at a real-time factor of 1000 (or 10), with ``lockstep`` or without, and the controller runs on
+at a real-time factor of 1000 (or 100), with ``lockstep`` or without, and the controller runs on
 it (``use_sim_time``). The controller sends its plans as forcing schedules and re-plans from
 the poses at each schedule's end; in lockstep, time waits there for the next plan.
 
@@ -296,12 +296,14 @@ def sizes_off_by_10_percent(builds: dict) -> dict:
 # --------------------------------------------------------------------------- tests
 
 def test_two_robots_in_lockstep_end_where_the_in_process_loop_does_at_every_factor(tmp_path):
-    """Lockstep twice at 1000x and once at 10x: the same final positions to 1e-9 m, and the
+    """Lockstep twice at 1000x and once at 100x (a 10 s schedule lasts 10 ms of wall time at
+    the one, 100 ms at the other; at both, time waits at its end for the plan made from the
+    poses there): the same final positions to 1e-9 m, and the
     same as the loop in this process; every robot within its 1.5 um tolerance (the issue asks
     for 5 um) at the first status that says so, measured on the poses it was made from."""
     assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(300 * UM, rel=0.03)
     ref = None
-    for k, factor in enumerate((1000.0, 1000.0, 10.0)):
+    for k, factor in enumerate((1000.0, 1000.0, 100.0)):
         dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, factor, lockstep=True)
         if ref is None:
             ref = in_process(tmp_path, dyn, ctl, TWO_GOALS, 3000.0)

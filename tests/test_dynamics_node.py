@@ -238,13 +238,18 @@ class TestOneRobot:
         poses = [state(m) for m in client.wait_msgs('/t/pose', 40, t_moving)]
         sim = core_sim(values, FORCING)
         robot = sim.robot
+        L, om = robot.rest_length_m, robot.omega_rad_s
         checked = 0
         for (t0, x0, y0, h0), (t1, x1, y1, h1) in zip(poses, poses[1:]):
             dt = (t1 - t0) * 1e-9
             assert dt > 0
-            # Velocity and turn rate between two consecutive poses vs the core's mean rates at the
-            # mid heading (the interval is short against the 0.9 s turning time constant).
-            vx, vy, w = mean_rates_si(robot, sim.params, sim.forcing, h0 + 0.5 * (h1 - h0))
+            # Mean velocity and turn rate between two consecutive poses vs the core's mean rates
+            # integrated over the interval by a high-accuracy solver (not the node's stepper).
+            # Not the rates at the mid heading: on a loaded machine the wall-clock ticks, and so
+            # the intervals, grow, and the rates change along the turn within one.
+            _, y = integrate_averaged(sim.params, sim.forcing, (x0 / L, y0 / L, h0), dt * om)
+            vx, vy = (y[0, -1] * L - x0) / dt, (y[1, -1] * L - y0) / dt
+            w = math.remainder(y[2, -1] - h0, 2 * math.pi) / dt
             assert (x1 - x0) / dt == pytest.approx(vx, rel=0.01, abs=1e-3 * abs(vy))
             assert (y1 - y0) / dt == pytest.approx(vy, rel=0.01, abs=1e-3 * abs(vx))
             assert math.remainder(h1 - h0, 2 * math.pi) / dt == pytest.approx(w, rel=0.01)
@@ -252,7 +257,6 @@ class TestOneRobot:
         assert checked >= 39
         # Over the whole window: the core's high-accuracy solution from the first pose.
         (t0, x0, y0, h0), (t1, x1, y1, h1) = poses[0], poses[-1]
-        L, om = robot.rest_length_m, robot.omega_rad_s
         _, y = integrate_averaged(sim.params, sim.forcing, (x0 / L, y0 / L, h0),
                                   (t1 - t0) * 1e-9 * om)
         travelled = math.hypot(x1 - x0, y1 - y0)
