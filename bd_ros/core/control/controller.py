@@ -194,7 +194,7 @@ class HeadingController(LineOfSightGuidance):
 
     def _sample_interval(self) -> float | None:
         """Median interval of the recent poses (robust to a dropped one)."""
-        t = self._samples.times(17)
+        t = self._samples.times(17).tolist()
         if len(t) < 2:
             return None
         d = sorted(b - a for a, b in zip(t, t[1:]))
@@ -222,7 +222,7 @@ class HeadingController(LineOfSightGuidance):
         # Poses at phases spread over the forcing period see the wobble, and enough of them
         # fit it out (whether or not the pose rate resolves it: the frequency is known).
         m = WOBBLE_MIN_SAMPLES + 2
-        t = np.array(self._samples.times(m))
+        t = self._samples.times(m)
         if len(t) == m and wobble_resolved(t, self._omega):
             n = max(n, m)
         return n

@@ -27,7 +27,10 @@ WOBBLE_RCOND = 1e-9
 class PoseBuffer:
     """Recent poses ``(t, x, y, yaw)`` as rows of an array, for window fits; the yaw is
     unwrapped as poses come in (:meth:`add`). ``version`` changes with every change of the
-    rows, so that what is computed from them can be kept until it does."""
+    rows, so that what is computed from them can be kept until it does. The windows it
+    returns are views of its array, valid until the next pose."""
+
+    _MIN_CAPACITY = 256
 
     def __init__(self, horizon_s: float):
         self.horizon = horizon_s
@@ -35,13 +38,14 @@ class PoseBuffer:
         self.clear()
 
     def clear(self):
-        self.rows: list[tuple[float, float, float, float]] = []
+        self._a = np.empty((self._MIN_CAPACITY, 4))
+        self._n = 0                 # rows stored; those from ``head`` on are within the horizon
         self.head = 0
         self.last_yaw: float | None = None
         self.version += 1
 
     def __len__(self):
-        return len(self.rows) - self.head
+        return self._n - self.head
 
     def add(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
         """A measured pose at time ``t_s``, its yaw unwrapped against the last one;
@@ -57,39 +61,37 @@ class PoseBuffer:
         self.append(t_s, x_m, y_m, yaw_rad)
 
     def append(self, t, x, y, yaw):
-        self.rows.append((t, x, y, yaw))
+        if self._n == len(self._a):     # full: keep the rows within the horizon, room for more
+            keep = self._a[self.head:self._n]
+            a = np.empty((max(self._MIN_CAPACITY, 2 * len(keep)), 4))
+            a[:len(keep)] = keep
+            self._a, self._n, self.head = a, len(keep), 0
+        self._a[self._n] = (t, x, y, yaw)
+        self._n += 1
         self.version += 1
-        while self.head < len(self.rows) and self.rows[self.head][0] < t - self.horizon:
+        times = self._a[:, 0]
+        while self.head < self._n and times[self.head] < t - self.horizon:
             self.head += 1
-        if self.head > 1024 and self.head > len(self.rows) // 2:
-            self.rows = self.rows[self.head:]
-            self.head = 0
 
     @property
-    def last(self):
-        return self.rows[-1]
+    def last(self) -> tuple[float, float, float, float]:
+        return tuple(self._a[self._n - 1].tolist())
 
-    def times(self, n: int) -> list[float]:
-        return [r[0] for r in self.rows[max(self.head, len(self.rows) - n):]]
+    def times(self, n: int) -> np.ndarray:
+        """The times of the last ``n`` rows (fewer if there are not so many)."""
+        return self._a[max(self.head, self._n - n):self._n, 0]
 
     def last_rows(self, n: int) -> np.ndarray:
         """The last ``n`` rows (fewer if there are not so many), shape ``(m, 4)``."""
-        return np.array(self.rows[max(self.head, len(self.rows) - n):], dtype=float)
+        return self._a[max(self.head, self._n - n):self._n]
 
     def rows_since(self, t_start: float, max_rows: int | None = None) -> np.ndarray:
         """Rows from ``t_start`` on; evenly thinned to at most about ``2 max_rows`` (ending
         with the last) when ``max_rows`` is given."""
-        lo, hi = self.head, len(self.rows)
-        while lo < hi:                          # bisect on time
-            mid = (lo + hi) // 2
-            if self.rows[mid][0] < t_start:
-                lo = mid + 1
-            else:
-                hi = mid
-        n = len(self.rows) - lo
+        lo = self.head + int(np.searchsorted(self._a[self.head:self._n, 0], t_start, 'left'))
+        n = self._n - lo
         stride = max(1, n // max_rows) if max_rows else 1
-        return np.array(self.rows[len(self.rows) - 1 - (n - 1) // stride * stride::stride],
-                        dtype=float)
+        return self._a[self._n - 1 - (n - 1) // stride * stride:self._n:stride]
 
 
 def trend_design(t: np.ndarray, t_ref: float, omega: float) -> np.ndarray:
