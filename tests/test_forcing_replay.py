@@ -79,6 +79,36 @@ def _context(domain_id: int):
     return context, rclpy.create_node('test_forcing_publisher', context=context)
 
 
+class _AppliedAndPoses:
+    """What the dynamics node says it applied (``forcing_applied``) and the stamps of its
+    ``pose``, received by the test's node (spun on demand)."""
+
+    def __init__(self, node):
+        from geometry_msgs.msg import PoseStamped, Vector3Stamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        from bd_ros.nodes.qos import FORCING_APPLIED_QOS
+        self.applied: list[tuple[int, tuple]] = []
+        self.poses: list[int] = []
+        node.create_subscription(
+            Vector3Stamped, 'forcing_applied', lambda m: self.applied.append(
+                (conv.stamp_from_msg(m.header.stamp), (m.vector.x, m.vector.y, m.vector.z))),
+            FORCING_APPLIED_QOS)
+        node.create_subscription(PoseStamped, 'pose', lambda m: self.poses.append(
+            conv.stamp_from_msg(m.header.stamp)), 10)
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+
+    def wait_past(self, forcing, poses_after: int = 3, timeout: float = 20.0) -> None:
+        """Until ``forcing`` was applied and ``poses_after`` poses stamped after it came."""
+        def done():
+            self.executor.spin_once(timeout_sec=0.02)
+            t = next((t for t, f in reversed(self.applied) if f == tuple(forcing)), None)
+            return t is not None and sum(p > t for p in self.poses) >= poses_after
+        rh.wait_for(done, timeout, interval=0.0, what=f'{forcing} applied and poses after it')
+
+
+
 def _record(tmp_path, params: dict, publish, topics='[forcing, forcing_applied, pose]',
             controller: bool = False) -> Path:
     """Run the dynamics node (and the heading controller) with ``params`` while a recorder
@@ -155,10 +185,13 @@ def test_replay_of_a_run_on_its_own_simulated_time_is_exact(tmp_path):
         pub = node.create_publisher(Float64MultiArray, 'forcing', 10)
         rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
                     what='the node and the recorder subscribed to forcing')
+        seen = _AppliedAndPoses(node)
         for forcing in COMMANDS:
             time.sleep(0.25)     # ~12 s of simulated motion between commands
             pub.publish(Float64MultiArray(data=list(forcing)))
-        time.sleep(0.25)
+        # The last command's application and poses after it, before the recorder stops (on a
+        # loaded machine the tick that applies it can come later than any fixed wait).
+        seen.wait_past(COMMANDS[-1])
 
     out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=20.0,
                                  publish_clock=True, real_time_factor=50.0), publish)
