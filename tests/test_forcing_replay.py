@@ -99,14 +99,25 @@ class _AppliedAndPoses:
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(node)
 
-    def wait_past(self, forcing, poses_after: int = 3, timeout: float = 20.0) -> None:
-        """Until ``forcing`` was applied and ``poses_after`` poses stamped after it came."""
+    def wait_motion(self, forcing, sim_s: float, timeout: float = 20.0) -> None:
+        """Until a pose stamped ``sim_s`` simulated seconds after ``forcing`` was applied
+        (``None``: after the latest pose received when called) has come."""
+        start: list = []
+
+        def origin():
+            if forcing is not None:
+                return next((t for t, f in reversed(self.applied) if f == tuple(forcing)),
+                            None)
+            if not start and self.poses:
+                start.append(self.poses[-1])
+            return start[0] if start else None
+
         def done():
             self.executor.spin_once(timeout_sec=0.02)
-            t = next((t for t, f in reversed(self.applied) if f == tuple(forcing)), None)
-            return t is not None and sum(p > t for p in self.poses) >= poses_after
-        rh.wait_for(done, timeout, interval=0.0, what=f'{forcing} applied and poses after it')
-
+            t = origin()
+            return t is not None and self.poses[-1] >= t + int(sim_s * 1e9)
+        rh.wait_for(done, timeout, interval=0.0,
+                    what=f'{sim_s} simulated s under {forcing or "the forcing in force"}')
 
 
 def _record(tmp_path, params: dict, publish, topics='[forcing, forcing_applied, pose]',
@@ -186,12 +197,13 @@ def test_replay_of_a_run_on_its_own_simulated_time_is_exact(tmp_path):
         rh.wait_for(lambda: pub.get_subscription_count() >= 2, timeout=10,
                     what='the node and the recorder subscribed to forcing')
         seen = _AppliedAndPoses(node)
-        for forcing in COMMANDS:
-            time.sleep(0.25)     # ~12 s of simulated motion between commands
+        seen.wait_motion(None, 2.0)
+        for i, forcing in enumerate(COMMANDS):
             pub.publish(Float64MultiArray(data=list(forcing)))
-        # The last command's application and poses after it, before the recorder stops (on a
-        # loaded machine the tick that applies it can come later than any fixed wait).
-        seen.wait_past(COMMANDS[-1])
+            # Some simulated motion under each command before the next, and after the last
+            # before the recorder stops, measured on the node's own stamps (a fixed wall-time
+            # wait is load-dependent: a starved node once applied four commands in one tick).
+            seen.wait_motion(None if i in REJECTED else forcing, 10.0)
 
     out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=20.0,
                                  publish_clock=True, real_time_factor=50.0), publish)
