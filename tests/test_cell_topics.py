@@ -25,7 +25,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.core.model.params import RobotParams  # noqa: E402
 from bd_ros.core.world.simulator import Simulator  # noqa: E402
-from ros_helpers import Proc, ros_env, wait_for  # noqa: E402
+from ros_helpers import Proc, ros_env, send_until, wait_for  # noqa: E402
 from test_dynamics_node import TIMEOUT, WAIT, Client, _exe, _ros_args  # noqa: E402
 
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -307,9 +307,17 @@ def test_a_cell_of_one_is_the_single_robot(domain, client):
     with single, one:
         client.wait_msgs('/one/r1/pose', 1, timeout=TIMEOUT)
         client.wait_msgs('/single/pose', 1, timeout=TIMEOUT)
-        for ns in ('/one', '/single'):
-            client.pub(f'{ns}/forcing', conv.forcing_to_msg(100.0, 40.0, STIFFNESS))
-        time.sleep(2.0)
+        forcing = (100.0, 40.0, STIFFNESS)
+        for ns, topic in (('/one', '/one/r1/pose'), ('/single', '/single/pose')):
+            # Until the node says it applied the command (sent again meanwhile: a message
+            # published just after the match can be lost), then 2 s of motion by its stamps.
+            t_applied = send_until(
+                lambda ns=ns: client.pub(f'{ns}/forcing', conv.forcing_to_msg(*forcing)),
+                lambda ns=ns: next((t for t, f in applied_forcings(
+                    client, f'{ns}/forcing_applied') if f == forcing), None),
+                TIMEOUT, 2.0, what=f'{ns} applying the command')
+            client.wait_msgs(topic, 1, timeout=TIMEOUT, pred=lambda m, t=t_applied: (
+                conv.stamp_from_msg(m.header.stamp) >= t + 2_000_000_000))
         robot, scale, pose0 = build('r1', {'r1': {}}, top)
         for ns, topic in (('/one', '/one/r1/pose'), ('/single', '/single/pose')):
             own = robot_pose_by_stamp(client, topic)
