@@ -22,7 +22,7 @@ single-robot :class:`~bd_ros.core.control.controller.HeadingController` steering
 a time to its goal through the same shared forcing (how far from their goals all robots end
 up).
 
-Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--period 2]
+Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--only-seeds 1,5] [--no-baseline] [--period 2]
 [--t-max 60000]``.
 """
 from __future__ import annotations
@@ -184,13 +184,22 @@ def robot_counts(text: str) -> list[int]:
     return out
 
 
+def robot_seeds(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(',')]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'a comma-separated list of seeds, got '
+                                         f'{text!r}') from None
+
+
 def print_run(seed, r, b):
     c = r['closest']
     print(f"  seed {seed:>3}: {r['mode']:>11} t {r['t']:>7.0f} s, bound {r['bound']:>5.0f} s "
           f"(x{r['t'] / r['bound']:.1f}), err max {r['err'].max() / UM:.1f} um, closest "
           f"{c['closest_approach_m'] / MM:.2f} mm ({c['closest_approach_pair']}), planning "
           f"{r['walls'].sum():.1f} s in {len(r['walls'])} calls (max "
-          f"{1e3 * r['walls'].max():.0f} ms); baseline err max {b['err'].max() / UM:.0f} um",
+          f"{1e3 * r['walls'].max():.0f} ms)"
+          + ('' if b is None else f"; baseline err max {b['err'].max() / UM:.0f} um"),
           flush=True)
     if not r['ok']:
         why = (f"infeasible: {r['reason']}" if r['reason']
@@ -200,7 +209,8 @@ def print_run(seed, r, b):
 
 def print_summary(n, res, base):
     errs = np.concatenate([r['err'] for r in res]) / UM
-    berrs = np.concatenate([b['err'] for b in base]) / UM
+    base = [b for b in base if b is not None]
+    berrs = np.concatenate([b['err'] for b in base]) / UM if base else np.full(1, math.nan)
     ok = [r for r in res if r['ok']]
     walls = np.concatenate([r['walls'] for r in res])
     t_ok = np.mean([r['t'] for r in ok]) if ok else math.nan
@@ -213,7 +223,7 @@ def print_summary(n, res, base):
           f"{np.mean([r['rot'] for r in res]):>10.0f} {closest:>10.2f} {plan:>20} "
           f"{np.mean([r['walls'].sum() for r in res]):>10.1f} | "
           f"{f'{np.median(berrs):.0f}/{berrs.max():.0f}':>23} "
-          f"{np.mean([b['t'] for b in base]):>7.0f}", flush=True)
+          f"{np.mean([b['t'] for b in base]) if base else math.nan:>7.0f}", flush=True)
 
 
 def main(argv=None):
@@ -221,6 +231,10 @@ def main(argv=None):
     ap.add_argument('--robots', type=robot_counts, default=[2, 3, 4, 5],
                     help='robot counts, comma-separated (1 to 5, and 10: config/cell_ten.yaml)')
     ap.add_argument('--seeds', type=int, default=3)
+    ap.add_argument('--only-seeds', type=robot_seeds, default=None,
+                    help='run only these of the seeds, comma-separated (e.g. 1,5)')
+    ap.add_argument('--no-baseline', action='store_true',
+                    help='skip the one-robot-at-a-time baseline')
     ap.add_argument('--period', type=float, default=2.0, help='control period [s]')
     ap.add_argument('--t-max', type=float, default=60000.0,
                     help='longest run [simulated s]')
@@ -236,10 +250,12 @@ def main(argv=None):
         robots, _ = cell(n)
         print(f'N = {n}', flush=True)
         res, base = [], []
-        for seed in range(args.seeds):
+        seeds = range(args.seeds) if args.only_seeds is None else args.only_seeds
+        for seed in seeds:
             starts, goals = scenario(n, 1000 * n + seed)
             res.append(run_ensemble(robots, starts, goals, args.period, args.t_max))
-            base.append(run_baseline(robots, starts, goals, args.period, args.t_max))
+            base.append(None if args.no_baseline
+                        else run_baseline(robots, starts, goals, args.period, args.t_max))
             print_run(seed, res[-1], base[-1])
         rows.append((n, res, base))
     print(f"{'N':>2} {'success':>8} {'err med/max um':>15} {'t goals s':>9} {'x bound':>7} "

@@ -147,15 +147,29 @@ class CellResponse:
         return vx, vy, 0.5 * (c['wpsi'] + c['nu'] * np.sin(2 * phi))
 
     # ------------------------------------------------------------------ headings
-    def settled(self, phi, a, b, s) -> tuple[np.ndarray, np.ndarray]:
+    def settled(self, phi, a, b, s, margin: bool = False):
         """Stable heading each robot settles on from ``phi`` (the copy whose basin holds it)
         and its velocity ``(S + (N,), S + (N, 2))``; NaN where the robot keeps turning or the
-        forcing leaves it still."""
+        forcing leaves it still. With ``margin``, also the angular distance [rad] of ``phi``
+        from the nearest unstable heading (``S + (N,)``, NaN where it does not lock)."""
         c = self.coefficients(a, b, s)
         lock = _Lock(np.asarray(phi, float), c['wpsi'], c['nu'])
         h = np.where(lock.mask, lock.settled, np.nan)
         vx, vy = _velocity(h, c['P'], c['Q'])
+        if margin:
+            return h, np.stack([vx, vy], axis=-1), np.where(lock.mask, lock.margin, np.nan)
         return h, np.stack([vx, vy], axis=-1)
+
+    def heading_after(self, phi, a, b, s, T) -> np.ndarray:
+        """Each robot's heading after ``T`` seconds of the forcing ``(a, b, s)`` from
+        ``phi`` (``S + (N,)``): the exact heading of :meth:`advance`, without the
+        displacement."""
+        c = self.coefficients(a, b, s)
+        T = np.asarray(T, float)[..., None]
+        phi, wpsi, nu, T = np.broadcast_arrays(np.asarray(phi, float), c['wpsi'], c['nu'], T)
+        lock = _Lock(phi, wpsi, nu)
+        rot = _Rotation(phi, wpsi, nu)
+        return np.where(lock.mask, lock.at(T), np.where(rot.mask, rot.at(T), phi))
 
     # ------------------------------------------------------------------ segments
     def advance(self, x, y, phi, a, b, s, T, margin: bool = False):

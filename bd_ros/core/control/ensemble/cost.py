@@ -35,6 +35,9 @@ class PlanCost:
         self.tuning = tuning
         self.t_cap = math.inf
         self.path_error = tuning.path_error_fraction
+        #: Per robot, the path [m] that costs nothing (:meth:`free_path`, set by the planner
+        #: each call).
+        self.path_free = np.zeros(self.n)
 
     def time_cap(self, dist) -> float:
         """Plan duration [s] beyond which time costs: time_cap_factor times what the slowest
@@ -43,6 +46,15 @@ class PlanCost:
         need = np.where(speed > 0, dist / np.maximum(speed, 1e-300), 0.0)
         return float(self.tuning.time_cap_factor * need.max()
                      + self.tuning.time_cap_settle_taus * self.dictionary.tau_ref)
+
+    def free_path(self, dist) -> np.ndarray:
+        """Per robot, the path [m] that costs nothing: path_free_ratio times what it travels
+        at its top speed (``|a| = |b|`` at the bound) in the least time the distances
+        ``dist`` need (the slowest robot's, at its fastest straight-line speed)."""
+        speed = self.dictionary.top_speed()
+        need = np.where(speed > 0, dist / np.maximum(speed, 1e-300), 0.0).max()
+        ab = (self.dictionary.A / G_SCALE) ** 2
+        return self.tuning.path_free_ratio * need * ab * self.model.speed_per_ab
 
     def __call__(self, z, state, targets) -> tuple[np.ndarray, np.ndarray]:
         """Cost of plans ``z`` (``B + (M, 3)``) from ``state``: squared final distances in
@@ -95,7 +107,8 @@ class PlanCost:
         """``B + (N,)``: each robot's expected miss from model error, in tolerances:
         ``path_error`` (path_error_fraction, 0 near the goals, see path_error_beyond_tols)
         times its straight-line path over plans ``z`` (speed ``eps^2 mu gamma |ab| / 2``,
-        physics.md sec. 4, times the durations)."""
+        physics.md sec. 4, times the durations) beyond ``path_free``."""
         a, b, _ = self.dictionary.forcing_of(z)
         ab_t = np.sum(np.abs(a * b) / G_SCALE ** 2 * np.asarray(z, float)[..., 2], axis=-1)
-        return (self.path_error / self.tol) * ab_t[..., None] * self.model.speed_per_ab
+        path = ab_t[..., None] * self.model.speed_per_ab
+        return (self.path_error / self.tol) * np.maximum(path - self.path_free, 0.0)

@@ -25,6 +25,7 @@ from .cost import PlanCost
 from .dictionary import ForcingDictionary
 from .refine import quantize, refine
 from .status import infeasibility, status
+from .pooled import Transitions, pooled_plans
 from .timeshare import timeshare_plans
 from .tuning import PlannerTuning
 
@@ -79,7 +80,7 @@ class EnsemblePlanner:
     """
 
     #: A planning budget that refines every candidate of a fresh plan (there are at most
-    #: n_patterns + n_refine of the default tuning, plus the plan under way).
+    #: n_patterns + pool_starts + n_refine of the default tuning, plus the plan under way).
     ALL_CANDIDATES = 8
 
     def __init__(self, robots: Sequence[ModelRobot], bounds: SteeringBounds,
@@ -126,6 +127,7 @@ class EnsemblePlanner:
         self.dictionary = ForcingDictionary(self.model, A, ls, tuning)
         self.tau_ref = self.dictionary.tau_ref
         self._cost = PlanCost(self.dictionary, self.tol, tuning)
+        self._transitions = None        # listed on the first fresh plan
         self.goals = np.full((self.n, 2), np.nan)
         self.anchors = np.full((self.n, 2), np.nan)
         self._reset_plan()
@@ -249,6 +251,7 @@ class EnsemblePlanner:
         if mode == 'planning':
             near = np.all(dist[has_goal] <= self.tuning.path_error_beyond_tols * self.tol)
             self._cost.path_error = 0.0 if near else self.tuning.path_error_fraction
+            self._cost.path_free = self._cost.free_path(dist)
             self._advance_plan(t_s)
             z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist)
             if not self._gains(z, predicted, targets, dist):
@@ -374,7 +377,10 @@ class EnsemblePlanner:
         budget lasts (at least one); the plan under way (``warm``, refined if the budget
         allows) is kept unless the fresh one costs less than 1 / switch_gain of it."""
         cost, tuning = self._cost, self.tuning
+        if self._transitions is None:
+            self._transitions = Transitions(self.dictionary, tuning, self.period)
         cands = (timeshare_plans(cost, state, targets)
+                 + pooled_plans(cost, self._transitions, state, targets)
                  + random_plans(cost, self._rng, state, targets))
         costs = [cost.of(z, state, targets) for z in cands]
         best = None
@@ -384,7 +390,8 @@ class EnsemblePlanner:
                 best = (z, c)
         if warm is not None and warm.shape[0]:
             # Switching between near-equal plans is how a receding-horizon planner dithers.
-            if self.candidates <= min(len(cands), tuning.n_patterns + tuning.n_refine):
+            if self.candidates <= min(len(cands), tuning.n_patterns + tuning.pool_starts
+                                      + tuning.n_refine):
                 z, c = warm, cost.of(warm, state, targets)
             else:
                 z, c = refine(cost, warm, state, targets, max_nfev=tuning.fresh_nfev)

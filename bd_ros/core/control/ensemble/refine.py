@@ -19,8 +19,9 @@ __all__ = ['refine', 'quantize']
 
 def refine(cost: PlanCost, z0: np.ndarray, state, targets, max_nfev: int,
            fixed_durations: bool = False) -> tuple[np.ndarray, float]:
-    """Gauss-Newton (scipy's bounded trust region) on all segments' ``(th, log s, T)`` of plan
-    ``z0`` (``fixed_durations``: on ``th`` and ``log s`` only), the Jacobian by differences
+    """Gauss-Newton (scipy's bounded trust region) on the ``(th, log s, T)`` of the last
+    refine_segments segments of plan ``z0`` (all of a shorter plan; ``fixed_durations``: on
+    ``th`` and ``log s`` only), the Jacobian by differences
     evaluated as one batch of rollouts. Returns the better of the result and ``z0``, and its
     cost."""
     M = z0.shape[0]
@@ -34,6 +35,9 @@ def refine(cost: PlanCost, z0: np.ndarray, state, targets, max_nfev: int,
     free = np.ones(3 * M, bool)
     if fixed_durations:
         free[2::3] = False
+    # A long plan's head is left as it is: what the refinement is for is the last forcings
+    # through their transients, and the Jacobian's cost grows with the free parameters.
+    free[:3 * max(M - tuning.refine_segments, 0)] = False
     n = int(free.sum())
     step = tuning.jacobian_step
     full0 = np.clip(z0.ravel() / scale, lo, hi)

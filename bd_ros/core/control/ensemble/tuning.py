@@ -48,6 +48,12 @@ class PlannerTuning:
     #: correction may need a detour long against the miss it removes, and what it misses by
     #: is re-planned from a few tolerances, not from far away.
     path_error_beyond_tols: float = 3.0
+    #: A robot's path up to path_free_ratio times what it travels in the least time the
+    #: goals need (the slowest robot's distance over its top speed, as ``t_cap``) costs
+    #: nothing: a plan R times longer than that, on a model wrong by a fraction f, ends
+    #: about f R times the distance off, and re-planning from there converges while f R
+    #: stays well below one. 0: every metre of path costs.
+    path_free_ratio: float = 0.0
     #: Segments starting a robot within margin_rad of an unstable heading cost up to
     #: margin_weight^2 squared tolerances: robustness of the copy reached against accuracy.
     margin_rad: float = 0.2
@@ -70,11 +76,34 @@ class PlannerTuning:
     n_refine: int = 3
     random_segment_taus: float = 4.0
 
+    #: Pooled time-sharing (one linear programme over a sequence of copy patterns): the
+    #: starting patterns grown into sequences, the most patterns in a sequence, the
+    #: transitions out of its last pattern tried per step (best priced first), and the least
+    #: relative gain of a step that lets the sequence grow further.
+    pool_starts: int = 1
+    pool_blocks: int = 16
+    pool_tries: int = 4
+    pool_min_gain: float = 0.02
+    #: Transitions between patterns: the pool_exits quickest-settling forcings of each
+    #: family as the forcings held before and after, and rotations of rotation_steps
+    #: durations, rotation_step_taus typical time constants apart (more transitions reach more
+    #: patterns, at the cost of listing them once per planner).
+    pool_transient_rounds: int = 6
+    pool_exits: int = 8
+    rotation_steps: int = 32
+    rotation_step_taus: float = 1.0 / 16.0
+    #: Price of a miss in the linear programme, in seconds per second of travel at the top
+    #: speed: high enough that a reachable displacement is met exactly, finite so that every
+    #: sequence has a plan.
+    pool_miss_weight: float = 100.0
+
     # -- refinement through the model (sec. 4, refinement)
     #: Evaluations of the Gauss-Newton of a fresh candidate, and of the plan under way (or a
     #: plan rounded to control periods): accuracy of a plan against planning time.
     fresh_nfev: int = 30
     under_way_nfev: int = 10
+    #: Segments a refinement optimises: the last ones of a longer plan (its head is kept).
+    refine_segments: int = 12
     #: Relative step of the forward-difference Jacobian (in units of the scaled parameters).
     jacobian_step: float = 1e-6
     #: Longest segment a refinement may make, in typical time constants.
