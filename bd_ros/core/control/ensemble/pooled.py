@@ -84,8 +84,8 @@ class Transitions:
 
 
 class _Sequence:
-    """A sequence of copy patterns and the transitions linking them: the head (dictionary
-    forcings from the measured headings, each held to settle), then per block its family,
+    """A sequence of copy patterns and the transitions linking them: the head (plan rows from
+    the measured headings to the first block's entry), then per block its family,
     bits, entry column (held to settle) and the transition out of it (``(j, r, k)`` of
     :class:`Transitions`, ``None`` for the last block)."""
 
@@ -163,20 +163,26 @@ class _Programme:
             return None, np.inf, None
         return res.x[:n_t], float(res.fun), np.asarray(res.eqlin.marginals)
 
-    def plan(self, cost: PlanCost, trans: Transitions, t) -> np.ndarray:
+    def plan(self, cost: PlanCost, trans: Transitions, t, with_columns: bool = False):
         """The plan of dwell times ``t``: the head, then per block its entry, the other active
-        columns in order of ellipse angle, its exit, and the rotation to the next block."""
+        columns in order of ellipse angle, its exit, and the rotation to the next block.
+        ``with_columns``: also each row's column of the programme (-1: head, rotation)."""
         d, tuning = cost.dictionary, cost.tuning
-        rows = [[*d.z[j], d.settle_time(j)] for j in self.seq.head]
+        rows = [list(r) for r in self.seq.head]
+        var = [-1] * len(rows)
         active = (t > tuning.min_dwell_taus * d.tau_ref) | (self.role > 0)
         for m, (_, _, _, out) in enumerate(self.seq.blocks):
             here = np.flatnonzero((self.block == m) & active)
             key = np.where(self.role[here] == 1, -np.inf,
                            np.where(self.role[here] == 2, np.inf, d.z[self.idx[here], 0]))
-            rows += [[*d.z[self.idx[c]], t[c]] for c in here[np.argsort(key, kind='stable')]]
+            order = here[np.argsort(key, kind='stable')]
+            rows += [[*d.z[self.idx[c]], t[c]] for c in order]
+            var += [int(c) for c in order]
             if out is not None:
                 rows.append(list(trans.rotations[out[1]]))
-        return np.array(rows, float).reshape(-1, 3)
+                var.append(-1)
+        z = np.array(rows, float).reshape(-1, 3)
+        return (z, np.array(var, int)) if with_columns else z
 
 
 def _extend(cost: PlanCost, trans: Transitions, seq: _Sequence, prog: _Programme, y, D, weight,
@@ -225,10 +231,102 @@ def _extend(cost: PlanCost, trans: Transitions, seq: _Sequence, prog: _Programme
     return out
 
 
+def _entries(d, trans: Transitions, phi, margin_rad):
+    """The patterns the measured headings ``phi`` enter: a dictionary forcing ``k`` held to
+    settle, alone or after a rotation of :class:`Transitions`, kept only where every robot
+    starts ``k`` at least ``margin_rad`` from its unstable heading. One per pattern, the
+    quickest: ``[(head rows, family, bits, k)]``."""
+    valid = np.flatnonzero(np.all(np.isfinite(d.heading), axis=1))
+    a, b, s = d.abs
+    ra, rb, rs = d.forcing_of(trans.rotations)
+    turned = np.vstack([phi[None, :],
+                        d.model.heading_after(phi, ra, rb, rs, trans.rotations[:, 2])])
+    h, _, margin = d.model.settled(turned[:, None, :], a[valid][None, :], b[valid][None, :],
+                                   s[valid][None, :], margin=True)       # (1 + R, J, N)
+    ok = np.all(np.isfinite(h), axis=-1) & (np.min(margin, axis=-1) >= margin_rad)
+    pr, pk = np.nonzero(ok)
+    k = valid[pk]
+    bits = d.bits(h[pr, pk], d.family[k][:, None])
+    codes = bits @ (2 ** np.arange(d.n)) + d.family[k] * 2 ** d.n
+    settle = np.array([d.settle_time(j) for j in k])
+    took = np.where(pr > 0, trans.rotations[np.maximum(pr - 1, 0), 2], 0.0) + settle
+    order = np.lexsort((took, codes))
+    first = order[np.r_[True, codes[order][1:] != codes[order][:-1]]]
+    return [([] if pr[i] == 0 else [list(trans.rotations[pr[i] - 1])], int(d.family[k[i]]),
+             bits[i], int(k[i])) for i in first]
+
+
+def _through_transients(cost: PlanCost, trans: Transitions, prog: _Programme, t, state,
+                        targets, speed, weight) -> np.ndarray:
+    """The plan of dwell times ``t`` corrected for what the straight-line programme leaves
+    out (the turns between forcings, and forcings held shorter than their settling): a
+    sequential linear programme on the dwell times of the forcings the plan uses, in their
+    order, each step's map from dwell times to final positions the model's own (forward
+    differences of one batch of rollouts), within a trust region that halves when a step
+    does not lower the programme's objective. Returns the plan of least cost on the way."""
+    d, tuning = cost.dictionary, cost.tuning
+    x, y_, phi = state
+    xy = np.stack([x, y_], -1)
+    t = np.maximum(t, prog.lower)
+    used = np.flatnonzero((t > tuning.min_dwell_taus * d.tau_ref) | (prog.role > 0))
+
+    def plan_of(t):
+        z, var = prog.plan(cost, trans, t, with_columns=True)
+        return z, var
+
+    def merit(X, t):
+        miss = np.abs(X - targets).sum() / speed
+        return float(t[used].sum() + weight * miss)
+
+    z, var = plan_of(t)
+    c_z, X = cost(z[None], state, targets)
+    kept = (c_z[0], z)
+    m = merit(X[0], t)
+    radius = tuning.pool_trust_taus * d.tau_ref
+    for _ in range(tuning.pool_transient_rounds):
+        rows = np.flatnonzero(var >= 0)
+        h = tuning.pool_step_taus * d.tau_ref
+        Z = np.tile(z, (len(rows) + 1, 1, 1))
+        Z[np.arange(1, len(rows) + 1), rows, 2] += h
+        _, Xs = cost(Z, state, targets)
+        J = ((Xs[1:] - Xs[0]).reshape(len(rows), -1) / h).T             # (2N, rows)
+        cols = var[rows]
+        # One programme over the used columns; a column may hold several rows (never here,
+        # but the map is summed over them all the same).
+        A = np.zeros((J.shape[0], len(used)))
+        pos = np.searchsorted(used, cols)
+        np.add.at(A.T, pos, J.T)
+        rhs = (targets - Xs[0]).ravel() + A @ t[used]
+        lo = np.maximum(prog.lower[used], t[used] - radius)
+        hi = t[used] + radius
+        n_r = A.shape[0]
+        res = linprog(np.concatenate([np.ones(len(used)), np.full(2 * n_r, weight)]),
+                      A_eq=np.hstack([A / speed, np.eye(n_r), -np.eye(n_r)]),
+                      b_eq=rhs / speed,
+                      bounds=list(zip(lo, hi)) + [(0, None)] * (2 * n_r), method='highs')
+        if res.status != 0:
+            break
+        t_new = t.copy()
+        t_new[used] = res.x[:len(used)]
+        z_new, var_new = plan_of(t_new)
+        c_new, X_new = cost(z_new[None], state, targets)
+        if c_new[0] < kept[0]:
+            kept = (c_new[0], z_new)
+        m_new = merit(X_new[0], t_new)
+        import os
+        if os.environ.get('POOLDBG'):
+            print('  slp', round(m), round(m_new), 'radius', round(radius), 'miss', round(np.hypot(*(X_new[0] - targets).T).max() * 1e6, 1), 'plan', round(z_new[:, 2].sum()), 'lp', round(res.fun))
+        if m_new < m:
+            t, z, var, m = t_new, z_new, var_new, m_new
+        else:
+            radius *= 0.5
+    return kept[1]
+
+
 def pooled_plans(cost: PlanCost, trans: Transitions, state, targets) -> list[np.ndarray]:
     """Plans of the pool_starts best starting patterns, each grown into a sequence of at
-    most pool_blocks patterns (see the module's docstring); the transients' offsets fed back
-    transient_rounds times."""
+    most pool_blocks patterns (see the module's docstring), then corrected for the
+    transients (:func:`_through_transients`)."""
     d, tuning = cost.dictionary, cost.tuning
     x, y_, phi = state
     xy = np.stack([x, y_], -1)
@@ -238,14 +336,14 @@ def pooled_plans(cost: PlanCost, trans: Transitions, state, targets) -> list[np.
         return []
     weight = tuning.pool_miss_weight
     starts = []
-    for entry, fam, bits in d.entries(phi):
-        seq = _Sequence(entry[:-1], [[fam, np.asarray(bits), entry[-1], None]])
+    for head, fam, bits, k in _entries(d, trans, phi, tuning.margin_rad):
+        seq = _Sequence(head, [[fam, np.asarray(bits), k, None]])
         # The head, and the turn onto the first block's entry, from the measured headings.
-        rows = np.array([[*d.z[j], d.settle_time(j)] for j in entry])
+        rows = np.vstack([np.reshape(head, (-1, 3)), [[*d.z[k], d.settle_time(k)]]])
         xe, ye, _ = d.model.rollout(x, y_, phi, d.segments(rows))
         sign = 1.0 - 2.0 * np.asarray(bits)
         offset = (np.stack([xe, ye], -1) - xy
-                  - d.settle_time(entry[-1]) * sign[:, None] * d.velocity[entry[-1]])
+                  - d.settle_time(k) * sign[:, None] * d.velocity[k])
         prog = _Programme(cost, seq, speed, offset)
         t, obj, y = prog.solve(D, weight)
         if t is not None:
@@ -255,26 +353,16 @@ def pooled_plans(cost: PlanCost, trans: Transitions, state, targets) -> list[np.
     for best in starts[:tuning.pool_starts]:
         while len(best[1].blocks) < tuning.pool_blocks:
             nxt = _extend(cost, trans, best[1], best[2], best[4], D, weight, best)
+            import os
+            if os.environ.get('POOLDBG'):
+                print('  grow', len(best[1].blocks), round(best[0]), None if nxt is None else round(nxt[0]))
             if nxt is None or nxt[0] > (1.0 - tuning.pool_min_gain) * best[0]:
                 if nxt is not None and nxt[0] < best[0]:
                     best = nxt
                 break
             best = nxt
         _, seq, prog, t, _ = best
-        # The transients depend on the order of the forcings: the feedback keeps the
-        # columns the first solution uses, so that it converges rather than jumps.
-        allowed = (t > tuning.min_dwell_taus * d.tau_ref) | (prog.role > 0)
-        D_eff, kept = D, None
-        for _ in range(tuning.pool_transient_rounds):
-            z = prog.plan(cost, trans, t)
-            c_z, X = cost(z[None], state, targets)
-            if kept is None or c_z[0] < kept[0]:
-                kept = (c_z[0], z)
-            straight = (prog.V @ t).reshape(d.n, 2) + prog.offset
-            D_eff = D - (X[0] - xy - straight)
-            t_new, _, _ = prog.solve(D_eff, weight, allowed)
-            if t_new is None:
-                break
-            t = t_new
-        plans.append(kept[1])
+        global LAST
+        LAST = (prog, t)
+        plans.append(_through_transients(cost, trans, prog, t, state, targets, speed, weight))
     return plans
