@@ -16,7 +16,7 @@ import pytest
 from bd_ros.config import load_params_file, robot_from_values
 from bd_ros.core.model.angles import angle_difference
 from bd_ros.core.model.averaged import MeanRates, spring_elliptic_headings
-from bd_ros.core.control.ensemble import EnsemblePlanner
+from bd_ros.core.control.ensemble import EnsemblePlanner, PlannerTuning
 from bd_ros.core.control.ensemble_response import CellResponse, ModelRobot
 from bd_ros.core.model.forcing import Forcing
 from bd_ros.core.model.noise import NoiseSettings
@@ -295,9 +295,11 @@ def test_plans_are_a_function_of_the_inputs_and_a_schedule_is_the_plans_next_hor
 def test_a_reachable_goal_set_is_feasible_while_the_search_has_not_found_a_plan():
     """A single refined candidate from far away misses the tolerance: the status says the
     search has not found one yet, with the robots' names, and does not call the goals
-    infeasible."""
+    infeasible. (The pooled time-sharing plan would meet even this tolerance on the model:
+    it is left out, so that the search has not found a plan.)"""
     planner = EnsemblePlanner(THREE, BOUNDS, goal_tolerance_m=0.01 * UM,
-                              planning_candidates=1, names=['left', 'middle', 'right'])
+                              planning_candidates=1, names=['left', 'middle', 'right'],
+                              tuning=PlannerTuning(pool_starts=0))
     cmd = planner.update(0.0, THREE_STARTS, THREE_GOALS)
     st = cmd.status
     assert st['mode'] == 'planning' and st['feasible'] is True and st['reason'] == ''

@@ -29,6 +29,13 @@ from .cost import PlanCost
 __all__ = ['pooled_plans', 'Transitions']
 
 
+def _settle(d, j) -> float:
+    """How long forcing ``j`` is held where a pooled plan needs every robot settled (on
+    entering a pattern, before a transition): pool_settle_taus of the slowest robot's time
+    constants [s]."""
+    return d.settle_time(j) * d.tuning.pool_settle_taus / d.tuning.settle_taus
+
+
 class Transitions:
     """Transitions between copy patterns: a forcing ``j`` held to settle, a rotating segment
     ``r`` (the circular forcing, at which every robot turns at its own rate), then a forcing
@@ -46,7 +53,7 @@ class Transitions:
     def __init__(self, dictionary, tuning, period_s: float = 0.0):
         d = dictionary
         valid = np.all(np.isfinite(d.heading), axis=1)
-        settle = np.array([d.settle_time(j) if valid[j] else np.inf for j in range(len(d.z))])
+        settle = np.array([_settle(d, j) if valid[j] else np.inf for j in range(len(d.z))])
         short = [np.flatnonzero(valid & (d.family == f)) for f in (0, 1)]
         short = [js[np.argsort(settle[js], kind='stable')][:tuning.pool_exits] for js in short]
         ks = np.concatenate(short)
@@ -122,7 +129,7 @@ class _Programme:
             roles.append(np.concatenate([np.zeros(n_free, int), [r for r, _ in forced]]))
             V.append(Vm)
             lower.append(np.concatenate([np.zeros(n_free),
-                                         [d.settle_time(j) for _, j in forced]]))
+                                         [_settle(d, j) for _, j in forced]]))
         self.idx = np.concatenate(cols)
         self.block = np.concatenate(blocks)
         self.role = np.concatenate(roles)
@@ -141,11 +148,11 @@ class _Programme:
         j, r, k = (int(v) for v in triple)
         phi = d.heading[j] + np.pi * np.asarray(bits)
         zero = np.zeros(d.n)
-        rows = np.array([trans.rotations[r], [*d.z[k], d.settle_time(k)]])
+        rows = np.array([trans.rotations[r], [*d.z[k], _settle(d, k)]])
         xe, ye, _ = d.model.rollout(zero, zero, phi, d.segments(rows))
         sign = 1.0 - 2.0 * np.asarray(next_bits)
         return (np.stack([xe, ye], -1)
-                - d.settle_time(k) * sign[:, None] * d.velocity[k])
+                - _settle(d, k) * sign[:, None] * d.velocity[k])
 
     def solve(self, D, weight, allowed=None):
         """Dwell times, the objective (seconds, misses priced at ``weight`` seconds per
@@ -217,9 +224,9 @@ def _extend(cost: PlanCost, trans: Transitions, seq: _Sequence, prog: _Programme
         rj = 1.0 - (y @ prog.V[:, free[np.searchsorted(prog.idx[free], triples[:, 0])]]
                     ) / prog.speed
         rk = r[np.searchsorted(idx, triples[:, 2])]
-        forced = (np.array([d.settle_time(j) for j in triples[:, 0]]) * rj
+        forced = (np.array([_settle(d, j) for j in triples[:, 0]]) * rj
                   + trans.rotations[triples[:, 1], 2]
-                  + np.array([d.settle_time(k) for k in triples[:, 2]]) * rk)
+                  + np.array([_settle(d, k) for k in triples[:, 2]]) * rk)
         triple = triples[np.argmin(forced)]
         cand = seq.extended(triple, trans.family[fam][f], bits ^ flips[f])
         p = _Programme(cost, cand, prog.speed,
@@ -248,9 +255,11 @@ def _entries(d, trans: Transitions, phi, margin_rad):
     k = valid[pk]
     bits = d.bits(h[pr, pk], d.family[k][:, None])
     codes = bits @ (2 ** np.arange(d.n)) + d.family[k] * 2 ** d.n
-    settle = np.array([d.settle_time(j) for j in k])
+    settle = np.array([_settle(d, j) for j in k])
     took = np.where(pr > 0, trans.rotations[np.maximum(pr - 1, 0), 2], 0.0) + settle
     order = np.lexsort((took, codes))
+    if not order.size:
+        return []
     first = order[np.r_[True, codes[order][1:] != codes[order][:-1]]]
     return [([] if pr[i] == 0 else [list(trans.rotations[pr[i] - 1])], int(d.family[k[i]]),
              bits[i], int(k[i])) for i in first]
@@ -313,9 +322,6 @@ def _through_transients(cost: PlanCost, trans: Transitions, prog: _Programme, t,
         if c_new[0] < kept[0]:
             kept = (c_new[0], z_new)
         m_new = merit(X_new[0], t_new)
-        import os
-        if os.environ.get('POOLDBG'):
-            print('  slp', round(m), round(m_new), 'radius', round(radius), 'miss', round(np.hypot(*(X_new[0] - targets).T).max() * 1e6, 1), 'plan', round(z_new[:, 2].sum()), 'lp', round(res.fun))
         if m_new < m:
             t, z, var, m = t_new, z_new, var_new, m_new
         else:
@@ -339,11 +345,11 @@ def pooled_plans(cost: PlanCost, trans: Transitions, state, targets) -> list[np.
     for head, fam, bits, k in _entries(d, trans, phi, tuning.margin_rad):
         seq = _Sequence(head, [[fam, np.asarray(bits), k, None]])
         # The head, and the turn onto the first block's entry, from the measured headings.
-        rows = np.vstack([np.reshape(head, (-1, 3)), [[*d.z[k], d.settle_time(k)]]])
+        rows = np.vstack([np.reshape(head, (-1, 3)), [[*d.z[k], _settle(d, k)]]])
         xe, ye, _ = d.model.rollout(x, y_, phi, d.segments(rows))
         sign = 1.0 - 2.0 * np.asarray(bits)
         offset = (np.stack([xe, ye], -1) - xy
-                  - d.settle_time(k) * sign[:, None] * d.velocity[k])
+                  - _settle(d, k) * sign[:, None] * d.velocity[k])
         prog = _Programme(cost, seq, speed, offset)
         t, obj, y = prog.solve(D, weight)
         if t is not None:
@@ -353,16 +359,11 @@ def pooled_plans(cost: PlanCost, trans: Transitions, state, targets) -> list[np.
     for best in starts[:tuning.pool_starts]:
         while len(best[1].blocks) < tuning.pool_blocks:
             nxt = _extend(cost, trans, best[1], best[2], best[4], D, weight, best)
-            import os
-            if os.environ.get('POOLDBG'):
-                print('  grow', len(best[1].blocks), round(best[0]), None if nxt is None else round(nxt[0]))
             if nxt is None or nxt[0] > (1.0 - tuning.pool_min_gain) * best[0]:
                 if nxt is not None and nxt[0] < best[0]:
                     best = nxt
                 break
             best = nxt
         _, seq, prog, t, _ = best
-        global LAST
-        LAST = (prog, t)
         plans.append(_through_transients(cost, trans, prog, t, state, targets, speed, weight))
     return plans

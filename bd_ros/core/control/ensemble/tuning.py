@@ -53,7 +53,7 @@ class PlannerTuning:
     #: nothing: a plan R times longer than that, on a model wrong by a fraction f, ends
     #: about f R times the distance off, and re-planning from there converges while f R
     #: stays well below one. 0: every metre of path costs.
-    path_free_ratio: float = 0.0
+    path_free_ratio: float = 10.0
     #: Segments starting a robot within margin_rad of an unstable heading cost up to
     #: margin_weight^2 squared tolerances: robustness of the copy reached against accuracy.
     margin_rad: float = 0.2
@@ -91,6 +91,9 @@ class PlannerTuning:
     #: The correction of a pooled plan for its transients: steps of the sequential linear
     #: programme, its first trust region and its difference step (typical time constants).
     pool_transient_rounds: int = 8
+    #: Where a pooled plan needs every robot settled (entering a pattern, before a
+    #: transition), the forcing is held this many of the slowest robot's time constants.
+    pool_settle_taus: float = 3.0
     pool_trust_taus: float = 5.0
     pool_step_taus: float = 1e-2
     pool_exits: int = 8
