@@ -17,6 +17,8 @@ from bd_ros.config import load_params_file, robot_from_values
 from bd_ros.core.model.angles import angle_difference
 from bd_ros.core.model.averaged import MeanRates, spring_elliptic_headings
 from bd_ros.core.control.ensemble import EnsemblePlanner, PlannerTuning
+from bd_ros.core.control.ensemble.pooled import Transitions, pooled_plans
+from bd_ros.core.control.ensemble.refine import refine
 from bd_ros.core.control.ensemble_response import CellResponse, ModelRobot
 from bd_ros.core.model.forcing import Forcing
 from bd_ros.core.model.noise import NoiseSettings
@@ -143,6 +145,64 @@ def test_settled_heading_is_the_stable_closed_form_and_its_basin():
             vx, vy, w = cell.rates(np.full(2, phi0), a, b, s)
             ref = np.array(rates.rhs(phi0)) * [V, V, om]
             assert np.allclose([vx[i], vy[i], w[i]], ref, rtol=1e-9, atol=1e-18)
+
+
+# ---------------------------------------------------------------------- pooled time-sharing
+
+def simulate_plan(robots, poses, plan, forcing_of):
+    """Run plan rows ``(th, log s, T)`` on one core Simulator per robot; the final poses."""
+    sims = [Simulator(r.params, forcing=(0.0, 0.0, BASE.stiffness_n_m), pose=p)
+            for r, p in zip(robots, poses)]
+    for row in plan:
+        a, b, s = (float(v) for v in forcing_of(row[:2]))
+        for r, sim in zip(robots, sims):
+            sim.set_forcing(a, b, s * r.stiffness_scale)
+            sim.advance(float(row[2]))
+    return np.array([sim.pose for sim in sims])
+
+
+def test_a_transition_between_patterns_flips_the_copies_it_lists():
+    """From robots settled under a forcing ``j`` in given copies, a rotation then a forcing
+    ``k`` held to settle leave each robot in its copy XOR the transition's flip: checked on
+    the core's simulator (RK4 of the general averaged model)."""
+    planner = EnsemblePlanner(THREE, BOUNDS, control_period_s=CONTROL_PERIOD_S)
+    d = planner.dictionary
+    trans = Transitions(d, planner.tuning, CONTROL_PERIOD_S)
+    bits = np.array([1, 0, 1])
+    checked = 0
+    for fam in (0, 1):
+        for f in range(0, len(trans.flips[fam]), max(1, len(trans.flips[fam]) // 2)):
+            j, r, k = trans.triples[fam][f][0]
+            starts = [(0.0, 0.0, h) for h in d.heading[j] + math.pi * bits]
+            rows = [trans.rotations[r], [*d.z[k], 8 * np.max(d.tau[k])]]
+            end = simulate_plan(THREE, starts, rows, d.forcing_of)
+            copies = bits ^ trans.flips[fam][f]
+            for i in range(3):
+                want = d.heading[k, i] + math.pi * copies[i]
+                assert abs(angle_difference(end[i, 2], want)) < 0.02, (fam, f, i)
+            checked += 1
+    assert checked >= 2
+
+
+def test_a_pooled_plan_takes_the_robots_to_their_goals_on_the_simulator():
+    """One linear programme over a sequence of copy patterns, corrected through the model's
+    transients: run open loop on the core's simulator, the plan takes every robot most of the
+    way (within a tenth of its distance), and refined as a fresh candidate is, to its goal."""
+    planner = EnsemblePlanner(THREE, BOUNDS, control_period_s=CONTROL_PERIOD_S)
+    d, cost = planner.dictionary, planner._cost
+    poses = np.array(THREE_STARTS)
+    targets = np.array(THREE_GOALS)
+    state = (poses[:, 0].copy(), poses[:, 1].copy(), poses[:, 2].copy())
+    dist = distances(poses, THREE_GOALS)
+    cost.t_cap, cost.path_free = cost.time_cap(dist), cost.free_path(dist)
+    plans = pooled_plans(cost, Transitions(d, planner.tuning, CONTROL_PERIOD_S), state,
+                         targets)
+    assert plans
+    end = simulate_plan(THREE, THREE_STARTS, plans[0], d.forcing_of)
+    assert np.all(distances(end, THREE_GOALS) < 0.1 * dist), distances(end, THREE_GOALS)
+    z, _ = refine(cost, plans[0], state, targets, max_nfev=planner.tuning.fresh_nfev)
+    end = simulate_plan(THREE, THREE_STARTS, z, d.forcing_of)
+    assert np.all(distances(end, THREE_GOALS) < 0.1 * UM), distances(end, THREE_GOALS)
 
 
 # ---------------------------------------------------------------------- closed loops
