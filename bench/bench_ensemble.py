@@ -22,8 +22,8 @@ single-robot :class:`~bd_ros.core.control.controller.HeadingController` steering
 a time to its goal through the same shared forcing (how far from their goals all robots end
 up).
 
-Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--only-seeds 1,5] [--no-baseline] [--period 2]
-[--t-max 60000]``.
+Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--only-seeds 1,5]
+[--no-baseline] [--period 2] [--t-max 60000]``.
 """
 from __future__ import annotations
 

@@ -3,21 +3,19 @@
 One copy pattern (a family and a copy bit per robot, docs/ensemble.md sec. 3) gives one
 velocity per dictionary forcing of its family: a cone of displacements, too narrow at large N
 for the goals' displacement to lie in it, or only at the price of long detours. A plan that
-visits several patterns in turn adds their cones. The patterns are linked by *transitions*:
-from pattern ``(f, bits)`` settled under its forcing ``j``, the other family's forcing ``k``
-settles robot ``i`` in the copy ``bits_i XOR flip_i(j, k)``, where ``flip(j, k)`` is the copy
-``k`` reaches from ``j``'s copy-0 heading (the dynamics are symmetric under ``phi -> phi + pi``).
-So ``j`` held to settle at the end of one block and ``k`` held to settle at the start of the
-next link two patterns; both are columns of their blocks, with a least dwell time.
+visits several patterns in turn adds their cones. The patterns are linked by *transitions*
+(:class:`Transitions`): a forcing ``j`` of one pattern held to settle, a rotation, a forcing
+``k`` held to settle. The dynamics are symmetric under ``phi -> phi + pi``, so robot ``i``
+lands in its copy XOR ``flip_i(j, r, k)``, whatever pattern the transition leaves.
 
-The shortest such plan for a given sequence of patterns is a linear programme (minimise the
-total dwell time subject to ``V t = D``, ``t`` at least the settle times where they link
-blocks), solved by HiGHS (``scipy.optimize.linprog``), deterministic. A miss is allowed at a
-large price per metre, so every sequence has a plan. The sequence grows greedily from the
-patterns the measured headings reach: the programme's duals price every transition out of
-the last pattern (the reduced cost of the new pattern's best column), and the best few are
-tried (docs/ensemble.md, sec. 4, pooled time-sharing). The transients' offsets are fed back as
-in :mod:`.timeshare`.
+The shortest plan for a given sequence of patterns is a linear programme (minimise the total
+dwell time subject to ``V t = D``, ``t`` at least the settle times where the blocks are linked),
+solved by HiGHS (``scipy.optimize.linprog``), deterministic. A miss is allowed at a large price
+per metre, so every sequence has a plan. The sequence grows greedily from the patterns the
+measured headings enter: the programme's duals price every transition out of the last pattern
+(the reduced cost of the new pattern's best column), and the best few are solved. The plan is
+then corrected for its transients by a sequential linear programme on the model's own map
+(docs/ensemble.md, sec. 4, pooled time-sharing).
 """
 from __future__ import annotations
 
@@ -274,14 +272,11 @@ def _through_transients(cost: PlanCost, trans: Transitions, prog: _Programme, t,
     differences of one batch of rollouts), within a trust region that halves when a step
     does not lower the programme's objective. Returns the plan of least cost on the way."""
     d, tuning = cost.dictionary, cost.tuning
-    x, y_, phi = state
-    xy = np.stack([x, y_], -1)
     t = np.maximum(t, prog.lower)
     used = np.flatnonzero((t > tuning.min_dwell_taus * d.tau_ref) | (prog.role > 0))
 
     def plan_of(t):
-        z, var = prog.plan(cost, trans, t, with_columns=True)
-        return z, var
+        return prog.plan(cost, trans, t, with_columns=True)
 
     def merit(X, t):
         miss = np.abs(X - targets).sum() / speed
@@ -299,12 +294,10 @@ def _through_transients(cost: PlanCost, trans: Transitions, prog: _Programme, t,
         Z[np.arange(1, len(rows) + 1), rows, 2] += h
         _, Xs = cost(Z, state, targets)
         J = ((Xs[1:] - Xs[0]).reshape(len(rows), -1) / h).T             # (2N, rows)
-        cols = var[rows]
-        # One programme over the used columns; a column may hold several rows (never here,
-        # but the map is summed over them all the same).
+        # The map from the used columns' dwell times (a column dropped to no dwell has no
+        # row, and stays at none).
         A = np.zeros((J.shape[0], len(used)))
-        pos = np.searchsorted(used, cols)
-        np.add.at(A.T, pos, J.T)
+        A[:, np.searchsorted(used, var[rows])] = J
         rhs = (targets - Xs[0]).ravel() + A @ t[used]
         lo = np.maximum(prog.lower[used], t[used] - radius)
         hi = t[used] + radius
