@@ -128,6 +128,9 @@ class EnsemblePlanner:
         self.tau_ref = self.dictionary.tau_ref
         self._cost = PlanCost(self.dictionary, self.tol, tuning)
         self._transitions = None        # listed on the first fresh plan
+        self._pool_misses = 0           # pooled plans replaced early, in a row
+        self._pool_off = False          # no pooled plans (nor path allowance) for these goals
+        self._plan_pooled = False       # the plan under way is a pooled one
         self.goals = np.full((self.n, 2), np.nan)
         self.anchors = np.full((self.n, 2), np.nan)
         self._reset_plan()
@@ -180,6 +183,7 @@ class EnsemblePlanner:
         self.goals = new
         self.arrived = False
         self._failures = 0
+        self._pool_misses, self._pool_off = 0, False
         self._reset_plan()
 
     def _check_poses(self, poses) -> np.ndarray:
@@ -251,7 +255,8 @@ class EnsemblePlanner:
         if mode == 'planning':
             near = np.all(dist[has_goal] <= self.tuning.path_error_beyond_tols * self.tol)
             self._cost.path_error = 0.0 if near else self.tuning.path_error_fraction
-            self._cost.path_free = self._cost.free_path(dist)
+            self._cost.path_free = (np.zeros(self.n) if self._pool_off
+                                    else self._cost.free_path(dist))
             self._advance_plan(t_s)
             z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist)
             if not self._gains(z, predicted, targets, dist):
@@ -362,6 +367,7 @@ class EnsemblePlanner:
                 return z, float(cost[0]), X[0]
             if slipped:
                 z = self.plan[:0]           # not offered as the warm start either
+        self._count_pool_miss(t_s)
         self._cost.t_cap = self._cost.time_cap(dist)
         z, c = self._full_plan(state, targets, z if z.shape[0] else None)
         self._last_full_t = t_s
@@ -377,17 +383,21 @@ class EnsemblePlanner:
         budget lasts (at least one); the plan under way (``warm``, refined if the budget
         allows) is kept unless the fresh one costs less than 1 / switch_gain of it."""
         cost, tuning = self._cost, self.tuning
+        was_pooled = self._plan_pooled
         if self._transitions is None:
             self._transitions = Transitions(self.dictionary, tuning, self.period)
-        cands = (timeshare_plans(cost, state, targets)
-                 + pooled_plans(cost, self._transitions, state, targets)
-                 + random_plans(cost, self._rng, state, targets))
+        plain = timeshare_plans(cost, state, targets)
+        pooled = ([] if self._pool_off
+                  else pooled_plans(cost, self._transitions, state, targets))
+        cands = plain + pooled + random_plans(cost, self._rng, state, targets)
+        is_pooled = [len(plain) <= k < len(plain) + len(pooled) for k in range(len(cands))]
         costs = [cost.of(z, state, targets) for z in cands]
         best = None
         for k in np.argsort(costs)[:self.candidates]:
             z, c = refine(cost, cands[k], state, targets, max_nfev=tuning.fresh_nfev)
             if best is None or c < best[1]:
                 best = (z, c)
+                self._plan_pooled = is_pooled[k]
         if warm is not None and warm.shape[0]:
             # Switching between near-equal plans is how a receding-horizon planner dithers.
             if self.candidates <= min(len(cands), tuning.n_patterns + tuning.pool_starts
@@ -397,8 +407,24 @@ class EnsemblePlanner:
                 z, c = refine(cost, warm, state, targets, max_nfev=tuning.fresh_nfev)
             if c <= tuning.switch_gain * best[1]:
                 best = (z, c)
+                self._plan_pooled = was_pooled
         self.plans_made += 1
         return best
+
+    def _count_pool_miss(self, t_s) -> None:
+        """Before a fresh plan: a pooled plan replaced before pool_replaced_fraction of it has
+        run is a miss; after pool_max_misses in a row, pooled plans (and the path allowance
+        made for them) are left out until the goals change. Their transitions rest on every
+        robot's turning rate: a model wrong about those makes each pooled plan wrong in a
+        new way, and the planner would replace one by the next without arriving."""
+        if not self._plan_pooled or self._pool_off:
+            return
+        ran = t_s - (self._plan_end - self._plan_length)
+        if ran < self.tuning.pool_replaced_fraction * self._plan_length:
+            self._pool_misses += 1
+            self._pool_off = self._pool_misses >= self.tuning.pool_max_misses
+        else:
+            self._pool_misses = 0
 
     def _still_on_course(self, X, t_s, dist) -> bool:
         """The plan still ends where it was predicted to when it was made (a best effort
