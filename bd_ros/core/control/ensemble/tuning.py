@@ -88,7 +88,7 @@ class PlannerTuning:
     #: a miss; after pool_max_misses in a row the planner leaves pooled plans (and the path
     #: allowance) out until the goals change: their transitions rest on the robots' turning
     #: rates, which a wrong model gets wrong.
-    pool_replaced_fraction: float = 0.25
+    pool_replaced_fraction: float = 0.05
     pool_max_misses: int = 3
     #: Transitions between patterns: the pool_exits quickest-settling forcings of each
     #: family as the forcings held before and after, and rotations of rotation_steps
