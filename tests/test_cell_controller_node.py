@@ -202,8 +202,9 @@ class System:
             if p.popen.poll() is not None:
                 raise AssertionError(f'{p.args[0]} exited\n{p.describe()}')
 
-    def send_goals(self, goals: dict) -> int:
-        """Publish the goals until a status shows them; the index of that status."""
+    def send_goals(self, goals: dict, timeout_s: float = WAIT) -> int:
+        """Publish the goals until a status shows them (``timeout_s``: the first status comes
+        after the first plan); the index of that status."""
         want = [list(goals[name]) for name in self.names]
 
         def taken():
@@ -213,19 +214,19 @@ class System:
                         return k + 1
             return None
         try:
-            return send_until(lambda: self.client.send_goals(self.names, goals), taken, WAIT,
-                              resend_s=2.0, what='the controller taking the goals') - 1
+            return send_until(lambda: self.client.send_goals(self.names, goals), taken,
+                              timeout_s, resend_s=2.0, what='the controller taking the goals') - 1
         except AssertionError:
             raise AssertionError('the controller did not take the goals\n'
                                  + self.controller.describe()) from None
 
     def drive(self, goals: dict, t_max_s: float, modes=('reached',),
-              wall_s: float = 150.0) -> tuple[dict, np.ndarray]:
+              wall_s: float = 150.0, first_plan_s: float = WAIT) -> tuple[dict, np.ndarray]:
         """Send every goal; return the first status whose mode is one of ``modes`` (or the
         last, once the schedules have run ``t_max_s`` simulated seconds, or ``wall_s`` have
         passed) and the poses it was made from. Without lockstep most simulated time passes
         between the schedules, with the robots stopped: the schedules' time is what counts."""
-        k = self.send_goals(goals)
+        k = self.send_goals(goals, first_plan_s)
         deadline = time.monotonic() + wall_s
         while True:
             with self.client.lock:
@@ -267,10 +268,10 @@ class System:
 
 
 def run_case(tmp: Path, dyn: dict, ctl: dict, goals: dict, t_max_s: float,
-             modes=('reached',)) -> tuple[dict, np.ndarray, System]:
+             modes=('reached',), first_plan_s: float = WAIT) -> tuple[dict, np.ndarray, System]:
     sysm = System(tmp, dyn, ctl)
     try:
-        st, poses = sysm.drive(goals, t_max_s, modes)
+        st, poses = sysm.drive(goals, t_max_s, modes, first_plan_s=first_plan_s)
     finally:
         sysm.close()
     return st, poses, sysm
@@ -475,3 +476,46 @@ def test_a_params_file_gives_the_controller_its_nested_model(tmp_path):
         'robots': ['r1'], 'r9.radius1_m': 25e-6}})
     with pytest.raises(ValueError, match="unknown robot 'r9'"):
         load_params_file(str(bad), 'cell_controller_node')
+
+
+TEN_ROBOTS = Path(__file__).resolve().parent.parent / 'config' / 'cell_ten.yaml'
+TEN_GOALS = TEN_ROBOTS.with_name('cell_ten_goals.yaml')
+
+
+def _section(path: Path, node: str) -> dict:
+    """A node's section of a shipped params file, nested robots written dotted."""
+    import yaml
+    doc = yaml.safe_load(path.read_text())
+    params = next(v['ros__parameters'] for k, v in doc.items() if k.endswith(node))
+    out = {}
+    for k, v in params.items():
+        if isinstance(v, dict):
+            out.update({f'{k}.{kk}': vv for kk, vv in v.items()})
+        else:
+            out[k] = v
+    return out
+
+
+@pytest.mark.xdist_group('test_cell_controller_node_ten')
+@pytest.mark.timeout(180)
+def test_the_shipped_ten_robot_cell_reaches_its_goals_through_the_nodes(tmp_path):
+    """config/cell_ten.yaml as shipped (ten robots of different build, one forcing) and its
+    goals (config/cell_ten_goals.yaml, 0.46 to 0.98 mm away), both nodes in lockstep at 1000x:
+    every robot within the 5 um goal tolerance on the poses of the first status that says so,
+    every goal called feasible all along."""
+    import yaml
+    dyn = dict(_section(TEN_ROBOTS, 'dynamics_node'), publish_clock=True,
+               real_time_factor=1000.0, lockstep=True, lockstep_timeout_s=30.0,
+               marker_rate_hz=0.0, path_rate_hz=0.0)
+    ctl = dict(_section(TEN_ROBOTS, 'cell_controller_node'), use_sim_time=True)
+    goals = {name: tuple(g) for name, g in yaml.safe_load(TEN_GOALS.read_text()).items()}
+    tolerance = ctl['goal_tolerance_m']
+    assert len(goals) == 10 and tolerance == pytest.approx(5 * UM)
+    # The first plan of ten robots takes seconds (a loaded machine: tens).
+    st, poses, sysm = run_case(tmp_path, dyn, ctl, goals, 30000.0, first_plan_s=60.0)
+    d = distances(poses, goals, sysm.names)
+    assert st['mode'] == 'reached' and np.all(d <= tolerance), sysm.failure(st, poses, goals)
+    planning = [s for s in sysm.client.status if s.get('mode') == 'planning']
+    assert planning and all(s['feasible'] is True for s in planning)
+    print(f'ten robots: {st["scheduled_time_s"]:.0f} simulated s, errors (um): '
+          f'{np.round(d * 1e6, 2).tolist()}')
