@@ -483,17 +483,11 @@ TEN_GOALS = TEN_ROBOTS.with_name('cell_ten_goals.yaml')
 
 
 def _section(path: Path, node: str) -> dict:
-    """A node's section of a shipped params file, nested robots written dotted."""
-    import yaml
-    doc = yaml.safe_load(path.read_text())
-    params = next(v['ros__parameters'] for k, v in doc.items() if k.endswith(node))
-    out = {}
-    for k, v in params.items():
-        if isinstance(v, dict):
-            out.update({f'{k}.{kk}': vv for kk, vv in v.items()})
-        else:
-            out[k] = v
-    return out
+    """A node's section of a shipped params file as written (not filled with defaults),
+    nested robots dotted as ROS names them."""
+    from bd_ros.config import _flatten, read_yaml
+    doc = read_yaml(str(path))
+    return _flatten(next(v['ros__parameters'] for k, v in doc.items() if k.endswith(node)))
 
 
 @pytest.mark.xdist_group('test_cell_controller_node_ten')

@@ -128,7 +128,7 @@ class HeadingController(LineOfSightGuidance):
         self.goal_value: Any = None
         self._dt_measured = self.dt
         self._samples = PoseBuffer(self.COURSE_WINDOW_MAX_S)
-        self._window_n: tuple = (None, None, None)    # (buffer id, its version, poses)
+        self._window_n: tuple = (None, None, None)    # (buffer, its version, poses)
         self._omega = steering.robot.omega_rad_s
         self._reset_loop()
         self.last_forcing: tuple[float, float, float] | None = None
@@ -207,10 +207,11 @@ class HeadingController(LineOfSightGuidance):
         resolves it (see :func:`~.pose_fit.wobble_fit`). Kept until a pose comes in: an
         update asks twice."""
         buf = self._samples
-        if self._window_n[:2] == (id(buf), buf.version):
-            return self._window_n[2]
+        kept_buf, version, n = self._window_n
+        if kept_buf is buf and version == buf.version:
+            return n
         n = self._heading_window_samples()
-        self._window_n = (id(buf), buf.version, n)
+        self._window_n = (buf, buf.version, n)
         return n
 
     def _heading_window_samples(self) -> int:
