@@ -25,7 +25,7 @@ GROUP_COST_S = {
     'test_cell_controller_node': 77,
     'test_dynamics_node': 76,
     'test_sweep': 73,
-    'test_real_time': 69,
+    'test_real_time': 78,
     'test_package': 67,
     'test_ensemble': 64,
     'test_demo': 57,

@@ -275,3 +275,44 @@ def test_on_the_wall_clock_the_node_reports_the_tick_rate_it_achieves(domain, cl
     assert float(last['stamp_interval_s']) == pytest.approx(
         float(last['achieved_real_time_factor']) / float(last['achieved_tick_rate_hz']),
         rel=1e-9)
+
+
+def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, client, tmp_path):
+    """At 1000x the node publishes some 500 poses a wall second. A recorder process that stops
+    running for half a second (SIGSTOP: none of its threads runs or acknowledges) still logs
+    every pose the node counts published (``published_ticks`` of its diagnostics, one a wall
+    second): the node's publishers keep what such a stall leaves unacknowledged."""
+    from closed_loop import count_loss, read_log
+    log_path = tmp_path / 'log'
+    env = ros_env(domain)
+
+    def sim_now_s() -> float:
+        return conv.stamp_from_msg(client.msgs['/clock'][-1][1].clock) * 1e-9
+    with Proc(python_module('bd_ros.nodes.recorder_node', '--ros-args', '-p',
+                            f'output:={log_path}', '-p', 'use_sim_time:=true'), env=env) as rec:
+        wait_for_output(rec, 'recording to', timeout=TIMEOUT)
+        t0 = time.monotonic()
+        with Proc(shipped_node('real_time_factor:=1000.0', 'forcing_timeout_s:=0.0'),
+                  env=env) as dyn:
+            wait_for_output(rec, 'recording /pose', timeout=TIMEOUT)
+            client.wait_msgs('/clock', 5, t0, timeout=TIMEOUT)
+            time.sleep(1.5)
+            stall = [sim_now_s()]
+            rec.popen.send_signal(signal.SIGSTOP)
+            time.sleep(0.5)
+            rec.popen.send_signal(signal.SIGCONT)
+            stall.append(sim_now_s())
+            time.sleep(2.0)
+            dyn.send_signal(signal.SIGINT)
+            assert dyn.wait(10) == 0, dyn.describe()
+        time.sleep(0.5)
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(15) == 0, rec.describe()
+    log = read_log(log_path)
+    # The node's diagnostics recorded before and after the stall bracket it.
+    before = [t for t, _ in log['diagnostics'] if t < stall[0]]
+    after = [t for t, _ in log['diagnostics'] if t > stall[1]]
+    assert before and after, (stall, [t for t, _ in log['diagnostics']])
+    published, recorded = count_loss(log, before[-1], after[-1])
+    assert stall[1] - stall[0] > 300.0 and published > 500, (stall, published)
+    assert recorded == published, (published, recorded)
