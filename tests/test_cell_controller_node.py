@@ -28,7 +28,8 @@ import numpy as np
 import pytest
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, Vector3Stamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from bd_ros import conversions as conv
@@ -140,7 +141,13 @@ class Client(RosClient):
         self.latest_ns: int | None = None
         self.status: list[dict] = []
         self.diagnostics: list = []         # the cell controller's statuses
+        self.applied: list[tuple[int, tuple]] = []     # forcing_applied: (t ns, forcing)
         with self.lock:
+            self.node.create_subscription(
+                Vector3Stamped, 'forcing_applied',
+                lambda m: self.applied.append(conv.forcing_applied_from_msg(m)),
+                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
             self.node.create_subscription(PoseArray, 'poses', self._on_poses, 1000)
             self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
             self.node.create_subscription(String, 'cell_controller_node/status',
@@ -368,6 +375,15 @@ def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path
     d = distances(poses, THREE_GOALS, sysm.names)
     assert st['mode'] == 'reached' and np.all(d <= 4 * UM), \
         sysm.failure(st, poses, THREE_GOALS)
+    # Every plan, the first included, started at the poses it was made from (time stood still
+    # there while it was made), however long it took: with noise on, a later start would
+    # begin from where the robots had diffused to since.
+    with sysm.client.lock:
+        plans = [s for s in sysm.client.status if s.get('mode') == 'planning']
+        starts = {t for t, _ in sysm.client.applied}
+    assert plans
+    late = [s['stamp_s'] for s in plans if int(round(s['stamp_s'] * 1e9)) not in starts]
+    assert not late, (late, sorted(starts)[:10])
 
 
 def test_a_killed_controller_leaves_the_robots_within_one_horizon(tmp_path):

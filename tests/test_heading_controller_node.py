@@ -200,8 +200,8 @@ class System:
     def effect_time(self, status: dict) -> float:
         """When the command of a goal's first status took effect [s, simulated]: the
         dynamics node's ``forcing_applied`` of it. In lockstep that is the status's own stamp
-        (time waits there for the command), except for the first goal: before the first
-        schedule the clock runs freely, and the command starts when it arrives."""
+        (time waits there for the command; before the first, the controller's hold stopped
+        it there), which the callers check."""
         forcing = tuple(status['forcing'])
 
         def applied():
@@ -356,6 +356,8 @@ def drive_courses(system: System, courses_deg, tol: float, settle_tau_max: float
                          lambda g: g.get('kind') == 'course' and abs(g['rad'] - c) < 1e-9)
         assert st['feasible'], st
         tau, t0 = system.plant_tau('course', c), system.effect_time(st)
+        if system.lockstep:     # the first command too, however long it took to deliver
+            assert t0 == pytest.approx(st['stamp_s'], abs=1e-9), (c_deg, t0, st['stamp_s'])
         w = course_window(tau)
         settle, final, _ = hold_until_settled(
             system, t0, tau, lambda poses: travel_errors(poses, c, w, w / 5), tol, w)

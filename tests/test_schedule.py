@@ -253,3 +253,35 @@ def test_in_lockstep_the_time_a_schedule_starts_at_changes_nothing_to_the_last_b
         return np.array(t.sim.pose)
 
     assert np.array_equal(end_pose(idle_s), end_pose(0.0))
+
+
+def test_a_controllers_hold_stops_time_at_its_end_and_moves_no_robot():
+    """A controller's hold (zero a and b for a millisecond, sent before it plans): in
+    lockstep the state stops exactly at its end, with the robot where it was to the last bit
+    (the averaged rates vanish without forcing), and the next schedule runs from there as
+    it would have without the hold."""
+    from bd_ros.nodes.schedule_client import HOLD_S, hold_schedule
+
+    def run(hold: bool):
+        t = ticker(lockstep=True, publish_clock=True, forcing_a_m_s2=300.0,
+                   forcing_b_m_s2=40.0)
+        t.tick(T0)
+        t.tick(T0 + 5 * _NS)            # the initial forcing moves the robot meanwhile
+        moved = np.array(t.sim.pose)
+        start = T0 + 5 * _NS
+        if hold:
+            t.command_schedule(hold_schedule(1e-5), start)
+            start += int(round(HOLD_S * _NS))
+            # The dynamics node's clock may go no further than the limit: the hold's end.
+            assert t.lockstep_limit_ns == start
+            t.tick(start)
+            assert t.lockstep_waiting
+            assert np.array_equal(np.array(t.sim.pose), moved)
+        t.command_schedule(schedule(), start)
+        t.tick(start + int(round(7.05 * _NS)))
+        return moved, np.array(t.sim.pose)
+
+    moved, with_hold = run(True)
+    _, without = run(False)
+    assert not np.array_equal(moved, ticker().sim.pose)     # the initial forcing did move it
+    assert np.array_equal(with_hold, without)

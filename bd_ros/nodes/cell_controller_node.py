@@ -21,7 +21,10 @@ names are relative, like the dynamics node's:
 
 The loop is driven by the poses, not by a timer: an update is made from the first poses stamped
 at or after the end of the schedule under way (its start is read from ``forcing_applied``, where
-the dynamics node stamps its first switch), and at once when the goals change. A dynamics node
+the dynamics node stamps its first switch). When the goals first come or change while a
+schedule runs (or a schedule was not started), a hold goes first (zero ``a`` and ``b`` for a
+millisecond: :func:`~bd_ros.nodes.schedule_client.hold_schedule`) and the update is made from
+the poses at its end. A dynamics node
 in lockstep stops time at each schedule's end after publishing the poses there, so the plans
 are made from exactly where the robots are and, since the planner's budget is work
 (``planning_candidates``), a run is the same at every real-time factor, and the same as
@@ -64,8 +67,8 @@ from bd_ros.config import CELL_CONTROLLER_PARAMS, CELL_MODEL_FIELDS, cell_params
 from bd_ros.core.loops.cell_controller import next_schedule, planner_from_values
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
-from bd_ros.nodes.qos import FORCING_APPLIED_QOS
-from bd_ros.nodes.schedule_client import START_TIMEOUT_S, SentSchedule
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS, STREAM_QOS
+from bd_ros.nodes.schedule_client import START_TIMEOUT_S, SentSchedule, hold_schedule
 
 __all__ = ['CellControllerNode', 'make_planner', 'main']
 
@@ -105,12 +108,14 @@ class CellControllerNode(Node):
         self._goals_changed = False
         self._sent: SentSchedule | None = None     # the schedule under way
         self._plan_t_s = 0.0            # the planner's clock: simulated time executed
+        self._applied_stiffness: float | None = None   # in force (forcing_applied)
         self._last_diag_ns: int | None = None
         self._last_mode: str | None = None
         self._last_feasible: bool | None = None
 
-        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule', 10)
-        self._status_pub = self.create_publisher(String, '~/status', 10)
+        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule',
+                                                    STREAM_QOS)
+        self._status_pub = self.create_publisher(String, '~/status', STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(PoseArray, 'goals', self._on_goals, 10)
         for i, name in enumerate(self.names):
@@ -220,6 +225,7 @@ class CellControllerNode(Node):
 
     def _on_applied(self, msg: Vector3Stamped) -> None:
         """The dynamics node's first switch of the schedule sent: when it started."""
+        self._applied_stiffness = float(msg.vector.z)
         if self._sent is not None and self._sent.on_applied(*conv.forcing_applied_from_msg(msg)):
             if self._poses_ns is not None:
                 self._on_new_poses(self._poses_ns)
@@ -235,7 +241,7 @@ class CellControllerNode(Node):
             self._warnings.warn('not_started', (
                 f'the dynamics node did not start the schedule sent {START_TIMEOUT_S:g} s '
                 'ago (no forcing_applied of its first forcing; rejected? see its log): '
-                'planning again from the latest poses'))
+                'stopping the robots to plan again'))
             self._update()
 
     # ------------------------------------------------------------------ the loop
@@ -253,9 +259,21 @@ class CellControllerNode(Node):
         self._apply_parameters()
         v = self.params.values
         sent, stamp_ns = self._sent, self._poses_ns
-        if sent is not None:
-            # The planner's clock runs with the forcing the robots felt: what of the last
-            # schedule has been executed (all of it, unless the goals changed halfway).
+        if sent is None or not sent.ended_by(stamp_ns):
+            # No schedule of ours ends at these poses (the first goals, goals changed while
+            # a schedule runs, a schedule lost): stop the robots first, plan at the hold's end.
+            if sent is not None and sent.hold and not sent.lost_by(stamp_ns):
+                return      # a hold under way: its end makes the plan (with the new goals)
+            if sent is not None and not sent.hold:
+                self._plan_t_s += sent.executed_s(stamp_ns)
+            hold = hold_schedule(self._applied_stiffness if self._applied_stiffness is not None
+                                 else v['min_stiffness_n_m'])
+            self._schedule_pub.publish(conv.forcing_schedule_to_msg(hold))
+            self._sent = SentSchedule.of(hold, stamp_ns, hold=True)
+            return
+        if not sent.hold:
+            # The planner's clock runs with the forcing the robots felt (a hold's zero
+            # forcing is no part of a plan).
             self._plan_t_s += sent.executed_s(stamp_ns)
         goals = self._goals if self._goals_changed else None
         self._goals_changed = False

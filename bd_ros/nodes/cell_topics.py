@@ -31,7 +31,7 @@ from visualization_msgs.msg import MarkerArray
 
 from bd_ros import conversions as conv
 from bd_ros.nodes.cdr_patch import PoseArrayBytes, StateMessages
-from bd_ros.nodes.qos import STATE_QOS
+from bd_ros.nodes.qos import STREAM_QOS
 
 __all__ = ['CellTopics']
 
@@ -55,7 +55,7 @@ class CellTopics:
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self.names = sim.names
         self.robot_topics = bool(values['robot_topics'])
-        self._poses_pub = node.create_publisher(PoseArray, 'poses', STATE_QOS,
+        self._poses_pub = node.create_publisher(PoseArray, 'poses', STREAM_QOS,
                                                 event_callbacks=quiet)
         self._pubs = []
         self._tracked_pubs = []
@@ -63,12 +63,12 @@ class CellTopics:
         if self.robot_topics:
             for i, name in enumerate(self.names):
                 self._pubs.append(tuple(
-                    node.create_publisher(t, f'{name}/{topic}', STATE_QOS,
+                    node.create_publisher(t, f'{name}/{topic}', STREAM_QOS,
                                           event_callbacks=quiet)
                     for t, topic in ((PoseStamped, 'pose'), (TwistStamped, 'twist'),
                                      (Odometry, 'odom'))))
                 self._tracked_pubs.append(node.create_publisher(
-                    PoseWithCovarianceStamped, f'{name}/tracked_pose', STATE_QOS,
+                    PoseWithCovarianceStamped, f'{name}/tracked_pose', STREAM_QOS,
                     event_callbacks=quiet))
                 node.create_subscription(PoseWithCovarianceStamped, f'{name}/initialpose',
                                          lambda msg, i=i: on_initialpose(i, msg), 10)

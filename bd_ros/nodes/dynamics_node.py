@@ -97,7 +97,7 @@ from bd_ros.core.world.ticker import DynamicsTicker
 from bd_ros.nodes.cdr_patch import StateMessages
 from bd_ros.nodes.cell_topics import CellTopics
 from bd_ros.nodes.common import SchemaParameters, ThrottledWarnings, run_node
-from bd_ros.nodes.qos import FORCING_APPLIED_QOS, STATE_QOS
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS, STREAM_QOS
 from bd_ros.nodes.tick_scheduler import (LockstepWait, OutputSchedule, OwnedClock, RateMeter,
                                          TickScheduler)
 from bd_ros.nodes.view_glue import NodeView
@@ -177,14 +177,14 @@ class DynamicsNode(Node):
             self._cell = CellTopics(self, self.ticker.sim, v, self._on_robot_initialpose)
             self._proximity = Proximity(self.ticker.sim.names)
         else:
-            self._pose_pub = self.create_publisher(PoseStamped, 'pose', STATE_QOS,
+            self._pose_pub = self.create_publisher(PoseStamped, 'pose', STREAM_QOS,
                                                    event_callbacks=quiet)
-            self._twist_pub = self.create_publisher(TwistStamped, 'twist', STATE_QOS,
+            self._twist_pub = self.create_publisher(TwistStamped, 'twist', STREAM_QOS,
                                                     event_callbacks=quiet)
-            self._odom_pub = self.create_publisher(Odometry, 'odom', STATE_QOS,
+            self._odom_pub = self.create_publisher(Odometry, 'odom', STREAM_QOS,
                                                    event_callbacks=quiet)
             self._tracked_pub = self.create_publisher(PoseWithCovarianceStamped, 'tracked_pose',
-                                                      STATE_QOS, event_callbacks=quiet)
+                                                      STREAM_QOS, event_callbacks=quiet)
         self._applied_pub = self.create_publisher(Vector3Stamped, 'forcing_applied',
                                                   FORCING_APPLIED_QOS, event_callbacks=quiet)
         self._output_pubs = {

@@ -40,9 +40,11 @@ stalls leaves the robot moving at most that long; the next update replaces it fi
 ``lockstep`` (beside a dynamics node in lockstep) each segment is exactly one control period and
 the next update is made from the pose stamped at its end, where the dynamics node stops time to
 wait for it: the loop is then the one a real-time run has, at any real-time factor. Before the
-first schedule the dynamics node's clock runs freely, so the first command starts when it
-arrives, some simulated time after the update that made it; the controller learns that start
-from ``forcing_applied`` and counts the next control period from it, not from the update.
+first schedule the dynamics node's clock runs freely, so before the first update (and after a
+schedule the dynamics node did not start) the controller sends a hold (zero ``a`` and ``b`` for
+a millisecond: :func:`~bd_ros.nodes.schedule_client.hold_schedule`) and makes the update from
+the pose at its end, where time stops. The controller learns each command's start from
+``forcing_applied`` and counts the next control period from it, not from the update.
 
 On simulated time faster than the wall clock the timer fires at most once per ``/clock``
 message, so a simulator stepping its clock fewer than ``real_time_factor * control_rate_hz``
@@ -75,8 +77,8 @@ from bd_ros.core.world.schedule import ForcingSchedule, joint_names_for
 from bd_ros.core.control.steering import Steering, SteeringBounds
 from bd_ros.nodes.common import (SchemaParameters, ThrottledWarnings, construction_problem,
                                  rearm_control_timer, run_node)
-from bd_ros.nodes.qos import FORCING_APPLIED_QOS
-from bd_ros.nodes.schedule_client import SentSchedule
+from bd_ros.nodes.qos import FORCING_APPLIED_QOS, STREAM_QOS
+from bd_ros.nodes.schedule_client import SentSchedule, hold_schedule
 from bd_ros.nodes.tick_scheduler import RateMeter
 
 from rclpy.node import Node
@@ -137,12 +139,14 @@ class HeadingControllerNode(Node):
 
         self._sent: SentSchedule | None = None     # the schedule under way
         self._last_pose_ns: int | None = None
+        self._applied_third: float | None = None
         third = 'rod_amplitude' if self.params.values['robot_type'] == 'rod' else 'stiffness'
         self._joints = joint_names_for(third)
-        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule', 10)
+        self._schedule_pub = self.create_publisher(JointTrajectory, 'forcing_schedule',
+                                                    STREAM_QOS)
         self.create_subscription(Vector3Stamped, 'forcing_applied', self._on_applied,
                                  FORCING_APPLIED_QOS)
-        self._status_pub = self.create_publisher(String, '~/status', 10)
+        self._status_pub = self.create_publisher(String, '~/status', STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Float64, 'heading_goal', self._on_heading_goal, 10)
         self.create_subscription(Float64, 'course_goal', self._on_course_goal, 10)
@@ -228,10 +232,24 @@ class HeadingControllerNode(Node):
         if not self.params.values['lockstep'] or self.controller.goal_kind is None:
             return
         sent = self._sent
-        if sent is None or sent.ended_by(stamp_ns) or sent.lost_by(stamp_ns):
+        if sent is not None and sent.ended_by(stamp_ns):
             self._update(stamp_ns)
+        elif sent is None or sent.lost_by(stamp_ns):
+            # No command of ours ends here: stop time first (a hold), update at its end.
+            hold = hold_schedule(self._third_in_force())
+            self._schedule_pub.publish(conv.forcing_schedule_to_msg(hold, self._joints))
+            self._sent = SentSchedule.of(hold, stamp_ns, hold=True)
+
+    def _third_in_force(self) -> float:
+        """The dynamics node's stiffness (rod amplitude) in force, as its forcing_applied
+        last said; before any, the least the bounds allow (a rod: none)."""
+        if self._applied_third is not None:
+            return self._applied_third
+        return 0.0 if self.params.values['robot_type'] == 'rod' \
+            else self.params.values['min_stiffness_n_m']
 
     def _on_applied(self, msg: Vector3Stamped) -> None:
+        self._applied_third = float(msg.vector.z)
         if self._sent is not None and self._sent.on_applied(*conv.forcing_applied_from_msg(msg)):
             if self._last_pose_ns is not None:
                 self._on_new_pose(self._last_pose_ns)
@@ -260,7 +278,8 @@ class HeadingControllerNode(Node):
         steady_ns = time.monotonic_ns()
         self._update_rates.record(steady_ns, now_ns)
         sent = self._sent
-        if self.params.values['lockstep'] and sent is not None and sent.start_ns is not None:
+        if self.params.values['lockstep'] and sent is not None and sent.start_ns is not None \
+                and not sent.hold:
             # The last command ran from when the dynamics node started it.
             self.controller.command_started(sent.start_ns * 1e-9)
         out = self.controller.update(now_ns * 1e-9)

@@ -11,7 +11,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from bd_ros import logio
 
-__all__ = ['qos_profile_to_dict', 'matching_qos', 'FORCING_APPLIED_QOS', 'STATE_QOS']
+__all__ = ['qos_profile_to_dict', 'matching_qos', 'FORCING_APPLIED_QOS', 'STREAM_QOS']
 
 #: ``forcing_applied``: every message delivered (reliable), and the latest ones kept for late
 #: subscribers (a recorder started after the dynamics node still learns the forcing in
@@ -20,13 +20,14 @@ __all__ = ['qos_profile_to_dict', 'matching_qos', 'FORCING_APPLIED_QOS', 'STATE_
 FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-#: The state outputs (pose, twist, odom, tracked_pose, poses): reliable keep-last, as ROS's
-#: default, but deep. A reliable keep-last writer drops its oldest unacknowledged message once
-#: its history is full, so with the usual depth of 10 a subscriber that stalls for a few ticks
-#: (a recorder on a loaded machine, at the 500 ticks a second that high real-time factors run)
-#: loses messages. 500 keeps a second of ticks at the default ``max_tick_rate_hz`` (ten at the
-#: default ``update_rate_hz``); subscribers' QoS matches it whatever their own depth.
-STATE_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE,
+#: Topics with a message every tick or control update (the state outputs pose, twist, odom,
+#: tracked_pose and poses; the controllers' forcing_schedule and status): reliable keep-last,
+#: as ROS's default, but deep. A reliable keep-last writer drops its oldest unacknowledged
+#: message once its history is full, so with the usual depth of 10 a subscriber that stalls for
+#: a few ticks (a recorder on a loaded machine, at the 500 ticks a second that high real-time
+#: factors run) loses messages. 500 keeps a second of ticks at the default
+#: ``max_tick_rate_hz``; subscribers' QoS matches it whatever their own depth.
+STREAM_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
 # RMW_DURATION_INFINITE in ns, as rclpy reports an unset deadline, lifespan or lease.

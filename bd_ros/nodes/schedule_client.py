@@ -5,7 +5,14 @@ starts in the past, and learns the start from the dynamics node's ``forcing_appl
 stamps the schedule's first switch with the time it was made. Poses stamped at or after the end
 are then the ones a new plan must start from: in lockstep the dynamics node stops there and
 publishes them; without it, the robots have stopped there (zero forcing) by the time they
-arrive. Plain Python, shared by the heading and cell controller nodes.
+arrive.
+
+A controller that has no schedule of its own ending at the poses it would plan from (its first
+goal, goals changed while a schedule runs, a schedule lost) first sends a *hold*
+(:func:`hold_schedule`): zero ``a`` and ``b`` for :data:`HOLD_S`. In lockstep simulated time
+stops at the hold's end, so the plan made from the poses there starts exactly where they were,
+however long it took to make; without lockstep the robots stand still from there while it is
+made. Plain Python, shared by the heading and cell controller nodes.
 """
 from __future__ import annotations
 
@@ -14,12 +21,21 @@ from dataclasses import dataclass, field
 
 from bd_ros.core.world.schedule import ForcingSchedule
 
-__all__ = ['SentSchedule']
+__all__ = ['SentSchedule', 'hold_schedule', 'HOLD_S']
 
 #: Wall seconds to wait for the dynamics node to start a schedule (its first switch on
 #: forcing_applied) before treating it as lost: a schedule it rejected (tighter bounds than the
 #: controller's) would otherwise stall the loop.
 START_TIMEOUT_S = 5.0
+#: Simulated seconds a hold lasts: any positive time stops the clock at its end in lockstep;
+#: a millisecond lets the robots diffuse only that long while a plan is made.
+HOLD_S = 1e-3
+
+
+def hold_schedule(third: float) -> ForcingSchedule:
+    """A hold: zero ``a`` and ``b`` (no drift, no turn in the averaged model) for
+    :data:`HOLD_S`, with ``third`` (the stiffness or rod amplitude in force) unchanged."""
+    return ForcingSchedule.from_segments([(HOLD_S, (0.0, 0.0, float(third)))])
 
 
 @dataclass
@@ -32,10 +48,11 @@ class SentSchedule:
     from_ns: int
     start_ns: int | None = None
     wall_s: float = field(default_factory=time.monotonic)
+    hold: bool = False              # a hold (hold_schedule), not a command
 
     @classmethod
-    def of(cls, schedule: ForcingSchedule, from_ns: int) -> 'SentSchedule':
-        return cls(tuple(schedule.forcings[0]), schedule.duration_ns, from_ns)
+    def of(cls, schedule: ForcingSchedule, from_ns: int, hold: bool = False) -> 'SentSchedule':
+        return cls(tuple(schedule.forcings[0]), schedule.duration_ns, from_ns, hold=hold)
 
     def on_applied(self, t_ns: int, forcing) -> bool:
         """Take a ``forcing_applied``; True if it is this schedule's start (first seen)."""

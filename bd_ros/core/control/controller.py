@@ -180,9 +180,10 @@ class HeadingController(LineOfSightGuidance):
         """The last command took effect at ``t_s``, later than the update that made it.
 
         A simulation that runs faster than the wall clock and starts a command on arrival
-        (lockstep's first schedule, while its clock still runs freely) leaves the robot under
-        the old forcing meanwhile: that interval is not one of the loop's, and must not count
-        as a control period (it would widen the measured period, cut the gain and wind up the
+        while its clock runs freely (the node stops time with a hold before its first
+        command; this keeps the loop right whenever a command does start late) leaves the
+        robot under the old forcing meanwhile: that interval is not one of the loop's, and
+        must not count as a control period (it would widen the measured period, cut the gain and wind up the
         integral). The next update's interval then counts from ``t_s``."""
         if self._t_prev is not None and t_s > self._t_prev:
             self._t_prev = t_s
