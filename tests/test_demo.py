@@ -4,6 +4,7 @@ import math
 import os
 import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -95,8 +96,16 @@ def test_node_processes_stop_every_node_and_close_their_files(tmp_path):
     from bd_ros.demo import NodeProcesses
 
     fds_before = len(os.listdir('/proc/self/fd'))
-    nodes = NodeProcesses({'sleeper': ['sleep', '60'], 'quitter': ['sh', '-c', 'echo bye; exit 3']},
-                          tmp_path, os.environ)
+    # The sleeper takes SIGINT's default action as the nodes do (rclpy and the recorder set
+    # their own handlers): a plain `sleep` would inherit an ignored SIGINT from a test run
+    # started in the background of a non-interactive shell.
+    # The quitter exits once the sleeper is ready for the SIGINT that stopping brings.
+    ready = tmp_path / 'ready'
+    sleeper = [sys.executable, '-c', 'import pathlib, signal, sys, time; '
+               'signal.signal(signal.SIGINT, signal.SIG_DFL); '
+               'pathlib.Path(sys.argv[1]).write_text("1"); time.sleep(60)', str(ready)]
+    quitter = ['sh', '-c', f'while [ ! -s {ready} ]; do sleep 0.02; done; echo bye; exit 3']
+    nodes = NodeProcesses({'sleeper': sleeper, 'quitter': quitter}, tmp_path, os.environ)
     with pytest.raises(RuntimeError, match='quitter exited with status 3; see .*quitter.out'):
         with nodes:
             deadline = time.monotonic() + 10

@@ -25,9 +25,11 @@ FORCING_APPLIED_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABL
 #: as ROS's default, but deep. A reliable keep-last writer drops its oldest unacknowledged
 #: message once its history is full, so with the usual depth of 10 a subscriber that stalls for
 #: a few ticks (a recorder on a loaded machine, at the 500 ticks a second that high real-time
-#: factors run) loses messages. 500 keeps a second of ticks at the default
-#: ``max_tick_rate_hz``; subscribers' QoS matches it whatever their own depth.
-STREAM_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE,
+#: factors run) loses messages; and a message a reader missed on the transport is sent again
+#: only after the reader answers the writer's next heartbeat (every 3 s by Fast DDS's default).
+#: 2000 keeps 4 s of ticks at the default ``max_tick_rate_hz``; subscribers' QoS matches it
+#: whatever their own depth.
+STREAM_QOS = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
 # RMW_DURATION_INFINITE in ns, as rclpy reports an unset deadline, lifespan or lease.
