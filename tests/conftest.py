@@ -22,7 +22,7 @@ def domain():
 GROUP_COST_S = {
     'test_controller_noise': 145,
     'test_heading_controller_node': 85,
-    'test_cell_controller_node': 77,
+    'test_cell_controller_node': 86,
     'test_dynamics_node': 76,
     'test_sweep': 73,
     'test_real_time': 78,

@@ -386,6 +386,34 @@ def test_thermal_noise_and_a_model_10_percent_off_still_reach_the_goals(tmp_path
     assert not late, (late, sorted(starts)[:10])
 
 
+def test_goals_changed_mid_schedule_are_planned_from_where_time_stood_still(tmp_path):
+    """New goals while a schedule runs (lockstep, 1000x): the controller stops the robots
+    first, and the plan for the new goals starts at exactly the poses it was made from, not
+    where the old schedule had taken them by the time the plan was ready."""
+    dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, 1000.0, lockstep=True)
+    sysm = System(tmp_path, dyn, ctl)
+    try:
+        k = sysm.send_goals(TWO_GOALS)
+        wait_for(lambda: len([s for s in sysm.client.status[k:]
+                              if s.get('mode') == 'planning']) >= 2, WAIT,
+                 what='two plans under way')
+        # Goals halfway back, sent at once: a 10 s schedule is 10 ms of wall time here, and
+        # most sends land inside one (one landing while time waits between two is planned
+        # at once from there, and passes either way).
+        new = {n: (g[0] / 2, g[1] / 2) for n, g in TWO_GOALS.items()}
+        k2 = sysm.send_goals(new)
+        first = sysm.client.status[k2]
+        assert first['mode'] == 'planning', first
+        stamp_ns = int(round(first['stamp_s'] * 1e9))
+
+        def started():
+            with sysm.client.lock:
+                return [t for t, _ in sysm.client.applied if t >= stamp_ns][:1]
+        assert wait_for(started, WAIT, what='the new plan started') == [stamp_ns]
+    finally:
+        sysm.close()
+
+
 def test_a_killed_controller_leaves_the_robots_within_one_horizon(tmp_path):
     """SIGKILL mid-run (no lockstep, 100x): each robot moves less afterwards than one
     schedule horizon at the top speed the bounds allow, and the dynamics node says the
