@@ -205,13 +205,15 @@ DYNAMICS_PARAMS: tuple[ParamSpec, ...] = ROBOT_PARAMS + (
               'when a forcing_schedule runs out: zero (a = b = 0, the robots stop) or hold '
               '(its last point\'s forcing stays)', choices=('zero', 'hold')),
     ParamSpec('lockstep', bool, False,
-              'with publish_clock: once a forcing_schedule has come, simulated time stops at '
-              'the end of the latest one (after publishing the state there) until the next '
-              'arrives; real_time_factor is then the most it runs. Single forcing commands '
+              'with publish_clock: simulated time stops at the end of the latest '
+              'forcing_schedule (after publishing the state there) until the next arrives, '
+              'and at the start until the first (repeating the state there once a wall '
+              'second); real_time_factor is then the most it runs. Single forcing commands '
               'are never waited for'),
     _f('lockstep_timeout_s', 10.0,
        'lockstep: wall seconds to wait for the next schedule before going on with zero '
-       'forcing (logged; 0: wait for ever)', 's', 0.0, 1e6),
+       'forcing (at the start: with the forcing in force; logged; 0: wait for ever)', 's',
+       0.0, 1e6),
     _f('temperature_k', 0.0,
        'temperature of the fluid: thermal noise of the robots (docs/noise.md); 0 = none, '
        'the deterministic model exactly', 'K', 0.0, 1e4),

@@ -254,8 +254,9 @@ def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
                   publish, topics='[forcing_schedule, forcing_applied, pose]')
     doc = replay_json(out)
     applied = [tuple(a['forcing']) for a in doc['applications']]
-    assert applied == [(0.0, 0.0, 9.5e-6)] + [f for _, f in segments] + [
-        (0.0, 0.0, segments[-1][1][2])]
+    # In lockstep time waits at its start for the first schedule: the forcing in force at the
+    # start acted for no time, and the replay starts with the schedule's first.
+    assert applied == [f for _, f in segments] + [(0.0, 0.0, segments[-1][1][2])]
     assert doc['max_position_difference'] < EXACT, doc
     assert doc['max_heading_difference'] < EXACT, doc
     from mcap.reader import make_reader

@@ -190,7 +190,11 @@ class System:
         self.controller = Proc([_exe('heading_controller_node'), *args], env=env)
         self.client = Client(self.domain)
         try:
-            wait_for(lambda: len(self.client.poses) > 5 and len(self.client.status) > 2,
+            # In lockstep time stays at the start until the first goal's schedule: the
+            # dynamics node repeats its pose there, the controller reports once.
+            few = 0 if lockstep else (5, 2)
+            wait_for(lambda: len(self.client.poses) > (few and few[0])
+                     and len(self.client.status) > (few and few[1]),
                      STARTUP, what='poses and controller status')
         except AssertionError:
             self.close()

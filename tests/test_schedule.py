@@ -189,9 +189,12 @@ def test_a_single_command_ends_the_schedule_and_lockstep():
 
 def test_lockstep_limit_is_the_latest_end_and_waiting_is_reported():
     t = ticker(lockstep=True, publish_clock=True)
+    assert t.lockstep_limit_ns is None          # no time origin yet
     t.tick(T0)
-    assert t.lockstep_limit_ns is None          # nothing to wait for before a schedule
+    # Before the first schedule time stays at the origin, whenever a controller sends it.
+    assert t.lockstep_limit_ns == T0 and t.lockstep_waiting and t.holding_start
     t.command_schedule(schedule(), T0)
+    assert not t.holding_start
     end = T0 + int(7.05 * _NS)
     t.tick(end)
     assert t.lockstep_waiting and t.take_ran_out() == [end]
@@ -285,3 +288,23 @@ def test_a_controllers_hold_stops_time_at_its_end_and_moves_no_robot():
     _, without = run(False)
     assert not np.array_equal(moved, ticker().sim.pose)     # the initial forcing did move it
     assert np.array_equal(with_hold, without)
+
+
+def test_in_lockstep_time_stays_at_the_start_until_a_schedule_a_command_or_the_time_out():
+    """A controller that starts late changes nothing: before the first schedule the lockstep
+    limit is the time origin. A single command lets time go on (commands are never waited
+    for); so does the time-out, with the forcing in force kept (not zeroed, as a time-out
+    after a schedule does)."""
+    t = ticker(lockstep=True, publish_clock=True, forcing_a_m_s2=100.0, forcing_b_m_s2=40.0)
+    t.tick(T0)
+    assert t.lockstep_limit_ns == T0
+    t.release_lockstep(T0)
+    assert t.lockstep_limit_ns is None and not t.holding_start
+    t.tick(T0 + 5 * _NS)
+    assert t.sim.forcing_command[:2] == (100.0, 40.0)
+    assert [a.cause for a in t.take_applied()] == ['start']
+    c = ticker(lockstep=True, publish_clock=True)
+    c.tick(T0)
+    c.command_forcing((10.0, 5.0, 1e-5), T0)
+    assert c.lockstep_limit_ns is None
+    assert ticker(publish_clock=True).lockstep_limit_ns is None    # no lockstep: no limit

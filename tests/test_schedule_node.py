@@ -140,7 +140,9 @@ def test_a_schedule_gives_bd_sims_trajectory_and_bad_ones_change_nothing(
         got = [(conv.stamp_from_msg(m.header.stamp) - start_ns, (m.vector.x, m.vector.y,
                                                                 m.vector.z))
                for m in client.since('/s/forcing_applied', t0)
-               if conv.stamp_from_msg(m.header.stamp) >= start_ns]     # not the latched start
+               if conv.stamp_from_msg(m.header.stamp) >= start_ns]
+        # Not the latched start (in lockstep at the same time: time waited there for this).
+        got = got[next(i for i, (_, f) in enumerate(got) if f == SEGMENTS[0][1]):]
         stop(proc)
     want_t = np.cumsum([0.0] + [d for d, _ in SEGMENTS])
     assert [t for t, _ in got] == [int(round(t * _NS)) for t in want_t]
@@ -187,6 +189,31 @@ def test_lockstep_waits_for_the_next_schedule_and_gives_up_after_its_timeout(
         c2 = latest_clock_ns(client)
         wait_for(lambda: latest_clock_ns(client) > c2 + 2 * _NS, WAIT,
                  what='time going on under a single command')
+        stop(proc)
+
+
+def test_in_lockstep_time_stays_at_the_start_until_the_first_schedule(domain, client, tmp_path):
+    """Whenever the controller comes, the run starts at the same simulated time: before the
+    first schedule the state at the start goes out again (for nodes that start later), all
+    with one stamp; after lockstep_timeout_s time goes on with the node's own forcing (not
+    zeroed, as after a schedule) and the node says so."""
+    proc, _ = start_node(domain, client, tmp_path, lockstep_timeout_s=2.0,
+                         forcing_a_m_s2=100.0, forcing_b_m_s2=40.0)
+    with proc:
+        t0 = time.monotonic()
+        held = client.wait_msgs('/s/pose', 3, t0, timeout=WAIT)
+        stamps = {conv.stamp_from_msg(m.header.stamp) for m in held}
+        assert len(stamps) == 1, stamps
+        start_ns = stamps.pop()
+        start_pose = conv.pose_stamped_from_msg(held[0])
+        wait_for(lambda: 'going on with the forcing in force' in proc.stderr, WAIT,
+                 what='the lockstep time-out at the start')
+        t1 = time.monotonic()
+        later = client.wait_msgs('/s/pose', 1, t1, timeout=WAIT,
+                                 pred=lambda m: conv.stamp_from_msg(m.header.stamp)
+                                 > start_ns + _NS)
+        moved = conv.pose_stamped_from_msg(later[0])
+        assert math.dist(moved[:2], start_pose[:2]) > 0.0     # under a = 100, b = 40
         stop(proc)
 
 

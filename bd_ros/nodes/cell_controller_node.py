@@ -41,7 +41,8 @@ The status JSON is the planner's (:meth:`~bd_ros.core.control.ensemble.EnsembleP
 it was first seen. Nothing is commanded before the first goal (the dynamics node keeps its own
 forcing); once every robot with a goal is within ``goal_tolerance_m`` the schedules hold the
 forcing at zero. Before the first goal and without poses a status is published at
-``control_rate_hz``.
+``control_rate_hz``, and at once on the first poses and on each repeat of them (a dynamics node
+in lockstep keeps time at its start until the first schedule, and no timer fires then).
 
 A goal replaces the robot's previous one; a non-finite goal or one in another frame than the
 poses is rejected with a throttled warning and nothing changed, as are poses that do not match
@@ -231,8 +232,13 @@ class CellControllerNode(Node):
                 self._on_new_poses(self._poses_ns)
 
     def _on_new_poses(self, stamp_ns: int) -> None:
+        standing = self._poses_ns is None or stamp_ns == self._poses_ns
         self._poses_ns = stamp_ns
         if not self._commanding:
+            if standing:
+                # A status at once: a dynamics node in lockstep keeps time at the start until
+                # the first goal's schedule (repeating the poses there), and no timer fires.
+                self._on_timer()
             return
         sent = self._sent
         if sent is None or sent.ended_by(stamp_ns):

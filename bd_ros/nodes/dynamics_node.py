@@ -49,8 +49,10 @@ switch is made at its time, inside whatever tick it falls in. A new schedule rep
 left of the old one from its start (a start already passed: from now, with a warning); a single
 ``forcing`` command or a reset ends it. With ``publish_clock`` and ``lockstep``, simulated time
 stops at the end of the latest schedule, after publishing the state there, until the next one
-comes (or ``lockstep_timeout_s`` of wall time passes); ``/diagnostics`` says how much of the
-wall time was spent waiting.
+comes (or ``lockstep_timeout_s`` of wall time passes); before the first it stays at the start,
+where the state is published again once a wall second for nodes that start later, so that a
+run does not depend on how long its controller took to start. ``/diagnostics`` says how much
+of the wall time was spent waiting.
 
 The tick's rules (command timing, schedules, watchdog, clock jumps, step cap) are the core's
 :class:`~bd_ros.core.world.ticker.DynamicsTicker`; the tick thread's pacing is
@@ -279,10 +281,12 @@ class DynamicsNode(Node):
             self._report_ran_out(now_steady, timeout_s)
             waited = self._lockstep.waited_s(now_steady)
             if ticker.lockstep_waiting and timeout_s > 0 and waited >= timeout_s:
+                at_start = ticker.holding_start
                 ticker.release_lockstep(ticker.state_ns)
                 self.get_logger().warning(
                     f'lockstep: no forcing_schedule for {waited:.3g} s of wall time at '
-                    f'{ticker.state_ns / _NS:.9g} s: going on with zero forcing '
+                    f'{ticker.state_ns / _NS:.9g} s: going on with '
+                    f'{"the forcing in force" if at_start else "zero forcing"} '
                     f'(lockstep_timeout_s); time waits again once a schedule comes')
                 limits = limits[:1]
             if ticker.lockstep_waiting:
@@ -291,12 +295,32 @@ class DynamicsNode(Node):
 
     def _diagnostics_while_waiting(self, now_steady: int) -> None:
         """/diagnostics at its rate per wall second while lockstep waits (no ticks come to
-        publish it then), so that the wait shows."""
+        publish it then), so that the wait shows. While time stays at the start for the first
+        schedule, the state there goes out again as often (at least once a wall second), for
+        the nodes that start later (the controller to send it)."""
         rate = self.params.values['diagnostics_rate_hz']
+        if self.ticker.holding_start:
+            rate = max(rate, 1.0)
         if rate <= 0 or now_steady < self._next_wait_diag_ns:
             return
         self._next_wait_diag_ns = now_steady + int(_NS / rate)
-        self._publish_diagnostics()
+        if self.params.values['diagnostics_rate_hz'] > 0:
+            self._publish_diagnostics()
+        if self.ticker.holding_start:
+            self._publish_state(self.ticker)
+
+    def _publish_state(self, ticker) -> None:
+        """pose, twist and odom (a cell's poses and per-robot topics) at the state's time."""
+        sim = ticker.sim
+        if self._cell is not None:
+            self._cell.publish_state(sim, ticker.state_ns)
+            return
+        # Serialized once by the node: much cheaper than publishing message objects.
+        pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
+            sim.pose, sim.body_twist, ticker.state_ns)
+        self._pose_pub.publish(pose_msg)
+        self._twist_pub.publish(twist_msg)
+        self._odom_pub.publish(odom_msg)
 
     def _at_lockstep_limit(self, now: int) -> bool:
         """The clock has reached the lockstep limit and the state is not there yet: tick,
@@ -369,17 +393,9 @@ class DynamicsNode(Node):
                     self._applied_pub.publish(conv.forcing_applied_to_msg(a.t_ns, a.forcing,
                                                                           frame))
             sim = ticker.sim
-            if self._cell is not None:
-                self._cell.publish_state(sim, ticker.state_ns)
-                if sim.n <= _PROXIMITY_EVERY_TICK_MAX:
-                    self._watch_proximity()
-            else:
-                # Serialized once by the node: much cheaper than publishing message objects.
-                pose_msg, twist_msg, odom_msg = self._state_msgs.serialized(
-                    sim.pose, sim.body_twist, ticker.state_ns)
-                self._pose_pub.publish(pose_msg)
-                self._twist_pub.publish(twist_msg)
-                self._odom_pub.publish(odom_msg)
+            self._publish_state(ticker)
+            if self._cell is not None and sim.n <= _PROXIMITY_EVERY_TICK_MAX:
+                self._watch_proximity()
             self._publish_tracked(now)
             self._published_ticks += 1
             steady_ns = monotonic_ns()

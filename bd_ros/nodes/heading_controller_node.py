@@ -40,7 +40,8 @@ stalls leaves the robot moving at most that long; the next update replaces it fi
 ``lockstep`` (beside a dynamics node in lockstep) each segment is exactly one control period and
 the next update is made from the pose stamped at its end, where the dynamics node stops time to
 wait for it: the loop is then the one a real-time run has, at any real-time factor. Before the
-first schedule the dynamics node's clock runs freely, so before the first update (and after a
+first schedule the dynamics node keeps time at its start and repeats the pose there, on which
+this node reports its status (no timer fires then). Before the first update (and after a
 schedule the dynamics node did not start) the controller sends a hold (zero ``a`` and ``b`` for
 a millisecond: :func:`~bd_ros.nodes.schedule_client.hold_schedule`) and makes the update from
 the pose at its end, where time stops. The controller learns each command's start from
@@ -203,6 +204,9 @@ class HeadingControllerNode(Node):
         self._arrived_logged = False
         self._last_diag_ns = None           # report the new goal at once
         self.get_logger().info(f'new goal: {text}')
+        if self._last_pose_ns is not None:
+            # In lockstep, at once (time may stand still at the latest pose until then).
+            self._on_new_pose(self._last_pose_ns)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
@@ -212,6 +216,12 @@ class HeadingControllerNode(Node):
             return
         self._pose_frame = msg.header.frame_id or self._pose_frame
         stamp_ns = conv.stamp_from_msg(msg.header.stamp)
+        if stamp_ns == self._last_pose_ns:
+            # The same state again: a dynamics node in lockstep waiting at the start repeats
+            # it for late subscribers; a status goes with it while there is no goal.
+            if self.params.values['lockstep'] and self.controller.goal_kind is None:
+                self._update(stamp_ns)
+            return
         self.controller.add_pose(stamp_ns * 1e-9, x, y, yaw)
         self._on_new_pose(stamp_ns)
 
@@ -228,8 +238,13 @@ class HeadingControllerNode(Node):
 
     def _on_new_pose(self, stamp_ns: int) -> None:
         """In lockstep, the pose at the end of the schedule under way makes the next update."""
+        first = self._last_pose_ns is None
         self._last_pose_ns = stamp_ns
-        if not self.params.values['lockstep'] or self.controller.goal_kind is None:
+        if not self.params.values['lockstep']:
+            return
+        if self.controller.goal_kind is None:
+            if first:       # a status at once: time stands still until the first schedule
+                self._update(stamp_ns)
             return
         sent = self._sent
         if sent is not None and sent.ended_by(stamp_ns):

@@ -19,9 +19,12 @@
    one from its start; one whose start has passed is applied from now, the elapsed part
    skipped. A single forcing command or a reset ends the schedule. While a schedule runs the
    watchdog waits; from its end it counts as from a command.
-6. Lockstep (``lockstep`` with an owned clock): once a schedule has come, simulated time may
-   not pass the end of the latest one (:attr:`~DynamicsTicker.lockstep_limit_ns`), so the
-   state stops exactly there until the next schedule arrives. The ticks' times then follow
+6. Lockstep (``lockstep`` with an owned clock): simulated time may not pass the end of the
+   latest schedule (:attr:`~DynamicsTicker.lockstep_limit_ns`), so the state stops exactly
+   there until the next schedule arrives; before the first one it stays at the time origin
+   (:attr:`~DynamicsTicker.holding_start`), so that nothing a run does depends on how long
+   its controller took to start. A single command, a reset or a lockstep time-out lets time
+   go on (the time-out at the start with the forcing in force, later with zero forcing). The ticks' times then follow
    the wall clock, so the averaged models integrate on a grid of tick periods laid from each
    forcing change, pose or reset, and a tick's state is integrated from the last grid point:
    where the ticks fall changes nothing of the state at the next switch, and a run is the
@@ -125,6 +128,10 @@ class DynamicsTicker:
         #: Absolute end of the latest schedule [ns] (None: none since the last single
         #: command, reset or lockstep time-out): the lockstep limit.
         self.schedule_end_ns: int | None = None
+        #: Lockstep before the first schedule, single command, reset or time-out: time
+        #: stays at the first tick's time (``_start_ns``).
+        self.holding_start = bool(self.values.get('lockstep', False))
+        self._start_ns: int | None = None
         self.schedules_received = 0
         #: Schedules that ran out since the last :meth:`take_ran_out` (their end times).
         self._ran_out: list[int] = []
@@ -156,6 +163,7 @@ class DynamicsTicker:
         """A single command or a reset ends the schedule (and lockstep's wait for one)."""
         self._events = [e for e in self._events if e.kind not in ('schedule', 'schedule_end')]
         self.schedule_end_ns = None
+        self.holding_start = False
 
     def command_schedule(self, schedule: ForcingSchedule, now_ns: int,
                          values: Mapping[str, Any] | None = None) -> str:
@@ -192,6 +200,7 @@ class DynamicsTicker:
         self._events.append(_Event(max(end_ns, now_ns), 'schedule_end',
                                    schedule.forcings[-1]))
         self.schedule_end_ns = max(end_ns, now_ns)
+        self.holding_start = False
         self.schedules_received += 1
         return warning
 
@@ -220,10 +229,12 @@ class DynamicsTicker:
     @property
     def lockstep_limit_ns(self) -> int | None:
         """With ``lockstep``: the end of the latest schedule, which simulated time may not
-        pass (None: no limit, before the first schedule or after a single command, a reset
-        or a lockstep time-out)."""
+        pass; before the first, the time origin (None: no limit, after a single command, a
+        reset or a lockstep time-out, or before the first tick)."""
         if not self.values.get('lockstep', False):
             return None
+        if self.holding_start:
+            return self._start_ns
         return self.schedule_end_ns
 
     @property
@@ -234,7 +245,11 @@ class DynamicsTicker:
 
     def release_lockstep(self, now_ns: int) -> None:
         """Stop waiting for a schedule: time goes on, with zero forcing from ``now_ns``
-        (the lockstep time-out), until the next schedule."""
+        (the lockstep time-out), until the next schedule; at the start, with the forcing in
+        force."""
+        if self.holding_start:
+            self.holding_start = False
+            return
         self.schedule_end_ns = None
         self._events = [e for e in self._events if e.kind not in ('schedule', 'schedule_end')]
         self._events.append(_Event(now_ns, 'lockstep_timeout'))
@@ -405,6 +420,8 @@ class DynamicsTicker:
             # A clock that went back: a schedule's times belong to the old run.
             self._end_schedule()
         self.state_ns = now_ns
+        if self._start_ns is None:
+            self._start_ns = now_ns
         for ev in self._events:
             ev.t_ns = min(ev.t_ns, now_ns)
         if self._last_command_ns is None or self._last_command_ns > now_ns:
