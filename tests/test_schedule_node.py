@@ -197,15 +197,19 @@ def test_in_lockstep_time_stays_at_the_start_until_the_first_schedule(domain, cl
     first schedule the state at the start goes out again (for nodes that start later), all
     with one stamp; after lockstep_timeout_s time goes on with the node's own forcing (not
     zeroed, as after a schedule) and the node says so."""
-    proc, _ = start_node(domain, client, tmp_path, lockstep_timeout_s=2.0,
+    t0 = time.monotonic()
+    proc, _ = start_node(domain, client, tmp_path, lockstep_timeout_s=4.0,
                          forcing_a_m_s2=100.0, forcing_b_m_s2=40.0)
     with proc:
-        t0 = time.monotonic()
-        held = client.wait_msgs('/s/pose', 3, t0, timeout=WAIT)
-        stamps = {conv.stamp_from_msg(m.header.stamp) for m in held}
-        assert len(stamps) == 1, stamps
-        start_ns = stamps.pop()
-        start_pose = conv.pose_stamped_from_msg(held[0])
+        first = client.since('/s/pose', t0)[0]
+        start_ns = conv.stamp_from_msg(first.header.stamp)
+        # The same state again, stamped at the start (at the diagnostics rate, 5 Hz here).
+        held = client.wait_msgs('/s/pose', 3, t0, timeout=WAIT,
+                                pred=lambda m: conv.stamp_from_msg(m.header.stamp) == start_ns)
+        assert all(conv.pose_stamped_from_msg(m) == conv.pose_stamped_from_msg(first)
+                   for m in held)
+        assert not proc.stderr.count('going on with')       # all before the time-out
+        start_pose = conv.pose_stamped_from_msg(first)
         wait_for(lambda: 'going on with the forcing in force' in proc.stderr, WAIT,
                  what='the lockstep time-out at the start')
         t1 = time.monotonic()
