@@ -227,6 +227,13 @@ class System:
             raise AssertionError('the controller did not take the goals\n'
                                  + self.controller.describe()) from None
 
+    def plans_under_way(self, goals: dict, n: int = 2) -> None:
+        """Send the goals and wait until ``n`` plans for them are under way."""
+        k = self.send_goals(goals)
+        wait_for(lambda: len([s for s in self.client.status[k:]
+                              if s.get('mode') == 'planning']) >= n, WAIT,
+                 what=f'{n} plans under way')
+
     def drive(self, goals: dict, t_max_s: float, modes=('reached',),
               wall_s: float = 150.0, first_plan_s: float = WAIT) -> tuple[dict, np.ndarray]:
         """Send every goal; return the first status whose mode is one of ``modes`` (or the
@@ -393,10 +400,7 @@ def test_goals_changed_mid_schedule_are_planned_from_where_time_stood_still(tmp_
     dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, 1000.0, lockstep=True)
     sysm = System(tmp_path, dyn, ctl)
     try:
-        k = sysm.send_goals(TWO_GOALS)
-        wait_for(lambda: len([s for s in sysm.client.status[k:]
-                              if s.get('mode') == 'planning']) >= 2, WAIT,
-                 what='two plans under way')
+        sysm.plans_under_way(TWO_GOALS)
         # Goals halfway back, sent at once: a 10 s schedule is 10 ms of wall time here, and
         # most sends land inside one (one landing while time waits between two is planned
         # at once from there, and passes either way).
@@ -421,10 +425,7 @@ def test_a_killed_controller_leaves_the_robots_within_one_horizon(tmp_path):
     dyn, ctl = node_params(THREE, THREE_STARTS, 4 * UM, 100.0, lockstep=False)
     sysm = System(tmp_path, dyn, ctl)
     try:
-        k = sysm.send_goals(THREE_GOALS)
-        wait_for(lambda: len([s for s in sysm.client.status[k:]
-                              if s.get('mode') == 'planning']) >= 2, WAIT,
-                 what='two plans under way')
+        sysm.plans_under_way(THREE_GOALS)
         sysm.controller.send_signal(signal.SIGKILL)
         with sysm.client.lock:
             at_kill = sysm.client.poses[sysm.client.latest_ns].copy()
