@@ -94,17 +94,17 @@ class PlannerTuning:
     #: family as the forcings held before and after, and rotations of rotation_steps
     #: durations, rotation_step_taus typical time constants apart (more transitions reach more
     #: patterns, at the cost of listing them once per planner).
-    #: The correction of a pooled plan for its transients: steps of the sequential linear
-    #: programme, its first trust region and its difference step (typical time constants).
-    pool_transient_rounds: int = 8
-    #: Where a pooled plan needs every robot settled (entering a pattern, before a
-    #: transition), the forcing is held this many of the slowest robot's time constants.
-    pool_settle_taus: float = 3.0
-    pool_trust_taus: float = 5.0
-    pool_step_taus: float = 1e-2
     pool_exits: int = 8
     rotation_steps: int = 32
     rotation_step_taus: float = 1.0 / 16.0
+    #: The correction of a pooled plan for its transients: steps of the sequential linear
+    #: programme, its first trust region and its difference step (typical time constants).
+    pool_transient_rounds: int = 8
+    pool_trust_taus: float = 5.0
+    pool_step_taus: float = 1e-2
+    #: Where a pooled plan needs every robot settled (entering a pattern, before a
+    #: transition), the forcing is held this many of the slowest robot's time constants.
+    pool_settle_taus: float = 3.0
     #: Price of a miss in the linear programme, in seconds per second of travel at the top
     #: speed: high enough that a reachable displacement is met exactly, finite so that every
     #: sequence has a plan.
