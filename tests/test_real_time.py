@@ -281,7 +281,9 @@ def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, cli
     """At 1000x the node publishes some 500 poses a wall second. A recorder process that stops
     running for half a second (SIGSTOP: none of its threads runs or acknowledges) still logs
     every pose the node counts published (``published_ticks`` of its diagnostics, one a wall
-    second): the node's publishers keep what such a stall leaves unacknowledged."""
+    second): the node's publishers keep what such a stall leaves unacknowledged. (The stall
+    lasts until it has spanned 300 simulated seconds: half a second of wall time, or more when
+    a loaded machine slows the node.)"""
     from closed_loop import count_loss, read_log
     log_path = tmp_path / 'log'
     env = ros_env(domain)
@@ -299,7 +301,13 @@ def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, cli
             time.sleep(1.5)
             stall = [sim_now_s()]
             rec.popen.send_signal(signal.SIGSTOP)
-            time.sleep(0.5)
+            # Half a second, longer if a loaded machine slows the node's clock: until the
+            # stall has spanned 300 simulated seconds (3.5 s at most: 1,750 poses, within the
+            # publishers' depth).
+            stop = time.monotonic()
+            while time.monotonic() - stop < 0.5 or (sim_now_s() - stall[0] <= 300.0
+                                                    and time.monotonic() - stop < 3.5):
+                time.sleep(0.05)
             rec.popen.send_signal(signal.SIGCONT)
             stall.append(sim_now_s())
             time.sleep(2.0)
