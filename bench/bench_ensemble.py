@@ -3,7 +3,8 @@ physical cell.
 
 The robots: for N up to 5, the shipped robot of config/bd_ros.yaml with the radii and springs
 of :data:`BUILDS`, starting on a row 4 mm apart; for N = 10, the ten robots of
-config/cell_ten.yaml (builds and starts read from the file). A robot is 1.5 mm long, so the
+config/cell_ten.yaml (builds and starts read from the file); for N = 20, twenty robots of
+distinct build over the same range of steering ratios (:func:`twenty`), four rows of five. A robot is 1.5 mm long, so the
 starts are more than two lengths apart. Each seed draws the headings at random and a goal set:
 each goal 0.3 to 1 mm from its start (uniform over that ring), the goals at least two lengths
 (3 mm) from one another (a set that breaks this is drawn again from the same generator). The
@@ -22,8 +23,9 @@ single-robot :class:`~bd_ros.core.control.controller.HeadingController` steering
 a time to its goal through the same shared forcing (how far from their goals all robots end
 up).
 
-Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10] [--seeds 3] [--only-seeds 1,5]
-[--no-baseline] [--period 2] [--t-max 60000]``.
+Run: ``python bench/bench_ensemble.py [--robots 2,3,5,10,20] [--seeds 3] [--only-seeds 1,5]
+[--no-baseline] [--period 2] [--t-max 60000] [--robust]``. With ``--robust`` the plant is at
+room temperature and the planner's model of every robot 10% off (radii and spring).
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ from bd_ros.core.control.controller import HeadingController  # noqa: E402
 from bd_ros.core.control.ensemble import EnsemblePlanner  # noqa: E402
 from bd_ros.core.control.ensemble_response import CellResponse, ModelRobot  # noqa: E402
 from bd_ros.core.control.steering import Steering, SteeringBounds  # noqa: E402
+from bd_ros.core.model.noise import NoiseSettings  # noqa: E402
 from bd_ros.core.model.params import G_SCALE  # noqa: E402
 from bd_ros.core.world.build import cell_robots_from_values  # noqa: E402
 from bd_ros.core.world.proximity import Proximity, closest_pair  # noqa: E402
@@ -66,6 +69,10 @@ GOAL_RING_M = (0.3 * MM, 1.0 * MM)
 GOAL_SPACING_M = 3 * MM
 #: Goal sets drawn before giving up on the spacing.
 GOAL_DRAWS = 10000
+#: The robust runs (--robust): the plant at room temperature, the planner's model of every
+#: robot this fraction off.
+ROBUST_TEMPERATURE_K = 293.0
+MODEL_ERROR = 0.1
 
 
 def cell(n: int) -> tuple[list[ModelRobot], np.ndarray]:
@@ -74,12 +81,31 @@ def cell(n: int) -> tuple[list[ModelRobot], np.ndarray]:
         robots = cell_robots_from_values(load_params_file(str(CELL_TEN)))
         return ([ModelRobot(r.build, r.stiffness_scale) for r in robots],
                 np.array([r.initial_pose[:2] for r in robots]))
+    if n == 20:
+        return twenty()
     if not 1 <= n <= len(BUILDS):
-        raise ValueError(f'the bench has cells of 1 to {len(BUILDS)} robots and of 10, got {n}')
+        raise ValueError(f'the bench has cells of 1 to {len(BUILDS)} robots, of 10 and of 20, '
+                         f'got {n}')
     base = robot_from_values(load_params_file(str(ROOT / 'config' / 'bd_ros.yaml')))
     return ([ModelRobot(dataclasses.replace(base, radius1_m=r1 * UM, radius2_m=r2 * UM), k)
              for r1, r2, k in BUILDS[:n]],
             np.array([(START_PITCH_M * i, 0.0) for i in range(n)]))
+
+
+def twenty() -> tuple[list[ModelRobot], np.ndarray]:
+    """Twenty robots of distinct build: the radii of config/cell_ten.yaml's robots, each
+    pair used twice, and springs such that the steering ratios ``stiffness_scale / (R1 R2)``
+    are evenly spaced in their logarithm over the ten-robot cell's range (about 1.11 times
+    apart, where the ten are 1.25); four rows of five, 4 mm apart."""
+    ten = cell_robots_from_values(load_params_file(str(CELL_TEN)))
+    ratio = [r.stiffness_scale / (r.build.radius1_m * r.build.radius2_m) for r in ten]
+    ratios = np.geomspace(ratio[0], ratio[-1], 20)
+    robots = []
+    for i, q in enumerate(ratios):
+        build = ten[i % 10].build
+        robots.append(ModelRobot(build, float(q * build.radius1_m * build.radius2_m)))
+    starts = np.array([(START_PITCH_M * (i % 5), START_PITCH_M * (i // 5)) for i in range(20)])
+    return robots, starts
 
 
 def scenario(n: int, seed: int):
@@ -107,9 +133,22 @@ def straight_line_bound(robots, starts, goals) -> float:
     return float(np.max(dist / speed))
 
 
-def plants(robots, starts):
-    return [Simulator(r.params, forcing=(0.0, 0.0, r.params.stiffness_n_m), pose=p)
-            for r, p in zip(robots, starts)]
+def plants(robots, starts, noise: NoiseSettings | None = None):
+    return [Simulator(r.params, forcing=(0.0, 0.0, r.params.stiffness_n_m), pose=p,
+                      noise=noise, robot_index=i)
+            for i, (r, p) in enumerate(zip(robots, starts))]
+
+
+def model_off(robots) -> list[ModelRobot]:
+    """The planner's model in the robust runs: every robot's radii and spring 10% off,
+    alternately too large and too small."""
+    out = []
+    for i, r in enumerate(robots):
+        f = 1.0 + MODEL_ERROR if i % 2 == 0 else 1.0 - MODEL_ERROR
+        p = dataclasses.replace(r.params, radius1_m=r.params.radius1_m * f,
+                                radius2_m=r.params.radius2_m * f)
+        out.append(ModelRobot(p, r.stiffness_scale * f))
+    return out
 
 
 def apply(robots, sims, forcing, dt):
@@ -119,11 +158,16 @@ def apply(robots, sims, forcing, dt):
         sim.advance(dt)
 
 
-def run_ensemble(robots, starts, goals, period, t_max):
+def run_ensemble(robots, starts, goals, period, t_max, robust_seed: int | None = None):
+    """The planner's run; with ``robust_seed``, at ROBUST_TEMPERATURE_K (that noise seed)
+    and with the model of :func:`model_off`."""
     names = [f'r{i + 1}' for i in range(len(robots))]
-    planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=TOLERANCE_M,
-                              control_period_s=period, names=names)
-    sims = plants(robots, starts)
+    robust = robust_seed is not None
+    planner = EnsemblePlanner(model_off(robots) if robust else robots, BOUNDS,
+                              goal_tolerance_m=TOLERANCE_M, control_period_s=period,
+                              names=names)
+    sims = plants(robots, starts, NoiseSettings(ROBUST_TEMPERATURE_K, robust_seed)
+                  if robust else None)
     proximity = Proximity(names)
     lengths = [r.params.rest_length_m for r in robots]
     t, rotating, walls = 0.0, 0.0, []
@@ -177,10 +221,10 @@ def robot_counts(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f'a comma-separated list of robot counts, got '
                                          f'{text!r}') from None
-    bad = [n for n in out if not (1 <= n <= len(BUILDS) or n == 10)]
+    bad = [n for n in out if not (1 <= n <= len(BUILDS) or n in (10, 20))]
     if bad:
-        raise argparse.ArgumentTypeError(f'robot counts are 1 to {len(BUILDS)} or 10, got '
-                                         f'{bad[0]}')
+        raise argparse.ArgumentTypeError(f'robot counts are 1 to {len(BUILDS)}, 10 or 20, '
+                                         f'got {bad[0]}')
     return out
 
 
@@ -229,7 +273,8 @@ def print_summary(n, res, base):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--robots', type=robot_counts, default=[2, 3, 4, 5],
-                    help='robot counts, comma-separated (1 to 5, and 10: config/cell_ten.yaml)')
+                    help='robot counts, comma-separated (1 to 5; 10: config/cell_ten.yaml; 20: '
+                    'its builds twice, the steering ratios spaced between theirs)')
     ap.add_argument('--seeds', type=int, default=3)
     ap.add_argument('--only-seeds', type=robot_seeds, default=None,
                     help='run only these of the seeds, comma-separated (e.g. 1,5)')
@@ -238,13 +283,19 @@ def main(argv=None):
     ap.add_argument('--period', type=float, default=2.0, help='control period [s]')
     ap.add_argument('--t-max', type=float, default=60000.0,
                     help='longest run [simulated s]')
+    ap.add_argument('--robust', action='store_true',
+                    help=f'the plant at {ROBUST_TEMPERATURE_K:g} K (noise seeded by the goal '
+                    f'set), the planner\'s model of every robot {100 * MODEL_ERROR:g}%% off '
+                    '(radii and spring, alternately too large and too small)')
     args = ap.parse_args(argv)
     print(f'goal tolerance {TOLERANCE_M / UM:g} um, control period {args.period:g} s, '
           f'|a|,|b| <= {BOUNDS.max_amplitude_m_s2:g} m/s^2, stiffness '
           f'{BOUNDS.min_stiffness_n_m:g}..{BOUNDS.max_stiffness_n_m:g} N/m, '
           f'{args.seeds} seeds per N, at most {args.t_max:g} s simulated; goals '
           f'{GOAL_RING_M[0] / MM:g} to {GOAL_RING_M[1] / MM:g} mm from the starts, '
-          f'{GOAL_SPACING_M / MM:g} mm apart or more', flush=True)
+          f'{GOAL_SPACING_M / MM:g} mm apart or more'
+          + (f'; {ROBUST_TEMPERATURE_K:g} K, the model {100 * MODEL_ERROR:g}% off'
+             if args.robust else '; noise-free, the model exact'), flush=True)
     rows = []
     for n in args.robots:
         robots, _ = cell(n)
@@ -253,7 +304,8 @@ def main(argv=None):
         seeds = range(args.seeds) if args.only_seeds is None else args.only_seeds
         for seed in seeds:
             starts, goals = scenario(n, 1000 * n + seed)
-            res.append(run_ensemble(robots, starts, goals, args.period, args.t_max))
+            res.append(run_ensemble(robots, starts, goals, args.period, args.t_max,
+                                    1000 * n + seed if args.robust else None))
             base.append(None if args.no_baseline
                         else run_baseline(robots, starts, goals, args.period, args.t_max))
             print_run(seed, res[-1], base[-1])

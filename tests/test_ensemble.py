@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -228,6 +229,32 @@ def test_a_model_10_percent_off_still_reaches_the_goals():
     poses, cmd, _ = closed_loop(model, TWO, TWO_STARTS, TWO_GOALS, tolerance_m=2 * UM)
     assert cmd.status['mode'] == 'reached'
     assert np.all(distances(poses, TWO_GOALS) <= 2 * UM)
+
+
+def test_pooled_plans_the_robots_do_not_follow_are_given_up():
+    """Pooled plans turn the robots through the rotating regime between their patterns, and
+    which copy a robot then reaches rests on its turning rate: with the model's sizes 10% off
+    (no noise), the robots left the paths the model gave them, and each new pooled plan went
+    wrong in a new way. Once three pooled plans in a row have taken some robot more than three
+    tolerances from where the model put it, the planner leaves them out: the robots arrive in
+    under twice the time the exact model takes (run here), which keeps its pooled plans."""
+    made = []
+
+    class Recording(EnsemblePlanner):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+    runs = {}
+    for name, model in (('exact', THREE), ('off', off_by_10_percent(THREE, 'radii'))):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(sys.modules[__name__], 'EnsemblePlanner', Recording)
+            poses, cmd, t = closed_loop(model, THREE, THREE_STARTS, THREE_GOALS,
+                                        tolerance_m=4 * UM, t_max_s=8000.0)
+        assert cmd.status['mode'] == 'reached', (name, t, cmd.status)
+        assert np.all(distances(poses, THREE_GOALS) <= 4 * UM)
+        runs[name] = (t, made[-1]._pool_off)
+    assert runs['exact'][1] is False and runs['off'][1] is True, runs
+    assert runs['off'][0] < 2.0 * runs['exact'][0], runs
 
 
 def test_with_one_candidate_per_plan_a_wrong_model_and_noise_still_arrive():

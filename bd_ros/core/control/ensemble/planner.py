@@ -158,6 +158,8 @@ class EnsemblePlanner:
         self._plan_X0 = None
         self._plan_end = math.inf       # when the last fresh plan was to end [s]
         self._plan_length = 0.0         # and its duration then [s]
+        self._ran = []                  # segments executed since the last fresh plan
+        self._ran_from = None           # the state that fresh plan started from
         self._cost.t_cap = math.inf
 
     def set_goals(self, goals: Sequence[Sequence[float] | None], poses) -> None:
@@ -319,8 +321,10 @@ class EnsemblePlanner:
         self._plan_t0 = t_s
         while elapsed > 0 and self.plan.shape[0]:
             if self.plan[0, 2] > elapsed + 1e-9 * (1.0 + elapsed):
+                self._ran.append((self.plan[0, 0], self.plan[0, 1], elapsed))
                 self.plan[0, 2] -= elapsed
                 break
+            self._ran.append(tuple(self.plan[0]))
             elapsed -= self.plan[0, 2]
             self.plan = self.plan[1:]
             self._step_offset += 1
@@ -367,7 +371,7 @@ class EnsemblePlanner:
                 return z, float(cost[0]), X[0]
             if slipped:
                 z = self.plan[:0]           # not offered as the warm start either
-        self._count_pool_miss(t_s)
+        self._count_pool_miss(t_s, state)
         self._cost.t_cap = self._cost.time_cap(dist)
         z, c = self._full_plan(state, targets, z if z.shape[0] else None)
         self._last_full_t = t_s
@@ -376,6 +380,7 @@ class EnsemblePlanner:
         z = quantize(self._cost, self.period, z, state, targets)
         cost, X = self._cost(z[None], state, targets)
         self._set_plan(z, t_s, float(cost[0]), new=True, X=X[0])
+        self._ran, self._ran_from = [], tuple(np.copy(v) for v in state)
         return z, float(cost[0]), X[0]
 
     def _full_plan(self, state, targets, warm: np.ndarray | None):
@@ -411,20 +416,33 @@ class EnsemblePlanner:
         self.plans_made += 1
         return best
 
-    def _count_pool_miss(self, t_s) -> None:
+    def _count_pool_miss(self, t_s, state) -> None:
         """Before a fresh plan: a pooled plan replaced before pool_replaced_fraction of it has
-        run is a miss; after pool_max_misses in a row, pooled plans (and the path allowance
-        made for them) are left out until the goals change. Their transitions rest on every
-        robot's turning rate: a model wrong about those makes each pooled plan wrong in a
-        new way, and the planner would replace one by the next without arriving."""
+        run, or one whose executed part has taken some robot further than pool_drift_tols
+        tolerances from where the model puts it, is a miss; after pool_max_misses in a row,
+        pooled plans (and the path allowance made for them) are left out until the goals
+        change. Their transitions rest on every robot's turning rate: a model wrong about
+        those makes each pooled plan wrong in a new way, and the planner would replace one by
+        the next without arriving."""
         if not self._plan_pooled or self._pool_off:
             return
         ran = t_s - (self._plan_end - self._plan_length)
-        if ran < self.tuning.pool_replaced_fraction * self._plan_length:
+        if (ran < self.tuning.pool_replaced_fraction * self._plan_length
+                or self._drift(state) > self.tuning.pool_drift_tols * self.tol):
             self._pool_misses += 1
             self._pool_off = self._pool_misses >= self.tuning.pool_max_misses
         else:
             self._pool_misses = 0
+
+    def _drift(self, state) -> float:
+        """The largest distance [m] between a robot's measured position and where the model
+        puts it after the segments executed since the last fresh plan, from the state that
+        plan started from."""
+        if self._ran_from is None or not self._ran:
+            return 0.0
+        x, y, phi = self._ran_from
+        xe, ye, _ = self.model.rollout(x, y, phi, self.dictionary.segments(np.array(self._ran)))
+        return float(np.max(np.hypot(xe - state[0], ye - state[1])))
 
     def _still_on_course(self, X, t_s, dist) -> bool:
         """The plan still ends where it was predicted to when it was made (a best effort

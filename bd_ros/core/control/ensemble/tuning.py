@@ -84,11 +84,13 @@ class PlannerTuning:
     pool_blocks: int = 16
     pool_tries: int = 4
     pool_min_gain: float = 0.02
-    #: A pooled plan replaced by a fresh one before pool_replaced_fraction of it has run is
-    #: a miss; after pool_max_misses in a row the planner leaves pooled plans (and the path
-    #: allowance) out until the goals change: their transitions rest on the robots' turning
-    #: rates, which a wrong model gets wrong.
+    #: A pooled plan replaced by a fresh one before pool_replaced_fraction of it has run, or
+    #: after it has taken some robot more than pool_drift_tols tolerances from where the model
+    #: puts it, is a miss; after pool_max_misses in a row the planner leaves pooled plans
+    #: (and the path allowance) out until the goals change: their transitions rest on the
+    #: robots' turning rates, which a wrong model gets wrong.
     pool_replaced_fraction: float = 0.05
+    pool_drift_tols: float = 3.0
     pool_max_misses: int = 3
     #: Transitions between patterns: the pool_exits quickest-settling forcings of each
     #: family as the forcings held before and after, and rotations of rotation_steps
