@@ -35,7 +35,7 @@ GROUP_COST_S = {
     'test_tracked_controller_node': 44,
     'test_forcing_replay': 42,
     'test_sim_cli': 42,
-    'test_cell_controller_node_b': 90,
+    'test_cell_controller_node_b': 40,
     'test_cell_controller_node_ten': 45,
     'test_report': 30,
     'test_log_fuzz': 30,
