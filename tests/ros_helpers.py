@@ -338,6 +338,25 @@ class Proc:
             raise AssertionError(f'{self.args[:4]} did not exit within {timeout:g} s\n'
                                  f'stdout:\n{self.stdout}\nstderr:\n{self.stderr}') from None
 
+    def wait_idle(self, quiet_s: float = 0.5, timeout: float = 15.0) -> None:
+        """Wait until the process has used under a tenth of ``quiet_s`` of CPU time over
+        ``quiet_s`` of wall time (a recorder has taken what its subscriptions had queued, on a
+        machine of any load), or ``timeout`` has passed."""
+        import psutil
+        proc = psutil.Process(self.popen.pid)
+
+        def cpu() -> float:
+            t = proc.cpu_times()
+            return t.user + t.system
+        deadline = time.monotonic() + timeout
+        last = cpu()
+        while time.monotonic() < deadline and self.popen.poll() is None:
+            time.sleep(quiet_s)
+            now = cpu()
+            if now - last < 0.1 * quiet_s:
+                return
+            last = now
+
     def describe(self) -> str:
         return f'rc={self.popen.returncode}\nstdout:\n{self.stdout}\nstderr:\n{self.stderr}'
 

@@ -181,7 +181,9 @@ def test_replay_of_a_wall_clock_run_with_the_heading_controller_is_exact(tmp_pat
     doc = replay_json(out, run=bd_sim)       # the installed console script
     counts = logio.LogReader(out).counts()
     assert counts['/forcing_schedule'] >= 20           # the controller at 10 Hz for 4 s
-    assert len(doc['applications']) >= counts['/forcing_schedule'] - 2 > 0
+    # Most of them take effect (are replayed): a node whose tick comes late on a loaded
+    # machine applies only the latest of the schedules that came in between.
+    assert len(doc['applications']) >= counts['/forcing_schedule'] // 2 > 0
     assert doc['model'] == 'averaged' and doc['poses'] > 150
     assert doc['max_position_difference'] < EXACT, doc
     assert doc['max_heading_difference'] < EXACT, doc

@@ -313,7 +313,9 @@ def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, cli
             time.sleep(2.0)
             dyn.send_signal(signal.SIGINT)
             assert dyn.wait(10) == 0, dyn.describe()
-        time.sleep(0.5)
+        # Stopped once it has written what it had queued (the backlog of the stall takes a
+        # loaded machine seconds).
+        rec.wait_idle()
         rec.send_signal(signal.SIGINT)
         assert rec.wait(15) == 0, rec.describe()
     log = read_log(log_path)
