@@ -50,6 +50,11 @@ COMMANDS = [((-80.0, 50.0, STIFFNESS), 1.2), ((100.0, 40.0, 2 * STIFFNESS), 0.8)
             ((130.0, 52.0, STIFFNESS), 5.0)]
 
 
+#: The statuses read are the latest of the last STATUS_WINDOW_S of the final hold (wall s):
+#: at 5 Hz, the one of the last 0.2 s, or an older one when a loaded machine delays them.
+STATUS_WINDOW_S = 2.0
+
+
 def cell_args(robots: dict, top: dict, ns: str) -> list[str]:
     params = dict(top)
     for name, fields in robots.items():
@@ -213,7 +218,7 @@ def test_robots_differing_only_in_their_spring_take_their_predicted_courses(clie
         assert abs(math.remainder(course - state.course_rad, 2 * math.pi)) < 0.02, name
         courses[name] = course
         (st,) = statuses(client, f'/c/dynamics_node/{name}: dynamics',
-                         cell_run.end - 0.5, cell_run.end)[-1:]
+                         cell_run.end - STATUS_WINDOW_S, cell_run.end)[-1:]
         kv = values_of(st)
         assert kv['regime'] == 'straight'
         assert float(kv['predicted_speed_m_s']) == pytest.approx(state.speed_m_s, rel=1e-9)
@@ -227,7 +232,8 @@ def test_markers_and_cell_status(client, cell_run):
     msg = received(client, '/c/markers', cell_run.end)[-1]
     assert {m.ns for m in msg.markers} == set(ROBOTS)
     assert len(msg.markers) == 3 * len(ROBOTS)
-    (st,) = statuses(client, '/c/dynamics_node: cell', cell_run.end - 0.5, cell_run.end)[-1:]
+    (st,) = statuses(client, '/c/dynamics_node: cell', cell_run.end - STATUS_WINDOW_S,
+                     cell_run.end)[-1:]
     kv = values_of(st)
     assert st.level == DiagnosticStatus.OK
     assert int(kv['robots']) == 4 and int(kv['close_pairs']) == 0
