@@ -310,7 +310,10 @@ def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, cli
                 time.sleep(0.05)
             rec.popen.send_signal(signal.SIGCONT)
             stall.append(sim_now_s())
-            time.sleep(2.0)
+            # Two of the node's diagnostics after the stall (one a wall second, or fewer on a
+            # loaded machine): the second was published after it.
+            for _ in range(2):
+                diag_of(client, '/dynamics_node', time.monotonic(), timeout=TIMEOUT)
             dyn.send_signal(signal.SIGINT)
             assert dyn.wait(10) == 0, dyn.describe()
         # Stopped once it has written what it had queued (the backlog of the stall takes a
