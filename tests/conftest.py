@@ -1,4 +1,4 @@
-"""Fixtures shared by the node-test files, and the order the workers take the tests in."""
+"""Fixtures shared by the node-test files, and the order the two workers take the tests in."""
 from __future__ import annotations
 
 import pytest
