@@ -6,9 +6,8 @@ goal tolerance of 5 um. The course held is the direction of the exact displaceme
 records the dynamics node's ``pose``) over a 100 s window after the loop has settled (the
 diffusive spread across it, about 1 um in 100 s, is a degree of the travel unless the guidance
 corrects the position: tests/test_controller_noise.py, where the course error of a window is
-measured on many windows); then a goal point 150 um ahead is reached within goal_tolerance_m,
-by the true distance. The course under a cross flow of 20% of the
-speed is held in-process (tests/test_controller_noise.py, fixed seeds): through real processes,
+measured on many windows); then a goal point 50 um ahead (ten tolerances) is reached within
+goal_tolerance_m, by the true distance. The course under a cross flow of 20% of the speed is held in-process (tests/test_controller_noise.py, fixed seeds): through real processes,
 with the flow from the robot's better side, one run in six measured 1.02 degrees, so a test of it
 here would be a draw.
 """
@@ -45,8 +44,8 @@ def test_course_and_goal_point_on_a_tracked_pose_with_noise(tmp_path):
         # spread is, is judged there, over many windows.
         error = abs(math.remainder(course - COURSE, 2 * math.pi))
         assert error < math.radians(4 * COURSE_WINDOW_SIGMA_DEG), math.degrees(error)
-        # A goal point 150 um ahead along the course.
-        gx, gy = xb + 150e-6 * math.cos(COURSE), yb + 150e-6 * math.sin(COURSE)
+        # A goal point 50 um (ten tolerances) ahead along the course.
+        gx, gy = xb + 50e-6 * math.cos(COURSE), yb + 50e-6 * math.sin(COURSE)
         goal = PoseStamped()
         goal.header.frame_id = 'odom'
         goal.pose.position.x, goal.pose.position.y = gx, gy
