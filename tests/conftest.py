@@ -32,7 +32,7 @@ GROUP_COST_S = {
     'test_cell_topics': 57,
     'test_recorder_node': 50,
     'test_foxglove_view': 47,
-    'test_tracked_controller_node': 44,
+    'test_tracked_controller_node': 30,
     'test_forcing_replay': 42,
     'test_sim_cli': 42,
     'test_cell_controller_node_b': 40,
