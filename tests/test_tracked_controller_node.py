@@ -7,9 +7,10 @@ records the dynamics node's ``pose``) over a 100 s window after the loop has set
 diffusive spread across it, about 1 um in 100 s, is a degree of the travel unless the guidance
 corrects the position: tests/test_controller_noise.py, where the course error of a window is
 measured on many windows); then a goal point 50 um ahead (ten tolerances) is reached within
-goal_tolerance_m, by the true distance. The course under a cross flow of 20% of the speed is held in-process (tests/test_controller_noise.py, fixed seeds): through real processes,
-with the flow from the robot's better side, one run in six measured 1.02 degrees, so a test of it
-here would be a draw.
+goal_tolerance_m, by the true distance. The course under a cross flow of 20% of the speed is
+held in-process (tests/test_controller_noise.py, fixed seeds): through real processes, with the
+flow from the robot's better side, one run in six measured 1.02 degrees, so a test of it here
+would be a draw.
 """
 import math
 
