@@ -251,8 +251,12 @@ def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
         pub.publish(forcing_schedule_to_msg(ForcingSchedule.from_segments(segments)))
         time.sleep(1.5)      # the 3.1 s schedule at 50x, then time waits (lockstep)
 
+    # lockstep_timeout_s: time stays at the start until the schedule, however long a loaded
+    # machine takes to bring the recorder and the subscriptions up (past the default 10 s,
+    # the node goes on with the forcing in force).
     out = _record(tmp_path, dict(FAST, model='averaged', update_rate_hz=20.0,
-                                 publish_clock=True, real_time_factor=50.0, lockstep=True),
+                                 publish_clock=True, real_time_factor=50.0, lockstep=True,
+                                 lockstep_timeout_s=120.0),
                   publish, topics='[forcing_schedule, forcing_applied, pose]')
     doc = replay_json(out)
     applied = [tuple(a['forcing']) for a in doc['applications']]
