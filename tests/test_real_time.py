@@ -309,11 +309,16 @@ def test_a_recorder_stalled_for_half_a_second_at_1000x_loses_no_pose(domain, cli
                                                     and time.monotonic() - stop < 3.5):
                 time.sleep(0.05)
             rec.popen.send_signal(signal.SIGCONT)
+            resumed = time.monotonic()
             stall.append(sim_now_s())
             # Two of the node's diagnostics after the stall (one a wall second, or fewer on a
             # loaded machine): the second was published after it.
             for _ in range(2):
                 diag_of(client, '/dynamics_node', time.monotonic(), timeout=TIMEOUT)
+            # And two of Fast DDS's heartbeat periods (3 s) after it: what the stopped
+            # recorder's full socket buffers dropped is sent again only when it answers a
+            # heartbeat, and the node must still be there to send it.
+            time.sleep(max(0.0, resumed + 6.0 - time.monotonic()))
             dyn.send_signal(signal.SIGINT)
             assert dyn.wait(10) == 0, dyn.describe()
         # Stopped once it has written what it had queued (the backlog of the stall takes a
