@@ -20,7 +20,6 @@ from bd_ros.conversions import (InputError, forcing_schedule_from_msg, pose_arra
                                 pose_array_to_msg, pose_stamped_from_msg, pose_stamped_to_msg,
                                 stamp_from_msg)
 from bd_ros.core.model.angles import angle_difference
-from bd_ros.nodes.qos import STREAM_QOS
 
 __all__ = ['Sample', 'ClientNode', 'DemoClient', 'CellDemoClient']
 
@@ -114,13 +113,9 @@ class DemoClient(ClientNode):
         # Wall-clock time: everything the demo measures is stamped by the nodes, and a node
         # on simulated time would also take every /clock step (one per dynamics tick).
         node = Node('bd_demo', context=context)
-        # As deep as the nodes publish them: the client takes its messages only while it
-        # waits, and at 100x the dynamics node publishes some 500 poses a wall second.
-        node.create_subscription(PoseStamped, 'pose', self._on_pose, STREAM_QOS)
-        node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_schedule,
-                                 STREAM_QOS)
-        node.create_subscription(String, 'heading_controller_node/status', self._on_status,
-                                 STREAM_QOS)
+        node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
+        node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_schedule, 10)
+        node.create_subscription(String, 'heading_controller_node/status', self._on_status, 10)
         self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
         self._goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
         return node
@@ -226,9 +221,8 @@ class CellDemoClient(ClientNode):
 
     def _create_node(self, context) -> Node:
         node = Node('bd_cell_demo', context=context)
-        node.create_subscription(PoseArray, 'poses', self._on_poses, STREAM_QOS)
-        node.create_subscription(String, 'cell_controller_node/status', self._on_status,
-                                 STREAM_QOS)
+        node.create_subscription(PoseArray, 'poses', self._on_poses, 1000)
+        node.create_subscription(String, 'cell_controller_node/status', self._on_status, 1000)
         self._goals_pub = node.create_publisher(PoseArray, 'goals', 10)
         return node
 
