@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ros_helpers import Proc, RosClient, python_module, ros_env, wait_for
+from ros_helpers import Proc, RosClient, cpu_seconds, python_module, ros_env, wait_for
 from shipped import NOISE_FREE_CONFIG
 
 # The shipped configuration without thermal noise: the loop's timing and replay are compared
@@ -141,12 +141,6 @@ def _slope(samples: list[tuple[float, float]]) -> float:
     num = sum((w - mw) * (s - ms) for w, s in samples)
     den = sum((w - mw) ** 2 for w, _ in samples)
     return num / den if den > 0 else math.nan
-
-
-def _cpu_seconds(pid: int) -> float:
-    import psutil
-    t = psutil.Process(pid).cpu_times()
-    return t.user + t.system
 
 
 def read_log(log_path: Path) -> dict[str, list]:
@@ -272,13 +266,13 @@ def run_closed_loop(domain_id: int, out_dir: Path, factor: float, *,
                  settle_wall_s + 5, what='the controller to settle')
         settle_s = math.nan if probe.settled_at is None else probe.settled_at - t_goal
         pids = {name: p.popen.pid for name, p in procs.items()}
-        cpu0 = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
         wall_a, sim_a = time.monotonic(), probe.sim_now
         wait_for(lambda: time.monotonic() - wall_a >= measure_wall_s
                  and probe.sim_now - sim_a >= measure_sim_s, wall_limit + measure_wall_s,
                  interval=0.05, what='the measurement window')
         wall_b, sim_b = time.monotonic(), probe.sim_now
-        cpu = {name: 100.0 * (_cpu_seconds(pid) - cpu0[name]) / (wall_b - wall_a)
+        cpu = {name: 100.0 * (cpu_seconds(pid) - cpu0[name]) / (wall_b - wall_a)
                for name, pid in pids.items()}
         load = os.getloadavg()
         achieved = _slope([s for s in probe.clock if wall_a <= s[0] <= wall_b])

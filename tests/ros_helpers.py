@@ -293,6 +293,13 @@ class RosClient:
         self.close()
 
 
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system) process ``pid`` has used [s]."""
+    import psutil
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
+
+
 class Proc:
     """A child process whose stdout/stderr go to files; killed on exit of the ``with``."""
 
@@ -342,17 +349,11 @@ class Proc:
         """Wait until the process has used under a tenth of ``quiet_s`` of CPU time over
         ``quiet_s`` of wall time (a recorder has taken what its subscriptions had queued, on a
         machine of any load), or ``timeout`` has passed."""
-        import psutil
-        proc = psutil.Process(self.popen.pid)
-
-        def cpu() -> float:
-            t = proc.cpu_times()
-            return t.user + t.system
         deadline = time.monotonic() + timeout
-        last = cpu()
+        last = cpu_seconds(self.popen.pid)
         while time.monotonic() < deadline and self.popen.poll() is None:
             time.sleep(quiet_s)
-            now = cpu()
+            now = cpu_seconds(self.popen.pid)
             if now - last < 0.1 * quiet_s:
                 return
             last = now
