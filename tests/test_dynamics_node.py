@@ -407,6 +407,9 @@ class TestOneRobot:
         assert (applied.vector.x, applied.vector.y, applied.vector.z) == (-60.0, 80.0, 2e-5)
         assert applied.header.frame_id == 'odom'
         t_applied = conv.stamp_from_msg(applied.header.stamp)
+        # The first pose from then on may come after forcing_applied (another topic).
+        wait_for(lambda: any(state(m)[0] >= t_applied for m in client.since('/t/pose', t)),
+                 WAIT, what='a pose stamped from the application on')
         poses = [state(m) for m in client.since('/t/pose', t - 1.0)]
         before = [p for p in poses if p[0] < t_applied]
         after = [p for p in poses if p[0] >= t_applied]
