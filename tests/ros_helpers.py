@@ -30,7 +30,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Sequence
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _LOCK_DIR = Path(tempfile.gettempdir()) / 'bd_ros_test_domains'
@@ -65,6 +65,8 @@ def ros_env(domain_id: int, **extra: str) -> dict[str, str]:
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.pop('ROS_LOCALHOST_ONLY', None)
     env['PYTHONUNBUFFERED'] = '1'
+    # A crash (SIGSEGV) or SIGABRT prints the Python stack of every thread on stderr.
+    env['PYTHONFAULTHANDLER'] = '1'
     env['PYTHONPATH'] = os.pathsep.join(
         [str(REPO_ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
@@ -384,7 +386,11 @@ def helper_command(*args: str) -> list[str]:
 
 
 def wait_for_output(proc: 'Proc', text: str, timeout: float = 15.0, stream: str = 'stderr'):
-    """Poll ``proc``'s stderr (or stdout) until ``text`` appears; fail early if it exits."""
+    """Poll ``proc``'s stderr (or stdout) until ``text`` appears; fail early if it exits.
+
+    On a time-out the process is sent SIGABRT first: with ``PYTHONFAULTHANDLER`` (set by
+    ``ros_env``) it prints every thread's Python stack, which the error then shows (where a
+    process hung: in DDS start-up, in an import)."""
     def seen():
         out = proc.stderr if stream == 'stderr' else proc.stdout
         if text in out:
@@ -393,7 +399,41 @@ def wait_for_output(proc: 'Proc', text: str, timeout: float = 15.0, stream: str 
             raise AssertionError(f'{proc.args[:4]} exited before printing {text!r}\n'
                                  + proc.describe())
         return False
-    return wait_for(seen, timeout, what=f'{text!r} from {proc.args[:4]}')
+    try:
+        return wait_for(seen, timeout, what=f'{text!r} from {proc.args[:4]}')
+    except AssertionError as exc:
+        if proc.popen.poll() is not None:
+            raise
+        proc.send_signal(signal.SIGABRT)
+        try:
+            proc.popen.wait(5)
+        except subprocess.TimeoutExpired:
+            pass
+        raise AssertionError(f'{exc}\n{proc.describe()}') from None
+
+
+def start_receiver(topics: Sequence[str], out: str | Path, env: dict[str, str],
+                   count: int = 0, timeout: float = 30.0, extra: Sequence[str] = ()) -> 'Proc':
+    """Start the ``receive`` helper (see ``_receiver_main``) and return it once subscribed.
+
+    The receiver is the tests' instrument, not the product: its DDS participant's creation
+    has hung at start-up on a loaded machine, rarely (Fast DDS's shared-memory transport has
+    known start-up hangs), so one not ready in 20 s has its stack shown in a warning and is
+    started once more. Use as ``with start_receiver(...) as rx:``."""
+    args = helper_command('receive', '--topics', *topics, '--count', str(count),
+                          '--timeout', repr(float(timeout)), '--out', str(out), *extra)
+    for attempt in (1, 2):
+        rx = Proc(args, env=env)
+        try:
+            wait_for_output(rx, 'receiver: ready', timeout=20)
+            return rx
+        except AssertionError as exc:
+            rx.__exit__(None, None, None)
+            if attempt == 2:
+                raise
+            import warnings
+            warnings.warn(f'receiver start-up hung; starting it again\n{exc}')
+    raise AssertionError('unreachable')
 
 
 # --- the fake system ---------------------------------------------------------------------------

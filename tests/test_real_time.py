@@ -27,8 +27,8 @@ from bd_ros import conversions as conv  # noqa: E402
 from bd_ros.config import DYNAMICS_PARAMS, load_params_file  # noqa: E402
 from bd_ros.core.world.build import make_simulator  # noqa: E402
 from closed_loop import CONFIG, run_closed_loop  # noqa: E402
-from ros_helpers import (Proc, domain_id_lease, helper_command, python_module,  # noqa: E402
-                         ros_env, wait_for, wait_for_output)
+from ros_helpers import (Proc, domain_id_lease, python_module,  # noqa: E402
+                         ros_env, start_receiver, wait_for, wait_for_output)
 from test_dynamics_node import Client, diag_of, state  # noqa: E402
 
 TIMEOUT = 20.0          # s, start-up on a loaded machine
@@ -218,9 +218,7 @@ def closed_loop_at_1000x(domain: int, tmp_path) -> None:
     env = ros_env(domain)
     topics = ['/pose=geometry_msgs/msg/PoseStamped',
               '/clock=rosgraph_msgs/msg/Clock@best_effort']
-    with Proc(helper_command('receive', '--topics', *topics, '--out', str(out),
-                             '--timeout', '60'), env=env) as rx:
-        wait_for_output(rx, 'receiver: ready', timeout=15)
+    with start_receiver(topics, out, env, timeout=60) as rx:
         with Proc(python_module('bd_ros.nodes.replay_node', str(run.log_path), '--topics',
                                 'pose', '--clock', '200', '--rate', '500',
                                 '--start-offset', repr(offset_s), '--wait-for-subscribers',

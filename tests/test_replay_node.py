@@ -72,9 +72,8 @@ def log(tmp_path_factory):
 def receiver(domain_id, out, count, topics=TYPES, timeout=30, source_stamps=False):
     specs = [f'{t}={ty}' for t, ty in topics.items()]
     extra = ['--source-stamps'] if source_stamps else []
-    return rh.Proc(rh.helper_command('receive', '--topics', *specs, '--count', str(count),
-                                     '--timeout', str(timeout), '--out', str(out), *extra),
-                   env=rh.ros_env(domain_id))
+    return rh.start_receiver(specs, out, rh.ros_env(domain_id), count=count, timeout=timeout,
+                             extra=extra)
 
 
 def replay(domain_id, *args):
@@ -88,7 +87,6 @@ def run_replay(domain_id, tmp_path, log, *args, topics=TYPES, count=None):
         count = sum(reader.counts()[t] for t in topics if t in reader.topics)
     out = tmp_path / 'received.json'
     with receiver(domain_id, out, count, topics, source_stamps=True) as rx:
-        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
         with replay(domain_id, log, '--wait-for-subscribers', 15, *args) as rp:
             assert rp.wait(timeout=60) == 0, rp.describe()
             progress = rp.stderr
@@ -191,7 +189,6 @@ def test_topics_start_offset_and_clock(domain, tmp_path, log):
     topics = {'/forcing': TYPES['/forcing'], '/clock': 'rosgraph_msgs/msg/Clock@best_effort'}
     out = tmp_path / 'received.json'
     with receiver(domain, out, 0, topics, timeout=60) as rx:
-        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
         with replay(domain, log, '--wait-for-subscribers', 15, '--topics', 'forcing',
                     '--start-offset', 1.0, '--clock', 200, '--rate', 2) as rp:
             assert rp.wait(timeout=60) == 0, rp.describe()
@@ -213,7 +210,6 @@ def test_loop_repeats_until_stopped(domain, tmp_path, log):
     out = tmp_path / 'received.json'
     topics = {'/forcing': TYPES['/forcing']}
     with receiver(domain, out, 2 * n + 1, topics) as rx:
-        rh.wait_for_output(rx, 'receiver: ready', timeout=15)
         with replay(domain, log, '--wait-for-subscribers', 15, '--topics', '/forcing',
                     '--loop', '--rate', 20) as rp:
             assert rx.wait(timeout=30) == 0, rx.describe()

@@ -202,18 +202,20 @@ class ReplayNode:
         msg.clock.sec, msg.clock.nanosec = divmod(log_ns, 1_000_000_000)
         self.clock_pub.publish(msg)
 
-    def _sleep_until(self, target: float, wall0: float, log0: int) -> None:
+    def _sleep_until(self, target: float, wall0: float, log0: int, until_ns: int) -> None:
         """Sleep to the wall time ``target``, publishing /clock meanwhile.
 
         Sleeps to within ``SPIN_S`` of the target and spins the rest: ``time.sleep`` wakes
         late, the short spin takes that lateness out for little CPU (``bench/bench_recorder.py``
-        measures the interval error).
+        measures the interval error). The periodic /clock never passes ``until_ns``, the log
+        time of the message waited for: a replay woken late (a loaded machine) would otherwise
+        publish a time beyond that message, or beyond the end of the log after the last one.
         """
         period = 1.0 / self.args.clock if self.clock_pub else None
         while not self.stopped:
             now = time.monotonic()
             if self.clock_pub and now >= self._next_clock:
-                self._publish_clock(log0 + (now - wall0) * self.args.rate * 1e9)
+                self._publish_clock(min(log0 + (now - wall0) * self.args.rate * 1e9, until_ns))
                 self._next_clock = now + period
             left = target - now
             if left <= 0:
@@ -240,7 +242,7 @@ class ReplayNode:
                     if self.clock_pub:
                         self._last_clock_ns = 0
                 target = wall0 + (m.log_time_ns - src.start_ns) / 1e9 / rate
-                self._sleep_until(target, wall0, src.start_ns)
+                self._sleep_until(target, wall0, src.start_ns, m.log_time_ns)
                 if self.stopped:
                     break
                 if self.clock_pub:
