@@ -248,8 +248,20 @@ def test_replay_of_a_schedule_run_in_lockstep_is_exact(tmp_path):
         rh.wait_for(lambda: executor.spin_once(timeout_sec=0.05) or len(got) >= 3, timeout=10,
                     what='poses received')
         executor.remove_node(node)
+        # The run is over when the node applies the hold at the schedule's end (then time
+        # waits, in lockstep), and the recorder has taken what it was sent.
+        from geometry_msgs.msg import Vector3Stamped
+        final = (0.0, 0.0, segments[-1][1][2])
+        applied = []
+        node.create_subscription(Vector3Stamped, 'forcing_applied',
+                                 lambda m: applied.append((m.vector.x, m.vector.y, m.vector.z)),
+                                 10)
+        executor.add_node(node)
         pub.publish(forcing_schedule_to_msg(ForcingSchedule.from_segments(segments)))
-        time.sleep(1.5)      # the 3.1 s schedule at 50x, then time waits (lockstep)
+        rh.wait_for(lambda: executor.spin_once(timeout_sec=0.05) or final in applied,
+                    timeout=60, what="the node's hold at the schedule's end")
+        executor.remove_node(node)
+        rec.wait_idle()
 
     # lockstep_timeout_s: time stays at the start until the schedule, however long a loaded
     # machine takes to bring the recorder and the subscriptions up (past the default 10 s,

@@ -464,5 +464,5 @@ def test_the_core_nodes_and_log_tools_need_no_extra():
     for name in ('matplotlib', 'pyarrow', 'dask', 'gymnasium', 'foxglove'):
         assert name not in base
     quick = (REPO / 'quickstart.sh').read_text()
-    m = re.search(r'pip install -e "\.\[([a-z,]+)\]"', quick)
+    m = re.search(r'-e "\.\[([a-z,]+)\]"', quick)
     assert m and set(m.group(1).split(',')) == set(kw['extras_require'])

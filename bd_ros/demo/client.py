@@ -27,11 +27,24 @@ __all__ = ['Sample', 'ClientNode', 'DemoClient', 'CellDemoClient']
 Sample = tuple[float, float, float]
 
 
+def _make_executor(context):
+    # The events executor takes a message for a fraction of the single-threaded one's CPU
+    # time: at 100x the dynamics node publishes hundreds of poses a wall second, which a
+    # loaded machine's client must keep up with.
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # older rclpy
+        return SingleThreadedExecutor(context=context)
+
+
 class ClientNode:
-    """A node of the demo's own in its own rclpy context, spun by a single-threaded executor.
+    """A node of the demo's own in its own rclpy context, spun by its own executor.
 
     A context manager: entering creates the context and the node (:meth:`_create_node`, with
-    its endpoints); leaving destroys both.
+    its endpoints); leaving destroys both. Every wait first takes what has arrived
+    (:meth:`drain`), so that a condition is judged on the latest state the nodes published,
+    not on what the subscriptions had queued.
 
     Parameters
     ----------
@@ -41,9 +54,12 @@ class ClientNode:
     """
 
     _context = _node = _executor = None
+    #: Wall seconds one :meth:`drain` may take before the wait checks on the nodes again.
+    DRAIN_LIMIT_S = 0.5
 
     def __init__(self, check: Callable[[], None] = lambda: None):
         self._check = check
+        self.received = 0       # messages taken by the subscriptions' callbacks
 
     def _create_node(self, context) -> Node:
         raise NotImplementedError
@@ -53,7 +69,7 @@ class ClientNode:
         self._context.init()
         try:
             self._node = self._create_node(self._context)
-            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor = _make_executor(self._context)
             self._executor.add_node(self._node)
         except BaseException:
             self.__exit__()
@@ -68,16 +84,27 @@ class ClientNode:
         self._context.try_shutdown()
 
     # ---- waiting
+    def drain(self) -> None:
+        """Take every message that has arrived (at most :data:`DRAIN_LIMIT_S` of wall time)."""
+        limit = time.monotonic() + self.DRAIN_LIMIT_S
+        while time.monotonic() < limit:
+            before = self.received
+            self._executor.spin_once(timeout_sec=0.0)
+            if self.received == before:
+                return
+
     def spin_until(self, condition: Callable[[], bool], wall_timeout_s: float) -> bool:
         """Process messages until ``condition()`` holds (True) or ``wall_timeout_s`` passes
         (False); ``check`` runs between rounds."""
         deadline = time.monotonic() + wall_timeout_s
-        while not condition():
+        while True:
+            self.drain()
+            if condition():
+                return True
             self._check()
             if time.monotonic() > deadline:
                 return False
             self._executor.spin_once(timeout_sec=0.05)
-        return True
 
     def wait_for(self, condition: Callable[[], bool], wall_timeout_s: float, what: str) -> None:
         """:meth:`spin_until`, with ``RuntimeError`` (:meth:`_timed_out`) on time-out."""
@@ -101,19 +128,26 @@ class DemoClient(ClientNode):
     #: before giving up.
     RESEND_PERIOD_S = 0.5
     MAX_SENDS = 40
+    #: Poses the subscription queues: several wall seconds of the dynamics node's output at
+    #: 100x, so that a client busy for a moment loses none (it would measure a course across
+    #: the gap).
+    POSE_DEPTH = 2000
 
     def __init__(self, check: Callable[[], None] = lambda: None):
         super().__init__(check)
         self.samples: list[Sample] = []
         self.forcing: tuple[float, float, float] | None = None
         self.status: dict | None = None
+        # The goal being sent and the stamp of the first status showing it (_send_until_taken).
+        self._taken: Callable[[dict], bool] = lambda goal: False
+        self._goal_stamp_s: float | None = None
         self._first_wall = self._last_wall = None      # (wall s, simulated s) of a pose
 
     def _create_node(self, context) -> Node:
         # Wall-clock time: everything the demo measures is stamped by the nodes, and a node
         # on simulated time would also take every /clock step (one per dynamics tick).
         node = Node('bd_demo', context=context)
-        node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
+        node.create_subscription(PoseStamped, 'pose', self._on_pose, self.POSE_DEPTH)
         node.create_subscription(JointTrajectory, 'forcing_schedule', self._on_schedule, 10)
         node.create_subscription(String, 'heading_controller_node/status', self._on_status, 10)
         self._course_pub = node.create_publisher(Float64, 'course_goal', 10)
@@ -122,6 +156,7 @@ class DemoClient(ClientNode):
 
     # ---- what the nodes publish
     def _on_pose(self, msg: PoseStamped) -> None:
+        self.received += 1
         try:
             x, y, _ = pose_stamped_from_msg(msg)
         except InputError:
@@ -133,14 +168,18 @@ class DemoClient(ClientNode):
             self._first_wall = self._last_wall
 
     def _on_schedule(self, msg: JointTrajectory) -> None:
+        self.received += 1
         # The heading controller sends each command as a one-segment schedule (a, b, third).
         _, _, points = forcing_schedule_from_msg(msg)
         if points and len(points[0][1]) == 3:
             self.forcing = tuple(points[0][1])
 
     def _on_status(self, msg: String) -> None:
+        self.received += 1
         try:
             self.status = json.loads(msg.data)
+            if self._goal_stamp_s is None and self._taken(self.goal):
+                self._goal_stamp_s = float(self.status.get('stamp_s', math.nan))
         except ValueError:
             pass
 
@@ -171,32 +210,39 @@ class DemoClient(ClientNode):
                       wall_timeout_s, 'the nodes to start')
 
     # ---- goals
-    def send_course_goal(self, course_rad: float) -> None:
-        """Send a course goal (rad) until the controller's status shows it."""
-        self._send_until_taken(
+    def send_course_goal(self, course_rad: float) -> float:
+        """Send a course goal (rad) until the controller's status shows it; the simulated
+        time of the first status that does (s)."""
+        return self._send_until_taken(
             lambda: self._course_pub.publish(Float64(data=course_rad)),
             lambda g: g.get('kind') == 'course'
             and abs(angle_difference(g.get('rad', math.nan), course_rad)) < 1e-9,
             f'course goal {math.degrees(course_rad) % 360:.0f}')
 
-    def send_goal_point(self, x_m: float, y_m: float, frame_id: str) -> None:
-        """Send a goal pose at ``(x_m, y_m)`` in ``frame_id`` until the controller shows it."""
+    def send_goal_point(self, x_m: float, y_m: float, frame_id: str) -> float:
+        """Send a goal pose at ``(x_m, y_m)`` in ``frame_id`` until the controller shows it;
+        the simulated time of the first status that does (s)."""
         msg = pose_stamped_to_msg((x_m, y_m, 0.0), 0, frame_id)
-        self._send_until_taken(lambda: self._goal_pub.publish(msg),
+        return self._send_until_taken(lambda: self._goal_pub.publish(msg),
                                lambda g: g.get('kind') == 'pose'
                                and abs(g.get('x_m', math.nan) - x_m) < 1e-12,
                                'goal point')
 
     def _send_until_taken(self, publish: Callable[[], None], taken: Callable[[dict], bool],
-                          what: str) -> None:
+                          what: str) -> float:
         # A message sent just after discovery can be lost (the subscriber may not have matched
-        # the publisher yet): send until the controller's status shows the goal.
+        # the publisher yet): send until the controller's status shows the goal. The goal's
+        # time is the stamp of the first status showing it (the status callback notes it),
+        # not the latest one read: a busy client may take several at once.
+        self.drain()
+        self._taken, self._goal_stamp_s = taken, None
         deadline = time.monotonic()
         for _ in range(self.MAX_SENDS):
             publish()
             deadline += self.RESEND_PERIOD_S
-            if self.spin_until(lambda: taken(self.goal), max(0.0, deadline - time.monotonic())):
-                return
+            if self.spin_until(lambda: self._goal_stamp_s is not None,
+                               max(0.0, deadline - time.monotonic())):
+                return self._goal_stamp_s
         raise RuntimeError(f'the controller did not take the {what}')
 
 
@@ -227,6 +273,7 @@ class CellDemoClient(ClientNode):
         return node
 
     def _on_poses(self, msg: PoseArray) -> None:
+        self.received += 1
         try:
             poses = pose_array_from_msg(msg)
         except InputError:
@@ -234,6 +281,7 @@ class CellDemoClient(ClientNode):
         self.samples[stamp_from_msg(msg.header.stamp)] = [(x, y) for x, y, _ in poses]
 
     def _on_status(self, msg: String) -> None:
+        self.received += 1
         try:
             self.statuses.append(json.loads(msg.data))
         except ValueError:

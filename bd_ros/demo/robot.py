@@ -105,9 +105,9 @@ def measure_course(samples: Sequence[Sample], robot, forcing, course_deg: float,
 
 def drive_course(client: DemoClient, robot, course_deg: float, wall_per_sim: float,
                  say: Callable[..., None]) -> GoalResult:
-    """Send a course goal, let the robot travel :data:`COURSE_TIME_S`, measure the course."""
-    t_goal = client.now
-    client.send_course_goal(math.radians(course_deg))
+    """Send a course goal, let the robot travel :data:`COURSE_TIME_S` from when the
+    controller showed it, measure the course."""
+    t_goal = client.send_course_goal(math.radians(course_deg))
     say(f'[demo] t = {t_goal:7.1f} s: course goal {course_deg:.0f} deg')
     client.wait_for(lambda: client.now >= t_goal + COURSE_TIME_S,
                     COURSE_TIME_S * wall_per_sim * 5 + 20, f'course {course_deg}')
@@ -121,6 +121,7 @@ def drive_to_goal_point(client: DemoClient, frame_id: str, goal_tolerance_m: flo
                         wall_per_sim: float, say: Callable[..., None]) -> GoalResult:
     """Send a goal point ahead of the robot; wait until it stops there or
     :data:`GOAL_TIMEOUT_S` passes."""
+    client.drain()
     t0, x0, y0 = client.samples[-1]
     first, _ = window(client.samples, t0, WINDOW_S)
     bearing = math.atan2(y0 - first[2], x0 - first[1]) + GOAL_BEARING_FROM_COURSE_RAD
