@@ -34,9 +34,11 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$(printf '%s' "$stamp_src" | sha
       reqs=(-r requirements-ros-wheels.txt "${reqs[@]}")
     fi
     # uv installs the same packages as pip, much faster (the ROS wheels are some 150 small
-    # packages); pip does it where uv cannot be had.
+    # packages); pip does it where uv cannot be had. Compiled to bytecode at install, as pip
+    # does: where PYTHONDONTWRITEBYTECODE is set, every node process would otherwise compile
+    # what it imports at each start.
     if "$venv/bin/python" -m pip install uv; then
-      "$venv/bin/uv" pip install --python "$venv/bin/python" "${reqs[@]}"
+      "$venv/bin/uv" pip install --compile-bytecode --python "$venv/bin/python" "${reqs[@]}"
     else
       "$venv/bin/python" -m pip install --upgrade pip
       "$venv/bin/python" -m pip install "${reqs[@]}"

@@ -313,17 +313,21 @@ def sizes_off_by_10_percent(builds: dict) -> dict:
 def test_two_robots_in_lockstep_end_where_the_in_process_loop_does_at_every_factor(tmp_path):
     """Lockstep twice at 1000x and once at 100x (a 10 s schedule lasts 10 ms of wall time at
     the one, 100 ms at the other; at both, time waits at its end for the plan made from the
-    poses there): the same final positions to 1e-9 m, and the
+    poses there), the three systems side by side on one machine (each slowed by the others
+    and by the loop in this process): the same final positions to 1e-9 m, and the
     same as the loop in this process; every robot within its 1.5 um tolerance (the issue asks
     for 5 um) at the first status that says so, measured on the poses it was made from."""
+    from concurrent.futures import ThreadPoolExecutor
     assert math.dist(TWO_GOALS['r1'], TWO_GOALS['r2']) == pytest.approx(300 * UM, rel=0.03)
-    ref = None
-    for k, factor in enumerate((1000.0, 1000.0, 100.0)):
-        dyn, ctl = node_params(TWO, TWO_STARTS, 1.5 * UM, factor, lockstep=True)
-        if ref is None:
-            ref = in_process(tmp_path, dyn, ctl, TWO_GOALS, 3000.0)
-            assert ref.reached, ref.status
-        st, poses, sysm = run_case(tmp_path / f'run{k}', dyn, ctl, TWO_GOALS, 3000.0)
+    factors = (1000.0, 1000.0, 100.0)
+    params = [node_params(TWO, TWO_STARTS, 1.5 * UM, f, lockstep=True) for f in factors]
+    with ThreadPoolExecutor(len(factors)) as pool:
+        runs = [pool.submit(run_case, tmp_path / f'run{k}', dyn, ctl, TWO_GOALS, 3000.0)
+                for k, (dyn, ctl) in enumerate(params)]
+        ref = in_process(tmp_path, *params[0], TWO_GOALS, 3000.0)
+        runs = [r.result() for r in runs]
+    assert ref.reached, ref.status
+    for k, (factor, (st, poses, sysm)) in enumerate(zip(factors, runs)):
         assert st['mode'] == 'reached', sysm.failure(st, poses, TWO_GOALS)
         assert np.all(distances(poses, TWO_GOALS, sysm.names) <= 1.5 * UM)
         np.testing.assert_allclose(poses[:, :2], ref.poses[:, :2], rtol=0, atol=1e-9,
