@@ -354,8 +354,13 @@ def test_two_cells_side_by_side_and_a_close_approach(domain, client):
         n_msg = client.wait_msgs('/n/poses', 1, timeout=TIMEOUT)[-1]
         f_msg = client.wait_msgs('/f/poses', 1, timeout=TIMEOUT)[-1]
         assert len(n_msg.poses) == 2 and len(f_msg.poses) == 3
-        assert abs(client.wait_msgs('/n/q/pose', 1, timeout=TIMEOUT)[-1].pose.position.x
-                   - 5e-4) < 1e-5
+        # q's own topic carries q's pose: the one its cell's poses give at the same stamp (the
+        # robots drift as they go; q started 0.5 mm from p).
+        q_msg = client.wait_msgs('/n/q/pose', 1, timeout=TIMEOUT)[-1]
+        same = client.wait_msgs('/n/poses', 1, timeout=TIMEOUT,
+                                pred=lambda m: m.header.stamp == q_msg.header.stamp)[0]
+        assert q_msg.pose == same.poses[1] and same.poses[1] != same.poses[0]
+        assert abs(q_msg.pose.position.x - same.poses[0].position.x - 5e-4) < 1e-6
         t = time.monotonic()
 
         def warned():
