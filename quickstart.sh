@@ -23,27 +23,29 @@ stamp="$venv/.bd_ros_setup_stamp"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$(printf '%s' "$stamp_src" | sha256sum)" ]; then
   echo "[bd_ros] setting up $venv (first run takes about 20 s; log: $venv.setup.log)" >&2
   setup_log="$venv.setup.log"
-  {
+  (
+    # (set -e does not act inside a list ending in ||: every step says its own failure.)
     if [ "$use_system_ros" = 1 ]; then
-      "$python" -m venv --system-site-packages "$venv"
+      "$python" -m venv --system-site-packages "$venv" || exit 1
     else
-      "$python" -m venv "$venv"
+      "$python" -m venv "$venv" || exit 1
     fi
     reqs=(-r requirements-test.txt -e ".[fast,plots,sweep,gym,view]")
     if [ "$use_system_ros" = 0 ]; then
       reqs=(-r requirements-ros-wheels.txt "${reqs[@]}")
     fi
     # uv installs the same packages as pip, much faster (the ROS wheels are some 150 small
-    # packages); pip does it where uv cannot be had. Compiled to bytecode at install, as pip
-    # does: where PYTHONDONTWRITEBYTECODE is set, every node process would otherwise compile
-    # what it imports at each start.
-    if "$venv/bin/python" -m pip install uv; then
-      "$venv/bin/uv" pip install --compile-bytecode --python "$venv/bin/python" "${reqs[@]}"
-    else
-      "$venv/bin/python" -m pip install --upgrade pip
-      "$venv/bin/python" -m pip install "${reqs[@]}"
+    # packages); pip does it where uv cannot be had or fails. Compiled to bytecode at install,
+    # as pip does: where PYTHONDONTWRITEBYTECODE is set, every node process would otherwise
+    # compile what it imports at each start.
+    if ! { "$venv/bin/python" -m pip install uv &&
+           "$venv/bin/uv" pip install --compile-bytecode --python "$venv/bin/python" "${reqs[@]}"; }
+    then
+      echo "[bd_ros] uv could not install; installing with pip"
+      "$venv/bin/python" -m pip install --upgrade pip || exit 1
+      "$venv/bin/python" -m pip install "${reqs[@]}" || exit 1
     fi
-  } > "$setup_log" 2>&1 || { tail -n 30 "$setup_log" >&2; echo "[bd_ros] set-up failed; see $setup_log" >&2; exit 1; }
+  ) > "$setup_log" 2>&1 || { tail -n 30 "$setup_log" >&2; echo "[bd_ros] set-up failed; see $setup_log" >&2; exit 1; }
   printf '%s' "$stamp_src" | sha256sum > "$stamp"
 fi
 
