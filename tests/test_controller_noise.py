@@ -160,11 +160,24 @@ def test_shipped_robot_holds_the_course_to_its_noise_floor_over_100_s_windows():
     # independent windows (4 seeds, 3 windows each, after 50 s of settling) at 4 standard
     # errors (assert_at_the_noise_floor): mean within 0.47 degree, RMS within 0.74. A spread
     # of 0.74 degree would fail half the time, the heading loop alone (0.9) nearly always.
-    errors = []
-    for seed in SEEDS[:4]:
-        path, _ = shipped_loop('course', 50.0 + 3 * 125.0, seed)
-        errors += course_windows(path, 50.0, 3)
-    assert_at_the_noise_floor(errors)
+    assert_at_the_noise_floor(seed_windows(SEEDS[:4], 50.0, 3))
+
+
+def _seed_windows(seed, first_s, n, drift_fraction):
+    path, _ = shipped_loop('course', first_s + n * 125.0, seed, drift_fraction)
+    return course_windows(path, first_s, n)
+
+
+def seed_windows(seeds, first_s, n, drift_fraction=0.0):
+    """:func:`course_windows` of :func:`shipped_loop` runs, one per seed (``n`` windows from
+    ``first_s`` on, ``drift_fraction`` of cross flow), in seed order. The seeds run in two
+    processes: each run is a few seconds of CPU, and a node test in the other worker leaves
+    a core idle while it waits on start-up or a paced clock."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context('spawn')) as pool:
+        runs = [pool.submit(_seed_windows, seed, first_s, n, drift_fraction) for seed in seeds]
+        return [e for run in runs for e in run.result()]
 
 
 def assert_at_the_noise_floor(errors):
@@ -188,11 +201,7 @@ def test_shipped_robot_holds_the_course_against_a_cross_flow_of_a_fifth_of_its_s
     # that it is learnt, the RMS that the spread stays the one without flow (measured under
     # this flow: 0.36 degree over 20 windows, 10 seeds). N = 6 windows (3 seeds, 2 windows):
     # mean within 0.67 degree, RMS within 0.88 (assert_at_the_noise_floor).
-    errors = []
-    for seed in SEEDS[:3]:
-        path, _ = shipped_loop('course', 100.0 + 2 * 125.0, seed, -0.2)
-        errors += course_windows(path, 100.0, 2)
-    assert_at_the_noise_floor(errors)
+    assert_at_the_noise_floor(seed_windows(SEEDS[:3], 100.0, 2, -0.2))
 
 
 def test_shipped_robot_reaches_a_goal_point_within_goal_tolerance():
