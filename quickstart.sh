@@ -56,6 +56,10 @@ if [ "$use_system_ros" = 0 ]; then
 fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 
+# The package's own bytecode, brought up to date (quick when it is): where
+# PYTHONDONTWRITEBYTECODE is set, every node process would compile the modules it imports.
+"$venv/bin/python" -m compileall -q bd_ros tests > /dev/null 2>&1 || true
+
 cmd="${1:-demo}"; shift || true
 case "$cmd" in
   demo) exec "$venv/bin/bd-demo" "$@" ;;
