@@ -13,40 +13,41 @@ def domain():
         yield d
 
 
-#: Rough seconds each long group takes on the 2-core CI machine (``--durations``; the
-#: CPU-bound in-process files grow most on a loaded machine): xdist
+#: Seconds each long group takes on the 2-core CI machine (the sum of its tests' setup, call
+#: and teardown in a fresh clone's ``--durations=0``): xdist
 #: (``--dist loadgroup --no-loadscope-reorder``, pytest.ini) hands the groups to the workers
 #: in collection order, so the longest are collected first and the short files fill in at the
 #: end; a long group handed out last would leave the other worker idle while it runs. Groups
 #: not listed (a few seconds each) keep their file order after these.
 GROUP_COST_S = {
-    'test_controller_noise': 145,
-    'test_heading_controller_node': 85,
-    'test_cell_controller_node': 86,
-    'test_dynamics_node': 76,
-    'test_sweep': 73,
-    'test_real_time': 78,
-    'test_package': 67,
-    'test_ensemble': 64,
-    'test_demo': 57,
-    'test_cell_topics': 57,
-    'test_recorder_node': 50,
-    'test_foxglove_view': 47,
-    'test_tracked_controller_node': 30,
-    'test_forcing_replay': 42,
-    'test_sim_cli': 42,
-    'test_cell_controller_node_b': 40,
-    'test_cell_controller_node_ten': 45,
-    'test_report': 30,
-    'test_log_fuzz': 30,
-    'test_cell_log': 30,
-    'test_replay_node': 28,
-    'test_schedule_node': 26,
-    'test_steering': 22,
-    'test_controller': 19,
-    'test_gym': 18,
-    'test_readme': 8,
+    'test_real_time': 69,
+    'test_heading_controller_node': 51,
+    'test_cell_controller_node': 46,
+    'test_controller_noise': 44,
+    'test_cell_topics': 38,
+    'test_demo': 36,
+    'test_ensemble': 36,
+    'test_sweep': 35,
+    'test_forcing_replay': 29,
+    'test_tracked_controller_node': 27,
+    'test_cell_controller_node_b': 26,
+    'test_dynamics_node': 26,
+    'test_foxglove_view': 24,
+    'test_recorder_node': 22,
+    'test_cell_log': 21,
+    'test_schedule_node': 19,
+    'test_cell_controller_node_ten': 18,
+    'test_package': 16,
+    'test_replay_node': 15,
+    'test_sim_cli': 13,
+    'test_readme': 11,
+    'test_report': 9,
+    'test_log_fuzz': 8,
+    'test_steering': 6,
+    'test_gym': 6,
     'test_readme_b': 5,
+    'test_tracked_pose_node': 5,
+    'test_controller': 5,
 }
 
 
