@@ -323,6 +323,32 @@ def test_identical_robots_sent_apart_are_infeasible_and_meet_halfway():
     assert np.all(np.hypot(*(poses[:, :2] - midpoint).T) < 5 * UM)
 
 
+def test_a_feasible_goal_set_is_tried_longer_before_a_best_effort():
+    """When no plan gains (here: a least gain out of reach), twins sent apart (known
+    unreachable, with the reason) settle for their best effort after best_effort_tries calls;
+    robots of different build, whose goals are feasible (the search missed), only after
+    best_effort_tries_feasible: under noise or a wrong model they move between tries, and a
+    later fresh plan can find the gain."""
+    tuning = PlannerTuning(min_gain=1e30)
+    twins = [ModelRobot(BASE, 1.0), ModelRobot(BASE, 1.0)]
+
+    def modes(robots, starts, goals, calls):
+        planner = EnsemblePlanner(robots, BOUNDS, goal_tolerance_m=2 * UM, tuning=tuning,
+                                  planning_candidates=1)
+        out = [planner.update(0.0, starts, goals).status]
+        out += [planner.update(float(k), starts).status for k in range(1, calls)]
+        return [st['mode'] for st in out], out[-1]
+
+    got, last = modes(twins, [(0.0, 0.0, 0.3)] * 2, [(60 * UM, 80 * UM), (-40 * UM, 20 * UM)],
+                      4)
+    assert got == ['waiting', 'waiting', 'best_effort', 'best_effort']
+    assert last['feasible'] is False
+    n = tuning.best_effort_tries_feasible
+    assert n > tuning.best_effort_tries
+    got, last = modes(TWO, TWO_STARTS, TWO_GOALS, n)
+    assert got == ['waiting'] * (n - 1) + ['best_effort'] and last['feasible'] is True
+
+
 def test_a_robot_without_a_goal_stays_near_where_it_is():
     goals = [TWO_GOALS[0], None]
     poses, cmd, _ = closed_loop(TWO, TWO, TWO_STARTS, goals, tolerance_m=2 * UM)

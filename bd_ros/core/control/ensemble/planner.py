@@ -265,12 +265,14 @@ class EnsemblePlanner:
                 z, cost, predicted = self._choose_plan(t_s, state, targets, has_goal, dist,
                                                        full=True)
             # Best effort: no plan found brings the robots nearer (in total squared distance),
-            # on best_effort_tries calls in a row (the robots wait between them, and every
-            # fresh plan draws new random candidates).
+            # on best_effort_tries calls in a row, or best_effort_tries_feasible when no goal
+            # is known to be unreachable (the robots wait between them, and every fresh plan
+            # draws new random candidates).
             if not self._gains(z, predicted, targets, dist):
                 self._failures += 1
-                mode = ('best_effort' if self._failures >= self.tuning.best_effort_tries
-                        else 'waiting')
+                tries = (self.tuning.best_effort_tries if reasons
+                         else self.tuning.best_effort_tries_feasible)
+                mode = 'best_effort' if self._failures >= tries else 'waiting'
                 self._reset_plan()
                 predicted = np.stack([state[0], state[1]], -1)
             else:

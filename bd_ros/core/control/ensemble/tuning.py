@@ -146,8 +146,13 @@ class PlannerTuning:
     #: Least improvement of the total squared distance (in squared tolerances) a plan must
     #: promise; below it the planner stops (best effort).
     min_gain: float = 0.05
-    #: Fresh plans in a row that must fail before the planner settles for its best effort.
+    #: Fresh plans in a row that must fail before the planner settles for its best effort,
+    #: when some goal is known to be unreachable (the status gives the reason).
     best_effort_tries: int = 3
+    #: The same when every goal is feasible (the search missed): under noise or a model that
+    #: is off, the robots near their goals move between tries, and a later fresh plan (new
+    #: random candidates, from where they are then) often finds a gain.
+    best_effort_tries_feasible: int = 10
     #: A plan still ending where it was predicted to is kept this long without a full
     #: re-plan even if that misses the goals (simulated seconds).
     on_course_max_s: float = 60.0
