@@ -433,7 +433,6 @@ def start_receiver(topics: Sequence[str], out: str | Path, env: dict[str, str],
                 raise
             import warnings
             warnings.warn(f'receiver start-up hung; starting it again\n{exc}')
-    raise AssertionError('unreachable')
 
 
 # --- the fake system ---------------------------------------------------------------------------

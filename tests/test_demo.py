@@ -9,52 +9,26 @@ import time
 
 import pytest
 
-from ros_helpers import domain_id_lease, ros_env
+from ros_helpers import Proc, domain_id_lease, ros_env, wait_for_output
 
 
 def test_demo_reaches_every_goal_and_writes_log_and_plots(tmp_path):
-    # The README's log commands run on the single-robot scenario's log while the demo goes on
-    # with the cell (its log and report are complete once its verdict is printed).
-    import threading
-    lines, verdict = [], threading.Event()
-
-    def read(stream):
-        for line in stream:
-            lines.append(line)
-            if line.startswith(('demo passed', 'DEMO FAILED')):
-                verdict.set()
-        verdict.set()
-    with domain_id_lease() as dom, domain_id_lease() as dom2:
-        proc = subprocess.Popen(['bd-demo', '--out', str(tmp_path / 'run'), '--quiet'],
-                                env=ros_env(dom), stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
-        try:
-            reader = threading.Thread(target=read, args=(proc.stdout,), daemon=True)
-            reader.start()
-            verdict.wait(400)
-            readme_error = None
-            if any(line.startswith('demo passed') for line in lines):
-                try:
-                    _readme_log_commands_run_on(tmp_path / 'run' / 'log', ros_env(dom2))
-                except AssertionError as exc:
-                    readme_error = exc
-            proc.wait(400)
-            reader.join(10)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    res = subprocess.CompletedProcess(proc.args, proc.returncode, ''.join(lines), '')
-    assert res.returncode == 0, res.stdout
-    if readme_error is not None:
-        raise readme_error
-    assert 'demo passed: all 4 goals reached' in res.stdout
-    assert res.stdout.count(' yes') >= 4
+    demo = ['bd-demo', '--out', str(tmp_path / 'run'), '--quiet']
+    with domain_id_lease() as dom, domain_id_lease() as dom2, \
+            Proc(demo, env=ros_env(dom)) as proc:
+        # The README's log commands run on the single-robot scenario's log while the demo goes
+        # on with the cell (its log and report are complete once its verdict is printed).
+        wait_for_output(proc, 'demo passed', timeout=400, stream='stdout')
+        _readme_log_commands_run_on(tmp_path / 'run' / 'log', ros_env(dom2))
+        assert proc.wait(400) == 0, proc.describe()
+        out = proc.stdout
+    assert 'demo passed: all 4 goals reached' in out
+    assert out.count(' yes') >= 4
     assert (tmp_path / 'run' / 'log' / 'metadata.yaml').is_file()
     plots = sorted(p.name for p in (tmp_path / 'run' / 'report').glob('*.png'))
     assert plots == ['forcing.png', 'heading.png', 'trajectory.png']
     for name in plots:
-        assert f'plot:    {tmp_path / "run" / "report" / name}' in res.stdout
+        assert f'plot:    {tmp_path / "run" / "report" / name}' in out
 
 
 #: The console scripts of the README's log examples that need no ROS graph: run through their
